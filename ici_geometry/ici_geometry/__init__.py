@@ -1,0 +1,32 @@
+"""ROS-free geometry shared by every ici package.
+
+Conventions (see ``../shared/DESIGN.md``):
+
+* a pose is ``(R, t)`` mapping world to camera, ``x_cam = R @ X + t``;
+* the camera frame is the ROS optical frame: x right, y down, z forward;
+* pixels have their origin at the centre of the top-left pixel, u right, v down;
+* ``K = [[fx, s, u0], [0, fy, v0], [0, 0, 1]]`` with zero skew ``s`` unless stated.
+"""
+
+from ici_geometry.camera import Intrinsics, decompose_projection, project, projection_matrix
+from ici_geometry.rotations import (
+    look_at,
+    quaternion_xyzw_from_rotation,
+    rotation_angle_deg,
+    rotation_from_quaternion_xyzw,
+    rotation_from_rotvec,
+    rotvec_from_rotation,
+)
+
+__all__ = [
+    'Intrinsics',
+    'decompose_projection',
+    'look_at',
+    'project',
+    'projection_matrix',
+    'quaternion_xyzw_from_rotation',
+    'rotation_angle_deg',
+    'rotation_from_quaternion_xyzw',
+    'rotation_from_rotvec',
+    'rotvec_from_rotation',
+]

@@ -1,0 +1,56 @@
+"""Rotations: rotation vectors, ROS quaternions (x, y, z, w) and look-at frames."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+
+def rotation_from_rotvec(rotvec: ArrayLike) -> NDArray[np.float64]:
+    """Rodrigues: the rotation by |w| radians about w / |w|."""
+    return Rotation.from_rotvec(np.asarray(rotvec, float)).as_matrix()
+
+
+def rotvec_from_rotation(R: ArrayLike) -> NDArray[np.float64]:  # noqa: N803
+    return Rotation.from_matrix(np.asarray(R, float)).as_rotvec()
+
+
+def quaternion_xyzw_from_rotation(R: ArrayLike) -> NDArray[np.float64]:  # noqa: N803
+    """Unit quaternion in ROS order (x, y, z, w), with w >= 0 so that it is unique."""
+    q = Rotation.from_matrix(np.asarray(R, float)).as_quat()
+    return -q if q[3] < 0 else q
+
+
+def rotation_from_quaternion_xyzw(q: ArrayLike) -> NDArray[np.float64]:
+    q = np.asarray(q, float)
+    if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-9:
+        raise ValueError(f'a quaternion needs 4 finite components, not all zero; got {q!r}')
+    return Rotation.from_quat(q).as_matrix()
+
+
+def rotation_angle_deg(Ra: ArrayLike, Rb: ArrayLike) -> float:  # noqa: N803
+    """Angle of the rotation that takes Rb to Ra, in degrees."""
+    c = (np.trace(np.asarray(Ra, float) @ np.asarray(Rb, float).T) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def look_at(
+    camera_center: ArrayLike,
+    target: ArrayLike,
+    up: ArrayLike = (0.0, 0.0, 1.0),
+) -> NDArray[np.float64]:
+    """World-to-camera rotation of an optical frame at ``camera_center`` looking at ``target``.
+
+    Optical frame: z along the line of sight, x to the right, y down (so -y is
+    as close to ``up`` as the line of sight allows).
+    """
+    z = np.asarray(target, float) - np.asarray(camera_center, float)
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.asarray(up, float))
+    norm = np.linalg.norm(x)
+    if norm < 1e-9:
+        raise ValueError('the line of sight is parallel to the up vector')
+    x /= norm
+    y = np.cross(z, x)
+    return np.vstack([x, y, z])

@@ -1,0 +1,148 @@
+"""Seeded synthetic scenes: a camera moving through a landmark field while it zooms.
+
+Everything here is deterministic given the seed, so a bag written from a scene
+can be regenerated with the same meaning, and a test can rebuild the truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ici_geometry.camera import Intrinsics, project
+from ici_geometry.rotations import look_at
+
+
+@dataclass(frozen=True)
+class SceneFrame:
+    """One image: the true pose and intrinsics, and what a tracker reports."""
+
+    stamp_ns: int
+    R: NDArray[np.float64]  # world to camera
+    t: NDArray[np.float64]
+    intrinsics: Intrinsics
+    ids: NDArray[np.uint32]  # landmarks in view, ascending
+    pixels: NDArray[np.float64]  # (len(ids), 2), noisy
+    true_pixels: NDArray[np.float64]  # (len(ids), 2), noise-free
+
+    @property
+    def camera_center(self) -> NDArray[np.float64]:
+        return -self.R.T @ self.t
+
+
+@dataclass(frozen=True)
+class SyntheticSequence:
+    landmark_ids: NDArray[np.uint32]
+    landmarks: NDArray[np.float64]  # (n, 3) in the map frame, metres
+    frames: tuple[SceneFrame, ...]
+    image_size: tuple[int, int]  # (width, height)
+    noise_px: float
+    seed: int
+
+
+def visible_observations(
+    intrinsics: Intrinsics,
+    R: NDArray[np.float64],  # noqa: N803
+    t: NDArray[np.float64],
+    points: NDArray[np.float64],
+    image_size: tuple[int, int],
+    min_depth: float = 0.1,
+) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+    """Mask of points in front of the camera and inside the image, and all their pixels.
+
+    The image spans [-0.5, w - 0.5) x [-0.5, h - 0.5): pixel centres are integers.
+    """
+    pixels, depth = project(intrinsics.K, R, t, points)
+    width, height = image_size
+    inside = (
+        (depth > min_depth)
+        & (pixels[:, 0] >= -0.5)
+        & (pixels[:, 0] < width - 0.5)
+        & (pixels[:, 1] >= -0.5)
+        & (pixels[:, 1] < height - 0.5)
+    )
+    return inside, pixels
+
+
+def zoom_sequence(
+    *,
+    seed: int = 0,
+    n_frames: int = 60,
+    n_landmarks: int = 300,
+    noise_px: float = 0.5,
+    rate_hz: float = 10.0,
+    image_size: tuple[int, int] = (640, 480),
+    focal_range: tuple[float, float] = (600.0, 1100.0),
+    aspect: float = 1.03,
+    focus_jitter: float = 0.004,
+    principal_drift_px: float = 6.0,
+    start_ns: int = 1_700_000_000_000_000_000,
+) -> SyntheticSequence:
+    """A camera orbiting a landmark field while zooming, with focus breathing.
+
+    * Landmarks: uniform in an 8 x 6 x 4 m box centred 10 m ahead of the start
+      (map frame per REP 103: x forward, y left, z up), with sorted random
+      32-bit ids, as a tracker would assign them.
+    * Motion: the camera sweeps 50 degrees of arc around the field at 9-12 m,
+      rising 1.5 m, looking at a point that wanders around the field centre.
+    * Intrinsics, new every frame, zero skew: a geometric zoom ramp over
+      ``focal_range``, multiplied by 1 + N(0, focus_jitter) (focus breathing);
+      fy = aspect * fx; the principal point drifts linearly by
+      ``principal_drift_px`` along the zoom and jitters by 0.5 px.
+    * Observations: landmarks in view, with i.i.d. Gaussian pixel noise of
+      ``noise_px`` on u and v.
+    """
+    if n_frames < 1 or n_landmarks < 1:
+        raise ValueError('need at least one frame and one landmark')
+    if noise_px < 0 or rate_hz <= 0:
+        raise ValueError('noise_px must be >= 0 and rate_hz > 0')
+    rng = np.random.default_rng(seed)
+    width, height = image_size
+
+    centre = np.array([10.0, 0.0, 1.0])
+    landmarks = centre + rng.uniform([-4.0, -3.0, -2.0], [4.0, 3.0, 2.0], size=(n_landmarks, 3))
+    landmark_ids = np.sort(rng.choice(2**32, size=n_landmarks, replace=False)).astype(np.uint32)
+
+    s = np.linspace(0.0, 1.0, n_frames)
+    azimuth = np.radians(-25.0 + 50.0 * s)
+    radius = 12.0 - 3.0 * s
+    focal = focal_range[0] * (focal_range[1] / focal_range[0]) ** s
+    frames = []
+    for k in range(n_frames):
+        position = centre + np.array(
+            [-radius[k] * np.cos(azimuth[k]), radius[k] * np.sin(azimuth[k]), 0.5 + 1.5 * s[k]],
+        )
+        target = centre + rng.normal(0.0, 0.3, size=3)
+        R = look_at(position, target)
+        t = -R @ position
+        fx = focal[k] * (1.0 + rng.normal(0.0, focus_jitter))
+        intrinsics = Intrinsics(
+            fx=float(fx),
+            fy=float(aspect * fx),
+            u0=float((width - 1) / 2.0 + principal_drift_px * s[k] + rng.normal(0.0, 0.5)),
+            v0=float((height - 1) / 2.0 - 0.5 * principal_drift_px * s[k] + rng.normal(0.0, 0.5)),
+        )
+        inside, pixels = visible_observations(intrinsics, R, t, landmarks, image_size)
+        true_pixels = pixels[inside]
+        noisy = true_pixels + rng.normal(0.0, noise_px, size=true_pixels.shape)
+        frames.append(
+            SceneFrame(
+                stamp_ns=start_ns + round(k * 1e9 / rate_hz),
+                R=R,
+                t=t,
+                intrinsics=intrinsics,
+                ids=landmark_ids[inside],
+                pixels=noisy,
+                true_pixels=true_pixels,
+            ),
+        )
+    return SyntheticSequence(
+        landmark_ids=landmark_ids,
+        landmarks=landmarks,
+        frames=tuple(frames),
+        image_size=(width, height),
+        noise_px=noise_px,
+        seed=seed,
+    )

@@ -1,0 +1,20 @@
+from setuptools import find_packages, setup
+
+PACKAGE = 'ici_geometry'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
+        (f'share/{PACKAGE}', ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='ici maintainers',
+    maintainer_email='maintainers@ici.invalid',
+    description='ROS-free camera model, rotations and synthetic scenes shared by ici.',
+    license='Apache-2.0',
+    python_requires='>=3.11',
+)

@@ -1,0 +1,131 @@
+"""Known 3D landmarks: a YAML file (``frame_id``, id -> [x, y, z] in metres) or a latched cloud.
+
+YAML form::
+
+    frame_id: map
+    landmarks:
+      17: [1.25, -0.5, 2.0]
+      42: [3.0, 0.75, 1.5]
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import ArrayLike, NDArray
+
+from ici_msgs_shim.backends import MessageBackend
+from ici_msgs_shim.clouds import cloud_message, read_cloud
+from ici_msgs_shim.layout import MAP_LAYOUT
+
+
+@dataclass(frozen=True, eq=False)
+class LandmarkMap:
+    frame_id: str
+    ids: NDArray[np.uint32]  # unique
+    points: NDArray[np.float64]  # (n, 3)
+
+    @classmethod
+    def create(cls, frame_id: str, ids: ArrayLike, points: ArrayLike) -> LandmarkMap:
+        ids_array = np.asarray(ids)
+        if ids_array.size and (ids_array.min() < 0 or ids_array.max() >= 2**32):
+            raise ValueError('landmark ids must be in [0, 2^32)')
+        ids_array = ids_array.astype(np.uint32)
+        points_array = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if len(points_array) != len(ids_array):
+            raise ValueError(f'{len(ids_array)} ids but {len(points_array)} points')
+        if len(np.unique(ids_array)) != len(ids_array):
+            raise ValueError('landmark map has duplicate ids')
+        if not np.all(np.isfinite(points_array)):
+            raise ValueError('landmark map has non-finite coordinates')
+        return cls(str(frame_id), ids_array, points_array)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def lookup(self, ids: ArrayLike) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+        """(known mask, points of the known ids in the order given)."""
+        query = np.asarray(ids, dtype=np.uint32)
+        order = np.argsort(self.ids)
+        sorted_ids = self.ids[order]
+        pos = np.clip(np.searchsorted(sorted_ids, query), 0, max(len(sorted_ids) - 1, 0))
+        known = (sorted_ids[pos] == query) if len(sorted_ids) else np.zeros(len(query), bool)
+        return known, self.points[order[pos[known]]]
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """SafeLoader that refuses duplicate mapping keys (PyYAML keeps the last one silently)."""
+
+
+def _construct_unique_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[Any, Any]:
+    mapping: dict[Any, Any] = {}
+    for key_node, value_node in node.value:
+        key = loader.construct_object(key_node, deep=True)
+        if key in mapping:
+            raise ValueError(f'duplicate key {key!r} (line {key_node.start_mark.line + 1})')
+        mapping[key] = loader.construct_object(value_node, deep=True)
+    return mapping
+
+
+_UniqueKeyLoader.add_constructor(
+    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_unique_mapping,
+)
+
+
+def load_landmark_map(path: str | Path) -> LandmarkMap:
+    """Read a map YAML; ``ValueError`` naming the file and the problem if it is malformed."""
+    path = Path(path)
+    try:
+        document = yaml.load(path.read_text(), Loader=_UniqueKeyLoader)  # noqa: S506 - safe loader
+    except (OSError, yaml.YAMLError, ValueError) as exc:
+        raise ValueError(f'{path}: cannot read landmark map: {exc}') from None
+    if not isinstance(document, dict) or not isinstance(document.get('landmarks'), dict):
+        raise ValueError(f'{path}: expected a mapping with "frame_id" and "landmarks"')
+    frame_id = document.get('frame_id', 'map')
+    ids, points = [], []
+    for key, value in document['landmarks'].items():
+        if not isinstance(key, int) or isinstance(key, bool):
+            raise ValueError(f'{path}: landmark id {key!r} is not an integer')
+        if (
+            not isinstance(value, list)
+            or len(value) != 3
+            or not all(isinstance(c, (int, float)) and math.isfinite(c) for c in value)
+        ):
+            raise ValueError(f'{path}: landmark {key}: expected [x, y, z], got {value!r}')
+        ids.append(key)
+        points.append(value)
+    try:
+        return LandmarkMap.create(str(frame_id), np.array(ids, dtype=np.int64), points)
+    except ValueError as exc:
+        raise ValueError(f'{path}: {exc}') from None
+
+
+def save_landmark_map(landmark_map: LandmarkMap, path: str | Path) -> None:
+    """Write the map as YAML; floats are written with ``repr`` so they load back exactly."""
+    lines = [f'frame_id: {landmark_map.frame_id}', 'landmarks:']
+    lines += [
+        f'  {int(i)}: [{float(x)!r}, {float(y)!r}, {float(z)!r}]'
+        for i, (x, y, z) in zip(landmark_map.ids, landmark_map.points)
+    ]
+    Path(path).write_text('\n'.join(lines) + '\n')
+
+
+def landmark_map_to_cloud(backend: MessageBackend, landmark_map: LandmarkMap, stamp_ns: int = 0) -> Any:
+    columns = {
+        'id': landmark_map.ids,
+        'x': landmark_map.points[:, 0],
+        'y': landmark_map.points[:, 1],
+        'z': landmark_map.points[:, 2],
+    }
+    return cloud_message(backend, MAP_LAYOUT, columns, stamp_ns, landmark_map.frame_id)
+
+
+def landmark_map_from_cloud(msg: Any) -> LandmarkMap:
+    _, frame_id, columns = read_cloud(MAP_LAYOUT, msg)
+    points = np.column_stack([columns['x'], columns['y'], columns['z']])
+    return LandmarkMap.create(frame_id, columns['id'], points)

@@ -1,0 +1,69 @@
+"""``ici-make-bag``: a seeded synthetic bag of a zooming camera in a landmark field."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ici_geometry.scene import zoom_sequence
+from ici_msgs_shim.landmark_map import LandmarkMap
+from ici_msgs_shim.recording import prepare_output, write_ici_bag
+from ici_msgs_shim.topics import MAP_FRAME
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='ici-make-bag',
+        description='Write a rosbag2 bag of a camera moving through a landmark field while its '
+        'intrinsics change every frame (zoom ramp plus focus jitter, zero skew), with '
+        'landmark observations, ground-truth poses and ground-truth CameraInfo.',
+    )
+    parser.add_argument('output', type=Path, help='bag directory to create')
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--frames', type=int, default=60)
+    parser.add_argument('--landmarks', type=int, default=300)
+    parser.add_argument('--noise-px', type=float, default=0.5, help='pixel noise sigma on u and v')
+    parser.add_argument('--rate-hz', type=float, default=10.0)
+    parser.add_argument('--focal-min', type=float, default=600.0)
+    parser.add_argument('--focal-max', type=float, default=1100.0)
+    parser.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
+    parser.add_argument('--force', action='store_true', help='replace an existing bag')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        sequence = zoom_sequence(
+            seed=args.seed,
+            n_frames=args.frames,
+            n_landmarks=args.landmarks,
+            noise_px=args.noise_px,
+            rate_hz=args.rate_hz,
+            focal_range=(args.focal_min, args.focal_max),
+        )
+        prepare_output(args.output, args.force)
+        map_path = write_ici_bag(
+            args.output,
+            frames=sequence.frames,
+            landmark_map=LandmarkMap.create(MAP_FRAME, sequence.landmark_ids, sequence.landmarks),
+            image_size=sequence.image_size,
+            storage=args.storage,
+            custom_data={
+                'ici.source': 'ici_geometry.scene.zoom_sequence',
+                'ici.command': 'ici-make-bag ' + ' '.join(argv if argv is not None else sys.argv[1:]),
+                'ici.image_size': f'{sequence.image_size[0]}x{sequence.image_size[1]}',
+                'ici.noise_px': repr(args.noise_px),
+                'ici.seed': str(args.seed),
+            },
+        )
+    except (ValueError, OSError) as exc:
+        print(f'ici-make-bag: error: {exc}', file=sys.stderr)
+        return 2
+    print(f'wrote {args.output} ({len(sequence.frames)} frames, {len(sequence.landmarks)} landmarks) and {map_path}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

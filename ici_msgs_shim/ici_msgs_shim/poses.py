@@ -1,0 +1,79 @@
+"""Camera poses and intrinsics as geometry_msgs/PoseStamped and sensor_msgs/CameraInfo.
+
+Internally a pose is (R, t) with x_cam = R @ X + t (world to camera). On the
+wire, a PoseStamped is the camera optical frame's pose in the map frame: its
+position is the camera centre C = -R^T t and its orientation rotates camera
+axes into map axes (R^T), quaternion (x, y, z, w) per REP 103.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ici_geometry import Intrinsics, quaternion_xyzw_from_rotation, rotation_from_quaternion_xyzw
+from ici_msgs_shim.backends import MessageBackend
+from ici_msgs_shim.stamps import header, stamp_ns_of
+
+
+def pose_stamped(
+    backend: MessageBackend,
+    stamp_ns: int,
+    frame_id: str,
+    R: NDArray[np.float64],  # noqa: N803
+    t: NDArray[np.float64],
+) -> Any:
+    """PoseStamped of the camera in ``frame_id`` from the world-to-camera (R, t)."""
+    center = -np.asarray(R).T @ np.asarray(t)
+    qx, qy, qz, qw = quaternion_xyzw_from_rotation(np.asarray(R).T)
+    pose = backend.new(
+        'geometry_msgs/msg/Pose',
+        position=backend.new('geometry_msgs/msg/Point', x=center[0], y=center[1], z=center[2]),
+        orientation=backend.new('geometry_msgs/msg/Quaternion', x=qx, y=qy, z=qz, w=qw),
+    )
+    return backend.new('geometry_msgs/msg/PoseStamped', header=header(backend, stamp_ns, frame_id), pose=pose)
+
+
+def pose_from_pose_stamped(msg: Any) -> tuple[int, str, NDArray[np.float64], NDArray[np.float64]]:
+    """(stamp_ns, frame_id, R, t) with (R, t) world to camera."""
+    p, q = msg.pose.position, msg.pose.orientation
+    camera_to_world = rotation_from_quaternion_xyzw([q.x, q.y, q.z, q.w])
+    R = camera_to_world.T
+    t = -R @ np.array([p.x, p.y, p.z])
+    return stamp_ns_of(msg.header), str(msg.header.frame_id), R, t
+
+
+def camera_info(
+    backend: MessageBackend,
+    stamp_ns: int,
+    frame_id: str,
+    intrinsics: Intrinsics,
+    image_size: tuple[int, int],
+) -> Any:
+    """CameraInfo of an undistorted pinhole camera: D = 0 (plumb_bob), R = I, P = [K | 0]."""
+    K = intrinsics.K
+    width, height = image_size
+    return backend.new(
+        'sensor_msgs/msg/CameraInfo',
+        header=header(backend, stamp_ns, frame_id),
+        height=int(height),
+        width=int(width),
+        distortion_model='plumb_bob',
+        d=backend.float64_array(np.zeros(5)),
+        k=backend.float64_array(K.ravel()),
+        r=backend.float64_array(np.eye(3).ravel()),
+        p=backend.float64_array(np.hstack([K, np.zeros((3, 1))]).ravel()),
+        binning_x=0,
+        binning_y=0,
+        roi=backend.new(
+            'sensor_msgs/msg/RegionOfInterest', x_offset=0, y_offset=0, height=0, width=0, do_rectify=False,
+        ),
+    )
+
+
+def intrinsics_from_camera_info(msg: Any) -> tuple[int, str, Intrinsics, tuple[int, int]]:
+    """(stamp_ns, frame_id, intrinsics from K, (width, height))."""
+    K = np.asarray(msg.k, dtype=np.float64).reshape(3, 3)
+    return stamp_ns_of(msg.header), str(msg.header.frame_id), Intrinsics.from_matrix(K), (int(msg.width), int(msg.height))

@@ -1,0 +1,229 @@
+"""``ici-replay``: publish a bag's messages on the live graph with the recorded timing.
+
+Messages are republished as the recorded CDR bytes (no decode, so payloads
+are identical), each topic offered with the QoS it was recorded with. A
+missing, corrupt or half-written bag is a one-line error and exit status 2
+(1 if it breaks part-way through a replay), never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ici_msgs_shim.backends import rclpy_message_class
+from ici_msgs_shim.bagio import BagError, BagInfo, bag_info, iter_raw
+from ici_msgs_shim.qos import QosSpec, from_rosbags, to_rclpy
+
+
+@dataclass
+class ReplayReport:
+    published: Counter[str] = field(default_factory=Counter)
+    skipped_topics: dict[str, str] = field(default_factory=dict)
+    loops: int = 0
+    bag_seconds: float = 0.0
+    wall_seconds: float = 0.0
+    error: str | None = None
+    interrupted: bool = False
+
+    @property
+    def total(self) -> int:
+        return sum(self.published.values())
+
+
+class BagReplayer:
+    """Publishers for a bag's topics on ``node``, and a clock-paced playback loop."""
+
+    def __init__(
+        self,
+        node: Any,
+        bag: str | Path,
+        *,
+        rate: float = 1.0,
+        topics: Sequence[str] | None = None,
+        clock: bool = False,
+    ) -> None:
+        if not (rate > 0 and math.isfinite(rate)):
+            raise ValueError(f'rate must be a positive number, got {rate}')
+        self.bag = Path(bag)
+        self.info: BagInfo = bag_info(self.bag)
+        self.rate = rate
+        self.node = node
+        self.report = ReplayReport()
+        by_topic = {t.name: t for t in self.info.topics}
+        if topics:
+            missing = sorted(set(topics) - set(by_topic))
+            if missing:
+                raise BagError(f'{self.bag}: no topic {", ".join(missing)} (has {", ".join(sorted(by_topic))})')
+        self.publishers: dict[str, Any] = {}
+        self.qos: dict[str, QosSpec] = {}
+        for topic in topics or sorted(by_topic):
+            summary = by_topic[topic]
+            try:
+                msg_class = rclpy_message_class(summary.msgtype)
+            except ValueError as exc:
+                self.report.skipped_topics[topic] = str(exc)
+                continue
+            self.qos[topic] = from_rosbags(summary.offered_qos)
+            self.publishers[topic] = node.create_publisher(msg_class, topic, to_rclpy(self.qos[topic]))
+        self._clock_publisher = None
+        if clock:
+            from rosgraph_msgs.msg import Clock
+
+            self._clock_publisher = node.create_publisher(Clock, '/clock', 10)
+
+    def wait_for_subscribers(self, timeout_s: float) -> bool:
+        """Wait until every topic has a subscriber; False if ``timeout_s`` passed first."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if all(p.get_subscription_count() > 0 for p in self.publishers.values()):
+                return True
+            time.sleep(0.02)
+        return False
+
+    def play(self, *, loop: bool = False, progress: Callable[[int, float], None] | None = None) -> ReplayReport:
+        """Publish every message at ``t0 + (stamp - first) / rate``; BagError text lands in report.error."""
+        report = self.report
+        wall_start = time.monotonic()
+        try:
+            while True:
+                self._play_once(progress)
+                report.loops += 1
+                if not loop:
+                    break
+        except BagError as exc:
+            report.error = str(exc)
+        except KeyboardInterrupt:
+            report.interrupted = True
+        finally:
+            report.wall_seconds = time.monotonic() - wall_start
+            self._flush()
+        return report
+
+    def _play_once(self, progress: Callable[[int, float], None] | None) -> None:
+        first_stamp: int | None = None
+        start = time.monotonic()
+        for connection, stamp, rawdata in iter_raw(self.bag, list(self.publishers)):
+            if first_stamp is None:
+                first_stamp = stamp
+            bag_elapsed = (stamp - first_stamp) / 1e9
+            delay = start + bag_elapsed / self.rate - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            if self._clock_publisher is not None:
+                self._publish_clock(stamp)
+            self.publishers[connection.topic].publish(rawdata)
+            self.report.published[connection.topic] += 1
+            self.report.bag_seconds = max(self.report.bag_seconds, bag_elapsed)
+            if progress is not None:
+                progress(self.report.total, bag_elapsed)
+
+    def _publish_clock(self, stamp_ns: int) -> None:
+        from builtin_interfaces.msg import Time
+        from rosgraph_msgs.msg import Clock
+
+        self._clock_publisher.publish(Clock(clock=Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9)))
+
+    def _flush(self) -> None:
+        """Give reliable subscribers time to acknowledge the tail of the replay."""
+        from rclpy.duration import Duration
+
+        for topic, publisher in self.publishers.items():
+            if self.qos[topic].reliable:
+                publisher.wait_for_all_acked(Duration(seconds=2))
+
+
+class ProgressLine:
+    """One updating line on a terminal; a line every 10 s otherwise. Silent for short bags."""
+
+    def __init__(self, total_messages: int, duration_s: float, rate: float) -> None:
+        self.total = total_messages
+        self.duration = duration_s
+        self.enabled = duration_s / rate > 5.0
+        self.tty = sys.stderr.isatty()
+        self.last = 0.0
+
+    def __call__(self, count: int, bag_elapsed: float) -> None:
+        now = time.monotonic()
+        if not self.enabled or now - self.last < (0.5 if self.tty else 10.0):
+            return
+        self.last = now
+        text = f'[ici-replay] {bag_elapsed:7.1f}/{self.duration:.1f} s  {count}/{self.total} messages'
+        print('\r' + text if self.tty else text, end='' if self.tty else '\n', file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.enabled and self.tty:
+            print(file=sys.stderr)
+
+
+def format_summary(replayer: BagReplayer) -> str:
+    report, info = replayer.report, replayer.info
+    lines = [
+        f'replayed {replayer.bag} ({info.storage}, {info.duration_s:.2f} s of bag time) '
+        f'at rate {replayer.rate:g}: {report.total} messages in {report.wall_seconds:.2f} s, '
+        f'{report.loops} pass(es)',
+    ]
+    width = max([len(t) for t in replayer.publishers] + [5])
+    for topic in replayer.publishers:
+        summary = next(t for t in info.topics if t.name == topic)
+        qos = replayer.qos[topic]
+        qos_text = ('reliable' if qos.reliable else 'best-effort') + (', transient-local' if qos.transient_local else '')
+        lines.append(f'  {topic:<{width}}  {report.published[topic]:6d} msgs  {summary.msgtype}  [{qos_text}]')
+    lines += [f'  skipped {topic}: {why}' for topic, why in report.skipped_topics.items()]
+    if report.interrupted:
+        lines.append('  interrupted')
+    return '\n'.join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog='ici-replay', description=__doc__.splitlines()[0])
+    parser.add_argument('bag', type=Path, help='rosbag2 directory (MCAP or sqlite3)')
+    parser.add_argument('--rate', type=float, default=1.0, help='playback speed factor (default 1)')
+    parser.add_argument('--loop', action='store_true', help='replay until interrupted')
+    parser.add_argument('--topics', nargs='+', metavar='TOPIC', help='only these topics')
+    parser.add_argument('--clock', action='store_true', help='publish bag time on /clock')
+    parser.add_argument(
+        '--wait-for-subscribers', type=float, default=0.0, metavar='SECONDS',
+        help='before playing, wait up to SECONDS for every topic to have a subscriber',
+    )
+    args = parser.parse_args(argv)
+
+    try:
+        info = bag_info(args.bag)
+    except BagError as exc:
+        print(f'ici-replay: error: {exc}', file=sys.stderr)
+        return 2
+    import rclpy
+
+    rclpy.init()
+    try:
+        node = rclpy.create_node('ici_replay')
+        try:
+            replayer = BagReplayer(node, args.bag, rate=args.rate, topics=args.topics, clock=args.clock)
+        except (BagError, ValueError) as exc:
+            print(f'ici-replay: error: {exc}', file=sys.stderr)
+            return 2
+        if args.wait_for_subscribers > 0 and not replayer.wait_for_subscribers(args.wait_for_subscribers):
+            waiting = [t for t, p in replayer.publishers.items() if p.get_subscription_count() == 0]
+            print(f'ici-replay: no subscriber yet on {", ".join(waiting)}; playing anyway', file=sys.stderr)
+        progress = ProgressLine(info.message_count, info.duration_s, args.rate)
+        report = replayer.play(loop=args.loop, progress=progress)
+        progress.close()
+        print(format_summary(replayer))
+        if report.error:
+            print(f'ici-replay: error: {report.error}', file=sys.stderr)
+            return 1
+        return 130 if report.interrupted else 0
+    finally:
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    sys.exit(main())
