@@ -20,7 +20,7 @@ $(STAMP): requirements/runtime.txt requirements/test.txt $(foreach p,$(PACKAGES)
 	@$(PYTHON) -c 'import sys; v = sys.version_info[:2]; sys.exit(0 if (3, 11) <= v <= (3, 13) else f"ici needs Python 3.11-3.13 (the ROS 2 Jazzy wheels), found {v[0]}.{v[1]}; set PYTHON=python3.X")'
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV) || { echo "'$(PYTHON) -m venv' failed: on Debian/Ubuntu, apt-get install python3-venv"; exit 1; }
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements/runtime.txt -r requirements/test.txt
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps $(foreach p,$(PACKAGES),-e ./$(p))
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --config-settings editable_mode=compat $(foreach p,$(PACKAGES),-e ./$(p))
 	@touch $@
 
 demo: $(STAMP)

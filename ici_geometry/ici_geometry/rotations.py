@@ -30,9 +30,13 @@ def rotation_from_quaternion_xyzw(q: ArrayLike) -> NDArray[np.float64]:
 
 
 def rotation_angle_deg(Ra: ArrayLike, Rb: ArrayLike) -> float:  # noqa: N803
-    """Angle of the rotation that takes Rb to Ra, in degrees."""
-    c = (np.trace(np.asarray(Ra, float) @ np.asarray(Rb, float).T) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+    """Angle of the rotation that takes Rb to Ra, in degrees.
+
+    Through the quaternion (atan2 of its vector and scalar parts), which stays
+    accurate near zero where arccos((trace - 1) / 2) loses half the digits.
+    """
+    relative = np.asarray(Ra, float) @ np.asarray(Rb, float).T
+    return float(np.degrees(Rotation.from_matrix(relative).magnitude()))
 
 
 def look_at(

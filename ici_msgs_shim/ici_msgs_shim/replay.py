@@ -79,14 +79,22 @@ class BagReplayer:
 
             self._clock_publisher = node.create_publisher(Clock, '/clock', 10)
 
-    def wait_for_subscribers(self, timeout_s: float) -> bool:
-        """Wait until every topic has a subscriber; False if ``timeout_s`` passed first."""
+    def wait_for_subscribers(self, timeout_s: float, count: int = 1) -> bool:
+        """Wait until every topic has ``count`` matched subscribers; False on timeout.
+
+        Discovery of an existing subscriber takes from milliseconds to about
+        two seconds with Fast DDS, so a replay that must reach several known
+        subscribers says how many.
+        """
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if all(p.get_subscription_count() > 0 for p in self.publishers.values()):
+            if self.unmatched_topics(count) == []:
                 return True
             time.sleep(0.02)
         return False
+
+    def unmatched_topics(self, count: int = 1) -> list[str]:
+        return [t for t, p in self.publishers.items() if p.get_subscription_count() < count]
 
     def play(self, *, loop: bool = False, progress: Callable[[int, float], None] | None = None) -> ReplayReport:
         """Publish every message at ``t0 + (stamp - first) / rate``; BagError text lands in report.error."""
@@ -191,8 +199,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--clock', action='store_true', help='publish bag time on /clock')
     parser.add_argument(
         '--wait-for-subscribers', type=float, default=0.0, metavar='SECONDS',
-        help='before playing, wait up to SECONDS for every topic to have a subscriber',
+        help='before playing, wait up to SECONDS for every topic to have --min-subscribers subscribers',
     )
+    parser.add_argument('--min-subscribers', type=int, default=1, metavar='N', help='(default 1)')
+    parser.add_argument('--delay', type=float, default=0.0, metavar='SECONDS', help='sleep before playing')
     args = parser.parse_args(argv)
 
     try:
@@ -210,9 +220,11 @@ def main(argv: list[str] | None = None) -> int:
         except (BagError, ValueError) as exc:
             print(f'ici-replay: error: {exc}', file=sys.stderr)
             return 2
-        if args.wait_for_subscribers > 0 and not replayer.wait_for_subscribers(args.wait_for_subscribers):
-            waiting = [t for t, p in replayer.publishers.items() if p.get_subscription_count() == 0]
-            print(f'ici-replay: no subscriber yet on {", ".join(waiting)}; playing anyway', file=sys.stderr)
+        wait, count = args.wait_for_subscribers, args.min_subscribers
+        if wait > 0 and not replayer.wait_for_subscribers(wait, count):
+            waiting = ', '.join(replayer.unmatched_topics(count))
+            print(f'ici-replay: fewer than {count} subscriber(s) on {waiting}; playing anyway', file=sys.stderr)
+        time.sleep(max(args.delay, 0.0))
         progress = ProgressLine(info.message_count, info.duration_s, args.rate)
         report = replayer.play(loop=args.loop, progress=progress)
         progress.close()
