@@ -2,7 +2,7 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    ici.command: ici-convert-vgg merton1 merton1
+    ici.command: ici-convert-vgg ../shared/data/merton1 bags/merton1 --force
     ici.image_size: 1024x768
     ici.mirrored_world_flipped: 'false'
     ici.source: 'VGG multi-view data: merton1'

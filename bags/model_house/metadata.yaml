@@ -2,7 +2,8 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    ici.command: ici-convert-vgg model_house model_house
+    ici.command: ici-convert-vgg ../shared/data/model_house bags/model_house 
+      --force
     ici.image_size: 768x576
     ici.mirrored_world_flipped: 'true'
     ici.source: 'VGG multi-view data: model_house'

@@ -2,7 +2,7 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    ici.command: ici-convert-vgg wadham wadham
+    ici.command: ici-convert-vgg ../shared/data/wadham bags/wadham --force
     ici.image_size: 1024x768
     ici.mirrored_world_flipped: 'false'
     ici.source: 'VGG multi-view data: wadham'

@@ -135,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
             storage=args.storage,
             custom_data={
                 'ici.source': f'VGG multi-view data: {data.name}',
-                'ici.command': f'ici-convert-vgg {args.data_dir.name} {args.output.name}',
+                'ici.command': 'ici-convert-vgg ' + ' '.join(argv if argv is not None else sys.argv[1:]),
                 'ici.image_size': f'{data.image_size[0]}x{data.image_size[1]}',
                 'ici.mirrored_world_flipped': str(data.mirrored).lower(),
                 'ici.units': 'arbitrary (reconstruction scale), not metres',

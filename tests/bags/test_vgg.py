@@ -34,7 +34,8 @@ def test_ground_truth_reprojects_the_tracks_as_the_data_readme_says(shared_data:
 @pytest.mark.parametrize('name', sorted(PUBLISHED_RMS))
 def test_committed_vgg_bags_regenerate_with_the_same_meaning(shared_data: Path, tmp_path: Path, name: str) -> None:
     run_tool('ici-convert-vgg', str(shared_data / name), str(tmp_path / name))
-    assert raw_messages(tmp_path / name) == raw_messages(REPO / 'bags' / name)
+    fresh, committed = raw_messages(tmp_path / name), raw_messages(REPO / 'bags' / name)
+    assert fresh == committed
     assert (tmp_path / f'{name}_map.yaml').read_text() == (REPO / 'bags' / f'{name}_map.yaml').read_text()
 
 

@@ -1,0 +1,27 @@
+"""bags/README.md lists every committed bag with the command that remakes it."""
+
+import shlex
+from pathlib import Path
+
+from ici_msgs_shim.bagio import bag_info
+from ici_msgs_shim.recording import map_yaml_path
+
+BAGS = Path(__file__).resolve().parents[2] / 'bags'
+
+
+def test_every_bag_is_listed_with_its_remake_command() -> None:
+    readme = (BAGS / 'README.md').read_text()
+    bags = sorted(p.parent for p in BAGS.glob('*/metadata.yaml'))
+    assert len(bags) >= 5
+    for bag in bags:
+        assert f'| `{bag.name}` |' in readme, f'{bag.name} is not in bags/README.md'
+        recorded = [a for a in shlex.split(bag_info(bag).custom_data['ici.command']) if a != '--force']
+        row = next(line for line in readme.splitlines() if line.startswith(f'| `{bag.name}` |'))
+        listed = shlex.split(row.rsplit('`', 2)[-2])  # the last code span of the row
+        assert listed == recorded, f'{bag.name}: README says {listed}, the bag was made by {recorded}'
+        assert map_yaml_path(bag).is_file()
+
+
+def test_committed_bags_stay_small() -> None:
+    total = sum(f.stat().st_size for f in BAGS.rglob('*') if f.is_file())
+    assert total < 5 * 2**20, f'bags/ holds {total / 2**20:.1f} MiB; keep it to a few MB'
