@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ici_geometry.scene import zoom_sequence
 from ici_msgs_shim.landmark_map import LandmarkMap
-from ici_msgs_shim.recording import prepare_output, write_ici_bag
+from ici_msgs_shim.recording import invocation, prepare_output, write_ici_bag
 from ici_msgs_shim.topics import MAP_FRAME
 
 
@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
             storage=args.storage,
             custom_data={
                 'ici.source': 'ici_geometry.scene.zoom_sequence',
-                'ici.command': 'ici-make-bag ' + ' '.join(argv if argv is not None else sys.argv[1:]),
+                'ici.command': invocation('ici-make-bag', argv),
                 'ici.image_size': f'{sequence.image_size[0]}x{sequence.image_size[1]}',
                 'ici.noise_px': repr(args.noise_px),
                 'ici.seed': str(args.seed),

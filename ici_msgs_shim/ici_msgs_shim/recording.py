@@ -7,8 +7,10 @@ QoS and frames.
 
 from __future__ import annotations
 
+import shlex
 import shutil
-from collections.abc import Iterable, Mapping
+import sys
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 from ici_geometry.scene import SceneFrame
@@ -32,6 +34,11 @@ def map_yaml_path(bag_path: str | Path) -> Path:
     """Where the landmark map of a bag lives: ``<bag>_map.yaml`` beside the bag directory."""
     bag_path = Path(bag_path)
     return bag_path.with_name(bag_path.name + '_map.yaml')
+
+
+def invocation(prog: str, argv: Sequence[str] | None) -> str:
+    """The command line that made a bag, recorded in its custom data so it can be remade."""
+    return shlex.join([prog, *(sys.argv[1:] if argv is None else argv)])
 
 
 def prepare_output(path: Path, force: bool) -> None:

@@ -75,9 +75,7 @@ class BagReplayer:
             self.publishers[topic] = node.create_publisher(msg_class, topic, to_rclpy(self.qos[topic]))
         self._clock_publisher = None
         if clock:
-            from rosgraph_msgs.msg import Clock
-
-            self._clock_publisher = node.create_publisher(Clock, '/clock', 10)
+            self._clock_publisher = node.create_publisher(rclpy_message_class('rosgraph_msgs/msg/Clock'), '/clock', 10)
 
     def wait_for_subscribers(self, timeout_s: float, count: int = 1) -> bool:
         """Wait until every topic has ``count`` matched subscribers; False on timeout.
@@ -134,10 +132,9 @@ class BagReplayer:
                 progress(self.report.total, bag_elapsed)
 
     def _publish_clock(self, stamp_ns: int) -> None:
-        from builtin_interfaces.msg import Time
-        from rosgraph_msgs.msg import Clock
-
-        self._clock_publisher.publish(Clock(clock=Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9)))
+        clock = self._clock_publisher.msg_type()
+        clock.clock.sec, clock.clock.nanosec = divmod(stamp_ns, 10**9)
+        self._clock_publisher.publish(clock)
 
     def _flush(self) -> None:
         """Give reliable subscribers time to acknowledge the tail of the replay."""

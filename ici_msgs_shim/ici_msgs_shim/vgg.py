@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from ici_geometry import Intrinsics, decompose_projection, project
 from ici_geometry.scene import SceneFrame
 from ici_msgs_shim.landmark_map import LandmarkMap
-from ici_msgs_shim.recording import prepare_output, write_ici_bag
+from ici_msgs_shim.recording import invocation, prepare_output, write_ici_bag
 from ici_msgs_shim.topics import MAP_FRAME
 
 # (width, height) of each set, from the data's README
@@ -135,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
             storage=args.storage,
             custom_data={
                 'ici.source': f'VGG multi-view data: {data.name}',
-                'ici.command': 'ici-convert-vgg ' + ' '.join(argv if argv is not None else sys.argv[1:]),
+                'ici.command': invocation('ici-convert-vgg', argv),
                 'ici.image_size': f'{data.image_size[0]}x{data.image_size[1]}',
                 'ici.mirrored_world_flipped': str(data.mirrored).lower(),
                 'ici.units': 'arbitrary (reconstruction scale), not metres',

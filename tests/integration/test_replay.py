@@ -169,3 +169,23 @@ def test_listener_without_publishers_says_so_and_fails() -> None:
     )
     assert result.returncode == 1
     assert 'no publisher seen' in result.stdout
+
+
+def test_replay_publishes_bag_time_on_clock(make_node, rclpy_context) -> None:
+    from rosgraph_msgs.msg import Clock
+
+    bag = BAGS / 'merton1'
+    stamps = [stamp for _, stamp, _ in iter_raw(bag)]
+    probe_node = make_node('clock_probe')
+    ticks: list[int] = []
+    probe_node.create_subscription(Clock, '/clock', lambda m: ticks.append(m.clock.sec * 10**9 + m.clock.nanosec), 100)
+    replayer = BagReplayer(make_node('clock_replayer'), bag, rate=20.0, clock=True)
+    with spinning(rclpy_context, probe_node):
+        deadline = time.monotonic() + 15
+        while replayer._clock_publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        replayer.play()
+        deadline = time.monotonic() + 5
+        while len(ticks) < len(stamps) and time.monotonic() < deadline:
+            time.sleep(0.02)
+    assert ticks == stamps  # one tick per message, at its recorded time
