@@ -73,9 +73,9 @@ class BagReplayer:
                 continue
             self.qos[topic] = from_rosbags(summary.offered_qos)
             self.publishers[topic] = node.create_publisher(msg_class, topic, to_rclpy(self.qos[topic]))
-        self._clock_publisher = None
+        self.clock_publisher = None
         if clock:
-            self._clock_publisher = node.create_publisher(rclpy_message_class('rosgraph_msgs/msg/Clock'), '/clock', 10)
+            self.clock_publisher = node.create_publisher(rclpy_message_class('rosgraph_msgs/msg/Clock'), '/clock', 10)
 
     def wait_for_subscribers(self, timeout_s: float, count: int = 1) -> bool:
         """Wait until every topic has ``count`` matched subscribers; False on timeout.
@@ -123,7 +123,7 @@ class BagReplayer:
             delay = start + bag_elapsed / self.rate - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            if self._clock_publisher is not None:
+            if self.clock_publisher is not None:
                 self._publish_clock(stamp)
             self.publishers[connection.topic].publish(rawdata)
             self.report.published[connection.topic] += 1
@@ -132,9 +132,9 @@ class BagReplayer:
                 progress(self.report.total, bag_elapsed)
 
     def _publish_clock(self, stamp_ns: int) -> None:
-        clock = self._clock_publisher.msg_type()
+        clock = self.clock_publisher.msg_type()
         clock.clock.sec, clock.clock.nanosec = divmod(stamp_ns, 10**9)
-        self._clock_publisher.publish(clock)
+        self.clock_publisher.publish(clock)
 
     def _flush(self) -> None:
         """Give reliable subscribers time to acknowledge the tail of the replay."""

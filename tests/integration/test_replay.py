@@ -182,7 +182,7 @@ def test_replay_publishes_bag_time_on_clock(make_node, rclpy_context) -> None:
     replayer = BagReplayer(make_node('clock_replayer'), bag, rate=20.0, clock=True)
     with spinning(rclpy_context, probe_node):
         deadline = time.monotonic() + 15
-        while replayer._clock_publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
+        while replayer.clock_publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
             time.sleep(0.02)
         replayer.play()
         deadline = time.monotonic() + 5
