@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 
@@ -78,24 +78,35 @@ def decompose_projection(
     """Split a 3x4 projection matrix of arbitrary scale and sign into K, R, t.
 
     Returns K with K[2, 2] = 1 and a positive diagonal, R a rotation (det +1)
-    and t such that P ~ K [R | t] with positive scale. RQ decomposition of the
-    left 3x3 block; the sign of P is chosen so that det(R) = +1, which puts
-    points in front of the camera at positive depth.
+    and t such that P ~ K [R | t] with positive scale. The left 3x3 block M is
+    split M = K R by Gram-Schmidt on its rows from the bottom up (which is
+    the RQ decomposition), after choosing the sign of P so that det(M) > 0,
+    which puts points in front of the camera at positive depth.
     """
     P = np.asarray(P, dtype=float)
     if P.shape != (3, 4) or not np.all(np.isfinite(P)):
         raise ValueError(f'P must be a finite 3x4 matrix, got shape {P.shape}')
-    M = P[:, :3]
-    det = np.linalg.det(M)
-    if abs(det) < 1e-12 * np.linalg.norm(M) ** 3:
+    # plain floats: for 3-vectors they are several times faster than numpy calls
+    (a, b, c, p), (d, e, f, q), (g, h, i, r) = P.tolist()
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    norm = math.sqrt(a * a + b * b + c * c + d * d + e * e + f * f + g * g + h * h + i * i)
+    if abs(det) < 1e-12 * norm**3:
         raise ValueError('P has a singular left 3x3 block (camera at infinity)')
     if det < 0:
-        P = -P
-        M = -M
-    K, R = scipy.linalg.rq(M)
-    signs = np.diag(np.sign(np.diag(K)))  # make K's diagonal positive; signs @ signs = I
-    K = K @ signs
-    R = signs @ R
-    scale = K[2, 2]
-    t = np.linalg.solve(K, P[:, 3])
-    return K / scale, R, t
+        a, b, c, p, d, e, f, q, g, h, i, r = (-v for v in (a, b, c, p, d, e, f, q, g, h, i, r))
+    k33 = math.sqrt(g * g + h * h + i * i)
+    r3 = (g / k33, h / k33, i / k33)
+    k23 = d * r3[0] + e * r3[1] + f * r3[2]
+    w2 = (d - k23 * r3[0], e - k23 * r3[1], f - k23 * r3[2])
+    k22 = math.sqrt(w2[0] ** 2 + w2[1] ** 2 + w2[2] ** 2)
+    r2 = (w2[0] / k22, w2[1] / k22, w2[2] / k22)
+    k13 = a * r3[0] + b * r3[1] + c * r3[2]
+    k12 = a * r2[0] + b * r2[1] + c * r2[2]
+    w1 = (a - k13 * r3[0] - k12 * r2[0], b - k13 * r3[1] - k12 * r2[1], c - k13 * r3[2] - k12 * r2[2])
+    k11 = math.sqrt(w1[0] ** 2 + w1[1] ** 2 + w1[2] ** 2)
+    R = np.array([[w1[0] / k11, w1[1] / k11, w1[2] / k11], r2, r3])
+    tz = r / k33  # back substitution in K t = P[:, 3]
+    ty = (q - k23 * tz) / k22
+    tx = (p - k12 * ty - k13 * tz) / k11
+    K = np.array([[k11 / k33, k12 / k33, k13 / k33], [0.0, k22 / k33, k23 / k33], [0.0, 0.0, 1.0]])
+    return K, R, np.array([tx, ty, tz])

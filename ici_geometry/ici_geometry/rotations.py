@@ -7,6 +7,22 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 
+def cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """a x b for 3-vectors or (n, 3) rows; several times faster than np.cross on small arrays."""
+    return np.stack(
+        [a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+         a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+         a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]],
+        axis=-1,
+    )
+
+
+def hat(w: ArrayLike) -> NDArray[np.float64]:
+    """The skew-symmetric matrix [w]x with [w]x v = w x v."""
+    x, y, z = np.asarray(w, float)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
 def rotation_from_rotvec(rotvec: ArrayLike) -> NDArray[np.float64]:
     """Rodrigues: the rotation by |w| radians about w / |w|."""
     return Rotation.from_rotvec(np.asarray(rotvec, float)).as_matrix()
@@ -51,10 +67,10 @@ def look_at(
     """
     z = np.asarray(target, float) - np.asarray(camera_center, float)
     z /= np.linalg.norm(z)
-    x = np.cross(z, np.asarray(up, float))
+    x = cross(z, np.asarray(up, float))
     norm = np.linalg.norm(x)
     if norm < 1e-9:
         raise ValueError('the line of sight is parallel to the up vector')
     x /= norm
-    y = np.cross(z, x)
+    y = cross(z, x)
     return np.vstack([x, y, z])

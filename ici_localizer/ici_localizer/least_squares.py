@@ -1,0 +1,77 @@
+"""A small Levenberg-Marquardt for few parameters and analytic Jacobians.
+
+scipy's least_squares spends most of its time on bookkeeping at this size
+(6-10 parameters, tens of residuals); this loop is the textbook method with
+Marquardt's diagonal scaling and nothing else.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+State = TypeVar('State')
+Evaluation = tuple[NDArray[np.float64], NDArray[np.float64]]  # residuals, Jacobian
+
+
+@dataclass(frozen=True)
+class Fit(Generic[State]):
+    state: State
+    residuals: NDArray[np.float64]
+    jacobian: NDArray[np.float64]
+    iterations: int
+
+    @property
+    def cost(self) -> float:
+        return float(self.residuals @ self.residuals)
+
+
+def levenberg_marquardt(
+    evaluate: Callable[[State], Evaluation | None],
+    retract: Callable[[State, NDArray[np.float64]], State],
+    state: State,
+    *,
+    max_iterations: int = 50,
+    relative_tolerance: float = 1e-10,
+) -> Fit[State]:
+    """Minimise |r(state)|^2. ``evaluate`` returns None for an invalid state (e.g. points behind)."""
+    evaluation = evaluate(state)
+    if evaluation is None:
+        raise ValueError('the initial pose puts landmarks behind the camera')
+    residuals, jacobian = evaluation
+    cost = residuals @ residuals
+    damping = 1e-3
+    iteration = 0
+    for iteration in range(1, max_iterations + 1):  # noqa: B007 - reported
+        normal = jacobian.T @ jacobian
+        gradient = jacobian.T @ residuals
+        diagonal = np.diag(normal).copy()
+        diagonal[diagonal < 1e-12] = 1e-12
+        improved = False
+        while damping < 1e12:
+            try:
+                step = np.linalg.solve(normal + damping * np.diag(diagonal), -gradient)
+            except np.linalg.LinAlgError:
+                damping *= 10.0
+                continue
+            candidate = retract(state, step)
+            trial = evaluate(candidate)
+            if trial is not None and (trial_cost := trial[0] @ trial[0]) < cost:
+                converged = cost - trial_cost <= relative_tolerance * cost
+                state, (residuals, jacobian), cost = candidate, trial, trial_cost
+                damping = max(damping / 10.0, 1e-12)
+                improved = True
+                break
+            damping *= 10.0
+        if not improved or converged:
+            break
+    return Fit(state, residuals, jacobian, iteration)
+
+
+def parameter_covariance(fit: Fit, sigma: float) -> NDArray[np.float64]:
+    """sigma^2 (J^T J)^-1 at the optimum (pseudo-inverse where a direction is unobservable)."""
+    return sigma**2 * np.linalg.pinv(fit.jacobian.T @ fit.jacobian)

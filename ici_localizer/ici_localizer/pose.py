@@ -1,0 +1,302 @@
+"""Camera pose from known landmarks when the intrinsics are unknown and vary (Sec. 4).
+
+:func:`estimate_pose` is the public entry point. With the paper's unknowns
+(fx, fy, u0, v0) it fits the pose to the inner camera invariants (Eqs. 16,
+38-39) by Levenberg-Marquardt, weighted by their covariance, then recovers
+the intrinsics linearly; with fewer unknowns (square pixels, a known
+principal point) it fits pose and intrinsics jointly to the reprojection
+error. Starts come from the closed-form 5-point solver, the DLT or the
+paper's closed forms for constrained motion, optionally inside RANSAC.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ici_geometry import Intrinsics, project
+from ici_localizer.dlt import dlt_pose
+from ici_localizer.intrinsics import IntrinsicsModel, intrinsics_model
+from ici_localizer.invariants import invariant_set
+from ici_localizer.least_squares import Fit, levenberg_marquardt, parameter_covariance
+from ici_localizer.minimal import CameraSolution, solve_p5_zero_skew
+from ici_localizer.motion import MOTION_DOF, CameraState, MotionModel, motion_model
+from ici_localizer.residuals import invariant_residuals, normalized_coordinates, reprojection_residuals
+
+PLANARITY_TOLERANCE = 1e-6  # smallest / largest singular value of the centred landmarks
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """A camera pose with the intrinsics it implies and how far to trust it.
+
+    ``R``, ``t``: world to camera, x_cam = R @ X + t. ``covariance``: 6x6 over
+    the camera pose in the world frame (x, y, z, rotation about X, Y, Z), the
+    REP 103 / PoseWithCovariance order; zero rows and columns for degrees of
+    freedom a constrained motion fixes. ``inliers``: landmarks used.
+    ``rms_px``: reprojection RMS of the inliers with the fitted intrinsics.
+    ``solutions``: how many exact solutions the minimal problem had (n = 5
+    without RANSAC; more than one means the answer is ambiguous), else 0.
+    """
+
+    R: NDArray[np.float64]
+    t: NDArray[np.float64]
+    fx: float
+    fy: float
+    u0: float
+    v0: float
+    covariance: NDArray[np.float64]
+    inliers: NDArray[np.bool_]
+    rms_px: float
+    motion: str
+    unknown_intrinsics: str
+    iterations: int
+    solutions: int = 0
+    sigma_px: float = field(default=float('nan'))  # pixel noise the covariance assumes
+
+    @property
+    def camera_center(self) -> NDArray[np.float64]:
+        return -self.R.T @ self.t
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        return Intrinsics(self.fx, self.fy, self.u0, self.v0)
+
+
+def required_landmarks(motion: str, unknown_intrinsics: str) -> int:
+    """Smallest n whose constraints cover the unknowns.
+
+    One view gives 2n measurements; the unknown intrinsics use k of them
+    (2(n - 2) invariants remain for k = 4, Sec. 3.2), the rest must cover
+    the motion's degrees of freedom.
+    """
+    k = {'fx fy u0 v0': 4, 'f u0 v0': 3, 'f': 1}[unknown_intrinsics]
+    return math.ceil((MOTION_DOF[motion] + k) / 2)
+
+
+def _validated(world_points: ArrayLike, pixels: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    world = np.asarray(world_points, dtype=float)
+    image = np.asarray(pixels, dtype=float)
+    if world.ndim != 2 or world.shape[1] != 3:
+        raise ValueError(f'world_points must be (n, 3), got shape {world.shape}')
+    if image.shape != (len(world), 2):
+        raise ValueError(f'pixels must be ({len(world)}, 2) to match world_points, got shape {image.shape}')
+    if not (np.all(np.isfinite(world)) and np.all(np.isfinite(image))):
+        bad = np.flatnonzero(~(np.isfinite(world).all(axis=1) & np.isfinite(image).all(axis=1)))
+        raise ValueError(f'non-finite coordinates at landmarks {bad.tolist()}')
+    for name, points in (('world points', world), ('pixels', image)):
+        _, first, counts = np.unique(points, axis=0, return_index=True, return_counts=True)
+        if np.any(counts > 1):
+            raise ValueError(f'duplicate landmarks: identical {name} at indices {sorted(first[counts > 1].tolist())}')
+    return world, image
+
+
+def _check_geometry(world: NDArray[np.float64], model: MotionModel, unknown: str) -> None:
+    centred = world - world.mean(axis=0)
+    singular = np.linalg.svd(centred, compute_uv=False)
+    if singular[1] < PLANARITY_TOLERANCE * singular[0]:
+        raise ValueError('degenerate geometry: the landmarks are collinear')
+    if model.name == 'general' and unknown == 'fx fy u0 v0' and singular[2] < PLANARITY_TOLERANCE * singular[0]:
+        raise ValueError(
+            'degenerate geometry: the landmarks are coplanar; one view of a plane cannot fix '
+            'the pose and four intrinsics (use unknown_intrinsics="f u0 v0" or "f")',
+        )
+
+
+def _fit_invariants(model: MotionModel, start: CameraState, world, pixels) -> Fit:
+    sets = (invariant_set(pixels[:, 0]), invariant_set(pixels[:, 1]))
+    return levenberg_marquardt(lambda s: invariant_residuals(model, s, world, sets), model.retract, start)
+
+
+def _fit_reprojection(model: MotionModel, intrinsics: IntrinsicsModel, start: CameraState, k0, world, pixels) -> Fit:
+    def retract(state, delta):
+        camera, k = state
+        return model.retract(camera, delta[: model.dof]), k + delta[model.dof:]
+
+    return levenberg_marquardt(
+        lambda s: reprojection_residuals(model, intrinsics, s, world, pixels), retract, (start, np.asarray(k0, float)),
+    )
+
+
+@dataclass(frozen=True)
+class _Refined:
+    camera: CameraState
+    k: NDArray[np.float64]
+    fit: Fit
+    pose_covariance_unit: NDArray[np.float64]  # (p, p) covariance of theta for sigma = 1
+
+
+def _refine(model, intrinsics, start: CameraState, k0, world, pixels) -> _Refined:
+    if intrinsics.name == 'fx fy u0 v0':
+        fit = _fit_invariants(model, start, world, pixels)
+        camera = fit.state
+        a, b, _, _ = normalized_coordinates(model, camera, world)
+        k = intrinsics.fit(a, b, pixels)
+        return _Refined(camera, k, fit, parameter_covariance(fit, 1.0))
+    if k0 is None:
+        coordinates = normalized_coordinates(model, start, world)
+        if coordinates is None:
+            raise ValueError('the initial pose puts landmarks behind the camera')
+        k0 = intrinsics.fit(coordinates[0], coordinates[1], pixels)
+    fit = _fit_reprojection(model, intrinsics, start, k0, world, pixels)
+    camera, k = fit.state
+    return _Refined(camera, k, fit, parameter_covariance(fit, 1.0)[: model.dof, : model.dof])
+
+
+def reprojection_errors(R, t, intrinsics: Intrinsics, world, pixels) -> NDArray[np.float64]:  # noqa: N803
+    """Per-landmark pixel distance; infinite behind the camera."""
+    projected, depth = project(intrinsics.K, R, t, world)
+    errors = np.linalg.norm(projected - pixels, axis=1)
+    errors[~(depth > 0)] = np.inf
+    return errors
+
+
+def _initial_cameras(model: MotionModel, world, pixels) -> tuple[list[CameraSolution | tuple], int]:
+    """Starting poses (with intrinsics where known) and the number of exact minimal solutions."""
+    from ici_localizer.special_cases import closed_form_start
+
+    special = closed_form_start(model, world, pixels)
+    if special is not None:
+        return [special], 0
+    n = len(world)
+    if n == 5:
+        solutions = solve_p5_zero_skew(world, pixels)
+        if not solutions:
+            raise ValueError('the 5-point problem has no physically valid solution (points behind the camera)')
+        return solutions, len(solutions)
+    if n >= 6:
+        K, R, t = dlt_pose(world, pixels)
+        return [CameraSolution(R, t, Intrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2]))], 0
+    raise ValueError(
+        f'motion {model.name!r} with {n} landmarks needs the special landmark layout of its closed form '
+        '(see ici_localizer.special_cases) or at least 5 landmarks in general position',
+    )
+
+
+def _solve(model, intrinsics, world, pixels) -> tuple[_Refined, int]:
+    starts, solutions = _initial_cameras(model, world, pixels)
+    best = None
+    for start in starts:
+        try:
+            refined = _refine(model, intrinsics, model.state_from_pose(start.R, start.t),
+                              intrinsics.initial(start.intrinsics), world, pixels)
+        except ValueError:
+            continue
+        if best is None or refined.fit.cost < best.fit.cost - 1e-12 * max(best.fit.cost, 1.0) or (
+            abs(refined.fit.cost - best.fit.cost) <= 1e-12 * max(best.fit.cost, 1.0) and _aspect_gap(refined, intrinsics) < _aspect_gap(best, intrinsics)
+        ):
+            best = refined
+    if best is None:
+        raise ValueError('no start converged to a pose with every landmark in front of the camera')
+    return best, solutions
+
+
+def _aspect_gap(refined: _Refined, intrinsics: IntrinsicsModel) -> float:
+    """Tie-break between exact minimal solutions: prefer square-ish pixels."""
+    k = intrinsics.intrinsics(refined.k)
+    return abs(math.log(abs(k.fy / k.fx))) if k.fx and k.fy else math.inf
+
+
+def _ransac(model, intrinsics, world, pixels, threshold: float, rng: np.random.Generator,
+            confidence: float = 0.999, max_iterations: int = 5000) -> NDArray[np.bool_]:
+    """Inlier mask of the best 5-point hypothesis (MSAC score)."""
+    n = len(world)
+    if n < 6:
+        raise ValueError(f'RANSAC needs more landmarks than the 5 of a minimal sample, got {n}')
+    best_score, best_inliers = math.inf, None
+    needed, iteration = max_iterations, 0
+    while iteration < min(needed, max_iterations):
+        iteration += 1
+        sample = rng.choice(n, size=5, replace=False)
+        try:
+            hypotheses = solve_p5_zero_skew(world[sample], pixels[sample])
+        except ValueError:
+            continue
+        for h in hypotheses:
+            errors = reprojection_errors(h.R, h.t, h.intrinsics, world, pixels)
+            score = float(np.sum(np.minimum(errors, threshold) ** 2))
+            if score < best_score:
+                best_score, best_inliers = score, errors < threshold
+                ratio = best_inliers.mean()
+                needed = math.ceil(math.log(1 - confidence) / math.log(max(1e-12, 1 - ratio**5))) if ratio < 1 else 1
+    if best_inliers is None or best_inliers.sum() < 6:
+        raise ValueError('RANSAC found no consistent set of at least 6 landmarks')
+    return best_inliers
+
+
+def estimate_pose(
+    world_points: ArrayLike,
+    pixels: ArrayLike,
+    *,
+    motion: str = 'general',
+    unknown_intrinsics: str = 'fx fy u0 v0',
+    principal_point: tuple[float, float] | None = None,
+    ransac_threshold_px: float | None = None,
+    rng: np.random.Generator | int | None = None,
+    planar_height: float = 0.0,
+    prior_sigma_px: float = 1.0,
+) -> PoseEstimate:
+    """Pose of a camera with unknown, per-frame intrinsics from n known landmarks.
+
+    Args:
+        world_points: (n, 3) landmark positions in the world (map) frame.
+        pixels: (n, 2) their image positions (origin at the centre of the top-left pixel).
+        motion: ``general`` (6 DOF, n >= 5), ``rotation_z`` (Sec. 4.2), ``rotation_y``
+            (Sec. 4.3), or ``planar`` (rotation about Y, centre at Y = ``planar_height``).
+        unknown_intrinsics: ``fx fy u0 v0`` (the paper's case), ``f u0 v0`` (square
+            pixels) or ``f`` (square pixels, ``principal_point`` given).
+        ransac_threshold_px: if given, reject landmarks whose reprojection error
+            exceeds it, using 5-point RANSAC.
+        rng: seed or generator for RANSAC.
+        prior_sigma_px: pixel noise assumed for the covariance when there are too few
+            redundant measurements to estimate it (fewer than 3).
+
+    Raises:
+        ValueError: malformed input (shapes, NaN, duplicates), too few landmarks for
+            the unknowns, degenerate geometry, or no valid solution.
+    """
+    world, image = _validated(world_points, pixels)
+    model = motion_model(motion, planar_height)
+    intrinsics = intrinsics_model(unknown_intrinsics, principal_point)
+    n, needed = len(world), required_landmarks(motion, unknown_intrinsics)
+    if n < needed:
+        raise ValueError(
+            f'motion {motion!r} with unknown intrinsics {unknown_intrinsics!r} has {model.dof} + {intrinsics.count} '
+            f'unknowns; {n} landmarks give {2 * n} measurements, at least {needed} landmarks are needed',
+        )
+    _check_geometry(world, model, unknown_intrinsics)
+
+    inliers = np.ones(n, dtype=bool)
+    if ransac_threshold_px is not None:
+        if not ransac_threshold_px > 0:
+            raise ValueError(f'ransac_threshold_px must be positive, got {ransac_threshold_px}')
+        generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        inliers = _ransac(model, intrinsics, world, image, float(ransac_threshold_px), generator)
+    refined, solutions = _solve(model, intrinsics, world[inliers], image[inliers])
+    if ransac_threshold_px is not None:  # re-classify with the refined camera, then refine once more
+        k = intrinsics.intrinsics(refined.k)
+        errors = reprojection_errors(refined.camera.R, refined.camera.t, k, world, image)
+        new_inliers = errors < ransac_threshold_px
+        if new_inliers.sum() >= needed and not np.array_equal(new_inliers, inliers):
+            inliers = new_inliers
+            refined = _refine(model, intrinsics, refined.camera, refined.k, world[inliers], image[inliers])
+    return _result(model, intrinsics, refined, world, image, inliers, solutions, prior_sigma_px)
+
+
+def _result(model, intrinsics, refined: _Refined, world, pixels, inliers, solutions, prior_sigma_px) -> PoseEstimate:
+    camera, k = refined.camera, intrinsics.intrinsics(refined.k)
+    errors = reprojection_errors(camera.R, camera.t, k, world[inliers], pixels[inliers])
+    rms = float(np.sqrt(np.mean(errors**2)))
+    redundancy = len(refined.fit.residuals) - refined.fit.jacobian.shape[1]
+    sigma = math.sqrt(refined.fit.cost / redundancy) if redundancy >= 3 else prior_sigma_px
+    G = model.world_pose_jacobian(camera)
+    covariance = sigma**2 * G @ refined.pose_covariance_unit @ G.T
+    return PoseEstimate(
+        R=camera.R, t=camera.t, fx=k.fx, fy=k.fy, u0=k.u0, v0=k.v0,
+        covariance=covariance, inliers=inliers, rms_px=rms, motion=model.name,
+        unknown_intrinsics=intrinsics.name, iterations=refined.fit.iterations,
+        solutions=solutions, sigma_px=sigma,
+    )
