@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
@@ -24,8 +26,19 @@ def hat(w: ArrayLike) -> NDArray[np.float64]:
 
 
 def rotation_from_rotvec(rotvec: ArrayLike) -> NDArray[np.float64]:
-    """Rodrigues: the rotation by |w| radians about w / |w|."""
-    return Rotation.from_rotvec(np.asarray(rotvec, float)).as_matrix()
+    """Rodrigues: the rotation by |w| radians about w / |w| (series near zero)."""
+    x, y, z = (float(c) for c in np.asarray(rotvec, float).ravel())
+    theta2 = x * x + y * y + z * z
+    if theta2 < 1e-12:  # sin(t)/t = 1 - t^2/6, (1 - cos t)/t^2 = 1/2 - t^2/24
+        s, c = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
+    else:
+        theta = math.sqrt(theta2)
+        s, c = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2
+    return np.array([
+        [1.0 - c * (y * y + z * z), c * x * y - s * z, c * x * z + s * y],
+        [c * x * y + s * z, 1.0 - c * (x * x + z * z), c * y * z - s * x],
+        [c * x * z - s * y, c * y * z + s * x, 1.0 - c * (x * x + y * y)],
+    ])
 
 
 def rotvec_from_rotation(R: ArrayLike) -> NDArray[np.float64]:  # noqa: N803

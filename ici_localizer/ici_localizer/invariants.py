@@ -26,6 +26,7 @@ first-order equivalent to maximum likelihood with the intrinsics eliminated.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,13 +42,7 @@ class InvariantSet:
     others: NDArray[np.intp]
     observed: NDArray[np.float64]  # J_j (or K_j) from the measured pixels
     scale: float  # D = u_i - u_k
-    basis: NDArray[np.float64]  # V of U = [1 - J, J] = V S W^T  (m x 2)
-    shrink: NDArray[np.float64]  # (1 + S^2)^(-1/2) - 1
-
-    def whiten(self, values: NDArray[np.float64]) -> NDArray[np.float64]:
-        """W @ values with W^T W = Cov^-1 (sigma = 1); works on vectors and on Jacobian columns."""
-        projected = self.basis.T @ values
-        return self.scale * (values + self.basis @ (self.shrink[:, None] * projected if values.ndim > 1 else self.shrink * projected))
+    whitening: NDArray[np.float64]  # W (m x m) with W^T W = Cov(J)^-1 for sigma = 1
 
 
 def choose_base_pair(coordinates: NDArray[np.float64]) -> tuple[int, int]:
@@ -67,11 +62,37 @@ def invariant_set(coordinates: NDArray[np.float64]) -> InvariantSet:
     scale = float(coordinates[base_i] - coordinates[base_k])
     if base_i == base_k or abs(scale) < 1e-9:
         raise ValueError('all landmarks share one image coordinate; the invariants are undefined')
-    others = np.array([j for j in range(n) if j != base_i and j != base_k], dtype=np.intp)
+    keep = np.ones(n, dtype=bool)
+    keep[[base_i, base_k]] = False
+    others = np.flatnonzero(keep)
     observed = ratio_invariants(coordinates, base_i, base_k, others)
-    U = np.column_stack([1.0 - observed, observed])
-    basis, singular, _ = np.linalg.svd(U, full_matrices=False)
-    return InvariantSet(base_i, base_k, others, observed, scale, basis, 1.0 / np.sqrt(1.0 + singular**2) - 1.0)
+    return InvariantSet(base_i, base_k, others, observed, scale, scale * _inverse_sqrt_identity_plus_gram(observed))
+
+
+def _inverse_sqrt_identity_plus_gram(observed: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(I + U U^T)^(-1/2) for U = [1 - J, J], through the 2x2 eigenproblem of U^T U.
+
+    With U^T U = E diag(l) E^T, the columns of V = U E diag(l)^(-1/2) are
+    orthonormal and U U^T = V diag(l) V^T, so the inverse square root is
+    I + V diag((1 + l)^(-1/2) - 1) V^T. A zero eigenvalue (U of rank one)
+    contributes nothing.
+    """
+    p, q = 1.0 - observed, observed
+    g11, g12, g22 = float(p @ p), float(p @ q), float(q @ q)
+    half_trace, half_gap = (g11 + g22) / 2.0, math.hypot((g11 - g22) / 2.0, g12)
+    eigenvalues = (half_trace + half_gap, half_trace - half_gap)
+    if abs(g12) > 1e-300:
+        vectors = [(eigenvalue - g22, g12) for eigenvalue in eigenvalues]
+    else:
+        vectors = [(1.0, 0.0), (0.0, 1.0)] if g11 >= g22 else [(0.0, 1.0), (1.0, 0.0)]
+    result = np.eye(len(observed))
+    for eigenvalue, (e1, e2) in zip(eigenvalues, vectors):
+        if eigenvalue <= 1e-12 * max(eigenvalues[0], 1e-300):
+            continue
+        norm = math.hypot(e1, e2) * math.sqrt(eigenvalue)
+        v = (e1 * p + e2 * q) / norm
+        result += (1.0 / math.sqrt(1.0 + eigenvalue) - 1.0) * np.outer(v, v)
+    return result
 
 
 def invariant_covariance(observed: NDArray[np.float64], scale: float, sigma: float = 1.0) -> NDArray[np.float64]:
@@ -80,20 +101,39 @@ def invariant_covariance(observed: NDArray[np.float64], scale: float, sigma: flo
     return sigma**2 / scale**2 * (np.eye(len(observed)) + U @ U.T)
 
 
-def model_invariants_and_jacobian(
-    normalized: NDArray[np.float64],
-    jacobian: NDArray[np.float64],
-    invariants: InvariantSet,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Model invariants of normalised coordinates a = x / z, and their Jacobian.
+@dataclass(frozen=True)
+class InvariantSystem:
+    """J and K together: indices into c = [a; b] and one block-diagonal whitening matrix."""
 
-    ``jacobian`` is da/dtheta, (n, p). Returns the m invariants and (m, p).
-    """
-    i, k, j = invariants.base_i, invariants.base_k, invariants.others
-    numerator = normalized[i] - normalized[j]
-    denominator = normalized[i] - normalized[k]
-    values = numerator / denominator
-    d_numerator = jacobian[i][None, :] - jacobian[j]
-    d_denominator = jacobian[i] - jacobian[k]
-    d_values = (d_numerator - values[:, None] * d_denominator[None, :]) / denominator
-    return values, d_values
+    base_i: NDArray[np.intp]
+    base_k: NDArray[np.intp]
+    others: NDArray[np.intp]
+    observed: NDArray[np.float64]  # [J; K]
+    whitening: NDArray[np.float64]  # blockdiag(W_J, W_K)
+
+    @classmethod
+    def from_pixels(cls, pixels: NDArray[np.float64]) -> InvariantSystem:
+        n = len(pixels)
+        j_set, k_set = invariant_set(pixels[:, 0]), invariant_set(pixels[:, 1])
+        m = len(j_set.others)
+        whitening = np.zeros((2 * m, 2 * m))
+        whitening[:m, :m], whitening[m:, m:] = j_set.whitening, k_set.whitening
+        return cls(
+            base_i=np.concatenate([np.full(m, j_set.base_i), np.full(m, n + k_set.base_i)]),
+            base_k=np.concatenate([np.full(m, j_set.base_k), np.full(m, n + k_set.base_k)]),
+            others=np.concatenate([j_set.others, n + k_set.others]),
+            observed=np.concatenate([j_set.observed, k_set.observed]),
+            whitening=whitening,
+        )
+
+    def whitened_residuals(self, c: NDArray[np.float64], dc: NDArray[np.float64]):
+        """W (observed - model) and its Jacobian, for c = [a; b] and dc/dtheta."""
+        ci, dci = c[self.base_i], dc[self.base_i]
+        denominator = ci - c[self.base_k]
+        values = (ci - c[self.others]) / denominator
+        d_values = ((dci - dc[self.others]) - values[:, None] * (dci - dc[self.base_k])) / denominator[:, None]
+        stacked = np.empty((len(values), 1 + dc.shape[1]))
+        stacked[:, 0] = self.observed - values
+        stacked[:, 1:] = -d_values
+        whitened = self.whitening @ stacked
+        return whitened[:, 0], whitened[:, 1:]

@@ -13,6 +13,7 @@ from typing import Generic, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dposv
 
 State = TypeVar('State')
 Evaluation = tuple[NDArray[np.float64], NDArray[np.float64]]  # residuals, Jacobian
@@ -36,7 +37,7 @@ def levenberg_marquardt(
     state: State,
     *,
     max_iterations: int = 50,
-    relative_tolerance: float = 1e-10,
+    relative_tolerance: float = 1e-9,
 ) -> Fit[State]:
     """Minimise |r(state)|^2. ``evaluate`` returns None for an invalid state (e.g. points behind)."""
     evaluation = evaluate(state)
@@ -44,18 +45,19 @@ def levenberg_marquardt(
         raise ValueError('the initial pose puts landmarks behind the camera')
     residuals, jacobian = evaluation
     cost = residuals @ residuals
-    damping = 1e-3
+    damping = 1e-4
     iteration = 0
     for iteration in range(1, max_iterations + 1):  # noqa: B007 - reported
         normal = jacobian.T @ jacobian
-        gradient = jacobian.T @ residuals
-        diagonal = np.diag(normal).copy()
-        diagonal[diagonal < 1e-12] = 1e-12
+        gradient = -(jacobian.T @ residuals)
+        diagonal = np.maximum(normal.diagonal(), 1e-12)
         improved = False
         while damping < 1e12:
-            try:
-                step = np.linalg.solve(normal + damping * np.diag(diagonal), -gradient)
-            except np.linalg.LinAlgError:
+            # (J^T J + damping diag(J^T J)) step = -J^T r is positive definite: Cholesky (LAPACK posv)
+            damped = normal.copy()
+            damped.flat[:: len(diagonal) + 1] += damping * diagonal
+            _, step, info = dposv(damped, gradient)
+            if info != 0:
                 damping *= 10.0
                 continue
             candidate = retract(state, step)

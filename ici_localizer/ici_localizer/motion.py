@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from ici_geometry import rotation_from_rotvec, rotvec_from_rotation
 from ici_geometry.rotations import cross
 
+MIN_DEPTH = 1e-9
 MOTION_DOF = {'general': 6, 'rotation_z': 4, 'rotation_y': 4, 'planar': 3}
 
 
@@ -74,8 +75,23 @@ class MotionModel:
     def retract(self, state: CameraState, delta: NDArray[np.float64]) -> CameraState:
         raise NotImplementedError
 
+    def state_at_heading(self, angle: float, target: NDArray[np.float64], distance: float) -> CameraState:
+        """The model's camera at rotation ``angle``, ``distance`` behind ``target`` along its optical axis."""
+        raise NotImplementedError(f'{self.name} has no single heading angle')
+
+    def normalized_coordinates(self, state: CameraState, X: NDArray[np.float64]):  # noqa: N803
+        """c = [a; b] (2n) with a = x/z, b = y/z, and dc/dtheta (2n, p); None if a point is not in front."""
+        xc, jac = self.camera_points(state, X)
+        z = xc[:, 2]
+        if z.min() <= MIN_DEPTH:
+            return None
+        a, b = xc[:, 0] / z, xc[:, 1] / z
+        da = (jac[0] - a[:, None] * jac[2]) / z[:, None]
+        db = (jac[1] - b[:, None] * jac[2]) / z[:, None]
+        return np.concatenate([a, b]), np.vstack([da, db])
+
     def world_pose_jacobian(self, state: CameraState) -> NDArray[np.float64]:
-        """d(C, w)/dtheta (6, p), w the rotation of R_wc about the world axes."""
+        """d(C, w)/dtheta (6, p), w the rotation of R_wc about the world axes (for covariances)."""
         eps = 1e-7
         base_center, base_rotation = -state.R.T @ state.t, state.R.T
         columns = []
@@ -104,6 +120,31 @@ class GeneralMotion(MotionModel):
             jac[axis, :, :3] = -rows[axis]
             jac[axis, :, 3:] = cross(rows[axis][None, :], d)  # d/dw of rho . (d x w)... = rho x d
         return xc, jac
+
+    def normalized_coordinates(self, state, X):  # noqa: N803
+        """Closed-form image Jacobians (one stacked product instead of the chain rule).
+
+        With x_c = R (X - C) and the update R_wc <- exp([dw]x) R_wc, the
+        classic results are, in camera axes, da/dC_c = (-1, 0, a)/z,
+        db/dC_c = (0, -1, b)/z, da/dw_c = (ab, -(1 + a^2), b) and
+        db/dw_c = (1 + b^2, -ab, -a); right-multiplying by R turns
+        camera-axis derivatives into world-axis ones.
+        """
+        xc = (X - state.params) @ state.R.T
+        z = xc[:, 2]
+        if z.min() <= MIN_DEPTH:
+            return None
+        inv_z = 1.0 / z
+        c = np.concatenate([xc[:, 0], xc[:, 1]]) * np.concatenate([inv_z, inv_z])
+        n = len(z)
+        a, b = c[:n], c[n:]
+        ab, zeros = a * b, np.zeros(n)
+        coefficients = np.array([
+            [-inv_z, zeros, a * inv_z], [zeros, -inv_z, b * inv_z],  # d(a, b)/dC
+            [ab, -1.0 - a * a, b], [1.0 + b * b, -ab, -a],  # d(a, b)/dw
+        ])  # (4, 3, n)
+        world_axes = (coefficients.transpose(0, 2, 1) @ state.R).reshape(2, 2 * n, 3)
+        return c, np.concatenate([world_axes[0], world_axes[1]], axis=1)
 
     def retract(self, state, delta):
         R_wc = rotation_from_rotvec(delta[3:]) @ state.R.T
@@ -149,6 +190,11 @@ class AxisRotationMotion(MotionModel):
     def retract(self, state, delta):
         return self._state(state.params + delta)
 
+    def state_at_heading(self, angle, target, distance):
+        R = self._rot(angle)
+        center = target - distance * R[2]  # R[2] is the optical axis in world coordinates
+        return self._state(np.array([angle, *(-R @ center)]))
+
 
 class PlanarMotion(MotionModel):
     """x_c = Ry(theta) (X - C), C = (Cx, height, Cz): rotation about Y, translation in a plane."""
@@ -182,6 +228,11 @@ class PlanarMotion(MotionModel):
 
     def retract(self, state, delta):
         return self._state(state.params + delta)
+
+    def state_at_heading(self, angle, target, distance):
+        axis = _rot_y(angle)[2]
+        center = target - distance * axis
+        return self._state(np.array([angle, center[0], center[2]]))
 
 
 def motion_model(motion: str, planar_height: float = 0.0) -> MotionModel:

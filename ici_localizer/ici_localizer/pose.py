@@ -20,11 +20,11 @@ from numpy.typing import ArrayLike, NDArray
 from ici_geometry import Intrinsics, project
 from ici_localizer.dlt import dlt_pose
 from ici_localizer.intrinsics import IntrinsicsModel, intrinsics_model
-from ici_localizer.invariants import invariant_set
+from ici_localizer.invariants import InvariantSystem
 from ici_localizer.least_squares import Fit, levenberg_marquardt, parameter_covariance
 from ici_localizer.minimal import CameraSolution, solve_p5_zero_skew
 from ici_localizer.motion import MOTION_DOF, CameraState, MotionModel, motion_model
-from ici_localizer.residuals import invariant_residuals, normalized_coordinates, reprojection_residuals
+from ici_localizer.residuals import invariant_residuals, reprojection_residuals
 
 PLANARITY_TOLERANCE = 1e-6  # smallest / largest singular value of the centred landmarks
 
@@ -88,15 +88,17 @@ def _validated(world_points: ArrayLike, pixels: ArrayLike) -> tuple[NDArray[np.f
         bad = np.flatnonzero(~(np.isfinite(world).all(axis=1) & np.isfinite(image).all(axis=1)))
         raise ValueError(f'non-finite coordinates at landmarks {bad.tolist()}')
     for name, points in (('world points', world), ('pixels', image)):
-        _, first, counts = np.unique(points, axis=0, return_index=True, return_counts=True)
-        if np.any(counts > 1):
-            raise ValueError(f'duplicate landmarks: identical {name} at indices {sorted(first[counts > 1].tolist())}')
+        order = np.lexsort(points.T)
+        repeated = np.flatnonzero(np.all(points[order[1:]] == points[order[:-1]], axis=1))
+        if repeated.size:
+            indices = sorted({int(order[i]) for i in repeated} | {int(order[i + 1]) for i in repeated})
+            raise ValueError(f'duplicate landmarks: identical {name} at indices {indices}')
     return world, image
 
 
 def _check_geometry(world: NDArray[np.float64], model: MotionModel, unknown: str) -> None:
     centred = world - world.mean(axis=0)
-    singular = np.linalg.svd(centred, compute_uv=False)
+    singular = np.sqrt(np.maximum(np.linalg.eigvalsh(centred.T @ centred)[::-1], 0.0))
     if singular[1] < PLANARITY_TOLERANCE * singular[0]:
         raise ValueError('degenerate geometry: the landmarks are collinear')
     if model.name == 'general' and unknown == 'fx fy u0 v0' and singular[2] < PLANARITY_TOLERANCE * singular[0]:
@@ -107,8 +109,8 @@ def _check_geometry(world: NDArray[np.float64], model: MotionModel, unknown: str
 
 
 def _fit_invariants(model: MotionModel, start: CameraState, world, pixels) -> Fit:
-    sets = (invariant_set(pixels[:, 0]), invariant_set(pixels[:, 1]))
-    return levenberg_marquardt(lambda s: invariant_residuals(model, s, world, sets), model.retract, start)
+    system = InvariantSystem.from_pixels(pixels)
+    return levenberg_marquardt(lambda s: invariant_residuals(model, s, world, system), model.retract, start)
 
 
 def _fit_reprojection(model: MotionModel, intrinsics: IntrinsicsModel, start: CameraState, k0, world, pixels) -> Fit:
@@ -133,14 +135,14 @@ def _refine(model, intrinsics, start: CameraState, k0, world, pixels) -> _Refine
     if intrinsics.name == 'fx fy u0 v0':
         fit = _fit_invariants(model, start, world, pixels)
         camera = fit.state
-        a, b, _, _ = normalized_coordinates(model, camera, world)
-        k = intrinsics.fit(a, b, pixels)
+        c, _ = model.normalized_coordinates(camera, world)
+        k = intrinsics.fit(c[: len(world)], c[len(world):], pixels)
         return _Refined(camera, k, fit, parameter_covariance(fit, 1.0))
     if k0 is None:
-        coordinates = normalized_coordinates(model, start, world)
+        coordinates = model.normalized_coordinates(start, world)
         if coordinates is None:
             raise ValueError('the initial pose puts landmarks behind the camera')
-        k0 = intrinsics.fit(coordinates[0], coordinates[1], pixels)
+        k0 = intrinsics.fit(coordinates[0][: len(world)], coordinates[0][len(world):], pixels)
     fit = _fit_reprojection(model, intrinsics, start, k0, world, pixels)
     camera, k = fit.state
     return _Refined(camera, k, fit, parameter_covariance(fit, 1.0)[: model.dof, : model.dof])
@@ -154,7 +156,7 @@ def reprojection_errors(R, t, intrinsics: Intrinsics, world, pixels) -> NDArray[
     return errors
 
 
-def _initial_cameras(model: MotionModel, world, pixels) -> tuple[list[CameraSolution | tuple], int]:
+def _initial_cameras(model: MotionModel, world, pixels) -> tuple[list[CameraSolution | CameraState], int]:
     """Starting poses (with intrinsics where known) and the number of exact minimal solutions."""
     from ici_localizer.special_cases import closed_form_start
 
@@ -170,19 +172,42 @@ def _initial_cameras(model: MotionModel, world, pixels) -> tuple[list[CameraSolu
     if n >= 6:
         K, R, t = dlt_pose(world, pixels)
         return [CameraSolution(R, t, Intrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2]))], 0
-    raise ValueError(
-        f'motion {model.name!r} with {n} landmarks needs the special landmark layout of its closed form '
-        '(see ici_localizer.special_cases) or at least 5 landmarks in general position',
-    )
+    if model.name != 'general':
+        return heading_search_starts(model, world), 0
+    raise ValueError(f'general motion needs at least 5 landmarks, got {n}')
+
+
+def heading_search_starts(model: MotionModel, world, headings: int = 16) -> list[CameraState]:
+    """Starts for constrained motions with too few landmarks for a closed form or the DLT.
+
+    These models have one angle; try ``headings`` of them, each with the
+    camera backed off from the landmarks' centroid along its line of sight at
+    two distances, and let the fit decide. Slower (tens of fits) but needs
+    nothing beyond the counting condition.
+    """
+    centroid = world.mean(axis=0)
+    spread = float(np.linalg.norm(world - centroid, axis=1).max())
+    starts = []
+    for angle in np.linspace(-np.pi, np.pi, headings, endpoint=False):
+        for distance in (2.0 * spread, 6.0 * spread):
+            state = model.state_at_heading(float(angle), centroid, distance)
+            if np.all(world @ state.R[2] + state.t[2] > 0):
+                starts.append(state)
+    if not starts:
+        raise ValueError(f'no heading puts the landmarks in front of a {model.name!r} camera')
+    return starts
 
 
 def _solve(model, intrinsics, world, pixels) -> tuple[_Refined, int]:
     starts, solutions = _initial_cameras(model, world, pixels)
     best = None
     for start in starts:
+        if isinstance(start, CameraState):  # a search start: the intrinsics follow from the pose
+            state, k0 = start, None
+        else:
+            state, k0 = model.state_from_pose(start.R, start.t), intrinsics.initial(start.intrinsics)
         try:
-            refined = _refine(model, intrinsics, model.state_from_pose(start.R, start.t),
-                              intrinsics.initial(start.intrinsics), world, pixels)
+            refined = _refine(model, intrinsics, state, k0, world, pixels)
         except ValueError:
             continue
         if best is None or refined.fit.cost < best.fit.cost - 1e-12 * max(best.fit.cost, 1.0) or (

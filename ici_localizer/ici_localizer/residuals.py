@@ -15,43 +15,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ici_localizer.intrinsics import IntrinsicsModel
-from ici_localizer.invariants import InvariantSet, model_invariants_and_jacobian
+from ici_localizer.invariants import InvariantSystem
 from ici_localizer.motion import CameraState, MotionModel
-
-MIN_DEPTH = 1e-9
-
-
-def normalized_coordinates(
-    model: MotionModel, state: CameraState, world: NDArray[np.float64],
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None:
-    """a = x/z, b = y/z and their Jacobians (n, p); None if a landmark is not in front."""
-    xc, jac = model.camera_points(state, world)
-    z = xc[:, 2]
-    if np.any(z <= MIN_DEPTH):
-        return None
-    a, b = xc[:, 0] / z, xc[:, 1] / z
-    da = (jac[0] - a[:, None] * jac[2]) / z[:, None]
-    db = (jac[1] - b[:, None] * jac[2]) / z[:, None]
-    return a, b, da, db
-
 
 def invariant_residuals(
     model: MotionModel,
     state: CameraState,
     world: NDArray[np.float64],
-    sets: tuple[InvariantSet, InvariantSet],
+    system: InvariantSystem,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
     """Whitened E_J, E_K (Eq. 38) for all n - 2 triplets of each kind, and d/dtheta."""
-    coordinates = normalized_coordinates(model, state, world)
+    coordinates = model.normalized_coordinates(state, world)
     if coordinates is None:
         return None
-    a, b, da, db = coordinates
-    j_set, k_set = sets
-    j_model, dj = model_invariants_and_jacobian(a, da, j_set)
-    k_model, dk = model_invariants_and_jacobian(b, db, k_set)
-    residuals = np.concatenate([j_set.whiten(j_set.observed - j_model), k_set.whiten(k_set.observed - k_model)])
-    jacobian = -np.vstack([j_set.whiten(dj), k_set.whiten(dk)])
-    return residuals, jacobian
+    return system.whitened_residuals(*coordinates)
 
 
 def reprojection_residuals(
@@ -63,15 +40,16 @@ def reprojection_residuals(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
     """Predicted minus observed pixels (u's then v's) over (theta, k)."""
     camera, k = state
-    coordinates = normalized_coordinates(model, camera, world)
+    coordinates = model.normalized_coordinates(camera, world)
     if coordinates is None:
         return None
-    a, b, da, db = coordinates
+    c, dc = coordinates
+    n = len(world)
     fx, fy, u0, v0 = intrinsics.expand @ k + intrinsics.offset
-    n = len(a)
-    residuals = np.concatenate([fx * a + u0 - pixels[:, 0], fy * b + v0 - pixels[:, 1]])
+    focal = np.concatenate([np.full(n, fx), np.full(n, fy)])
+    residuals = focal * c + np.concatenate([np.full(n, u0), np.full(n, v0)]) - np.concatenate([pixels[:, 0], pixels[:, 1]])
     d_full = np.zeros((2 * n, 4))  # d(u, v)/d(fx, fy, u0, v0)
-    d_full[:n, 0], d_full[:n, 2] = a, 1.0
-    d_full[n:, 1], d_full[n:, 3] = b, 1.0
-    jacobian = np.hstack([np.vstack([fx * da, fy * db]), d_full @ intrinsics.expand])
+    d_full[:n, 0], d_full[:n, 2] = c[:n], 1.0
+    d_full[n:, 1], d_full[n:, 3] = c[n:], 1.0
+    jacobian = np.hstack([focal[:, None] * dc, d_full @ intrinsics.expand])
     return residuals, jacobian
