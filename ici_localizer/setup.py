@@ -9,6 +9,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
+        (f'share/{PACKAGE}/config', ['config/localizer.yaml']),
+        (f'share/{PACKAGE}/launch', ['launch/localizer.launch.py']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -17,5 +19,5 @@ setup(
     description='Camera pose from tracked landmarks with unknown, varying intrinsics (inner camera invariants).',
     license='Apache-2.0',
     python_requires='>=3.11',
-    entry_points={'console_scripts': []},
+    entry_points={'console_scripts': ['ici_localizer = ici_localizer.node:main']},
 )

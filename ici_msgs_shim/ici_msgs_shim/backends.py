@@ -27,6 +27,9 @@ class MessageBackend(Protocol):
     def float64_array(self, values: ArrayLike) -> Any:
         """A ``float64[]`` or ``float64[N]`` field value."""
 
+    def byte(self, value: int) -> Any:
+        """A ROS ``byte`` field value."""
+
 
 class RclpyBackend:
     """Messages as the rclpy-generated Python classes (``sensor_msgs.msg.PointCloud2``, ...)."""
@@ -39,6 +42,9 @@ class RclpyBackend:
 
     def float64_array(self, values: ArrayLike) -> Any:
         return np.asarray(values, dtype=np.float64)
+
+    def byte(self, value: int) -> Any:
+        return bytes([value])  # rclpy types a ROS byte as a length-1 bytes
 
 
 class RosbagsBackend:
@@ -55,6 +61,9 @@ class RosbagsBackend:
 
     def float64_array(self, values: ArrayLike) -> Any:
         return np.asarray(values, dtype=np.float64)
+
+    def byte(self, value: int) -> Any:
+        return int(value)
 
 
 @cache

@@ -77,3 +77,26 @@ def intrinsics_from_camera_info(msg: Any) -> tuple[int, str, Intrinsics, tuple[i
     """(stamp_ns, frame_id, intrinsics from K, (width, height))."""
     K = np.asarray(msg.k, dtype=np.float64).reshape(3, 3)
     return stamp_ns_of(msg.header), str(msg.header.frame_id), Intrinsics.from_matrix(K), (int(msg.width), int(msg.height))
+
+
+def pose_with_covariance_stamped(
+    backend: MessageBackend,
+    stamp_ns: int,
+    frame_id: str,
+    R: NDArray[np.float64],  # noqa: N803
+    t: NDArray[np.float64],
+    covariance: NDArray[np.float64],
+) -> Any:
+    """PoseWithCovarianceStamped of the camera; ``covariance`` is 6x6 over (x, y, z, rot X, Y, Z).
+
+    The rotation block is about the fixed axes of ``frame_id``, as REP 103 and
+    robot_localization expect; it is written row-major into the 36 entries.
+    """
+    covariance = np.asarray(covariance, dtype=np.float64)
+    if covariance.shape != (6, 6):
+        raise ValueError(f'covariance must be 6x6, got {covariance.shape}')
+    stamped = pose_stamped(backend, stamp_ns, frame_id, R, t)
+    with_covariance = backend.new(
+        'geometry_msgs/msg/PoseWithCovariance', pose=stamped.pose, covariance=backend.float64_array(covariance.ravel()),
+    )
+    return backend.new('geometry_msgs/msg/PoseWithCovarianceStamped', header=stamped.header, pose=with_covariance)

@@ -1,0 +1,13 @@
+# Parameters of the ici_localizer node (ros2 run ici_localizer ici_localizer --ros-args --params-file ...)
+ici_localizer:
+  ros__parameters:
+    map_file: ""                 # landmark map YAML; empty: use the latched landmark_map topic
+    map_frame: map
+    motion: general              # general | planar | rotation_z | rotation_y
+    unknown_intrinsics: "fx fy u0 v0"   # or "f u0 v0" (square pixels) or "f" (+ principal_point)
+    ransac_threshold_px: 0.0     # > 0 enables 5-point RANSAC with this inlier threshold
+    min_landmarks: 6
+    planar_height: 0.0
+    image_width: 0
+    image_height: 0
+    diagnostics_period_s: 1.0

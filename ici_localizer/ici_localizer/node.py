@@ -1,0 +1,235 @@
+"""The ``ici_localizer`` node: tracked landmark pixels in, camera pose out.
+
+A thin adapter: it declares and validates parameters, converts messages
+through :mod:`ici_msgs_shim`, calls :func:`ici_localizer.frames.localize_frame`
+and publishes. Topics (relative, so they remap and namespace as usual):
+
+* subscribes ``landmarks`` (sensor_msgs/PointCloud2 id,u,v; sensor-data QoS) and,
+  when no ``map_file`` is set, ``landmark_map`` (PointCloud2 id,x,y,z; latched);
+* publishes ``pose`` (PoseStamped, the camera in ``map_frame``, stamped with the
+  image time), ``pose_with_covariance`` (PoseWithCovarianceStamped, REP 103
+  order), ``estimated_camera_info`` (CameraInfo of the per-frame intrinsics)
+  and ``/diagnostics``.
+
+No input stops it: undecodable messages, layouts that break the contract,
+unknown or duplicate ids, NaN pixels and unsolvable frames are counted and
+reported in diagnostics, and that frame publishes no pose.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.exceptions import ParameterUninitializedException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import CameraInfo, PointCloud2
+
+from ici_localizer.frames import LocalizerSettings, LocalizerStats, localize_frame, rejected
+from ici_localizer.intrinsics import OPTIONS
+from ici_localizer.motion import MOTION_DOF
+from ici_msgs_shim import (
+    LayoutError,
+    RclpyBackend,
+    camera_info,
+    landmark_map_from_cloud,
+    load_landmark_map,
+    observations_from_cloud,
+    pose_stamped,
+)
+from ici_msgs_shim.diagnostics import ERROR, OK, WARN, diagnostic_array
+from ici_msgs_shim.poses import pose_with_covariance_stamped
+from ici_msgs_shim.qos import LATCHED, RELIABLE, to_rclpy
+
+BACKEND = RclpyBackend()
+
+
+def _descriptor(description: str, kind: int, **extra: Any) -> ParameterDescriptor:
+    return ParameterDescriptor(description=description, type=kind, **extra)
+
+
+class LocalizerNode(Node):
+    def __init__(self, **node_options: Any) -> None:
+        super().__init__('ici_localizer', **node_options)
+        string, double, integer = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER
+        self.declare_parameter('map_file', '', _descriptor('Landmark map YAML; empty: subscribe to landmark_map', string))
+        self.declare_parameter('map_frame', 'map', _descriptor('frame_id of published poses', string))
+        self.declare_parameter('motion', 'general', _descriptor(f'one of {sorted(MOTION_DOF)}', string))
+        self.declare_parameter('unknown_intrinsics', 'fx fy u0 v0', _descriptor(f'one of {list(OPTIONS)}', string))
+        self.declare_parameter(
+            'principal_point', Parameter.Type.DOUBLE_ARRAY,
+            _descriptor("[u0, v0] in pixels; required with unknown_intrinsics 'f'", ParameterType.PARAMETER_DOUBLE_ARRAY),
+        )
+        self.declare_parameter(
+            'ransac_threshold_px', 0.0,
+            _descriptor('RANSAC inlier threshold in pixels; 0 disables RANSAC', double,
+                        floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1000.0)]),
+        )
+        self.declare_parameter(
+            'min_landmarks', 6,
+            _descriptor('frames with fewer known landmarks are rejected', integer,
+                        integer_range=[IntegerRange(from_value=1, to_value=100000)]),
+        )
+        self.declare_parameter('planar_height', 0.0, _descriptor("camera centre Y for motion 'planar'", double))
+        self.declare_parameter('image_width', 0, _descriptor('for estimated_camera_info (0: unknown)', integer))
+        self.declare_parameter('image_height', 0, _descriptor('for estimated_camera_info (0: unknown)', integer))
+        self.declare_parameter('diagnostics_period_s', 1.0, _descriptor('seconds between /diagnostics messages', double))
+
+        self.stats = LocalizerStats()
+        self.settings = self._settings_from({})
+        self.landmark_map = None
+        self._map_source = ''
+        self._load_map_file(self.get_parameter('map_file').value)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+        self.pose_publisher = self.create_publisher(PoseStamped, 'pose', to_rclpy(RELIABLE))
+        self.covariance_publisher = self.create_publisher(PoseWithCovarianceStamped, 'pose_with_covariance', to_rclpy(RELIABLE))
+        self.camera_info_publisher = self.create_publisher(CameraInfo, 'estimated_camera_info', to_rclpy(RELIABLE))
+        self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # raw: decode inside the callback, so a payload that is not a PointCloud2 is a counted rejection
+        self.create_subscription(PointCloud2, 'landmarks', self._on_landmarks, qos_profile_sensor_data, raw=True)
+        self.create_subscription(PointCloud2, 'landmark_map', self._on_map, to_rclpy(LATCHED), raw=True)
+        self._last_estimate = None
+        self._diagnostics_timer = self.create_timer(self.get_parameter('diagnostics_period_s').value, self._publish_diagnostics)
+
+    # --- parameters -------------------------------------------------------------
+    def _value(self, name: str, overrides: dict[str, Any]) -> Any:
+        if name in overrides:
+            return overrides[name]
+        try:
+            return self.get_parameter(name).value
+        except ParameterUninitializedException:
+            return None
+
+    def _settings_from(self, overrides: dict[str, Any]) -> LocalizerSettings:
+        principal_point = self._value('principal_point', overrides)
+        if principal_point is not None and len(principal_point) == 0:
+            principal_point = None
+        if principal_point is not None and len(principal_point) != 2:
+            raise ValueError('principal_point must be [u0, v0]')
+        threshold = float(self._value('ransac_threshold_px', overrides))
+        return LocalizerSettings(
+            motion=self._value('motion', overrides),
+            unknown_intrinsics=self._value('unknown_intrinsics', overrides),
+            principal_point=tuple(float(c) for c in principal_point) if principal_point is not None else None,
+            ransac_threshold_px=threshold if threshold > 0 else None,
+            min_landmarks=int(self._value('min_landmarks', overrides)),
+            planar_height=float(self._value('planar_height', overrides)),
+        ).validate()
+
+    def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        overrides = {p.name: p.value for p in parameters}
+        try:
+            self._settings_from(overrides)
+            if overrides.get('map_file'):
+                load_landmark_map(overrides['map_file'])
+            if 'diagnostics_period_s' in overrides and not overrides['diagnostics_period_s'] > 0:
+                raise ValueError('diagnostics_period_s must be positive')
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters: list[Parameter]) -> None:
+        self.settings = self._settings_from({})
+        for p in parameters:
+            if p.name == 'map_file':
+                self._load_map_file(p.value)
+
+    def _load_map_file(self, path: str) -> None:
+        if path:
+            self.landmark_map = load_landmark_map(path)  # validated before: raises only at start-up
+            self._map_source = path
+            self.get_logger().info(f'loaded {len(self.landmark_map)} landmarks from {path}')
+
+    # --- callbacks -------------------------------------------------------------
+    def _on_map(self, data: bytes) -> None:
+        if self._map_source and self._map_source != 'landmark_map':
+            return  # a map file takes precedence
+        try:
+            self.landmark_map = landmark_map_from_cloud(deserialize_message(data, PointCloud2))
+            self._map_source = 'landmark_map'
+        except Exception as exc:  # noqa: BLE001 - any bad map message is reported, never fatal
+            self.get_logger().warning(f'ignoring landmark_map: {exc}')
+
+    def _on_landmarks(self, data: bytes) -> None:
+        try:
+            msg = deserialize_message(data, PointCloud2)
+        except Exception as exc:  # noqa: BLE001 - a corrupt payload must not stop the node
+            self.stats.record(rejected('layout', f'undecodable PointCloud2: {exc}'))
+            return
+        try:
+            observations = observations_from_cloud(msg)
+        except LayoutError as exc:
+            self.stats.record(rejected('layout', str(exc)))
+            return
+        outcome = localize_frame(observations.ids, observations.pixels, self.landmark_map, self.settings)
+        self.stats.record(outcome)
+        if outcome.estimate is None:
+            self.get_logger().debug(f'frame at {observations.stamp_ns} ns rejected: {outcome.reason}')
+            return
+        self._publish(observations, outcome.estimate)
+
+    def _publish(self, observations, estimate) -> None:
+        stamp, frame = observations.stamp_ns, self.get_parameter('map_frame').value
+        self.pose_publisher.publish(pose_stamped(BACKEND, stamp, frame, estimate.R, estimate.t))
+        self.covariance_publisher.publish(
+            pose_with_covariance_stamped(BACKEND, stamp, frame, estimate.R, estimate.t, estimate.covariance),
+        )
+        size = (self.get_parameter('image_width').value, self.get_parameter('image_height').value)
+        self.camera_info_publisher.publish(camera_info(BACKEND, stamp, observations.frame_id, estimate.intrinsics, size))
+        self._last_estimate = estimate
+
+    def _publish_diagnostics(self) -> None:
+        stats, estimate = self.stats, self._last_estimate
+        if self.landmark_map is None:
+            level, message = ERROR, 'no landmark map'
+        elif stats.frames and stats.poses == 0:
+            level, message = ERROR, f'no pose yet: {stats.last_reason}'
+        elif sum(stats.rejected.values()):
+            level, message = WARN, f'{sum(stats.rejected.values())} of {stats.frames} frames rejected; last: {stats.last_reason}'
+        else:
+            level, message = OK, f'{stats.poses} poses'
+        values: dict[str, object] = {
+            'frames': stats.frames, 'poses': stats.poses, 'unknown_ids': stats.unknown_ids,
+            'non_finite_pixels': stats.non_finite_pixels, 'map_landmarks': len(self.landmark_map or ()),
+        }
+        values.update({f'rejected_{k}': v for k, v in sorted(stats.rejected.items())})
+        if estimate is not None:
+            values.update({
+                'last_inliers': int(estimate.inliers.sum()), 'last_rms_px': f'{estimate.rms_px:.3f}',
+                'last_fx': f'{estimate.fx:.2f}', 'last_fy': f'{estimate.fy:.2f}',
+            })
+        self.diagnostics_publisher.publish(
+            diagnostic_array(BACKEND, self.get_clock().now().nanoseconds, 'ici_localizer: pose', level, message, values),
+        )
+
+
+def main(argv: list[str] | None = None) -> int:
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    try:
+        node = LocalizerNode()
+    except ValueError as exc:  # bad parameters or map file at start-up
+        print(f'ici_localizer: error: {exc}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
