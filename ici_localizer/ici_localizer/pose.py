@@ -101,10 +101,15 @@ def _check_geometry(world: NDArray[np.float64], model: MotionModel, unknown: str
     singular = np.sqrt(np.maximum(np.linalg.eigvalsh(centred.T @ centred)[::-1], 0.0))
     if singular[1] < PLANARITY_TOLERANCE * singular[0]:
         raise ValueError('degenerate geometry: the landmarks are collinear')
-    if model.name == 'general' and unknown == 'fx fy u0 v0' and singular[2] < PLANARITY_TOLERANCE * singular[0]:
+    if model.name == 'general' and singular[2] < PLANARITY_TOLERANCE * singular[0]:
+        if unknown == 'fx fy u0 v0':
+            raise ValueError(
+                'degenerate geometry: the landmarks are coplanar; one view of a plane cannot fix the pose '
+                'and four intrinsics (8 constraints for 10 unknowns)',
+            )
         raise ValueError(
-            'degenerate geometry: the landmarks are coplanar; one view of a plane cannot fix '
-            'the pose and four intrinsics (use unknown_intrinsics="f u0 v0" or "f")',
+            'coplanar landmarks: solvable with these intrinsics in principle, but this version starts '
+            'from the DLT, which needs landmarks off a plane',
         )
 
 
@@ -301,13 +306,17 @@ def estimate_pose(
         generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         inliers = _ransac(model, intrinsics, world, image, float(ransac_threshold_px), generator)
     refined, solutions = _solve(model, intrinsics, world[inliers], image[inliers])
-    if ransac_threshold_px is not None:  # re-classify with the refined camera, then refine once more
+    # Local optimisation (LO-RANSAC): a 5-point hypothesis is noisy and can lock onto a wrong fit of
+    # a subset, so re-classify with each refined camera, the threshold shrinking from 3x to 1x.
+    schedule = (3.0, 2.0, 1.0, 1.0, 1.0) if ransac_threshold_px is not None else ()
+    for step, factor in enumerate(schedule):
         k = intrinsics.intrinsics(refined.k)
         errors = reprojection_errors(refined.camera.R, refined.camera.t, k, world, image)
-        new_inliers = errors < ransac_threshold_px
-        if new_inliers.sum() >= needed and not np.array_equal(new_inliers, inliers):
-            inliers = new_inliers
-            refined = _refine(model, intrinsics, refined.camera, refined.k, world[inliers], image[inliers])
+        new_inliers = errors < factor * ransac_threshold_px
+        if new_inliers.sum() < needed or (factor == 1.0 and step > 2 and np.array_equal(new_inliers, inliers)):
+            break
+        inliers = new_inliers
+        refined = _refine(model, intrinsics, refined.camera, refined.k, world[inliers], image[inliers])
     return _result(model, intrinsics, refined, world, image, inliers, solutions, prior_sigma_px)
 
 
