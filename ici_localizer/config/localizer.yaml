@@ -6,6 +6,7 @@ ici_localizer:
     motion: general              # general | planar | rotation_z | rotation_y
     unknown_intrinsics: "fx fy u0 v0"   # or "f u0 v0" (square pixels) or "f" (+ principal_point)
     ransac_threshold_px: 0.0     # > 0 enables 5-point RANSAC with this inlier threshold
+    ransac_seed: 0               # RANSAC sampling is seeded, so a replayed bag gives the same poses
     min_landmarks: 6
     planar_height: 0.0
     image_width: 0

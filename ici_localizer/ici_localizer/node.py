@@ -78,12 +78,14 @@ class LocalizerNode(Node):
             _descriptor('frames with fewer known landmarks are rejected', integer,
                         integer_range=[IntegerRange(from_value=1, to_value=100000)]),
         )
+        self.declare_parameter('ransac_seed', 0, _descriptor('seed of the RANSAC sampler: replays are reproducible', integer))
         self.declare_parameter('planar_height', 0.0, _descriptor("camera centre Y for motion 'planar'", double))
         self.declare_parameter('image_width', 0, _descriptor('for estimated_camera_info (0: unknown)', integer))
         self.declare_parameter('image_height', 0, _descriptor('for estimated_camera_info (0: unknown)', integer))
         self.declare_parameter('diagnostics_period_s', 1.0, _descriptor('seconds between /diagnostics messages', double))
 
         self.stats = LocalizerStats()
+        self._rng = np.random.default_rng(self.get_parameter('ransac_seed').value)
         self.settings = self._settings_from({})
         self.landmark_map = None
         self._map_source = ''
@@ -171,7 +173,7 @@ class LocalizerNode(Node):
         except LayoutError as exc:
             self.stats.record(rejected('layout', str(exc)))
             return
-        outcome = localize_frame(observations.ids, observations.pixels, self.landmark_map, self.settings)
+        outcome = localize_frame(observations.ids, observations.pixels, self.landmark_map, self.settings, self._rng)
         self.stats.record(outcome)
         if outcome.estimate is None:
             self.get_logger().debug(f'frame at {observations.stamp_ns} ns rejected: {outcome.reason}')
