@@ -12,7 +12,7 @@ STAMP := $(VENV)/.ici-installed
 PACKAGES := ici_geometry ici_msgs_shim ici_localizer ici_selfcalib
 SHARED_DATA ?= ../shared/data
 
-.PHONY: setup demo test bags colcon clean
+.PHONY: setup demo test bags bench colcon clean
 
 setup: $(STAMP)
 
@@ -28,6 +28,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
+
+# Benchmarks: install the pinned benchmark-only extra, then print and record the tables in bench/.
+bench: $(STAMP)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements/bench.txt
+	$(BIN)/python bench/pose.py
 
 # Regenerate every committed bag (see bags/README.md).
 bags: $(STAMP)

@@ -19,5 +19,8 @@ setup(
     description='Camera pose from tracked landmarks with unknown, varying intrinsics (inner camera invariants).',
     license='Apache-2.0',
     python_requires='>=3.11',
-    entry_points={'console_scripts': ['ici_localizer = ici_localizer.node:main']},
+    entry_points={'console_scripts': [
+        'ici_localizer = ici_localizer.node:main',
+        'ici-pose-report = ici_localizer.report:main',
+    ]},
 )

@@ -1,9 +1,9 @@
-"""The README's main job: replay every bundled bag onto a live ROS 2 graph and summarise it.
+"""The README's main job: localize the camera in every bundled bag, live, against ground truth.
 
-For each bag, ``ici-listen`` (one process) subscribes to the bag's topics and
-``ici-replay`` (another process) publishes them with the recorded timing, sped
-up; the listener's summary is what arrived over DDS. Later stages add the
-localizer and self-calibration nodes to this graph.
+For each bag three processes share a ROS 2 graph: the ``ici_localizer`` node
+(map from the bag's YAML), ``ici-pose-report`` (compares the node's poses and
+intrinsics with the bag's ground truth by stamp) and ``ici-replay`` (publishes
+the bag with its recorded timing, sped up). Nothing but DDS connects them.
 """
 
 from __future__ import annotations
@@ -15,9 +15,13 @@ import time
 from pathlib import Path
 
 from ici_msgs_shim.bagio import BagError, bag_info
+from ici_msgs_shim.recording import map_yaml_path
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
+
+# model_house has a handful of tracks 5-12 px off (see bags/README.md): localize it with RANSAC
+LOCALIZER_PARAMETERS = {'model_house': ['-p', 'ransac_threshold_px:=3.0']}
 
 
 def bundled_bags() -> list[Path]:
@@ -26,39 +30,49 @@ def bundled_bags() -> list[Path]:
 
 def run_bag(bag: Path) -> bool:
     info = bag_info(bag)
-    topics = [t.name for t in info.topics]
-    rate = max(1.0, info.duration_s / 2.0)  # about two seconds per bag
-    print(f'\n=== {bag.relative_to(REPO)}: {info.custom_data.get("ici.source", "?")}')
-    listener = subprocess.Popen(
-        [str(BIN / 'ici-listen'), *topics, '--idle-timeout', '1.5', '--timeout', '60'],
+    rate = max(1.0, info.duration_s / 3.0)  # about three seconds per bag
+    map_file = map_yaml_path(bag)
+    width, height = info.custom_data.get('ici.image_size', '0x0').split('x')
+    localizer = subprocess.Popen(
+        [str(BIN / 'ici_localizer'), '--ros-args', '-p', f'map_file:={map_file}', '-p', f'image_width:={width}',
+         '-p', f'image_height:={height}', '--log-level', 'warn', *LOCALIZER_PARAMETERS.get(bag.name, [])],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
-    replay = subprocess.run(
-        [str(BIN / 'ici-replay'), str(bag), '--rate', f'{rate:g}', '--wait-for-subscribers', '30'],
-        capture_output=True, text=True,
+    report = subprocess.Popen(
+        [str(BIN / 'ici-pose-report'), '--map-file', str(map_file), '--idle-timeout', '2', '--timeout', '90'],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
-    heard, _ = listener.communicate(timeout=90)
-    print(replay.stdout.rstrip())
-    if replay.returncode:
-        print(replay.stderr.rstrip())
-    print(heard.rstrip())
-    return replay.returncode == 0 and listener.returncode == 0
+    try:
+        replay = subprocess.run(
+            [str(BIN / 'ici-replay'), str(bag), '--rate', f'{rate:g}', '--wait-for-subscribers', '30'],
+            capture_output=True, text=True, timeout=120,
+        )
+        result, _ = report.communicate(timeout=120)
+    finally:
+        localizer.terminate()
+        localizer_output, _ = localizer.communicate(timeout=30)
+    first_line = replay.stdout.splitlines()[0] if replay.stdout else replay.stderr.strip()
+    print(f'\n=== {bag.name}: {info.custom_data.get("ici.source", "?")}\n  {first_line}\n  {result.strip()}')
+    if replay.returncode or report.returncode:
+        print(f'  replay: {replay.stderr.strip()}\n  localizer: {localizer_output.strip()[-500:]}')
+    return replay.returncode == 0 and report.returncode == 0
 
 
 def main() -> int:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')  # keep the demo off the LAN
     print(
         f'ici demo: ROS 2 Jazzy rclpy on Fast DDS, ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")}, '
-        f'discovery {os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]}',
+        f'discovery {os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]}\n'
+        'ici_localizer estimates the pose and the intrinsics of every frame with nothing known about the camera',
     )
     start = time.monotonic()
     try:
         results = {bag.name: run_bag(bag) for bag in bundled_bags()}
-    except BagError as exc:
+    except (BagError, subprocess.TimeoutExpired) as exc:
         print(f'demo: error: {exc}', file=sys.stderr)
         return 1
     failed = [name for name, ok in results.items() if not ok]
-    print(f'\n{len(results) - len(failed)}/{len(results)} bags replayed and received in {time.monotonic() - start:.1f} s')
+    print(f'\n{len(results) - len(failed)}/{len(results)} bags localized in {time.monotonic() - start:.1f} s')
     return 1 if failed else 0
 
 

@@ -7,10 +7,12 @@ relies on that.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dsyevd
 
 from ici_geometry import decompose_projection
 
@@ -26,29 +28,27 @@ class NormalizedDLT:
         return self.pixels_from_normalized @ p.reshape(3, 4) @ self.normalized_from_world
 
 
-def _similarity(points: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
-    centre = points.mean(axis=0)
-    scale = float(np.sqrt(np.mean(np.sum((points - centre) ** 2, axis=1))))
-    if scale < 1e-12:
-        raise ValueError('all points coincide')
-    return centre, scale
-
-
 def normalized_dlt(world: NDArray[np.float64], pixels: NDArray[np.float64]) -> NormalizedDLT:
-    world_centre, world_scale = _similarity(world)
-    pixel_centre, pixel_scale = _similarity(pixels)
-    X = np.column_stack([(world - world_centre) / world_scale, np.ones(len(world))])
-    x = (pixels - pixel_centre) / pixel_scale
     n = len(world)
+    world_centre, pixel_centre = world.mean(axis=0), pixels.mean(axis=0)
+    X = np.ones((n, 4))
+    X[:, :3] = world - world_centre
+    x = pixels - pixel_centre
+    world_scale = math.sqrt(float(np.einsum('ij,ij->', X[:, :3], X[:, :3])) / n)  # RMS distance to the centroid
+    pixel_scale = math.sqrt(float(np.einsum('ij,ij->', x, x)) / n)
+    if world_scale < 1e-12 or pixel_scale < 1e-12:
+        raise ValueError('all points coincide')
+    X[:, :3] /= world_scale
+    x /= pixel_scale
     A = np.zeros((2 * n, 12))
     A[0::2, 0:4] = X
-    A[0::2, 8:12] = -x[:, :1] * X
     A[1::2, 4:8] = X
-    A[1::2, 8:12] = -x[:, 1:2] * X
+    A[:, 8:12] = -x.reshape(-1, 1) * np.repeat(X, 2, axis=0)  # rows alternate u, v
     T_inv = np.array([[pixel_scale, 0, pixel_centre[0]], [0, pixel_scale, pixel_centre[1]], [0, 0, 1.0]])
-    U = np.eye(4)
-    U[:3, :3] /= world_scale
+    U = np.zeros((4, 4))
+    U[:3, :3] = np.eye(3) / world_scale
     U[:3, 3] = -world_centre / world_scale
+    U[3, 3] = 1.0
     return NormalizedDLT(A, T_inv, U)
 
 
@@ -57,10 +57,12 @@ def dlt_projection(world: NDArray[np.float64], pixels: NDArray[np.float64]) -> N
     if len(world) < 6:
         raise ValueError(f'the DLT needs at least 6 landmarks, got {len(world)}')
     system = normalized_dlt(world, pixels)
-    _, singular, vt = np.linalg.svd(system.matrix, full_matrices=False)
-    if singular[10] < 1e-9 * singular[0]:
+    # the null vector from the 12x12 normal matrix (LAPACK syevd): after Hartley normalisation its
+    # squared conditioning is harmless for a starting point, and it is twice as fast as an SVD here
+    eigenvalues, eigenvectors, info = dsyevd(system.matrix.T @ system.matrix)
+    if info != 0 or eigenvalues[1] < 1e-18 * eigenvalues[-1]:
         raise ValueError('degenerate landmark configuration for the DLT (coplanar or collinear points)')
-    return system.projection(vt[11])
+    return system.projection(eigenvectors[:, 0])
 
 
 def dlt_pose(world: NDArray[np.float64], pixels: NDArray[np.float64]):

@@ -42,7 +42,13 @@ class InvariantSet:
     others: NDArray[np.intp]
     observed: NDArray[np.float64]  # J_j (or K_j) from the measured pixels
     scale: float  # D = u_i - u_k
-    whitening: NDArray[np.float64]  # W (m x m) with W^T W = Cov(J)^-1 for sigma = 1
+    basis: NDArray[np.float64]  # V (m x 2), orthonormal columns spanning U = [1 - J, J]
+    shrink: NDArray[np.float64]  # (1 + l)^(-1/2) - 1 for the eigenvalues l of U^T U
+
+    @property
+    def whitening(self) -> NDArray[np.float64]:
+        """W = D (I + V diag(shrink) V^T), W^T W = Cov(J)^-1 for sigma = 1 (explicit, for tests)."""
+        return self.scale * (np.eye(len(self.observed)) + (self.basis * self.shrink) @ self.basis.T)
 
 
 def choose_base_pair(coordinates: NDArray[np.float64]) -> tuple[int, int]:
@@ -66,16 +72,16 @@ def invariant_set(coordinates: NDArray[np.float64]) -> InvariantSet:
     keep[[base_i, base_k]] = False
     others = np.flatnonzero(keep)
     observed = ratio_invariants(coordinates, base_i, base_k, others)
-    return InvariantSet(base_i, base_k, others, observed, scale, scale * _inverse_sqrt_identity_plus_gram(observed))
+    basis, shrink = _inverse_sqrt_identity_plus_gram(observed)
+    return InvariantSet(base_i, base_k, others, observed, scale, basis, shrink)
 
 
-def _inverse_sqrt_identity_plus_gram(observed: NDArray[np.float64]) -> NDArray[np.float64]:
-    """(I + U U^T)^(-1/2) for U = [1 - J, J], through the 2x2 eigenproblem of U^T U.
+def _inverse_sqrt_identity_plus_gram(observed: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(I + U U^T)^(-1/2) = I + V diag(shrink) V^T for U = [1 - J, J], via the 2x2 eigenproblem of U^T U.
 
     With U^T U = E diag(l) E^T, the columns of V = U E diag(l)^(-1/2) are
-    orthonormal and U U^T = V diag(l) V^T, so the inverse square root is
-    I + V diag((1 + l)^(-1/2) - 1) V^T. A zero eigenvalue (U of rank one)
-    contributes nothing.
+    orthonormal and U U^T = V diag(l) V^T, so shrink = (1 + l)^(-1/2) - 1. A
+    zero eigenvalue (U of rank one) contributes nothing.
     """
     p, q = 1.0 - observed, observed
     g11, g12, g22 = float(p @ p), float(p @ q), float(q @ q)
@@ -85,14 +91,16 @@ def _inverse_sqrt_identity_plus_gram(observed: NDArray[np.float64]) -> NDArray[n
         vectors = [(eigenvalue - g22, g12) for eigenvalue in eigenvalues]
     else:
         vectors = [(1.0, 0.0), (0.0, 1.0)] if g11 >= g22 else [(0.0, 1.0), (1.0, 0.0)]
-    result = np.eye(len(observed))
+    columns, shrink = [], []
     for eigenvalue, (e1, e2) in zip(eigenvalues, vectors):
         if eigenvalue <= 1e-12 * max(eigenvalues[0], 1e-300):
+            columns.append(np.zeros(len(observed)))
+            shrink.append(0.0)
             continue
         norm = math.hypot(e1, e2) * math.sqrt(eigenvalue)
-        v = (e1 * p + e2 * q) / norm
-        result += (1.0 / math.sqrt(1.0 + eigenvalue) - 1.0) * np.outer(v, v)
-    return result
+        columns.append((e1 * p + e2 * q) / norm)
+        shrink.append(1.0 / math.sqrt(1.0 + eigenvalue) - 1.0)
+    return np.column_stack(columns), np.array(shrink)
 
 
 def invariant_covariance(observed: NDArray[np.float64], scale: float, sigma: float = 1.0) -> NDArray[np.float64]:
@@ -109,21 +117,25 @@ class InvariantSystem:
     base_k: NDArray[np.intp]
     others: NDArray[np.intp]
     observed: NDArray[np.float64]  # [J; K]
-    whitening: NDArray[np.float64]  # blockdiag(W_J, W_K)
+    scale: NDArray[np.float64]  # D per row: D_J for the J rows, D_K for the K rows
+    basis: NDArray[np.float64]  # (2m, 4): V_J in rows/columns of J, V_K in those of K
+    shrink: NDArray[np.float64]  # (4,)
 
     @classmethod
     def from_pixels(cls, pixels: NDArray[np.float64]) -> InvariantSystem:
         n = len(pixels)
         j_set, k_set = invariant_set(pixels[:, 0]), invariant_set(pixels[:, 1])
         m = len(j_set.others)
-        whitening = np.zeros((2 * m, 2 * m))
-        whitening[:m, :m], whitening[m:, m:] = j_set.whitening, k_set.whitening
+        basis = np.zeros((2 * m, 4))
+        basis[:m, :2], basis[m:, 2:] = j_set.basis, k_set.basis
         return cls(
             base_i=np.concatenate([np.full(m, j_set.base_i), np.full(m, n + k_set.base_i)]),
             base_k=np.concatenate([np.full(m, j_set.base_k), np.full(m, n + k_set.base_k)]),
             others=np.concatenate([j_set.others, n + k_set.others]),
             observed=np.concatenate([j_set.observed, k_set.observed]),
-            whitening=whitening,
+            scale=np.concatenate([np.full(m, j_set.scale), np.full(m, k_set.scale)]),
+            basis=basis,
+            shrink=np.concatenate([j_set.shrink, k_set.shrink]),
         )
 
     def whitened_residuals(self, c: NDArray[np.float64], dc: NDArray[np.float64]):
@@ -135,5 +147,6 @@ class InvariantSystem:
         stacked = np.empty((len(values), 1 + dc.shape[1]))
         stacked[:, 0] = self.observed - values
         stacked[:, 1:] = -d_values
-        whitened = self.whitening @ stacked
+        # W S = D (S + V diag(shrink) V^T S): O(m), whatever the number of landmarks
+        whitened = self.scale[:, None] * (stacked + self.basis @ (self.shrink[:, None] * (self.basis.T @ stacked)))
         return whitened[:, 0], whitened[:, 1:]

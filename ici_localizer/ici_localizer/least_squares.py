@@ -37,7 +37,7 @@ def levenberg_marquardt(
     state: State,
     *,
     max_iterations: int = 50,
-    relative_tolerance: float = 1e-9,
+    relative_tolerance: float = 1e-6,  # chi^2 ~ m at the optimum: smaller changes are statistically irrelevant
 ) -> Fit[State]:
     """Minimise |r(state)|^2. ``evaluate`` returns None for an invalid state (e.g. points behind)."""
     evaluation = evaluate(state)

@@ -1,0 +1,297 @@
+"""Benchmark: camera pose with unknown intrinsics, side by side with established tools.
+
+    make bench            # or: .venv/bin/python bench/pose.py [--trials N] [--out bench/pose.md]
+
+Same data for every method in one run. Synthetic cells: n landmarks in a 4 m
+box 6-10 m ahead, sigma px Gaussian noise, intrinsics drawn per trial (fx
+500-1200, aspect fy/fx 0.9-1.1, principal point +-40 px off centre, 640x480).
+The same draws are then repeated with square pixels (fy = fx), where methods
+that assume square pixels (ici 'f u0 v0', ici 'f', PoseLib p4pf, pycolmap) are
+correctly specified. Real: every view of the VGG sets, against the ground truth
+from decomposing their P.
+
+Methods
+* ici (fx fy u0 v0) / (f u0 v0) / (f, true pp): ici_localizer.estimate_pose.
+* OpenCV solvePnP SQPNP with the true K (an oracle) and with a stale K
+  (focal x 1.2, principal point at the image centre).
+* DLT + RQ: the linear camera, decomposed (n >= 6).
+* ML resection: Levenberg-Marquardt on the reprojection error over pose and
+  fx, fy, u0, v0, started at the truth (an oracle start, so it finds the
+  maximum-likelihood optimum, which reaches the Cramer-Rao bound here).
+* PoseLib p4pf (true pp): the minimal 4-point pose+focal solver, best of up
+  to 20 random 4-point samples by reprojection error on all points.
+* pycolmap estimate_and_refine_absolute_pose (SIMPLE_PINHOLE, true pp,
+  estimate_focal_length and refine_focal_length; RANSAC max error 4 sigma + 1 px).
+
+Metrics: rotation error median / p90 (deg), camera-centre error median (% of
+the distance to the landmarks' centroid), focal error median (% of fx),
+failures (no answer: an error raised or no solution returned), median
+microseconds per solve. Medians are over every answer, however far off.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / 'tests' / 'helpers'))
+
+from localizer_problems import Problem, random_problem  # noqa: E402
+
+from ici_geometry import Intrinsics, project, rotation_angle_deg  # noqa: E402
+from ici_localizer import estimate_pose  # noqa: E402
+from ici_localizer.dlt import dlt_pose  # noqa: E402
+from ici_localizer.intrinsics import intrinsics_model  # noqa: E402
+from ici_localizer.motion import GeneralMotion  # noqa: E402
+from ici_localizer.pose import _fit_reprojection  # noqa: E402
+
+try:
+    import poselib
+    import pycolmap
+except ImportError:  # pragma: no cover - the bench extra is missing
+    sys.exit('bench/pose.py needs the benchmark extra: make bench (pip install -r requirements/bench.txt)')
+
+Answer = tuple[np.ndarray, np.ndarray, float]  # R, t, fx
+
+
+@dataclass(frozen=True)
+class Case:
+    problem: Problem
+    sigma: float
+
+
+def ici(option: str) -> Callable[[Case], Answer]:
+    def solve(case: Case) -> Answer:
+        p = case.problem
+        pp = (p.intrinsics.u0, p.intrinsics.v0) if option == 'f' else None
+        e = estimate_pose(p.world, p.pixels, unknown_intrinsics=option, principal_point=pp)
+        return e.R, e.t, e.fx
+    return solve
+
+
+def opencv(stale: bool) -> Callable[[Case], Answer]:
+    def solve(case: Case) -> Answer:
+        p = case.problem
+        K = p.intrinsics.K.copy()
+        if stale:
+            K = np.array([[1.2 * K[0, 0], 0, 319.5], [0, 1.2 * K[1, 1], 239.5], [0, 0, 1.0]])
+        ok, rvec, tvec = cv2.solvePnP(p.world, p.pixels, K, None, flags=cv2.SOLVEPNP_SQPNP)
+        if not ok:
+            raise ValueError('solvePnP failed')
+        return cv2.Rodrigues(rvec)[0], tvec.ravel(), K[0, 0]
+    return solve
+
+
+def dlt(case: Case) -> Answer:
+    K, R, t = dlt_pose(case.problem.world, case.problem.pixels)
+    return R, t, K[0, 0]
+
+
+def ml_resection(case: Case) -> Answer:
+    p = case.problem
+    model, intrinsics = GeneralMotion(), intrinsics_model('fx fy u0 v0', None)
+    k0 = np.array([p.intrinsics.fx, p.intrinsics.fy, p.intrinsics.u0, p.intrinsics.v0])
+    fit = _fit_reprojection(model, intrinsics, model.state_from_pose(p.R, p.t), k0, p.world, p.pixels)
+    camera, k = fit.state
+    return camera.R, camera.t, float(k[0])
+
+
+def p4pf(case: Case, rng=np.random.default_rng(7)) -> Answer:
+    p = case.problem
+    pp = np.array([p.intrinsics.u0, p.intrinsics.v0])
+    centred = p.pixels - pp
+    n, best = len(p.world), None
+    samples = [np.arange(4)] if n == 4 else [rng.choice(n, 4, replace=False) for _ in range(20)]
+    for sample in samples:
+        poses, focals = poselib.p4pf(centred[sample], p.world[sample], True)
+        for pose, f in zip(poses, focals):
+            K = Intrinsics(f, f, pp[0], pp[1]).K
+            projected, depth = project(K, pose.R, pose.t, p.world)
+            if np.any(depth <= 0):
+                continue
+            error = float(np.sum((projected - p.pixels) ** 2))
+            if best is None or error < best[0]:
+                best = (error, pose.R, np.asarray(pose.t), f)
+    if best is None:
+        raise ValueError('p4pf: no solution')
+    return best[1], best[2], best[3]
+
+
+def colmap(case: Case) -> Answer:
+    p = case.problem
+    camera = pycolmap.Camera(model='SIMPLE_PINHOLE', width=640, height=480,
+                             params=[1.2 * p.intrinsics.fx, p.intrinsics.u0, p.intrinsics.v0])
+    estimation = pycolmap.AbsolutePoseEstimationOptions()
+    estimation.estimate_focal_length = True
+    estimation.ransac.max_error = 4 * case.sigma + 1.0
+    refinement = pycolmap.AbsolutePoseRefinementOptions()
+    refinement.refine_focal_length = True
+    result = pycolmap.estimate_and_refine_absolute_pose(p.pixels, p.world, camera, estimation, refinement)
+    if result is None:
+        raise ValueError('pycolmap: no solution')
+    pose = result['cam_from_world']
+    return pose.rotation.matrix(), np.asarray(pose.translation), float(camera.params[0])
+
+
+METHODS: dict[str, tuple[Callable[[Case], Answer], int]] = {  # name: (solver, minimum n)
+    'ici (fx fy u0 v0)': (ici('fx fy u0 v0'), 5),
+    'ici (f u0 v0)': (ici('f u0 v0'), 5),
+    'ici (f, true pp)': (ici('f'), 4),
+    'OpenCV SQPNP, true K (oracle)': (opencv(False), 4),
+    'OpenCV SQPNP, stale K': (opencv(True), 4),
+    'DLT + RQ': (dlt, 6),
+    'ML resection (oracle start)': (ml_resection, 5),
+    'PoseLib p4pf (true pp)': (p4pf, 4),
+    'pycolmap abs. pose + focal (true pp)': (colmap, 4),
+}
+
+
+def evaluate(method: Callable[[Case], Answer], case: Case) -> tuple[float, float, float, float] | None:
+    p = case.problem
+    start = time.perf_counter()
+    try:
+        R, t, fx = method(case)
+    except (ValueError, np.linalg.LinAlgError, cv2.error):
+        return None
+    elapsed = (time.perf_counter() - start) * 1e6
+    center, true_center = -R.T @ t, -p.R.T @ p.t
+    distance = np.linalg.norm(true_center - p.world.mean(axis=0))
+    return (rotation_angle_deg(R, p.R), 100 * np.linalg.norm(center - true_center) / distance,
+            100 * abs(fx - p.intrinsics.fx) / p.intrinsics.fx, elapsed)
+
+
+def summarize(rows: list[tuple[float, float, float, float] | None]) -> str:
+    ok = [r for r in rows if r is not None and np.isfinite(r[0])]
+    failures = len(rows) - len(ok)
+    if not ok:
+        return f'| - | - | - | - | {failures} | - |'
+    a = np.array(ok)
+    return (f'| {np.median(a[:, 0]):.3f} | {np.percentile(a[:, 0], 90):.3f} | {np.median(a[:, 1]):.3f} '
+            f'| {np.median(a[:, 2]):.2f} | {failures} | {np.median(a[:, 3]):.0f} |')
+
+
+HEADER = '| method | rot med (deg) | rot p90 (deg) | centre med (%) | focal med (%) | failures | us/solve |\n|---|---|---|---|---|---|---|'
+
+
+def synthetic(trials: int, square: bool, out: list[str]) -> dict:
+    medians = {}
+    for n in (5, 6, 10, 20, 50):
+        for sigma in (0.0, 0.5, 1.0, 2.5):
+            rng = np.random.default_rng(1000 * n + int(10 * sigma))
+            cases = []
+            for _ in range(trials):
+                p = random_problem(rng, n, sigma=sigma)
+                if square:  # the same draw with fy = fx, pixels re-projected with the same noise
+                    noise = p.pixels - p.true_pixels
+                    k = Intrinsics(p.intrinsics.fx, p.intrinsics.fx, p.intrinsics.u0, p.intrinsics.v0)
+                    true_pixels, _ = project(k.K, p.R, p.t, p.world)
+                    p = Problem(k, p.R, p.t, p.world, true_pixels + noise, true_pixels)
+                cases.append(Case(p, sigma))
+            out.append(f'\n### n = {n}, sigma = {sigma} px ({trials} trials)\n\n{HEADER}')
+            for name, (method, minimum) in METHODS.items():
+                if n < minimum:
+                    continue
+                rows = [evaluate(method, case) for case in cases]
+                out.append(f'| {name} ' + summarize(rows))
+                good = [r[0] for r in rows if r is not None]
+                medians[(name, n, sigma)] = (float(np.median(good)) if good else np.nan,
+                                             float(np.median([r[3] for r in rows if r is not None])) if good else np.nan)
+            print(f'  {"square" if square else "aspect"} n={n} sigma={sigma} done', file=sys.stderr)
+    return medians
+
+
+def outliers(trials: int, out: list[str]) -> tuple[float, float]:
+    rng = np.random.default_rng(99)
+    clean, robust, oracle = [], [], []
+    for _ in range(trials):
+        p = random_problem(rng, 50, sigma=1.0)
+        corrupted = p.pixels.copy()
+        bad = rng.choice(50, 15, replace=False)
+        corrupted[bad] = rng.uniform([0, 0], [640, 480], (15, 2))
+        good = np.setdiff1d(np.arange(50), bad)
+        clean.append(rotation_angle_deg(estimate_pose(p.world, p.pixels).R, p.R))
+        robust.append(rotation_angle_deg(estimate_pose(p.world, corrupted, ransac_threshold_px=4.0, rng=rng).R, p.R))
+        oracle.append(rotation_angle_deg(estimate_pose(p.world[good], p.pixels[good]).R, p.R))
+    ratio = float(np.median(robust) / np.median(clean))
+    out.append(f'\n## 30% gross outliers (n = 50, sigma = 1 px, {trials} trials)\n\n'
+               f'| ici (fx fy u0 v0) | rot med (deg) | vs no outliers |\n|---|---|---|\n'
+               f'| no outliers (50 clean landmarks) | {np.median(clean):.3f} | 1.00x |\n'
+               f'| 15 of 50 replaced by uniform outliers, RANSAC 4 px | {np.median(robust):.3f} | {ratio:.2f}x |\n'
+               f'| the 35 clean landmarks alone (an oracle that knows the outliers) | {np.median(oracle):.3f} '
+               f'| {np.median(oracle) / np.median(clean):.2f}x |\n\n'
+               'Losing 15 of 50 landmarks costs sqrt(50/35) = 1.20x by itself; the oracle row measures that '
+               'information loss, the RANSAC row what outlier rejection adds to it.')
+    return float(np.median(clean)), ratio
+
+
+def real_data(out: list[str]) -> dict:
+    from ici_msgs_shim.vgg import load_vgg_set, vgg_frames
+
+    shared = REPO.parent / 'shared' / 'data'
+    results = {}
+    out.append('\n## Real VGG views (ground truth from the given P)\n\n' + HEADER.replace('| method', '| set / method'))
+    for name in ('model_house', 'merton1', 'wadham'):
+        if not (shared / name).is_dir():
+            out.append(f'| {name}: data not found at {shared} | | | | | | |')
+            continue
+        data = load_vgg_set(shared / name)
+        cases = []
+        for frame in vgg_frames(data):
+            world = data.points[frame.ids.astype(int)]
+            cases.append(Case(Problem(frame.intrinsics, frame.R, frame.t, world, frame.pixels, frame.true_pixels), 0.5))
+        for method_name, (method, _) in METHODS.items():
+            rows = [evaluate(method, case) for case in cases]
+            out.append(f'| {name} ({len(cases)} views): {method_name} ' + summarize(rows))
+            good = [r[0] for r in rows if r is not None]
+            results[(name, method_name)] = float(np.median(good)) if good else np.nan
+    return results
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--trials', type=int, default=200)
+    parser.add_argument('--out', type=Path, default=REPO / 'bench' / 'pose.md')
+    args = parser.parse_args()
+    out = [f'# Pose benchmark\n\nMade by `make bench` (`bench/pose.py --trials {args.trials}`); see the docstring for the methods.\n'
+           f'Machine: {np.__version__=}, opencv {cv2.__version__}, poselib {poselib.__version__}, pycolmap {pycolmap.__version__}.\n']
+    start = time.time()
+    summary: list[str] = []
+    out.append('## Synthetic, aspect 0.9-1.1 (the four-unknown case; square-pixel methods are misspecified)')
+    aspect = synthetic(args.trials, False, out)
+    out.append('\n## Synthetic, the same draws with square pixels (fy = fx)')
+    square = synthetic(args.trials, True, out)
+    clean, ratio = outliers(args.trials, out)
+    real = real_data(out)
+
+    ml = 'ML resection (oracle start)'
+    summary.append('## Summary against the targets\n')
+    summary.append('| target | measured |\n|---|---|')
+    for sigma in (0.5, 1.0, 2.5):
+        ratios = [aspect[('ici (fx fy u0 v0)', n, sigma)][0] / aspect[(ml, n, sigma)][0] for n in (10, 20, 50)]
+        summary.append(f'| rot med within 1.05x of ML at n >= 10, sigma {sigma} | {", ".join(f"{r:.2f}x" for r in ratios)} (n = 10, 20, 50) |')
+    for name in ('model_house', 'merton1', 'wadham'):
+        if (name, ml) in real:
+            summary.append(f'| real {name}: within 1.1x of ML | {real[(name, "ici (fx fy u0 v0)")] / real[(name, ml)]:.2f}x |')
+    for sigma in (0.5, 1.0, 2.5):
+        ours = [square[('ici (f, true pp)', n, sigma)][0] for n in (10, 20, 50)]
+        theirs = [square[('PoseLib p4pf (true pp)', n, sigma)][0] for n in (10, 20, 50)]
+        summary.append(f'| f only, true pp: no worse than p4pf, sigma {sigma} | ici {", ".join(f"{x:.3f}" for x in ours)} vs p4pf {", ".join(f"{x:.3f}" for x in theirs)} deg (n = 10, 20, 50) |')
+    summary.append(f'| 30% outliers cost at most 1.2x | {ratio:.2f}x (the information limit, losing 15 of 50 points, is 1.20x) |')
+    t_ici, t_colmap = aspect[('ici (fx fy u0 v0)', 10, 1.0)][1], aspect[('pycolmap abs. pose + focal (true pp)', 10, 1.0)][1]
+    summary.append(f'| general solve at n = 10 at most 250 us | {t_ici:.0f} us (pycolmap {t_colmap:.0f} us, ML LM {aspect[(ml, 10, 1.0)][1]:.0f} us) |')
+    text = '\n'.join(out[:1] + summary + out[1:]) + f'\n\nTotal run time {time.time() - start:.0f} s.\n'
+    args.out.write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,123 @@
+"""``ici-pose-report``: compare published poses and intrinsics with a bag's ground truth, live.
+
+Subscribes to the localizer's ``pose`` and ``estimated_camera_info`` and to
+``ground_truth/pose`` and ``ground_truth/camera_info`` (as replayed from an
+ici bag), pairs them by stamp, and when the topics go quiet prints one line:
+frames with ground truth, poses received, rotation error median / max (deg),
+camera-centre error median / max (% of the distance to the map's landmarks,
+or in map units without a map), and focal error median (%).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ici_geometry import rotation_angle_deg
+
+
+@dataclass
+class PoseComparison:
+    """Pairs estimates with ground truth by stamp (ROS-free; fed by the CLI's callbacks)."""
+
+    scene_center: NDArray[np.float64] | None = None
+    truth: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    estimates: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    true_focal: dict[int, float] = field(default_factory=dict)
+    estimated_focal: dict[int, float] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, float]:
+        stamps = sorted(set(self.truth) & set(self.estimates))
+        rotation, center = [], []
+        for s in stamps:
+            (R, t), (R_true, t_true) = self.estimates[s], self.truth[s]
+            rotation.append(rotation_angle_deg(R, R_true))
+            c, c_true = -R.T @ t, -R_true.T @ t_true
+            scale = np.linalg.norm(c_true - self.scene_center) / 100.0 if self.scene_center is not None else 1.0
+            center.append(np.linalg.norm(c - c_true) / scale)
+        focal = [abs(self.estimated_focal[s] - self.true_focal[s]) / self.true_focal[s] * 100
+                 for s in stamps if s in self.estimated_focal and s in self.true_focal]
+        nan = float('nan')
+        return {
+            'frames': len(self.truth), 'poses': len(stamps),
+            'rot_median_deg': float(np.median(rotation)) if rotation else nan,
+            'rot_max_deg': float(np.max(rotation)) if rotation else nan,
+            'center_median': float(np.median(center)) if center else nan,
+            'center_max': float(np.max(center)) if center else nan,
+            'focal_median_pct': float(np.median(focal)) if focal else nan,
+        }
+
+    def format(self) -> str:
+        s = self.summary()
+        unit = '%' if self.scene_center is not None else ' (map units)'
+        return (f'{s["poses"]}/{s["frames"]} frames localized; rotation error median {s["rot_median_deg"]:.3f} deg, '
+                f'max {s["rot_max_deg"]:.3f} deg; centre error median {s["center_median"]:.3f}{unit}, '
+                f'max {s["center_max"]:.3f}{unit}; focal error median {s["focal_median_pct"]:.2f}%')
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog='ici-pose-report', description=__doc__.splitlines()[0])
+    parser.add_argument('--map-file', type=Path, help='landmark map YAML: centre errors as % of distance')
+    parser.add_argument('--idle-timeout', type=float, default=2.0)
+    parser.add_argument('--timeout', type=float, default=120.0)
+    args = parser.parse_args(argv)
+
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from sensor_msgs.msg import CameraInfo
+
+    from ici_msgs_shim import intrinsics_from_camera_info, load_landmark_map, pose_from_pose_stamped
+    from ici_msgs_shim.qos import RELIABLE, to_rclpy
+
+    comparison = PoseComparison()
+    if args.map_file:
+        try:
+            comparison.scene_center = load_landmark_map(args.map_file).points.mean(axis=0)
+        except ValueError as exc:
+            print(f'ici-pose-report: error: {exc}', file=sys.stderr)
+            return 2
+    last = [time.monotonic()]
+
+    def on_pose(target):
+        def callback(msg):
+            stamp, _, R, t = pose_from_pose_stamped(msg)
+            target[stamp] = (R, t)
+            last[0] = time.monotonic()
+        return callback
+
+    def on_info(target):
+        def callback(msg):
+            stamp, _, intrinsics, _ = intrinsics_from_camera_info(msg)
+            target[stamp] = intrinsics.fx
+            last[0] = time.monotonic()
+        return callback
+
+    rclpy.init()
+    try:
+        node = rclpy.create_node('ici_pose_report')
+        qos = to_rclpy(RELIABLE)
+        node.create_subscription(PoseStamped, 'pose', on_pose(comparison.estimates), qos)
+        node.create_subscription(PoseStamped, 'ground_truth/pose', on_pose(comparison.truth), qos)
+        node.create_subscription(CameraInfo, 'estimated_camera_info', on_info(comparison.estimated_focal), qos)
+        node.create_subscription(CameraInfo, 'ground_truth/camera_info', on_info(comparison.true_focal), qos)
+        deadline = time.monotonic() + args.timeout
+        while time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+            if comparison.truth and time.monotonic() - last[0] > args.idle_timeout:
+                break
+        print(comparison.format())
+        return 0 if comparison.summary()['poses'] else 1
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    sys.exit(main())
