@@ -13,15 +13,13 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import threading
 import time
 from collections import defaultdict
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 from bag_helpers import BIN
+from graph_helpers import spinning
 
 from ici_msgs_shim.backends import rclpy_message_class
 from ici_msgs_shim.bagio import bag_info, iter_raw
@@ -70,21 +68,6 @@ class Probe:
         deadline = time.monotonic() + timeout_s
         while sum(map(len, self.received.values())) < total and time.monotonic() < deadline:
             time.sleep(0.02)
-
-
-@contextmanager
-def spinning(context, node) -> Iterator[None]:
-    from rclpy.executors import SingleThreadedExecutor
-
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
-    try:
-        yield
-    finally:
-        executor.shutdown()
-        thread.join(timeout=5)
 
 
 @pytest.mark.parametrize('bag_name', ['synthetic_zoom', 'synthetic_zoom_sqlite3', 'model_house', 'wadham'])
