@@ -12,6 +12,8 @@ from decomposing their P.
 
 Methods
 * ici (fx fy u0 v0) / (f u0 v0) / (f, true pp): ici_localizer.estimate_pose.
+* paper's literal residuals: the same LM on J_12j, K_12j (the first two
+  landmarks as base pair) without covariance weighting, Eqs. 38-39.
 * OpenCV solvePnP SQPNP with the true K (an oracle) and with a stale K
   (focal x 1.2, principal point at the image centre).
 * DLT + RQ: the linear camera, decomposed (n >= 6).
@@ -51,7 +53,7 @@ from ici_localizer import estimate_pose  # noqa: E402
 from ici_localizer.dlt import dlt_pose  # noqa: E402
 from ici_localizer.intrinsics import intrinsics_model  # noqa: E402
 from ici_localizer.motion import GeneralMotion  # noqa: E402
-from ici_localizer.pose import _fit_reprojection  # noqa: E402
+from ici_localizer.pose import _fit_invariants, _fit_reprojection  # noqa: E402
 
 try:
     import poselib
@@ -75,6 +77,21 @@ def ici(option: str) -> Callable[[Case], Answer]:
         e = estimate_pose(p.world, p.pixels, unknown_intrinsics=option, principal_point=pp)
         return e.R, e.t, e.fx
     return solve
+
+
+def ici_literal(case: Case) -> Answer:
+    """The paper's literal residuals: base pair = the first two landmarks, unweighted; same start as ici."""
+    p = case.problem
+    model = GeneralMotion()
+    if len(p.world) >= 6:
+        _, R, t = dlt_pose(p.world, p.pixels)
+    else:
+        e = estimate_pose(p.world, p.pixels)
+        R, t = e.R, e.t
+    fit = _fit_invariants(model, model.state_from_pose(R, t), p.world, p.pixels, literal=True)
+    c, _ = model.normalized_coordinates(fit.state, p.world)
+    k = intrinsics_model('fx fy u0 v0', None).fit(c[: len(p.world)], c[len(p.world):], p.pixels)
+    return fit.state.R, fit.state.t, float(k[0])
 
 
 def opencv(stale: bool) -> Callable[[Case], Answer]:
@@ -143,6 +160,7 @@ def colmap(case: Case) -> Answer:
 
 METHODS: dict[str, tuple[Callable[[Case], Answer], int]] = {  # name: (solver, minimum n)
     'ici (fx fy u0 v0)': (ici('fx fy u0 v0'), 5),
+    "paper's literal residuals (fixed base pair, unweighted)": (ici_literal, 5),
     'ici (f u0 v0)': (ici('f u0 v0'), 5),
     'ici (f, true pp)': (ici('f'), 4),
     'OpenCV SQPNP, true K (oracle)': (opencv(False), 4),
@@ -277,6 +295,10 @@ def main() -> int:
     for sigma in (0.5, 1.0, 2.5):
         ratios = [aspect[('ici (fx fy u0 v0)', n, sigma)][0] / aspect[(ml, n, sigma)][0] for n in (10, 20, 50)]
         summary.append(f'| rot med within 1.05x of ML at n >= 10, sigma {sigma} | {", ".join(f"{r:.2f}x" for r in ratios)} (n = 10, 20, 50) |')
+    literal = "paper's literal residuals (fixed base pair, unweighted)"
+    for sigma in (0.5, 1.0, 2.5):
+        ratios = [aspect[(literal, n, sigma)][0] / aspect[('ici (fx fy u0 v0)', n, sigma)][0] for n in (10, 20, 50)]
+        summary.append(f'| (design check) literal paper residuals vs ici, sigma {sigma} | {", ".join(f"{r:.2f}x" for r in ratios)} worse (n = 10, 20, 50) |')
     for name in ('model_house', 'merton1', 'wadham'):
         if (name, ml) in real:
             summary.append(f'| real {name}: within 1.1x of ML | {real[(name, "ici (fx fy u0 v0)")] / real[(name, ml)]:.2f}x |')

@@ -61,10 +61,14 @@ def ratio_invariants(coordinates: NDArray[np.float64], base_i: int, base_k: int,
     return (coordinates[base_i] - coordinates[others]) / (coordinates[base_i] - coordinates[base_k])
 
 
-def invariant_set(coordinates: NDArray[np.float64]) -> InvariantSet:
-    """Invariants of one pixel coordinate (u for J, v for K) with their whitening."""
+def invariant_set(coordinates: NDArray[np.float64], literal: bool = False) -> InvariantSet:
+    """Invariants of one pixel coordinate (u for J, v for K) with their whitening.
+
+    ``literal=True`` is the paper's choice, kept for comparison: the first two
+    landmarks as the base pair, residuals unweighted (Eqs. 38-39).
+    """
     n = len(coordinates)
-    base_i, base_k = choose_base_pair(coordinates)
+    base_i, base_k = (0, 1) if literal else choose_base_pair(coordinates)
     scale = float(coordinates[base_i] - coordinates[base_k])
     if base_i == base_k or abs(scale) < 1e-9:
         raise ValueError('all landmarks share one image coordinate; the invariants are undefined')
@@ -72,6 +76,8 @@ def invariant_set(coordinates: NDArray[np.float64]) -> InvariantSet:
     keep[[base_i, base_k]] = False
     others = np.flatnonzero(keep)
     observed = ratio_invariants(coordinates, base_i, base_k, others)
+    if literal:
+        return InvariantSet(base_i, base_k, others, observed, 1.0, np.zeros((len(others), 2)), np.zeros(2))
     basis, shrink = _inverse_sqrt_identity_plus_gram(observed)
     return InvariantSet(base_i, base_k, others, observed, scale, basis, shrink)
 
@@ -122,9 +128,9 @@ class InvariantSystem:
     shrink: NDArray[np.float64]  # (4,)
 
     @classmethod
-    def from_pixels(cls, pixels: NDArray[np.float64]) -> InvariantSystem:
+    def from_pixels(cls, pixels: NDArray[np.float64], literal: bool = False) -> InvariantSystem:
         n = len(pixels)
-        j_set, k_set = invariant_set(pixels[:, 0]), invariant_set(pixels[:, 1])
+        j_set, k_set = invariant_set(pixels[:, 0], literal), invariant_set(pixels[:, 1], literal)
         m = len(j_set.others)
         basis = np.zeros((2 * m, 4))
         basis[:m, :2], basis[m:, 2:] = j_set.basis, k_set.basis

@@ -113,8 +113,9 @@ def _check_geometry(world: NDArray[np.float64], model: MotionModel, unknown: str
         )
 
 
-def _fit_invariants(model: MotionModel, start: CameraState, world, pixels) -> Fit:
-    system = InvariantSystem.from_pixels(pixels)
+def _fit_invariants(model: MotionModel, start: CameraState, world, pixels, literal: bool = False) -> Fit:
+    """LM on the invariants; ``literal`` uses the paper's fixed base pair, unweighted (for comparison)."""
+    system = InvariantSystem.from_pixels(pixels, literal)
     return levenberg_marquardt(lambda s: invariant_residuals(model, s, world, system), model.retract, start)
 
 
