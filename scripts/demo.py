@@ -35,7 +35,8 @@ def run_bag(bag: Path) -> bool:
     width, height = info.custom_data.get('ici.image_size', '0x0').split('x')
     localizer = subprocess.Popen(
         [str(BIN / 'ici_localizer'), '--ros-args', '-p', f'map_file:={map_file}', '-p', f'image_width:={width}',
-         '-p', f'image_height:={height}', '--log-level', 'warn', *LOCALIZER_PARAMETERS.get(bag.name, [])],
+         '-p', f'image_height:={height}', '-p', 'landmarks_reliable:=true', '-p', 'landmarks_queue_depth:=1000',
+         '--log-level', 'warn', *LOCALIZER_PARAMETERS.get(bag.name, [])],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
     report = subprocess.Popen(

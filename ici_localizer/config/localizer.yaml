@@ -12,3 +12,5 @@ ici_localizer:
     image_width: 0
     image_height: 0
     diagnostics_period_s: 1.0
+    landmarks_reliable: false    # true: every frame (bag evaluation); false: sensor-data QoS, latest frames
+    landmarks_queue_depth: 5

@@ -4,7 +4,8 @@ A thin adapter: it declares and validates parameters, converts messages
 through :mod:`ici_msgs_shim`, calls :func:`ici_localizer.frames.localize_frame`
 and publishes. Topics (relative, so they remap and namespace as usual):
 
-* subscribes ``landmarks`` (sensor_msgs/PointCloud2 id,u,v; sensor-data QoS) and,
+* subscribes ``landmarks`` (sensor_msgs/PointCloud2 id,u,v; sensor-data QoS, or reliable with
+  ``landmarks_reliable`` to process every frame of a replay) and,
   when no ``map_file`` is set, ``landmark_map`` (PointCloud2 id,x,y,z; latched);
 * publishes ``pose`` (PoseStamped, the camera in ``map_frame``, stamped with the
   image time), ``pose_with_covariance`` (PoseWithCovarianceStamped, REP 103
@@ -29,7 +30,6 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import qos_profile_sensor_data
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, PointCloud2
 
@@ -47,7 +47,7 @@ from ici_msgs_shim import (
 )
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN, diagnostic_array
 from ici_msgs_shim.poses import pose_with_covariance_stamped
-from ici_msgs_shim.qos import LATCHED, RELIABLE, to_rclpy
+from ici_msgs_shim.qos import LATCHED, RELIABLE, QosSpec, to_rclpy
 
 BACKEND = RclpyBackend()
 
@@ -83,6 +83,17 @@ class LocalizerNode(Node):
         self.declare_parameter('image_width', 0, _descriptor('for estimated_camera_info (0: unknown)', integer))
         self.declare_parameter('image_height', 0, _descriptor('for estimated_camera_info (0: unknown)', integer))
         self.declare_parameter('diagnostics_period_s', 1.0, _descriptor('seconds between /diagnostics messages', double))
+        boolean = ParameterType.PARAMETER_BOOL
+        self.declare_parameter(
+            'landmarks_reliable', False,
+            _descriptor('subscribe reliably (every frame, e.g. replaying a bag for evaluation) instead of with '
+                        'sensor-data QoS (latest frames, best effort); read at start-up', boolean, read_only=True),
+        )
+        self.declare_parameter(
+            'landmarks_queue_depth', 5,
+            _descriptor('landmarks subscription queue depth; read at start-up', integer, read_only=True,
+                        integer_range=[IntegerRange(from_value=1, to_value=10000)]),
+        )
 
         self.stats = LocalizerStats()
         self._rng = np.random.default_rng(self.get_parameter('ransac_seed').value)
@@ -98,7 +109,11 @@ class LocalizerNode(Node):
         self.camera_info_publisher = self.create_publisher(CameraInfo, 'estimated_camera_info', to_rclpy(RELIABLE))
         self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # raw: decode inside the callback, so a payload that is not a PointCloud2 is a counted rejection
-        self.create_subscription(PointCloud2, 'landmarks', self._on_landmarks, qos_profile_sensor_data, raw=True)
+        landmarks_qos = QosSpec(
+            reliable=self.get_parameter('landmarks_reliable').value, transient_local=False,
+            depth=self.get_parameter('landmarks_queue_depth').value,
+        )
+        self.create_subscription(PointCloud2, 'landmarks', self._on_landmarks, to_rclpy(landmarks_qos), raw=True)
         self.create_subscription(PointCloud2, 'landmark_map', self._on_map, to_rclpy(LATCHED), raw=True)
         self._last_estimate = None
         self._diagnostics_timer = self.create_timer(self.get_parameter('diagnostics_period_s').value, self._publish_diagnostics)

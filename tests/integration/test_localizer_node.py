@@ -59,7 +59,9 @@ def ground_truth(bag: Path):
 
 
 def run_bag(make_node, rclpy_context, bag: Path, rate: float, **parameters):
-    localizer = start_localizer(rclpy_context, map_file=str(bag) + '_map.yaml', diagnostics_period_s=0.1, **parameters)
+    # reliable, deep queue: every frame is processed however loaded the machine (sensor-data QoS would drop)
+    localizer = start_localizer(rclpy_context, map_file=str(bag) + '_map.yaml', diagnostics_period_s=0.1,
+                                landmarks_reliable=True, landmarks_queue_depth=1000, **parameters)
     probe = make_node('localizer_probe')
     outputs = output_collector(probe)
     poses, _ = ground_truth(bag)
