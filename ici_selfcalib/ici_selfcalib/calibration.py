@@ -1,0 +1,186 @@
+"""Intrinsics from fundamental matrices: the simplified Kruppa fit (Eq. 33), or classical ZF.
+
+``self_calibrate`` starts from the closed form of Sec. 6.1 and runs
+Levenberg-Marquardt over (alpha_u, alpha_v, u0, v0) or, with ``skew=True``,
+also the angle theta between the image axes. Residuals are the pi_ij of
+every pair, unweighted or divided by their standard deviations (Eqs. 31-32,
+re-evaluated at each iteration's K). A Cauchy loss over pairs (iteratively
+reweighted) keeps a few wrong fundamental matrices from dragging the fit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ici_selfcalib.kruppa import (
+    ImageFrame,
+    KruppaPair,
+    closed_form_focals,
+    intrinsic_matrix,
+    intrinsic_matrix_jacobian,
+)
+from ici_selfcalib.zf import ClassicalKruppaPair
+
+
+@dataclass(frozen=True)
+class Calibration:
+    fx: float
+    fy: float
+    u0: float
+    v0: float
+    skew_angle: float  # theta in radians (pi/2 for zero skew)
+    K: NDArray[np.float64]  # 3x3 intrinsic matrix in pixels (the paper's A)
+    std: dict[str, float]  # standard deviations, pixels (and radians for skew_angle)
+    residual: float  # RMS of the (weighted) residuals at the optimum
+    pair_weights: NDArray[np.float64]  # final robust weight of each pair (1: fully trusted)
+    method: str
+    iterations: int
+
+    @property
+    def dropped_pairs(self) -> list[int]:
+        """Pairs the robust loss all but ignored (weight below 0.1)."""
+        return [int(i) for i in np.flatnonzero(self.pair_weights < 0.1)]
+
+
+def _parameters_to_pixels(params: NDArray[np.float64], frame: ImageFrame) -> NDArray[np.float64]:
+    return frame.to_pixels(intrinsic_matrix(params))
+
+
+def self_calibrate(
+    fundamentals: Sequence[ArrayLike],
+    image_size: tuple[int, int],
+    *,
+    covariances: Sequence[ArrayLike] | None = None,
+    skew: bool = False,
+    method: str = 'svd',
+    robust: bool = True,
+    max_iterations: int = 100,
+) -> Calibration:
+    """Constant intrinsics of one camera from N >= 2 (4 unknowns) or 3 (5 unknowns) fundamental matrices.
+
+    ``fundamentals`` satisfy x2^T F x1 = 0 in pixels; ``covariances`` (9x9, row-major
+    vec(F)) switch on the weighting of Eqs. 31-32 (SVD method only).
+    """
+    if method not in {'svd', 'zf'}:
+        raise ValueError(f"method must be 'svd' or 'zf', got {method!r}")
+    Fs = [np.asarray(F, float) for F in fundamentals]
+    if any(F.shape != (3, 3) or not np.all(np.isfinite(F)) for F in Fs):
+        raise ValueError('every fundamental matrix must be a finite 3x3 matrix')
+    unknowns = 5 if skew else 4
+    if 2 * len(Fs) < unknowns:
+        raise ValueError(f'{unknowns} unknowns need at least {math.ceil(unknowns / 2)} fundamental matrices, got {len(Fs)}')
+    if covariances is not None and len(covariances) != len(Fs):
+        raise ValueError('one covariance per fundamental matrix')
+    if covariances is not None and method == 'zf':
+        raise ValueError('weighting is implemented for the SVD method only')
+    frame = ImageFrame.for_image(image_size)
+    pairs = []
+    for index, F in enumerate(Fs):
+        covariance = None if covariances is None else np.asarray(covariances[index], float)
+        Fn, cov_n = frame.fundamental(F, covariance)
+        pairs.append(KruppaPair.from_fundamental(Fn, cov_n) if method == 'svd' else ClassicalKruppaPair.from_fundamental(Fn))
+
+    try:
+        starts = [closed_form_focals([KruppaPair.from_fundamental(frame.fundamental(F)[0]) for F in Fs])]
+    except ValueError:
+        # e.g. translations along an image axis make every pair's conics dependent (Table 2):
+        # start from a few fields of view instead, principal point at the centre
+        starts = [(f, f) for f in (0.6, 1.0, 1.6)]
+    weights = np.ones(len(pairs))
+    weighted = covariances is not None
+    params = _best_start(pairs, starts, skew, weights, weighted, max_iterations)
+    total_iterations = 0
+    for _ in range(6 if robust else 1):
+        params, residuals, jacobian, iterations = _levenberg_marquardt(pairs, params, weights, weighted, max_iterations)
+        total_iterations += iterations
+        if not robust:
+            break
+        per_pair = np.sqrt(np.sum(residuals.reshape(len(pairs), -1) ** 2, axis=1) / np.maximum(weights, 1e-12))
+        scale = 2.5 * max(float(np.median(per_pair)), 1e-12)  # Cauchy scale from the median pair residual
+        new_weights = 1.0 / (1.0 + (per_pair / scale) ** 2)
+        if np.allclose(new_weights, weights, atol=1e-3):
+            break
+        weights = new_weights
+
+    A = _parameters_to_pixels(params, frame)
+    m, p = len(residuals), len(params)
+    sigma2 = float(residuals @ residuals) / max(m - p, 1) if not weighted else max(float(residuals @ residuals) / max(m - p, 1), 1e-300)
+    covariance = sigma2 * np.linalg.pinv(jacobian.T @ jacobian)
+    std_n = np.sqrt(np.maximum(np.diag(covariance), 0.0))
+    std = {'fx': std_n[0] * frame.scale, 'fy': std_n[1] * frame.scale, 'u0': std_n[2] * frame.scale, 'v0': std_n[3] * frame.scale}
+    if skew:
+        std['skew_angle'] = float(std_n[4])
+    return Calibration(
+        fx=float(A[0, 0]), fy=float(A[1, 1]), u0=float(A[0, 2]), v0=float(A[1, 2]),
+        skew_angle=float(params[4]) if skew else math.pi / 2, K=A, std=std,
+        residual=float(np.sqrt(np.mean(residuals**2))), pair_weights=weights, method=method,
+        iterations=total_iterations,
+    )
+
+
+def _best_start(pairs, starts, skew, weights, weighted, max_iterations) -> NDArray[np.float64]:
+    best, best_cost = None, math.inf
+    for au, av in starts:
+        params = np.array([au, av, 0.0, 0.0] + ([math.pi / 2] if skew else []))
+        if len(starts) == 1:
+            return params
+        try:
+            fitted, residuals, _, _ = _levenberg_marquardt(pairs, params, weights, weighted, max_iterations)
+        except ValueError:
+            continue
+        if residuals @ residuals < best_cost and fitted[0] > 0 and fitted[1] > 0:
+            best, best_cost = fitted, residuals @ residuals
+    if best is None:
+        raise ValueError('no start led to a valid calibration (degenerate fundamental matrices?)')
+    return best
+
+
+def _evaluate(pairs, params, weights, weighted):
+    A = intrinsic_matrix(params)
+    dA = intrinsic_matrix_jacobian(params)
+    K = A @ A.T
+    dK = np.einsum('ijp,kj->ikp', dA, A) + np.einsum('ij,kjp->ikp', A, dA)  # dA A^T + A dA^T
+    dK_flat = dK.reshape(9, -1)
+    residuals, jacobians = [], []
+    # a trial K can make a ratio 0 / 0 (a degenerate pair); non-finite results reject that step below
+    with np.errstate(divide='ignore', invalid='ignore'):
+        for pair, w in zip(pairs, weights):
+            r = pair.residuals(K)
+            J = pair.residual_jacobian_K(K) @ dK_flat
+            if weighted:
+                sd = np.sqrt(np.maximum(pair.residual_variances(K), 1e-300))
+                r, J = r / sd, J / sd[:, None]
+            residuals.append(math.sqrt(w) * r)
+            jacobians.append(math.sqrt(w) * J)
+    residuals, jacobian = np.concatenate(residuals), np.vstack(jacobians)
+    if not np.all(np.isfinite(residuals)) or not np.all(np.isfinite(jacobian)):
+        return None
+    return residuals, jacobian
+
+
+def _levenberg_marquardt(pairs, params, weights, weighted, max_iterations):
+    evaluation = _evaluate(pairs, params, weights, weighted)
+    if evaluation is None:
+        raise ValueError('the Kruppa residuals are undefined at the start (degenerate fundamental matrices)')
+    residuals, jacobian = evaluation
+    cost, damping, iteration = residuals @ residuals, 1e-3, 0
+    for iteration in range(1, max_iterations + 1):  # noqa: B007
+        normal, gradient = jacobian.T @ jacobian, jacobian.T @ residuals
+        improved = False
+        while damping < 1e10:
+            step = np.linalg.solve(normal + damping * np.diag(np.maximum(np.diag(normal), 1e-12)), -gradient)
+            trial = _evaluate(pairs, params + step, weights, weighted)
+            if trial is not None and trial[0] @ trial[0] < cost:
+                converged = cost - trial[0] @ trial[0] <= 1e-10 * cost
+                params, (residuals, jacobian), cost = params + step, trial, trial[0] @ trial[0]
+                damping, improved = damping / 10, True
+                break
+            damping *= 10
+        if not improved or converged:
+            break
+    return params, residuals, jacobian, iteration

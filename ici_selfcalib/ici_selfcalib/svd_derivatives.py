@@ -1,0 +1,42 @@
+"""Derivatives of the SVD of a 3x3 matrix with respect to its entries (Lourakis-Deriche, App. B).
+
+For A = U D V^T, dD_kk/dA_ij = U_ik V_jk (Eq. 41), and dU = U Psi_U, dV^T = Psi_V V^T
+(Eq. 42), i.e. dV = V Psi_V^T, with the antisymmetric Psi_U = U^T dU, Psi_V = dV^T V
+(the definitions that make Eq. 39 hold; the appendix's text writes V^T dV) solving,
+for each pair k < l, the 2x2 system (after Eq. 41)
+
+    d_l psi_U[k, l] + d_k psi_V[k, l] =  U_ik V_jl
+    d_k psi_U[k, l] + d_l psi_V[k, l] = -U_il V_jk
+
+For a fundamental matrix d_3 = 0, which these systems tolerate as long as the
+two non-zero singular values differ (d_1 != d_2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+def svd_jacobian(U: NDArray[np.float64], d: NDArray[np.float64], V: NDArray[np.float64]):  # noqa: N803
+    """dd/dA (3, 9), dU/dA (3, 3, 9), dV/dA (3, 3, 9); A's entries in row-major order (i, j) -> 3 i + j."""
+    dd = np.empty((3, 9))
+    dU = np.zeros((3, 3, 9))
+    dV = np.zeros((3, 3, 9))
+    pairs = [(0, 1), (0, 2), (1, 2)]
+    for i in range(3):
+        for j in range(3):
+            e = 3 * i + j
+            dd[:, e] = U[i, :] * V[j, :]
+            psi_u, psi_v = np.zeros((3, 3)), np.zeros((3, 3))
+            for k, l in pairs:
+                system = np.array([[d[l], d[k]], [d[k], d[l]]])
+                rhs = np.array([U[i, k] * V[j, l], -U[i, l] * V[j, k]])
+                determinant = d[l] ** 2 - d[k] ** 2
+                if abs(determinant) < 1e-14 * max(d[0] ** 2, 1e-300):
+                    raise ValueError('repeated singular values: the SVD is not differentiable here')
+                psi_u[k, l], psi_v[k, l] = np.linalg.solve(system, rhs)
+                psi_u[l, k], psi_v[l, k] = -psi_u[k, l], -psi_v[k, l]
+            dU[:, :, e] = U @ psi_u
+            dV[:, :, e] = V @ psi_v.T
+    return dd, dU, dV

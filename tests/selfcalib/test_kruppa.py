@@ -1,0 +1,166 @@
+"""Simplified Kruppa equations, classical ZF, SVD derivatives and fundamental matrices."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from selfcalib_scenes import A_TRUE, IMAGE_SIZE, TABLE_1, TABLE_2, camera_sequence, section_7_1_tracks
+
+from ici_geometry import project, rotation_from_rotvec
+from ici_geometry.rotations import hat
+from ici_selfcalib.calibration import self_calibrate
+from ici_selfcalib.fundamental import estimate_fundamental
+from ici_selfcalib.kruppa import ImageFrame, KruppaPair, closed_form_focals, intrinsic_matrix, intrinsics_from_K
+from ici_selfcalib.svd_derivatives import svd_jacobian
+
+TRUTH = np.array([840.0, 770.0, 310.0, 270.0])
+
+
+def exact_fundamentals(cameras, A=A_TRUE):
+    A_inv = np.linalg.inv(A)
+    Fs = []
+    for i in range(len(cameras)):
+        for j in range(i + 1, len(cameras)):
+            (Ri, ti), (Rj, tj) = cameras[i], cameras[j]
+            R = Rj @ Ri.T
+            F = A_inv.T @ hat(tj - R @ ti) @ R @ A_inv
+            Fs.append(F / np.linalg.norm(F))
+    return Fs
+
+
+def calibrated(c) -> np.ndarray:
+    return np.array([c.fx, c.fy, c.u0, c.v0])
+
+
+def test_svd_derivatives_match_finite_differences() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        U, d, Vt = np.linalg.svd(rng.normal(size=(3, 3)))
+        F = U @ np.diag([d[0], d[1], 0.0]) @ Vt
+        U, d, Vt = np.linalg.svd(F)
+        V = Vt.T
+        dd, dU, dV = svd_jacobian(U, np.array([d[0], d[1], 0.0]), V)
+        eps = 1e-7
+        for e in range(9):
+            bumped = F.ravel().copy()
+            bumped[e] += eps
+            U2, d2, Vt2 = np.linalg.svd(bumped.reshape(3, 3))
+            V2 = Vt2.T
+            for k in range(2):  # fix the sign freedom of each singular pair
+                sign = np.sign(U2[:, k] @ U[:, k])
+                U2[:, k] *= sign
+                V2[:, k] *= sign
+            # central-difference accuracy here ~ eps * |second derivative| ~ 1e-7
+            assert np.allclose((d2[:2] - d[:2]) / eps, dd[:2, e], atol=1e-5)
+            assert np.allclose((U2[:, :2] - U[:, :2]) / eps, dU[:, :2, e], atol=1e-5)
+            assert np.allclose((V2[:, :2] - V[:, :2]) / eps, dV[:, :2, e], atol=1e-5)
+
+
+@pytest.mark.parametrize('skew', [False, True])
+@pytest.mark.parametrize('method', ['svd', 'zf'])
+def test_exact_fundamental_matrices_give_the_exact_intrinsics(method, skew) -> None:
+    calibration = self_calibrate(exact_fundamentals(camera_sequence(TABLE_1)), IMAGE_SIZE, method=method, skew=skew)
+    assert np.allclose(calibrated(calibration), TRUTH, rtol=1e-8)
+    assert calibration.skew_angle == pytest.approx(math.pi / 2, abs=1e-9)
+    assert calibration.dropped_pairs == []
+
+
+def test_table_2_motions_are_singular_for_zf_but_not_for_svd() -> None:
+    """Translations along x make F's first row zero: ZF's top-row constraints are 0 / 0 (Sec. 7.1.3)."""
+    cameras = camera_sequence(TABLE_2)  # views 0, 1, 2: motion 1, motion 2 and their composition
+    Fs = exact_fundamentals(cameras)
+    assert np.allclose(Fs[0][0], 0, atol=1e-12) and np.allclose(Fs[2][0], 0, atol=1e-12)
+    assert np.allclose(calibrated(self_calibrate(Fs, IMAGE_SIZE)), TRUTH, rtol=1e-6)
+    with pytest.raises(ValueError):
+        self_calibrate(Fs, IMAGE_SIZE, method='zf')
+
+
+def test_closed_form_start_is_exact_when_its_assumptions_hold() -> None:
+    """Sec. 6.1 assumes the principal point at the image centre and zero skew: then it is exact."""
+    A = np.array([[840.0, 0, 319.5], [0, 770.0, 239.5], [0, 0, 1.0]])
+    frame = ImageFrame.for_image(IMAGE_SIZE)
+    pairs = [KruppaPair.from_fundamental(frame.fundamental(F)[0]) for F in exact_fundamentals(camera_sequence(TABLE_1), A)]
+    au, av = closed_form_focals(pairs)
+    assert (au * frame.scale, av * frame.scale) == (pytest.approx(840.0), pytest.approx(770.0))
+
+
+def test_intrinsics_follow_from_k_by_cholesky() -> None:
+    A = intrinsic_matrix(np.array([840.0, 770.0, 310.0, 270.0, math.radians(89.0)]))
+    assert np.allclose(intrinsics_from_K(A @ A.T), A)
+    with pytest.raises(ValueError, match='positive definite'):
+        intrinsics_from_K(np.diag([1.0, -1.0, 1.0]))
+
+
+def test_weighted_svd_beats_zf_on_the_principal_point_with_noise() -> None:
+    rng = np.random.default_rng(11)
+    errors = {'svd': [], 'zf': []}
+    for _ in range(4):
+        _, _, tracks = section_7_1_tracks(rng, sigma=1.0)
+        estimates = [estimate_fundamental(tracks[i], tracks[j]) for i in range(4) for j in range(i + 1, 4)]
+        Fs, covariances = [e.F for e in estimates], [e.covariance for e in estimates]
+        errors['svd'].append(calibrated(self_calibrate(Fs, IMAGE_SIZE, covariances=covariances)))
+        errors['zf'].append(calibrated(self_calibrate(Fs, IMAGE_SIZE, method='zf')))
+    svd = np.mean(np.abs(np.array(errors['svd']) - TRUTH) / TRUTH, axis=0)
+    zf = np.mean(np.abs(np.array(errors['zf']) - TRUTH) / TRUTH, axis=0)
+    assert np.all(svd < 0.05)  # a few % at sigma = 1 px (the paper's Figs. 4-5: about 1-2 %)
+    assert svd[2] < zf[2] and svd[3] < zf[3]
+
+
+def test_invalid_input_is_rejected() -> None:
+    Fs = exact_fundamentals(camera_sequence(TABLE_1))
+    with pytest.raises(ValueError, match="method must be 'svd' or 'zf'"):
+        self_calibrate(Fs, IMAGE_SIZE, method='kruppa')
+    with pytest.raises(ValueError, match='need at least 3 fundamental matrices'):
+        self_calibrate(Fs[:2], IMAGE_SIZE, skew=True)
+    with pytest.raises(ValueError, match='finite 3x3'):
+        self_calibrate([np.full((3, 3), np.nan)] * 3, IMAGE_SIZE)
+
+
+def scene_pair(rng, sigma, planar=False, rotation_only=False, n=200):
+    R = rotation_from_rotvec(np.array([0.1, -0.2, 0.05]))
+    t = np.zeros(3) if rotation_only else np.array([0.8, -0.3, 0.2])
+    depth = np.full((n, 1), 8.0) if planar else rng.uniform(4, 12, (n, 1))
+    X = np.column_stack([rng.uniform(-0.4, 0.4, n), rng.uniform(-0.3, 0.3, n), np.ones(n)]) * depth
+    x1, _ = project(A_TRUE, np.eye(3), np.zeros(3), X)
+    x2, _ = project(A_TRUE, R, t, X)
+    F = np.linalg.inv(A_TRUE).T @ hat(t) @ R @ np.linalg.inv(A_TRUE)
+    return x1 + rng.normal(0, sigma, x1.shape), x2 + rng.normal(0, sigma, x2.shape), F / max(np.linalg.norm(F), 1e-300)
+
+
+def test_fundamental_estimate_is_exact_without_noise_and_honest_with_it() -> None:
+    rng = np.random.default_rng(5)
+    x1, x2, F_true = scene_pair(rng, 0.0)
+    estimate = estimate_fundamental(x1, x2)
+    assert estimate.usable and estimate.inliers.all()
+    assert np.allclose(estimate.F * np.sign(np.vdot(estimate.F, F_true)), F_true, atol=1e-12)
+    d2 = []
+    for _ in range(30):
+        x1, x2, F_true = scene_pair(rng, 1.0)
+        estimate = estimate_fundamental(x1, x2)
+        assert estimate.sigma_px == pytest.approx(1.0, rel=0.2)  # Sampson residuals estimate the pixel noise
+        d = (estimate.F * np.sign(np.vdot(estimate.F, F_true)) - F_true).ravel()
+        d2.append(d @ np.linalg.pinv(estimate.covariance, rcond=1e-9) @ d)
+    # F has 7 degrees of freedom: d^2 ~ chi^2(7), mean 7; allow first-order optimism of 50 %
+    assert 3.5 < np.mean(d2) < 10.5
+
+
+def test_fundamental_flags_planar_scenes_and_pure_rotation() -> None:
+    rng = np.random.default_rng(6)
+    for kind in ('planar', 'rotation_only'):
+        x1, x2, _ = scene_pair(rng, 0.5, **{kind: True})
+        estimate = estimate_fundamental(x1, x2)
+        assert not estimate.usable
+        assert any('homography' in flag or 'parallax' in flag for flag in estimate.flags)
+
+
+def test_fundamental_input_errors() -> None:
+    with pytest.raises(ValueError, match='at least 8 correspondences'):
+        estimate_fundamental(np.zeros((5, 2)), np.zeros((5, 2)))
+    with pytest.raises(ValueError, match=r'must both be \(n, 2\)'):
+        estimate_fundamental(np.zeros((10, 2)), np.zeros((9, 2)))
+    bad = np.ones((10, 2))
+    bad[3] = np.nan
+    with pytest.raises(ValueError, match='non-finite'):
+        estimate_fundamental(bad, np.ones((10, 2)))
