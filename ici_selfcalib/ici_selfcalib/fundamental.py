@@ -189,6 +189,7 @@ def estimate_fundamental(
         flags.append(f'too few inliers ({int(inliers.sum())} < {MIN_INLIERS})')
     if ratio > 0.85:
         flags.append(f'a homography explains {100 * ratio:.0f}% as many matches (planar scene or pure rotation)')
-    if parallax < 3.0 * threshold_px:
-        flags.append(f'too little parallax ({parallax:.2f} px median off the best homography)')
+    # parallax relative to the noise: matches that a homography predicts to within ~3 sigma leave F undetermined
+    if parallax < 3.0 * max(sigma_px, 0.1):
+        flags.append(f'too little parallax ({parallax:.2f} px median off the best homography, noise {sigma_px:.2f} px)')
     return FundamentalEstimate(F, covariance, inliers, sigma_px, ratio, parallax, tuple(flags))

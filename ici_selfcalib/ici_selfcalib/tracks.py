@@ -1,0 +1,158 @@
+"""Self-calibration from tracked points: pairs, fundamental matrices, Kruppa, degeneracy checks.
+
+``calibrate_from_tracks`` takes frames of tracked points (dicts id -> (u, v)),
+estimates F for every pair of frames that shares enough tracks, drops pairs
+that cannot constrain the intrinsics (too few inliers, a homography explains
+them, too little parallax), fits the simplified Kruppa equations with the
+covariance weights and a robust loss, and then checks the recovered motions
+for the critical sequences of Kruppa-based self-calibration (Sturm 1997):
+rotation axes all parallel (planar or turntable motion) or almost no rotation.
+In those cases it raises instead of returning a wrong K.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ici_selfcalib.calibration import Calibration, self_calibrate
+from ici_selfcalib.essential import RelativeMotion, motion_from_fundamental
+from ici_selfcalib.fundamental import FundamentalEstimate, estimate_fundamental
+
+MIN_COMMON_TRACKS = 30
+PARALLEL_AXES_DEG = 10.0  # all rotation axes within this cone: planar / turntable motion
+MIN_ROTATION_DEG = 2.0  # every rotation smaller: near-pure translation
+
+
+@dataclass(frozen=True)
+class PairEstimate:
+    frames: tuple[int, int]
+    estimate: FundamentalEstimate | None
+    reason: str  # why the pair is unused ('' if used)
+    pts1: np.ndarray
+    pts2: np.ndarray
+
+
+def pair_correspondences(tracks: Sequence[Mapping[int, tuple[float, float]]], i: int, j: int):
+    common = sorted(set(tracks[i]) & set(tracks[j]))
+    return (np.array([tracks[i][k] for k in common], float).reshape(-1, 2),
+            np.array([tracks[j][k] for k in common], float).reshape(-1, 2))
+
+
+def estimate_pairs(tracks, min_common: int = MIN_COMMON_TRACKS, threshold_px: float = 3.0) -> list[PairEstimate]:
+    pairs = []
+    for i, j in itertools.combinations(range(len(tracks)), 2):
+        pts1, pts2 = pair_correspondences(tracks, i, j)
+        if len(pts1) < min_common:
+            pairs.append(PairEstimate((i, j), None, f'{len(pts1)} common tracks (< {min_common})', pts1, pts2))
+            continue
+        try:
+            estimate = estimate_fundamental(pts1, pts2, threshold_px=threshold_px)
+        except ValueError as exc:
+            pairs.append(PairEstimate((i, j), None, str(exc), pts1, pts2))
+            continue
+        pairs.append(PairEstimate((i, j), estimate, '; '.join(estimate.flags), pts1, pts2))
+    return pairs
+
+
+def critical_motion(motions: Sequence[RelativeMotion]) -> str | None:
+    """Why a set of relative motions cannot fix the intrinsics, or None."""
+    angles = [math.degrees(m.rotation_angle) for m in motions]
+    if max(angles) < MIN_ROTATION_DEG:
+        return f'near-pure translation: every rotation is below {MIN_ROTATION_DEG} deg (critical for Kruppa)'
+    axes = [m.rotation_axis for m, a in zip(motions, angles) if a >= MIN_ROTATION_DEG]
+    spread = max(
+        (math.degrees(math.acos(min(abs(float(a @ b)), 1.0))) for a, b in itertools.combinations(axes, 2)),
+        default=0.0,
+    )
+    if spread < PARALLEL_AXES_DEG:
+        return (f'rotation axes parallel within {spread:.1f} deg (planar or turntable motion): '
+                'a critical motion for Kruppa self-calibration')
+    return None
+
+
+@dataclass(frozen=True)
+class TrackCalibration:
+    calibration: Calibration
+    pairs: list[PairEstimate]
+    motions: list[RelativeMotion]
+
+
+def calibrate_tracks(
+    tracks: Sequence[Mapping[int, tuple[float, float]]],
+    image_size: tuple[int, int],
+    *,
+    skew: bool = False,
+    threshold_px: float = 3.0,
+) -> TrackCalibration:
+    """The Kruppa stage with everything it used and why pairs were left out."""
+    if len(tracks) < 3:
+        raise ValueError(f'self-calibration needs at least 3 frames, got {len(tracks)}')
+    pairs = estimate_pairs(tracks, threshold_px=threshold_px)
+    used = [p for p in pairs if p.estimate is not None and not p.reason]
+    if 2 * len(used) < (5 if skew else 4):
+        reasons = '; '.join(f'{p.frames}: {p.reason}' for p in pairs if p.reason)
+        raise ValueError(f'only {len(used)} usable frame pairs ({reasons})')
+    calibration = self_calibrate(
+        [p.estimate.F for p in used], image_size, covariances=[p.estimate.covariance for p in used], skew=skew,
+    )
+    trusted = [p for p, w in zip(used, calibration.pair_weights) if w >= 0.1]
+    implausible = implausibility(calibration, image_size)
+    # the motions need a K; if the estimate is nonsense, a nominal K still shows a critical motion
+    K = calibration.K if implausible is None else nominal_intrinsics(image_size)
+    motions = [motion_from_fundamental(p.estimate.F, K, p.pts1[p.estimate.inliers], p.pts2[p.estimate.inliers])
+               for p in trusted]
+    reason = critical_motion(motions)
+    if reason is not None:
+        raise ValueError(f'degenerate: {reason}')
+    if implausible is not None:
+        raise ValueError(f'degenerate: the Kruppa fit gave implausible intrinsics ({implausible})')
+    return TrackCalibration(calibration, pairs, motions)
+
+
+def nominal_intrinsics(image_size: tuple[int, int]) -> np.ndarray:
+    """A camera with a ~53 degree field of view across the larger side, principal point at the centre."""
+    width, height = image_size
+    f = float(max(width, height))
+    return np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]])
+
+
+def implausibility(calibration: Calibration, image_size: tuple[int, int]) -> str | None:
+    """Why these intrinsics cannot be a real camera's, or None."""
+    width, height = image_size
+    size = max(width, height)
+    if not (0.2 * size < calibration.fx < 20 * size and 0.2 * size < calibration.fy < 20 * size):
+        return f'focal lengths {calibration.fx:.0f}, {calibration.fy:.0f} px for a {width}x{height} image'
+    if not 0.5 < calibration.fy / calibration.fx < 2.0:
+        return f'aspect ratio {calibration.fy / calibration.fx:.2f}'
+    if not (-0.5 * width < calibration.u0 < 1.5 * width and -0.5 * height < calibration.v0 < 1.5 * height):
+        return f'principal point ({calibration.u0:.0f}, {calibration.v0:.0f}) far outside the image'
+    return None
+
+
+def calibrate_from_tracks(
+    tracks: Sequence[Mapping[int, tuple[float, float]]],
+    image_size: tuple[int, int],
+    *,
+    refine: bool = True,
+    skew: bool = False,
+) -> Calibration:
+    """Constant intrinsics from point tracks (a list of frames, each a dict id -> (u, v)).
+
+    ``refine`` adds a bundle adjustment over the tracks after the Kruppa stage
+    (see :mod:`ici_selfcalib.bundle`). Raises ValueError for too little or
+    degenerate data, with the reason.
+    """
+    result = calibrate_tracks(tracks, image_size, skew=skew)
+    if not refine:
+        return result.calibration
+    from ici_selfcalib.bundle import refine_calibration
+
+    return refine_calibration(result, tracks)
+
+
+__all__ = ['calibrate_from_tracks', 'calibrate_tracks', 'critical_motion', 'replace']
