@@ -1,13 +1,16 @@
 """ici_selfcalib: camera intrinsics from fundamental matrices (Lourakis & Deriche, simplified Kruppa).
 
-Work in progress (issue #4): the ROS-free core so far is ``estimate_fundamental``
-(robust F with its 9x9 covariance) and ``self_calibrate`` (simplified Kruppa
-equations from the SVD of F, closed-form start, LM unweighted or weighted by
-Eqs. 31-32 with the SVD derivatives of Appendix B; classical ZF as baseline).
-The node, track/image front ends, bundle adjustment and benchmark follow.
+ROS-free core: ``estimate_fundamental`` (robust F with its 9x9 covariance and
+usability flags), ``self_calibrate`` (simplified Kruppa equations from the SVD
+of F, closed-form start, LM unweighted or weighted by Eqs. 31-32 with the SVD
+derivatives of Appendix B, a robust loss over pairs; classical ZF as the
+baseline) and ``calibrate_from_tracks`` (pairs, degeneracy checks, bundle
+adjustment). Work in progress for issue #4: the image front end, the node,
+bags and the benchmark follow.
 """
 
 from ici_selfcalib.calibration import Calibration, self_calibrate
 from ici_selfcalib.fundamental import FundamentalEstimate, estimate_fundamental
+from ici_selfcalib.tracks import calibrate_from_tracks
 
-__all__ = ['Calibration', 'FundamentalEstimate', 'estimate_fundamental', 'self_calibrate']
+__all__ = ['Calibration', 'FundamentalEstimate', 'calibrate_from_tracks', 'estimate_fundamental', 'self_calibrate']

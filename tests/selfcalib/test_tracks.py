@@ -1,0 +1,77 @@
+"""calibrate_from_tracks: the Kruppa stage, its degeneracy checks and the bundle adjustment."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from selfcalib_scenes import IMAGE_SIZE, section_7_1_tracks
+
+from ici_selfcalib import calibrate_from_tracks
+from ici_selfcalib.tracks import calibrate_tracks
+
+TRUTH = np.array([840.0, 770.0, 310.0, 270.0])
+
+
+def as_tracks(pixels):
+    return [dict(enumerate(map(tuple, p))) for p in pixels]
+
+
+def params(c):
+    return np.array([c.fx, c.fy, c.u0, c.v0])
+
+
+def vgg_tracks(shared_data, name):
+    from ici_msgs_shim.vgg import load_vgg_set, vgg_frames
+
+    data = load_vgg_set(shared_data / name)
+    frames = vgg_frames(data)
+    return data, frames, [dict(zip(f.ids.tolist(), map(tuple, f.pixels))) for f in frames]
+
+
+def test_noise_free_tracks_give_the_exact_intrinsics_with_and_without_refinement() -> None:
+    _, _, pixels = section_7_1_tracks(np.random.default_rng(0), sigma=0.0)
+    for refine in (False, True):
+        assert np.allclose(params(calibrate_from_tracks(as_tracks(pixels), IMAGE_SIZE, refine=refine)), TRUTH, rtol=1e-6)
+
+
+def test_bundle_adjustment_improves_on_kruppa_and_reports_honest_uncertainty() -> None:
+    rng = np.random.default_rng(21)
+    kruppa, refined, z = [], [], []
+    for _ in range(6):
+        _, _, pixels = section_7_1_tracks(rng, sigma=1.0)
+        tracks = as_tracks(pixels)
+        kruppa.append(params(calibrate_tracks(tracks, IMAGE_SIZE).calibration))
+        c = calibrate_from_tracks(tracks, IMAGE_SIZE)
+        refined.append(params(c))
+        z.append((params(c) - TRUTH) / np.array([c.std[k] for k in ('fx', 'fy', 'u0', 'v0')]))
+    kruppa_error = np.mean(np.abs(np.array(kruppa) - TRUTH) / TRUTH, axis=0)
+    refined_error = np.mean(np.abs(np.array(refined) - TRUTH) / TRUTH, axis=0)
+    assert np.mean(refined_error) < np.mean(kruppa_error)
+    assert np.all(refined_error < 0.02)  # the issue measured ~0.6 % at sigma = 1; 6 trials are noisy
+    # standardised errors: RMS 1 if the standard deviations are right; allow a factor 2 either way
+    assert 0.5 < np.sqrt(np.mean(np.array(z) ** 2)) < 2.0
+
+
+def test_wadham_tracks_calibrate_within_ten_percent(shared_data) -> None:
+    """Its ground truth was fitted with a K per view: 10 % is about as close as the truth is known."""
+    data, frames, tracks = vgg_tracks(shared_data, 'wadham')
+    truth = np.mean([[f.intrinsics.fx, f.intrinsics.fy] for f in frames], axis=0)
+    c = calibrate_tracks(tracks, data.image_size).calibration
+    assert np.all(np.abs(np.array([c.fx, c.fy]) - truth) / truth < 0.10)
+
+
+@pytest.mark.parametrize('name', ['model_house', 'merton1'])
+def test_critical_motions_are_refused_with_the_reason(shared_data, name) -> None:
+    """model_house: planar motion; merton1: rotation axes within a few degrees (data README)."""
+    data, _, tracks = vgg_tracks(shared_data, name)
+    with pytest.raises(ValueError, match='degenerate: rotation axes parallel'):
+        calibrate_from_tracks(tracks, data.image_size)
+
+
+def test_too_few_frames_or_pairs_are_refused() -> None:
+    _, _, pixels = section_7_1_tracks(np.random.default_rng(1), sigma=0.5)
+    with pytest.raises(ValueError, match='at least 3 frames'):
+        calibrate_from_tracks(as_tracks(pixels[:2]), IMAGE_SIZE)
+    sparse = [{k: v for k, v in frame.items() if k < 20} for frame in as_tracks(pixels)]
+    with pytest.raises(ValueError, match='usable frame pairs'):
+        calibrate_from_tracks(sparse, IMAGE_SIZE)
