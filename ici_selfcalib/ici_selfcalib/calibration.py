@@ -3,9 +3,11 @@
 ``self_calibrate`` starts from the closed form of Sec. 6.1 and runs
 Levenberg-Marquardt over (alpha_u, alpha_v, u0, v0) or, with ``skew=True``,
 also the angle theta between the image axes. Residuals are the pi_ij of
-every pair, unweighted or divided by their standard deviations (Eqs. 31-32,
-re-evaluated at each iteration's K). A Cauchy loss over pairs (iteratively
-reweighted) keeps a few wrong fundamental matrices from dragging the fit.
+every pair, unweighted or divided by their standard deviations (Eqs. 31-32).
+Those depend on K, so they are re-evaluated at the current K between LM
+runs (iteratively reweighted least squares), together with the weights of a
+Cauchy loss over pairs that keeps a few wrong fundamental matrices from
+dragging the fit; the passes stop when both settle.
 """
 
 from __future__ import annotations
@@ -93,19 +95,23 @@ def self_calibrate(
         starts = [(f, f) for f in (0.6, 1.0, 1.6)]
     weights = np.ones(len(pairs))
     weighted = covariances is not None
-    params = _best_start(pairs, starts, skew, weights, weighted, max_iterations)
+    scales = _residual_scales(pairs, None, weighted)
+    params = _best_start(pairs, starts, skew, weights, scales, max_iterations)
     total_iterations = 0
-    for _ in range(6 if robust else 1):
-        params, residuals, jacobian, iterations = _levenberg_marquardt(pairs, params, weights, weighted, max_iterations)
+    for _ in range(10):
+        if weighted:
+            scales = _residual_scales(pairs, params, weighted)
+        params, residuals, jacobian, iterations = _levenberg_marquardt(pairs, params, weights, scales, max_iterations)
         total_iterations += iterations
-        if not robust:
-            break
-        per_pair = np.sqrt(np.sum(residuals.reshape(len(pairs), -1) ** 2, axis=1) / np.maximum(weights, 1e-12))
-        scale = 2.5 * max(float(np.median(per_pair)), 1e-12)  # Cauchy scale from the median pair residual
-        new_weights = 1.0 / (1.0 + (per_pair / scale) ** 2)
-        if np.allclose(new_weights, weights, atol=1e-3):
-            break
+        new_weights = weights
+        if robust:
+            per_pair = np.sqrt(np.sum(residuals.reshape(len(pairs), -1) ** 2, axis=1) / np.maximum(weights, 1e-12))
+            scale = 2.5 * max(float(np.median(per_pair)), 1e-12)  # Cauchy scale from the median pair residual
+            new_weights = 1.0 / (1.0 + (per_pair / scale) ** 2)
+        settled = np.allclose(new_weights, weights, atol=1e-3)
         weights = new_weights
+        if settled and (not weighted or iterations <= 1):
+            break
 
     A = _parameters_to_pixels(params, frame)
     m, p = len(residuals), len(params)
@@ -123,14 +129,26 @@ def self_calibrate(
     )
 
 
-def _best_start(pairs, starts, skew, weights, weighted, max_iterations) -> NDArray[np.float64]:
+def _residual_scales(pairs, params, weighted: bool) -> NDArray[np.float64]:
+    """Standard deviation of every residual (Eq. 31) at ``params``; ones when unweighted or before a start."""
+    count = pairs[0].RESIDUALS
+    if not weighted or params is None:
+        return np.ones((len(pairs), count))
+    A = intrinsic_matrix(params)
+    K = A @ A.T
+    with np.errstate(divide='ignore', invalid='ignore'):
+        variances = np.array([pair.residual_variances(K) for pair in pairs])
+    return np.sqrt(np.where(np.isfinite(variances) & (variances > 0), variances, 1.0))
+
+
+def _best_start(pairs, starts, skew, weights, scales, max_iterations) -> NDArray[np.float64]:
     best, best_cost = None, math.inf
     for au, av in starts:
         params = np.array([au, av, 0.0, 0.0] + ([math.pi / 2] if skew else []))
         if len(starts) == 1:
             return params
         try:
-            fitted, residuals, _, _ = _levenberg_marquardt(pairs, params, weights, weighted, max_iterations)
+            fitted, residuals, _, _ = _levenberg_marquardt(pairs, params, weights, scales, max_iterations)
         except ValueError:
             continue
         if residuals @ residuals < best_cost and fitted[0] > 0 and fitted[1] > 0:
@@ -140,7 +158,7 @@ def _best_start(pairs, starts, skew, weights, weighted, max_iterations) -> NDArr
     return best
 
 
-def _evaluate(pairs, params, weights, weighted):
+def _evaluate(pairs, params, weights, scales):
     A = intrinsic_matrix(params)
     dA = intrinsic_matrix_jacobian(params)
     K = A @ A.T
@@ -149,12 +167,9 @@ def _evaluate(pairs, params, weights, weighted):
     residuals, jacobians = [], []
     # a trial K can make a ratio 0 / 0 (a degenerate pair); non-finite results reject that step below
     with np.errstate(divide='ignore', invalid='ignore'):
-        for pair, w in zip(pairs, weights):
-            r = pair.residuals(K)
-            J = pair.residual_jacobian_K(K) @ dK_flat
-            if weighted:
-                sd = np.sqrt(np.maximum(pair.residual_variances(K), 1e-300))
-                r, J = r / sd, J / sd[:, None]
+        for pair, w, sd in zip(pairs, weights, scales):
+            r = pair.residuals(K) / sd
+            J = (pair.residual_jacobian_K(K) @ dK_flat) / sd[:, None]
             residuals.append(math.sqrt(w) * r)
             jacobians.append(math.sqrt(w) * J)
     residuals, jacobian = np.concatenate(residuals), np.vstack(jacobians)
@@ -163,8 +178,8 @@ def _evaluate(pairs, params, weights, weighted):
     return residuals, jacobian
 
 
-def _levenberg_marquardt(pairs, params, weights, weighted, max_iterations):
-    evaluation = _evaluate(pairs, params, weights, weighted)
+def _levenberg_marquardt(pairs, params, weights, scales, max_iterations):
+    evaluation = _evaluate(pairs, params, weights, scales)
     if evaluation is None:
         raise ValueError('the Kruppa residuals are undefined at the start (degenerate fundamental matrices)')
     residuals, jacobian = evaluation
@@ -174,7 +189,7 @@ def _levenberg_marquardt(pairs, params, weights, weighted, max_iterations):
         improved = False
         while damping < 1e10:
             step = np.linalg.solve(normal + damping * np.diag(np.maximum(np.diag(normal), 1e-12)), -gradient)
-            trial = _evaluate(pairs, params + step, weights, weighted)
+            trial = _evaluate(pairs, params + step, weights, scales)
             if trial is not None and trial[0] @ trial[0] < cost:
                 converged = cost - trial[0] @ trial[0] <= 1e-10 * cost
                 params, (residuals, jacobian), cost = params + step, trial, trial[0] @ trial[0]

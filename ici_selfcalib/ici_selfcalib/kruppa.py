@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -100,9 +101,11 @@ def intrinsics_from_K(K: NDArray[np.float64]) -> NDArray[np.float64]:  # noqa: N
     return A / A[2, 2]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class KruppaPair:
     """One fundamental matrix in SVD form, with its 9x9 covariance (normalised frame)."""
+
+    RESIDUALS = 3  # pi_12, pi_13, pi_23
 
     r: float
     s: float
@@ -116,6 +119,10 @@ class KruppaPair:
         if d[1] < 1e-9 * d[0]:
             raise ValueError('F has rank below 2')
         return cls(float(d[0]), float(d[1]), U, Vt.T, covariance)
+
+    @cached_property
+    def svd_jacobian(self):
+        return svd_jacobian(self.U, np.array([self.r, self.s, 0.0]), self.V)
 
     def ratios(self, K: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """rho (3,) and phi (3,) of Eq. 29."""
@@ -147,7 +154,7 @@ class KruppaPair:
         if self.covariance is None:
             raise ValueError('no covariance of F')
         U, V = self.U, self.V
-        dd, dU, dV = svd_jacobian(U, np.array([self.r, self.s, 0.0]), V)
+        dd, dU, dV = self.svd_jacobian  # depends on F only: computed once per pair
         u1, u2, v1, v2 = U[:, 0], U[:, 1], V[:, 0], V[:, 1]
         du1, du2, dv1, dv2 = dU[:, 0, :], dU[:, 1, :], dV[:, 0, :], dV[:, 1, :]  # (3, 9)
         dr, ds = dd[0], dd[1]

@@ -30,12 +30,13 @@ def svd_jacobian(U: NDArray[np.float64], d: NDArray[np.float64], V: NDArray[np.f
             dd[:, e] = U[i, :] * V[j, :]
             psi_u, psi_v = np.zeros((3, 3)), np.zeros((3, 3))
             for k, l in pairs:
-                system = np.array([[d[l], d[k]], [d[k], d[l]]])
-                rhs = np.array([U[i, k] * V[j, l], -U[i, l] * V[j, k]])
+                # [[d_l, d_k], [d_k, d_l]] (psi_U, psi_V) = (b1, b2), by Cramer's rule
+                b1, b2 = U[i, k] * V[j, l], -U[i, l] * V[j, k]
                 determinant = d[l] ** 2 - d[k] ** 2
                 if abs(determinant) < 1e-14 * max(d[0] ** 2, 1e-300):
                     raise ValueError('repeated singular values: the SVD is not differentiable here')
-                psi_u[k, l], psi_v[k, l] = np.linalg.solve(system, rhs)
+                psi_u[k, l] = (b1 * d[l] - d[k] * b2) / determinant
+                psi_v[k, l] = (d[l] * b2 - d[k] * b1) / determinant
                 psi_u[l, k], psi_v[l, k] = -psi_u[k, l], -psi_v[k, l]
             dU[:, :, e] = U @ psi_u
             dV[:, :, e] = V @ psi_v.T

@@ -19,6 +19,8 @@ from ici_geometry.rotations import hat
 
 @dataclass(frozen=True)
 class ClassicalKruppaPair:
+    RESIDUALS = 2  # the two constraints of the top row of Eq. 21
+
     F: NDArray[np.float64]
     epipole_cross: NDArray[np.float64]  # [e']x, e' the left null vector of F (F^T e' = 0)
 
