@@ -1,0 +1,39 @@
+"""The image front end: tracks from pairwise matches, and input validation."""
+
+import numpy as np
+import pytest
+
+from ici_selfcalib.images import build_tracks, calibrate_from_images, match
+
+
+def test_union_find_chains_matches_into_tracks_and_drops_conflicts() -> None:
+    # three images with features f0, f1, f2 each, at distinct pixels
+    points = [np.array([[10.0 * k + f, f] for f in range(3)]) for k in range(3)]
+    matches = {
+        (0, 1): [(0, 0), (1, 1)],
+        (1, 2): [(0, 0), (1, 1)],
+        (0, 2): [(2, 1)],  # image 0's f2 also joins the f1 chain: two features of image 0 in one track
+    }
+    tracks = build_tracks(points, matches)
+    # only the clean chain (0, f0) - (1, f0) - (2, f0) survives; the conflicting component is dropped
+    assert [len(t) for t in tracks] == [1, 1, 1]
+    (track_id,) = tracks[0]
+    assert all(list(t) == [track_id] for t in tracks)
+    assert [t[track_id] for t in tracks] == [(0.0, 0.0), (10.0, 0.0), (20.0, 0.0)]
+
+
+def test_mutual_ratio_test_matching() -> None:
+    rng = np.random.default_rng(0)
+    d1 = rng.normal(size=(50, 128)).astype(np.float32)
+    d2 = d1[::-1] + rng.normal(scale=0.01, size=(50, 128)).astype(np.float32)
+    pairs = match(d1, d2)
+    assert sorted(pairs) == [(i, 49 - i) for i in range(50)]
+
+
+def test_image_input_is_validated() -> None:
+    with pytest.raises(ValueError, match='at least 3 images'):
+        calibrate_from_images([np.zeros((10, 10), np.uint8)] * 2)
+    with pytest.raises(ValueError, match='uint8'):
+        calibrate_from_images([np.zeros((10, 10), np.float32)] * 3)
+    with pytest.raises(ValueError, match='same size'):
+        calibrate_from_images([np.zeros((10, 10), np.uint8), np.zeros((12, 10), np.uint8), np.zeros((10, 10), np.uint8)])
