@@ -17,5 +17,5 @@ setup(
     description='Camera intrinsics from fundamental matrices (simplified Kruppa equations from the SVD of F), published as CameraInfo.',
     license='Apache-2.0',
     python_requires='>=3.11',
-    entry_points={'console_scripts': []},
+    entry_points={'console_scripts': ['ici_selfcalib = ici_selfcalib.node:main']},
 )

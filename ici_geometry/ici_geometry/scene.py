@@ -146,3 +146,70 @@ def zoom_sequence(
         noise_px=noise_px,
         seed=seed,
     )
+
+
+# Lourakis & Deriche, Sec. 7.1: the simulated camera and the three motions of Table 1,
+# and Sec. 7.1.3: the two x-translations of Table 2 (singular for classical Kruppa).
+KRUPPA_INTRINSICS = Intrinsics(840.0, 770.0, 310.0, 270.0)
+KRUPPA_IMAGE_SIZE = (640, 480)
+KRUPPA_TABLE_1 = (((320, -215, 170), (0.554, -0.832, 0.028), 8.0),
+                  ((550, 755, 125), (0.707, 0.707, 0.035), 9.0),
+                  ((650, 655, 150), (-0.667, -0.333, -0.667), 7.5))
+KRUPPA_TABLE_2 = (((600, 0, 0), (0.409, 0.818, 0.409), 7.0), ((700, 0, 0), (0.802, 0.267, 0.534), 6.0))
+
+
+def displacement_sequence(motions) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """World-to-camera (R, t) of a reference view and of each view after a rigid displacement.
+
+    A displacement (t, axis, angle in degrees) maps the previous camera frame to
+    the next, x' = R x + t, so the next view is P' = A [R | t] relative to the
+    previous one (the papers' Eq. 4).
+    """
+    from ici_geometry.rotations import rotation_from_rotvec
+
+    cameras = [(np.eye(3), np.zeros(3))]
+    for t, axis, angle in motions:
+        axis = np.asarray(axis, float) / np.linalg.norm(axis)
+        R = rotation_from_rotvec(axis * np.radians(angle))
+        R_prev, t_prev = cameras[-1]
+        cameras.append((R @ R_prev, R @ t_prev + np.asarray(t, float)))
+    return cameras
+
+
+def kruppa_sequence(
+    *,
+    seed: int = 0,
+    noise_px: float = 1.0,
+    n_points: int = 300,
+    motions=KRUPPA_TABLE_1,
+    intrinsics: Intrinsics = KRUPPA_INTRINSICS,
+    image_size: tuple[int, int] = KRUPPA_IMAGE_SIZE,
+    rate_hz: float = 1.0,
+    start_ns: int = 1_700_000_000_000_000_000,
+) -> SyntheticSequence:
+    """Sec. 7.1: n random points seen by all views of a displaced camera with constant intrinsics.
+
+    Depths are uniform in [20, 100] focal lengths (the translations of Table 1
+    are in the same units, 840 per focal length), the points spread over the
+    reference image and kept only if every view sees them.
+    """
+    rng = np.random.default_rng(seed)
+    cameras = displacement_sequence(motions)
+    K = intrinsics.K
+    world = []
+    while len(world) < n_points:
+        pixel = rng.uniform([0, 0], image_size)
+        X = np.linalg.solve(K, np.array([pixel[0], pixel[1], 1.0])) * rng.uniform(20, 100) * intrinsics.fx
+        inside = [visible_observations(intrinsics, R, t, X[None, :], image_size)[0][0] for R, t in cameras]
+        if all(inside):
+            world.append(X)
+    landmarks = np.array(world)
+    ids = np.arange(n_points, dtype=np.uint32)
+    frames = []
+    for k, (R, t) in enumerate(cameras):
+        true_pixels, _ = project(K, R, t, landmarks)
+        frames.append(SceneFrame(
+            stamp_ns=start_ns + round(k * 1e9 / rate_hz), R=R, t=t, intrinsics=intrinsics, ids=ids,
+            pixels=true_pixels + rng.normal(0.0, noise_px, true_pixels.shape), true_pixels=true_pixels,
+        ))
+    return SyntheticSequence(ids, landmarks, tuple(frames), image_size, noise_px, seed)

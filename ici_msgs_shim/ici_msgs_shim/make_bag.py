@@ -1,4 +1,11 @@
-"""``ici-make-bag``: a seeded synthetic bag of a zooming camera in a landmark field."""
+"""``ici-make-bag``: seeded synthetic bags.
+
+``--scene zoom`` (default): a camera moving through a landmark field while it
+zooms (for the localizer). ``--scene kruppa``: the self-calibration scenario
+of Lourakis & Deriche Sec. 7.1 - four views of 300 points by a camera with
+constant intrinsics (640x480, alpha_u 840, alpha_v 770, principal point
+(310, 270)) displaced by the three motions of their Table 1.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ici_geometry.scene import zoom_sequence
+from ici_geometry.scene import kruppa_sequence, zoom_sequence
 from ici_msgs_shim.landmark_map import LandmarkMap
 from ici_msgs_shim.recording import invocation, prepare_output, write_ici_bag
 from ici_msgs_shim.topics import MAP_FRAME
@@ -20,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
         'landmark observations, ground-truth poses and ground-truth CameraInfo.',
     )
     parser.add_argument('output', type=Path, help='bag directory to create')
+    parser.add_argument('--scene', choices=['zoom', 'kruppa'], default='zoom')
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--frames', type=int, default=60)
     parser.add_argument('--landmarks', type=int, default=300)
@@ -35,14 +43,17 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        sequence = zoom_sequence(
-            seed=args.seed,
-            n_frames=args.frames,
-            n_landmarks=args.landmarks,
-            noise_px=args.noise_px,
-            rate_hz=args.rate_hz,
-            focal_range=(args.focal_min, args.focal_max),
-        )
+        if args.scene == 'kruppa':
+            sequence = kruppa_sequence(seed=args.seed, noise_px=args.noise_px, n_points=args.landmarks, rate_hz=args.rate_hz)
+        else:
+            sequence = zoom_sequence(
+                seed=args.seed,
+                n_frames=args.frames,
+                n_landmarks=args.landmarks,
+                noise_px=args.noise_px,
+                rate_hz=args.rate_hz,
+                focal_range=(args.focal_min, args.focal_max),
+            )
         prepare_output(args.output, args.force)
         map_path = write_ici_bag(
             args.output,
@@ -51,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
             image_size=sequence.image_size,
             storage=args.storage,
             custom_data={
-                'ici.source': 'ici_geometry.scene.zoom_sequence',
+                'ici.source': f'ici_geometry.scene.{args.scene}_sequence',
                 'ici.command': invocation('ici-make-bag', argv),
                 'ici.image_size': f'{sequence.image_size[0]}x{sequence.image_size[1]}',
                 'ici.noise_px': repr(args.noise_px),

@@ -1,0 +1,34 @@
+"""Camera calibration YAML in the camera_calibration_parsers format (what camera_info_manager loads)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ici_geometry import Intrinsics
+
+
+def _matrix(rows: int, cols: int, values) -> str:
+    data = ', '.join(repr(float(v)) for v in np.asarray(values, float).ravel())
+    return f'\n  rows: {rows}\n  cols: {cols}\n  data: [{data}]'
+
+
+def camera_yaml(camera_name: str, intrinsics: Intrinsics, image_size: tuple[int, int]) -> str:
+    K = intrinsics.K
+    width, height = image_size
+    return (
+        f'image_width: {int(width)}\nimage_height: {int(height)}\ncamera_name: {camera_name}\n'
+        f'camera_matrix:{_matrix(3, 3, K)}\ndistortion_model: plumb_bob\n'
+        f'distortion_coefficients:{_matrix(1, 5, np.zeros(5))}\n'
+        f'rectification_matrix:{_matrix(3, 3, np.eye(3))}\n'
+        f'projection_matrix:{_matrix(3, 4, np.hstack([K, np.zeros((3, 1))]))}\n'
+    )
+
+
+def write_camera_yaml(path: str | Path, camera_name: str, intrinsics: Intrinsics, image_size: tuple[int, int]) -> None:
+    """Write atomically (a temporary file renamed), so a reader never sees half a calibration."""
+    path = Path(path)
+    temporary = path.with_name(path.name + '.tmp')
+    temporary.write_text(camera_yaml(camera_name, intrinsics, image_size))
+    temporary.replace(path)

@@ -1,0 +1,121 @@
+"""The ici_selfcalib node on a live graph: a track bag in, CameraInfo and a calibration YAML out.
+
+Tolerance on kruppa_tracks (sigma = 1 px, 4 views, 300 points): the bundle
+adjustment's own standard deviations (about 1 % of the focal lengths, 3 px on
+the principal point here): every parameter within 4 of them.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from graph_helpers import Collector, replay_through, spinning
+
+from ici_geometry.scene import KRUPPA_INTRINSICS
+from ici_msgs_shim import intrinsics_from_camera_info
+
+REPO = Path(__file__).resolve().parents[2]
+BAGS = REPO / 'bags'
+pytestmark = pytest.mark.ros
+
+
+def start_selfcalib(rclpy_context, **parameters):
+    from rclpy.parameter import Parameter
+
+    from ici_selfcalib.node import SelfCalibrationNode
+
+    parameters.setdefault('landmarks_reliable', True)
+    parameters.setdefault('landmarks_queue_depth', 100)
+    parameters.setdefault('diagnostics_period_s', 0.1)
+    return SelfCalibrationNode(context=rclpy_context, parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()])
+
+
+def outputs(node):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import CameraInfo
+
+    from ici_msgs_shim.qos import LATCHED, to_rclpy
+
+    collector = Collector(node, {'/diagnostics': DiagnosticArray})
+    collector_latched = Collector(node, {'/camera_info': CameraInfo}, qos=to_rclpy(LATCHED))
+    collector.messages = collector_latched.messages | collector.messages
+    return collector, collector_latched
+
+
+def diagnosed(collector, **expected) -> bool:
+    """Whether the latest /diagnostics message carries these values."""
+    messages = collector.messages['/diagnostics']
+    if not messages:
+        return False
+    values = {v.key: v.value for v in messages[-1].status[0].values}
+    return all(values.get(k) == v for k, v in expected.items())
+
+
+def test_kruppa_bag_gives_camera_info_and_yaml_within_the_stated_uncertainty(make_node, rclpy_context, tmp_path) -> None:
+    output = tmp_path / 'camera.yaml'
+    node = start_selfcalib(rclpy_context, image_width=640, image_height=480, output_yaml=str(output), camera_name='sim')
+    probe = make_node('selfcalib_probe')
+    diagnostics, infos = outputs(probe)
+    try:
+        with spinning(rclpy_context, node, probe):
+            replay_through(make_node('selfcalib_replay'), BAGS / 'kruppa_tracks', rate=4.0, topics=['/landmarks'])
+            infos.wait_for('/camera_info', 2, timeout_s=60)  # after the 3rd and the 4th keyframe
+            deadline = time.monotonic() + 30
+            while not diagnosed(diagnostics, keyframes='4', calibrations='2') and time.monotonic() < deadline:
+                time.sleep(0.05)
+        calibration = node.session.last
+    finally:
+        node.destroy_node()
+    assert calibration is not None, node.session.last_reason
+    _, frame, intrinsics, size = intrinsics_from_camera_info(infos.messages['/camera_info'][-1])
+    assert frame == 'camera_optical_frame' and size == (640, 480)
+    truth = KRUPPA_INTRINSICS
+    for name in ('fx', 'fy', 'u0', 'v0'):
+        error = abs(getattr(intrinsics, name) - getattr(truth, name))
+        assert error < 4 * calibration.std[name], f'{name}: off by {error:.2f} px, std {calibration.std[name]:.2f}'
+    saved = yaml.safe_load(output.read_text())
+    assert saved['camera_name'] == 'sim' and (saved['image_width'], saved['image_height']) == (640, 480)
+    assert np.allclose(np.reshape(saved['camera_matrix']['data'], (3, 3)), intrinsics.K)
+    assert saved['distortion_model'] == 'plumb_bob' and saved['distortion_coefficients']['data'] == [0.0] * 5
+    status = diagnostics.messages['/diagnostics'][-1].status[0]
+    values = {v.key: v.value for v in status.values}
+    assert status.level == b'\x00' and values['keyframes'] == '4' and 'std_fx' in values
+
+
+def test_planar_motion_bag_is_withheld_with_the_reason(make_node, rclpy_context) -> None:
+    node = start_selfcalib(rclpy_context, image_width=768, image_height=576, keyframe_parallax_px=5.0, refine=False)
+    probe = make_node('selfcalib_planar_probe')
+    diagnostics, infos = outputs(probe)
+    try:
+        with spinning(rclpy_context, node, probe):
+            replay_through(make_node('selfcalib_planar_replay'), BAGS / 'model_house', rate=10.0, topics=['/landmarks'])
+            deadline = time.monotonic() + 60
+            while node.session.frames_seen < 10 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(0.5)
+        reason, keyframes = node.session.last_reason, len(node.session.keyframes)
+    finally:
+        node.destroy_node()
+    assert keyframes >= 3
+    assert infos.messages['/camera_info'] == []
+    assert 'degenerate' in reason
+    status = diagnostics.messages['/diagnostics'][-1].status[0]
+    assert status.level == b'\x02' and 'degenerate' in status.message
+
+
+def test_reset_starts_over_and_missing_image_size_is_an_error(rclpy_context) -> None:
+    from std_srvs.srv import Trigger
+
+    with pytest.raises(ValueError, match='image_width and image_height'):
+        start_selfcalib(rclpy_context)
+    node = start_selfcalib(rclpy_context, image_width=640, image_height=480)
+    try:
+        node.session.keyframes.append({1: (0.0, 0.0)})
+        response = node._on_reset(Trigger.Request(), Trigger.Response())
+        assert response.success and node.session.keyframes == []
+    finally:
+        node.destroy_node()
