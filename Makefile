@@ -9,7 +9,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.ici-installed
-PACKAGES := ici_geometry ici_msgs_shim ici_localizer ici_selfcalib
+PACKAGES := ici_geometry ici_msgs_shim ici_localizer ici_selfcalib ici_bringup
 SHARED_DATA ?= ../shared/data
 
 .PHONY: setup demo test bags bench colcon clean

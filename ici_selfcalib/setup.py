@@ -9,6 +9,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
+        (f'share/{PACKAGE}/config', ['config/selfcalib.yaml']),
+        (f'share/{PACKAGE}/launch', ['launch/selfcalib.launch.py']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

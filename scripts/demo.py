@@ -1,9 +1,11 @@
-"""The README's main job: localize the camera in every bundled bag, live, against ground truth.
+"""The README's main job: localize and self-calibrate the camera of every bundled bag, live.
 
-For each bag three processes share a ROS 2 graph: the ``ici_localizer`` node
-(map from the bag's YAML), ``ici-pose-report`` (compares the node's poses and
-intrinsics with the bag's ground truth by stamp) and ``ici-replay`` (publishes
-the bag with its recorded timing, sped up). Nothing but DDS connects them.
+For each bag three processes share a ROS 2 graph: ``ici-bringup`` (the
+``ici_localizer`` node with the bag's map, and - for bags whose intrinsics are
+constant - the ``ici_selfcalib`` node), ``ici-pose-report`` (compares poses,
+per-frame focal lengths and the self-calibrated intrinsics with the bag's
+ground truth) and ``ici-replay`` (publishes the bag with its recorded timing,
+sped up). Nothing but DDS connects them.
 """
 
 from __future__ import annotations
@@ -14,6 +16,10 @@ import sys
 import time
 from pathlib import Path
 
+import tempfile
+
+import yaml
+
 from ici_msgs_shim.bagio import BagError, bag_info
 from ici_msgs_shim.recording import map_yaml_path
 
@@ -21,7 +27,22 @@ REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
 # model_house has a handful of tracks 5-12 px off (see bags/README.md): localize it with RANSAC
-LOCALIZER_PARAMETERS = {'model_house': ['-p', 'ransac_threshold_px:=3.0']}
+LOCALIZER_PARAMETERS = {'model_house': {'ransac_threshold_px': 3.0}}
+# the zoom bags change their intrinsics every frame: self-calibration (constant K) does not apply
+VARYING_INTRINSICS = {'synthetic_zoom', 'synthetic_zoom_sqlite3'}
+
+
+def bringup_parameters(bag: Path, width: int, height: int) -> dict:
+    common = {'landmarks_reliable': True, 'landmarks_queue_depth': 1000}  # every frame of the replay
+    parameters = {'ici_localizer': {'ros__parameters': {
+        'map_file': str(map_yaml_path(bag)), 'image_width': width, 'image_height': height,
+        **common, **LOCALIZER_PARAMETERS.get(bag.name, {}),
+    }}}
+    if bag.name not in VARYING_INTRINSICS:
+        parameters['ici_selfcalib'] = {'ros__parameters': {
+            'image_width': width, 'image_height': height, 'keyframe_parallax_px': 5.0, **common,
+        }}
+    return parameters
 
 
 def bundled_bags() -> list[Path]:
@@ -32,15 +53,15 @@ def run_bag(bag: Path) -> bool:
     info = bag_info(bag)
     rate = max(1.0, info.duration_s / 3.0)  # about three seconds per bag
     map_file = map_yaml_path(bag)
-    width, height = info.custom_data.get('ici.image_size', '0x0').split('x')
+    width, height = (int(x) for x in info.custom_data.get('ici.image_size', '0x0').split('x'))
+    params = Path(tempfile.mkdtemp()) / f'{bag.name}.yaml'
+    params.write_text(yaml.safe_dump(bringup_parameters(bag, width, height)))
     localizer = subprocess.Popen(
-        [str(BIN / 'ici_localizer'), '--ros-args', '-p', f'map_file:={map_file}', '-p', f'image_width:={width}',
-         '-p', f'image_height:={height}', '-p', 'landmarks_reliable:=true', '-p', 'landmarks_queue_depth:=1000',
-         '--log-level', 'warn', *LOCALIZER_PARAMETERS.get(bag.name, [])],
+        [str(BIN / 'ici-bringup'), str(params), '--ros-args', '--log-level', 'warn'],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
     report = subprocess.Popen(
-        [str(BIN / 'ici-pose-report'), '--map-file', str(map_file), '--idle-timeout', '2', '--timeout', '90'],
+        [str(BIN / 'ici-pose-report'), '--map-file', str(map_file), '--idle-timeout', '3', '--timeout', '90'],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
     try:
@@ -64,7 +85,8 @@ def main() -> int:
     print(
         f'ici demo: ROS 2 Jazzy rclpy on Fast DDS, ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")}, '
         f'discovery {os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]}\n'
-        'ici_localizer estimates the pose and the intrinsics of every frame with nothing known about the camera',
+        'ici_localizer estimates the pose and the intrinsics of every frame with nothing known about the camera;\n'
+        'ici_selfcalib estimates constant intrinsics from the tracks alone, or says why it cannot',
     )
     start = time.monotonic()
     try:

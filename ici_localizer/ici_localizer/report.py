@@ -31,6 +31,9 @@ class PoseComparison:
     estimates: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     true_focal: dict[int, float] = field(default_factory=dict)
     estimated_focal: dict[int, float] = field(default_factory=dict)
+    true_intrinsics: list = field(default_factory=list)  # per-frame ground truth (Intrinsics)
+    calibrated: object = None  # the latest self-calibrated Intrinsics (camera_info), if any
+    selfcalib_status: str = ''  # the latest ici_selfcalib diagnostics message
 
     def summary(self) -> dict[str, float]:
         stamps = sorted(set(self.truth) & set(self.estimates))
@@ -56,9 +59,17 @@ class PoseComparison:
     def format(self) -> str:
         s = self.summary()
         unit = '%' if self.scene_center is not None else ' (map units)'
-        return (f'{s["poses"]}/{s["frames"]} frames localized; rotation error median {s["rot_median_deg"]:.3f} deg, '
+        text = (f'{s["poses"]}/{s["frames"]} frames localized; rotation error median {s["rot_median_deg"]:.3f} deg, '
                 f'max {s["rot_max_deg"]:.3f} deg; centre error median {s["center_median"]:.3f}{unit}, '
                 f'max {s["center_max"]:.3f}{unit}; focal error median {s["focal_median_pct"]:.2f}%')
+        if self.calibrated is not None and self.true_intrinsics:
+            truth = np.mean([[k.fx, k.fy, k.u0, k.v0] for k in self.true_intrinsics], axis=0)
+            got = np.array([self.calibrated.fx, self.calibrated.fy, self.calibrated.u0, self.calibrated.v0])
+            text += ('\n  self-calibration: fx %.1f fy %.1f u0 %.1f v0 %.1f px; truth (mean over frames) '
+                     'fx %.1f fy %.1f u0 %.1f v0 %.1f' % (*got, *truth))
+        elif self.selfcalib_status:
+            text += f'\n  self-calibration: {self.selfcalib_status}'
+        return text
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -69,11 +80,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped
     from sensor_msgs.msg import CameraInfo
 
     from ici_msgs_shim import intrinsics_from_camera_info, load_landmark_map, pose_from_pose_stamped
-    from ici_msgs_shim.qos import RELIABLE, to_rclpy
+    from ici_msgs_shim.qos import LATCHED, RELIABLE, to_rclpy
 
     comparison = PoseComparison()
     if args.map_file:
@@ -95,8 +107,18 @@ def main(argv: list[str] | None = None) -> int:
         def callback(msg):
             stamp, _, intrinsics, _ = intrinsics_from_camera_info(msg)
             target[stamp] = intrinsics.fx
+            if target is comparison.true_focal:
+                comparison.true_intrinsics.append(intrinsics)
             last[0] = time.monotonic()
         return callback
+
+    def on_calibration(msg):
+        comparison.calibrated = intrinsics_from_camera_info(msg)[2]
+
+    def on_diagnostics(msg):
+        for status in msg.status:
+            if status.name.startswith('ici_selfcalib'):
+                comparison.selfcalib_status = status.message
 
     rclpy.init()
     try:
@@ -106,11 +128,15 @@ def main(argv: list[str] | None = None) -> int:
         node.create_subscription(PoseStamped, 'ground_truth/pose', on_pose(comparison.truth), qos)
         node.create_subscription(CameraInfo, 'estimated_camera_info', on_info(comparison.estimated_focal), qos)
         node.create_subscription(CameraInfo, 'ground_truth/camera_info', on_info(comparison.true_focal), qos)
+        node.create_subscription(CameraInfo, 'camera_info', on_calibration, to_rclpy(LATCHED))
+        node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
         deadline = time.monotonic() + args.timeout
         while time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.05)
             if comparison.truth and time.monotonic() - last[0] > args.idle_timeout:
                 break
+        for _ in range(20):  # let a last latched camera_info / diagnostics message arrive
+            rclpy.spin_once(node, timeout_sec=0.05)
         print(comparison.format())
         return 0 if comparison.summary()['poses'] else 1
     except KeyboardInterrupt:

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-PACKAGES = ['ici_geometry', 'ici_msgs_shim', 'ici_localizer', 'ici_selfcalib']
+PACKAGES = ['ici_geometry', 'ici_msgs_shim', 'ici_localizer', 'ici_selfcalib', 'ici_bringup']
 SHIM_SCRIPTS = ['ici-make-bag', 'ici-convert-vgg', 'ici-replay', 'ici-listen']
 
 

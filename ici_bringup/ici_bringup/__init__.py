@@ -1,0 +1,1 @@
+"""ici_bringup: both ici nodes in one process (``ici-bringup PARAMS.yaml``) or via ``ros2 launch``."""

@@ -1,0 +1,18 @@
+"""ros2 launch ici_selfcalib selfcalib.launch.py [params_file:=...] (needs a full ROS 2 install)."""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def generate_launch_description() -> LaunchDescription:
+    default_params = os.path.join(get_package_share_directory('ici_selfcalib'), 'config', 'selfcalib.yaml')
+    return LaunchDescription([
+        DeclareLaunchArgument('params_file', default_value=default_params),
+        Node(package='ici_selfcalib', executable='ici_selfcalib', name='ici_selfcalib',
+             parameters=[LaunchConfiguration('params_file')], output='screen'),
+    ])
