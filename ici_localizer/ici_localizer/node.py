@@ -23,7 +23,6 @@ import sys
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
@@ -45,6 +44,7 @@ from ici_msgs_shim import (
     observations_from_cloud,
     pose_stamped,
 )
+from ici_msgs_shim.runner import run_node
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN, diagnostic_array
 from ici_msgs_shim.poses import pose_with_covariance_stamped
 from ici_msgs_shim.qos import LATCHED, RELIABLE, QosSpec, to_rclpy
@@ -231,21 +231,7 @@ class LocalizerNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    try:
-        node = LocalizerNode()
-    except ValueError as exc:  # bad parameters or map file at start-up
-        print(f'ici_localizer: error: {exc}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(LocalizerNode, 'ici_localizer', argv)
 
 
 if __name__ == '__main__':

@@ -20,7 +20,6 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.node import Node
@@ -31,6 +30,7 @@ from std_srvs.srv import Trigger
 from ici_geometry import Intrinsics
 from ici_msgs_shim import RclpyBackend, camera_info, observations_from_cloud
 from ici_msgs_shim.camera_yaml import write_camera_yaml
+from ici_msgs_shim.runner import run_node
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN, diagnostic_array
 from ici_msgs_shim.qos import LATCHED, QosSpec, to_rclpy
 from ici_selfcalib.session import SessionSettings, TrackSession
@@ -130,21 +130,7 @@ class SelfCalibrationNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=argv if argv is not None else sys.argv)
-    try:
-        node = SelfCalibrationNode()
-    except ValueError as exc:
-        print(f'ici_selfcalib: error: {exc}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(SelfCalibrationNode, 'ici_selfcalib', argv)
 
 
 if __name__ == '__main__':
