@@ -21,7 +21,7 @@ from ici_geometry import Intrinsics, project
 from ici_localizer.dlt import dlt_pose
 from ici_localizer.intrinsics import IntrinsicsModel, intrinsics_model
 from ici_localizer.invariants import InvariantSystem
-from ici_localizer.least_squares import Fit, levenberg_marquardt, parameter_covariance
+from ici_geometry.least_squares import Fit, levenberg_marquardt, parameter_covariance
 from ici_localizer.minimal import CameraSolution, solve_p5_zero_skew
 from ici_localizer.motion import MOTION_DOF, CameraState, MotionModel, motion_model
 from ici_localizer.residuals import invariant_residuals, reprojection_residuals

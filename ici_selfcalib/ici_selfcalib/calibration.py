@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ici_geometry.least_squares import levenberg_marquardt
 from ici_selfcalib.kruppa import (
     ImageFrame,
     KruppaPair,
@@ -113,6 +114,14 @@ def self_calibrate(
         if settled and (not weighted or iterations <= 1):
             break
 
+    params[:2] = np.abs(params[:2])  # the same K: alpha enters only squared
+    singular = np.linalg.svd(jacobian, compute_uv=False)
+    if singular[-1] < 1e-8 * singular[0]:
+        raise ValueError(
+            'the fundamental matrices do not constrain every intrinsic parameter '
+            f'(Jacobian rank {int(np.sum(singular >= 1e-8 * singular[0]))} < {len(params)}); e.g. ZF with '
+            'translations along an image axis (Table 2), or too few independent pairs',
+        )
     A = _parameters_to_pixels(params, frame)
     m, p = len(residuals), len(params)
     sigma2 = float(residuals @ residuals) / max(m - p, 1) if not weighted else max(float(residuals @ residuals) / max(m - p, 1), 1e-300)
@@ -151,6 +160,7 @@ def _best_start(pairs, starts, skew, weights, scales, max_iterations) -> NDArray
             fitted, residuals, _, _ = _levenberg_marquardt(pairs, params, weights, scales, max_iterations)
         except ValueError:
             continue
+        fitted[:2] = np.abs(fitted[:2])  # K = A A^T depends on alpha_u, alpha_v only through their squares
         if residuals @ residuals < best_cost and fitted[0] > 0 and fitted[1] > 0:
             best, best_cost = fitted, residuals @ residuals
     if best is None:
@@ -179,23 +189,10 @@ def _evaluate(pairs, params, weights, scales):
 
 
 def _levenberg_marquardt(pairs, params, weights, scales, max_iterations):
-    evaluation = _evaluate(pairs, params, weights, scales)
-    if evaluation is None:
-        raise ValueError('the Kruppa residuals are undefined at the start (degenerate fundamental matrices)')
-    residuals, jacobian = evaluation
-    cost, damping, iteration = residuals @ residuals, 1e-3, 0
-    for iteration in range(1, max_iterations + 1):  # noqa: B007
-        normal, gradient = jacobian.T @ jacobian, jacobian.T @ residuals
-        improved = False
-        while damping < 1e10:
-            step = np.linalg.solve(normal + damping * np.diag(np.maximum(np.diag(normal), 1e-12)), -gradient)
-            trial = _evaluate(pairs, params + step, weights, scales)
-            if trial is not None and trial[0] @ trial[0] < cost:
-                converged = cost - trial[0] @ trial[0] <= 1e-10 * cost
-                params, (residuals, jacobian), cost = params + step, trial, trial[0] @ trial[0]
-                damping, improved = damping / 10, True
-                break
-            damping *= 10
-        if not improved or converged:
-            break
-    return params, residuals, jacobian, iteration
+    fit = levenberg_marquardt(
+        lambda p: _evaluate(pairs, p, weights, scales), lambda p, step: p + step, np.asarray(params, float),
+        max_iterations=max_iterations,
+        relative_tolerance=1e-10,  # Kruppa residuals are not whitened: their cost is no chi^2 to size a tolerance by
+        invalid_start='the Kruppa residuals are undefined at the start (degenerate fundamental matrices)',
+    )
+    return fit.state, fit.residuals, fit.jacobian, fit.iterations

@@ -97,9 +97,16 @@ def calibrate_tracks(
     if 2 * len(used) < (5 if skew else 4):
         reasons = '; '.join(f'{p.frames}: {p.reason}' for p in pairs if p.reason)
         raise ValueError(f'only {len(used)} usable frame pairs ({reasons})')
-    calibration = self_calibrate(
-        [p.estimate.F for p in used], image_size, covariances=[p.estimate.covariance for p in used], skew=skew,
-    )
+    try:
+        calibration = self_calibrate(
+            [p.estimate.F for p in used], image_size, covariances=[p.estimate.covariance for p in used], skew=skew,
+        )
+    except ValueError as exc:
+        # the Kruppa fit failed: a critical motion is the likeliest cause, and the one worth reporting
+        motions = [motion_from_fundamental(p.estimate.F, nominal_intrinsics(image_size), p.pts1[p.estimate.inliers],
+                                           p.pts2[p.estimate.inliers]) for p in used]
+        reason = critical_motion(motions)
+        raise ValueError(f'degenerate: {reason}' if reason else str(exc)) from None
     trusted = [p for p, w in zip(used, calibration.pair_weights) if w >= 0.1]
     implausible = implausibility(calibration, image_size)
     # the motions need a K; if the estimate is nonsense, a nominal K still shows a critical motion

@@ -1,8 +1,9 @@
-"""A small Levenberg-Marquardt for few parameters and analytic Jacobians.
+"""A small Levenberg-Marquardt for few parameters and analytic Jacobians (pose fits, Kruppa fits).
 
 scipy's least_squares spends most of its time on bookkeeping at this size
-(6-10 parameters, tens of residuals); this loop is the textbook method with
-Marquardt's diagonal scaling and nothing else.
+(4-10 parameters, tens of residuals); this loop is the textbook method with
+Marquardt's diagonal scaling and nothing else. States live on any manifold:
+``retract(state, step)`` applies a step (plain addition for vectors).
 """
 
 from __future__ import annotations
@@ -38,11 +39,12 @@ def levenberg_marquardt(
     *,
     max_iterations: int = 50,
     relative_tolerance: float = 1e-6,  # chi^2 ~ m at the optimum: smaller changes are statistically irrelevant
+    invalid_start: str = 'the initial pose puts landmarks behind the camera',
 ) -> Fit[State]:
     """Minimise |r(state)|^2. ``evaluate`` returns None for an invalid state (e.g. points behind)."""
     evaluation = evaluate(state)
     if evaluation is None:
-        raise ValueError('the initial pose puts landmarks behind the camera')
+        raise ValueError(invalid_start)
     residuals, jacobian = evaluation
     cost = residuals @ residuals
     damping = 1e-4
