@@ -11,6 +11,10 @@ bags and the benchmark follow.
 
 from ici_selfcalib.calibration import Calibration, self_calibrate
 from ici_selfcalib.fundamental import FundamentalEstimate, estimate_fundamental
+from ici_selfcalib.images import calibrate_from_images
 from ici_selfcalib.tracks import calibrate_from_tracks
 
-__all__ = ['Calibration', 'FundamentalEstimate', 'calibrate_from_tracks', 'estimate_fundamental', 'self_calibrate']
+__all__ = [
+    'Calibration', 'FundamentalEstimate', 'calibrate_from_images', 'calibrate_from_tracks', 'estimate_fundamental',
+    'self_calibrate',
+]

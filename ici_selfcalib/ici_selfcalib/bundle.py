@@ -26,6 +26,8 @@ from ici_geometry import rotation_from_rotvec
 from ici_selfcalib.calibration import Calibration
 from ici_selfcalib.essential import motion_from_fundamental
 
+BEHIND_RESIDUAL_PX = 1e3  # residual given to an observation whose point is behind the camera
+
 
 def triangulate_views(projections: list[NDArray[np.float64]], pixels: list[NDArray[np.float64]]) -> NDArray[np.float64]:
     """Linear triangulation of one point from two or more views (pixels, full P)."""
@@ -69,8 +71,8 @@ class Reconstruction:
                 self.points[track] = X
 
 
-def initial_reconstruction(result, tracks) -> Reconstruction:
-    K = result.calibration.K
+def initial_reconstruction(result, tracks, K=None) -> Reconstruction:
+    K = result.calibration.K if K is None else K
     used = [p for p in result.pairs if p.estimate is not None and not p.reason]
     best = max(used, key=lambda p: int(p.estimate.inliers.sum()))
     i, j = best.frames
@@ -132,9 +134,13 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, iterations: int = 30):
 
     def residuals_and_jacobians(intr, Rs, ts, X):
         xc = np.einsum('nij,nj->ni', Rs[cam], X[pt]) + ts[cam]
-        z = xc[:, 2]
+        # an observation whose point is (nearly) behind its camera cannot veto a step: it gets a
+        # fixed residual far out in the Cauchy tail and no gradient
+        behind = xc[:, 2] <= 1e-6 * np.maximum(np.linalg.norm(xc, axis=1), 1e-12)
+        z = np.where(behind, 1.0, xc[:, 2])
         a, b = xc[:, 0] / z, xc[:, 1] / z
         r = np.column_stack([intr[0] * a + intr[2] - uv[:, 0], intr[1] * b + intr[3] - uv[:, 1]])
+        r[behind] = BEHIND_RESIDUAL_PX
         m = len(cam)
         d_proj = np.zeros((m, 2, 3))  # d(u, v)/d(x_c)
         d_proj[:, 0, 0], d_proj[:, 0, 2] = intr[0] / z, -intr[0] * a / z
@@ -150,6 +156,7 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, iterations: int = 30):
             rows = cam == c
             Jc[rows, :, column] = d_pose[rows, :, k]
         Jp = np.einsum('mij,mjk->mik', d_proj, Rs[cam])
+        Jc[behind], Jp[behind] = 0.0, 0.0
         return r, Jc, Jp, z
 
     r, Jc, Jp, z = residuals_and_jacobians(intr, Rs, ts, X)
@@ -198,7 +205,7 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, iterations: int = 30):
                 Rs_new[c] = rotation_from_rotvec(w_vec) @ Rs[c]
             X_new = X + d_p
             r_new, Jc_new, Jp_new, z_new = residuals_and_jacobians(intr_new, Rs_new, ts_new, X_new)
-            if np.all(z_new > 0) and (new_cost := robust_cost(r_new)) < cost:
+            if (new_cost := robust_cost(r_new)) < cost:
                 converged = cost - new_cost < 1e-10 * cost
                 intr, Rs, ts, X, r, Jc, Jp, cost = intr_new, Rs_new, ts_new, X_new, r_new, Jc_new, Jp_new, new_cost
                 damping = max(damping / 10, 1e-12)
@@ -217,7 +224,9 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, iterations: int = 30):
     np.add.at(V, pt, np.einsum('mki,mkj->mij', Jp_w, Jp_w))
     W = np.zeros((n_pts, n_c, 3))
     np.add.at(W, pt, np.einsum('mki,mkj->mij', Jc_w, Jp_w))
-    S = U - np.einsum('nci,nij,ndj->cd', W, np.linalg.inv(V), W)
+    # a point seen only from behind has a zero block: a tiny ridge keeps the elimination defined
+    ridge = 1e-9 * max(float(np.max(np.einsum('nii->n', V))), 1e-12)
+    S = U - np.einsum('nci,nij,ndj->cd', W, np.linalg.inv(V + ridge * np.eye(3)), W)
     inliers = np.linalg.norm(r, axis=1) < 3 * c_scale
     dof = max(2 * int(inliers.sum()) - (n_c + 3 * n_pts), 1)
     sigma_px = math.sqrt(float(np.sum(r[inliers] ** 2)) / dof)
@@ -230,12 +239,37 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, iterations: int = 30):
     return intr, covariance, sigma_px, float(inliers.mean())
 
 
+FOCAL_RETRIES = (1.4, 0.7, 2.0)  # focal scalings tried when the Kruppa start lands in a wrong minimum
+
+
 def refine_calibration(result, tracks: Sequence[Mapping[int, tuple[float, float]]]) -> Calibration:
-    """The Kruppa calibration refined by bundle adjustment over the tracks."""
-    reconstruction = initial_reconstruction(result, tracks)
-    if len(reconstruction.cameras) < 2 or len(reconstruction.points) < 10:
+    """The Kruppa calibration refined by bundle adjustment over the tracks.
+
+    A right metric reconstruction fits the tracks to the pixel noise that the
+    fundamental-matrix fits measured. Near critical motions the Kruppa K can be
+    far enough off for the bundle adjustment to settle in a wrong minimum
+    that fits much worse; then it is restarted from the Kruppa intrinsics
+    with the focal lengths scaled by ``FOCAL_RETRIES`` and the best fit kept.
+    """
+    noise = float(np.median([p.estimate.sigma_px for p in result.pairs if p.estimate is not None and not p.reason]))
+    kruppa_K = result.calibration.K
+    best = None
+    for scale in (1.0, *FOCAL_RETRIES):
+        K = kruppa_K.copy()
+        K[0, 0] *= scale
+        K[1, 1] *= scale
+        K[0, 1] = 0.0
+        reconstruction = initial_reconstruction(result, tracks, K)
+        if len(reconstruction.cameras) < 2 or len(reconstruction.points) < 10:
+            continue
+        fit = bundle_adjust(reconstruction, tracks)
+        if best is None or fit[2] < best[1][2]:
+            best = (reconstruction, fit)
+        if fit[2] <= 1.5 * max(noise, 0.1):  # fits the tracks as well as the noise allows: done
+            break
+    if best is None:
         raise ValueError('bundle adjustment: too little of the scene could be reconstructed')
-    intr, covariance, sigma_px, _ = bundle_adjust(reconstruction, tracks)
+    reconstruction, (intr, covariance, sigma_px, _) = best
     std = np.sqrt(np.maximum(np.diag(covariance), 0.0))
     kruppa = result.calibration
     return replace(

@@ -37,3 +37,24 @@ def test_image_input_is_validated() -> None:
         calibrate_from_images([np.zeros((10, 10), np.float32)] * 3)
     with pytest.raises(ValueError, match='same size'):
         calibrate_from_images([np.zeros((10, 10), np.uint8), np.zeros((12, 10), np.uint8), np.zeros((10, 10), np.uint8)])
+
+
+@pytest.mark.slow
+def test_fountain_images_calibrate_within_two_percent_focal_and_five_percent_principal_point(shared_data) -> None:
+    """fountain_p11, 4x downscaled (768x512): the images alone against the data's K, scaled to match.
+
+    The motion is close to critical (rotation axes a median 4 deg apart), so the
+    Kruppa stage alone is off by ~15 %; the bundle adjustment, restarted when it
+    fits the tracks worse than the measured noise, recovers the intrinsics.
+    """
+    import cv2
+
+    from ici_geometry import Intrinsics
+
+    folder = shared_data / 'fountain_p11' / 'images'
+    images = [cv2.resize(cv2.imread(str(p)), None, fx=0.25, fy=0.25, interpolation=cv2.INTER_AREA)
+              for p in sorted(folder.glob('*.jpg'))]
+    truth = Intrinsics.from_matrix(np.loadtxt(folder / 'K.txt')[:3]).scaled(0.25)
+    c = calibrate_from_images(images)
+    assert abs(c.fx / truth.fx - 1) < 0.02 and abs(c.fy / truth.fy - 1) < 0.02
+    assert abs(c.u0 - truth.u0) < 0.05 * 768 and abs(c.v0 - truth.v0) < 0.05 * 512
