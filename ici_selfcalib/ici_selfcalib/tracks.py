@@ -15,7 +15,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -162,4 +162,4 @@ def calibrate_from_tracks(
     return refine_calibration(result, tracks)
 
 
-__all__ = ['calibrate_from_tracks', 'calibrate_tracks', 'critical_motion', 'replace']
+__all__ = ['calibrate_from_tracks', 'calibrate_tracks', 'critical_motion']
