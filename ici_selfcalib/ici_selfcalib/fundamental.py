@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ici_geometry import rotation_from_rotvec
+from ici_geometry.rotations import hat
 
 MIN_INLIERS = 15
 
@@ -80,19 +81,10 @@ def sampson_residuals(F: NDArray[np.float64], x1: NDArray[np.float64], x2: NDArr
 
 def _rank2_jacobian(U: NDArray[np.float64], s: float, V: NDArray[np.float64]) -> NDArray[np.float64]:
     """dF/dtheta (9, 7) for F = exp([a]x) U diag(1, s, 0) V^T exp([b]x)^T, theta = (a, b, s) at zero."""
-    D = np.diag([1.0, s, 0.0])
-    F = U @ D @ V.T
-    columns = []
-    for k in range(3):
-        e = np.zeros(3)
-        e[k] = 1.0
-        E = np.cross(np.eye(3), e) * -1  # [e]x
-        columns.append((E @ F).ravel())
-    for k in range(3):
-        e = np.zeros(3)
-        e[k] = 1.0
-        E = np.cross(np.eye(3), e) * -1
-        columns.append((F @ E.T).ravel())
+    F = U @ np.diag([1.0, s, 0.0]) @ V.T
+    generators = [hat(e) for e in np.eye(3)]
+    columns = [(E @ F).ravel() for E in generators]  # d/da_k of exp([a]x) F
+    columns += [(F @ E.T).ravel() for E in generators]  # d/db_k of F exp([b]x)^T
     columns.append((U @ np.diag([0.0, 1.0, 0.0]) @ V.T).ravel())
     return np.array(columns).T
 

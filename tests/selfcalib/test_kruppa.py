@@ -146,6 +146,31 @@ def test_fundamental_estimate_is_exact_without_noise_and_honest_with_it() -> Non
     assert 3.5 < np.mean(d2) < 10.5
 
 
+def test_rank2_jacobian_matches_finite_differences_and_refinement_descends() -> None:
+    from ici_selfcalib.fundamental import _rank2_jacobian, eight_point, refine_fundamental, sampson_residuals
+
+    rng = np.random.default_rng(11)
+    U = rotation_from_rotvec(rng.normal(size=3))
+    V = rotation_from_rotvec(rng.normal(size=3))
+    s, h = 0.4, 1e-6
+
+    def F_of(theta):
+        return rotation_from_rotvec(theta[:3]) @ U @ np.diag([1.0, s + theta[6], 0.0]) @ V.T @ rotation_from_rotvec(theta[3:6]).T
+
+    numeric = np.column_stack([(F_of(h * e) - F_of(-h * e)).ravel() / (2 * h) for e in np.eye(7)])
+    assert np.allclose(_rank2_jacobian(U, s, V), numeric, atol=1e-8)
+    # Sampson refinement must lower the cost below the linear 8-point start on noisy data
+    x1, x2, _ = scene_pair(rng, 1.0)
+    h1, h2 = np.column_stack([x1, np.ones(len(x1))]), np.column_stack([x2, np.ones(len(x2))])
+    T = np.array([[1 / 320, 0, -1], [0, 1 / 320, -0.75], [0, 0, 1]])
+    h1, h2 = h1 @ T.T, h2 @ T.T
+    F0 = eight_point(h1, h2)
+    cost0 = np.sum(sampson_residuals(F0, h1, h2)[0] ** 2)
+    F1, *_ = refine_fundamental(F0, h1, h2)
+    cost1 = np.sum(sampson_residuals(F1, h1, h2)[0] ** 2)
+    assert cost1 < cost0 * (1 - 1e-4)
+
+
 def test_fundamental_flags_planar_scenes_and_pure_rotation() -> None:
     rng = np.random.default_rng(6)
     for kind in ('planar', 'rotation_only'):
