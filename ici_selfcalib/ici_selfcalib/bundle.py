@@ -16,17 +16,23 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from scipy import sparse
 
 from ici_geometry import rotation_from_rotvec
 from ici_selfcalib.calibration import Calibration
 from ici_selfcalib.essential import motion_from_fundamental
+from ici_selfcalib.kruppa import ImageFrame
 
 BEHIND_RESIDUAL_PX = 1e3  # residual given to an observation whose point is behind the camera
+# converged when a step lowers the robust cost by less than this fraction; the IRLS tail below it
+# only trades weight between outliers and moves the intrinsics by < 0.01 px (fountain_p11)
+RELATIVE_COST_TOLERANCE = 1e-6
+MAX_ROUNDS = 4  # bundle adjustment, re-triangulation and a new Cauchy scale, until K settles
 
 
 def triangulate_views(projections: list[NDArray[np.float64]], pixels: list[NDArray[np.float64]]) -> NDArray[np.float64]:
@@ -117,8 +123,107 @@ def _observations(reconstruction: Reconstruction, tracks):
     return frames, point_ids, np.array(cam), np.array(pt), np.array(uv, float)
 
 
-def bundle_adjust(reconstruction: Reconstruction, tracks, iterations: int = 30):
-    """Refine in place; returns (intrinsics (4,), their 4x4 covariance, pixel sigma, inlier fraction)."""
+@dataclass(frozen=True)
+class BundleFit:
+    intrinsics: NDArray[np.float64]  # fx, fy, u0, v0
+    covariance: NDArray[np.float64]  # 4x4, of the intrinsics
+    sigma_px: float  # RMS reprojection error of the inliers, per coordinate, dof-corrected
+    inlier_fraction: float
+    median_px: float  # median reprojection error over all observations: comparable between starts
+    iterations: int
+
+
+def _project(intr, Rs, ts, X, cam, pt, uv):
+    """Reprojection residuals (m, 2), camera-frame points and which observations are behind."""
+    xc = np.einsum('nij,nj->ni', Rs[cam], X[pt]) + ts[cam]
+    # an observation whose point is (nearly) behind its camera cannot veto a step: it gets a
+    # fixed residual far out in the Cauchy tail and no gradient
+    behind = xc[:, 2] <= 1e-6 * np.maximum(np.linalg.norm(xc, axis=1), 1e-12)
+    z = np.where(behind, 1.0, xc[:, 2])
+    r = np.column_stack([intr[0] * xc[:, 0] / z + intr[2] - uv[:, 0], intr[1] * xc[:, 1] / z + intr[3] - uv[:, 1]])
+    r[behind] = BEHIND_RESIDUAL_PX
+    return r, xc, z, behind
+
+
+def _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind):
+    """Per observation: d r / d(fx, fy, u0, v0, w, t) (m, 2, 10) and d r / d X (m, 2, 3)."""
+    m = len(cam)
+    a, b = xc[:, 0] / z, xc[:, 1] / z
+    d_proj = np.zeros((m, 2, 3))  # d(u, v)/d(x_c)
+    d_proj[:, 0, 0], d_proj[:, 0, 2] = intr[0] / z, -intr[0] * a / z
+    d_proj[:, 1, 1], d_proj[:, 1, 2] = intr[1] / z, -intr[1] * b / z
+    RX = xc - ts[cam]
+    skew = np.zeros((m, 3, 3))  # -[R X]x: d x_c / d w for R <- exp([w]x) R
+    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = RX[:, 2], -RX[:, 1], RX[:, 0]
+    skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = -RX[:, 2], RX[:, 1], -RX[:, 0]
+    J_cam = np.zeros((m, 2, 10))
+    J_cam[:, 0, 0], J_cam[:, 0, 2], J_cam[:, 1, 1], J_cam[:, 1, 3] = a, 1.0, b, 1.0
+    J_cam[:, :, 4:7] = np.einsum('mij,mjk->mik', d_proj, skew)
+    J_cam[:, :, 7:10] = d_proj
+    J_point = np.einsum('mij,mjk->mik', d_proj, Rs[cam])
+    J_cam[behind], J_point[behind] = 0.0, 0.0
+    return J_cam, J_point
+
+
+class _NormalEquations:
+    """The Gauss-Newton system of one IRLS step, points eliminated by the Schur complement.
+
+    Camera parameters: (fx, fy, u0, v0) then (w, t) of every camera; ``keep``
+    drops the gauge columns. U = Jc^T Jc, W = Jc^T Jp (sparse), V block-diagonal
+    3x3 per point.
+    """
+
+    def __init__(self, r, J_cam, J_point, weights, cam, pt, n_cams, n_pts, keep):
+        m = len(cam)
+        sw = np.sqrt(weights)
+        r_w = (r * sw[:, None]).ravel()
+        rows = np.repeat(np.arange(2 * m), 10)
+        cam_cols = np.concatenate([np.tile(np.arange(4), (m, 1)), 4 + 6 * cam[:, None] + np.arange(6)], axis=1)
+        Jc = sparse.csr_matrix(((J_cam * sw[:, None, None]).ravel(), (rows, np.repeat(cam_cols, 2, axis=0).ravel())),
+                               shape=(2 * m, 4 + 6 * n_cams))
+        Jp_w = J_point * sw[:, None, None]
+        Jp = sparse.csr_matrix((Jp_w.ravel(), (np.repeat(np.arange(2 * m), 3),
+                                               np.repeat(3 * pt[:, None] + np.arange(3), 2, axis=0).ravel())),
+                               shape=(2 * m, 3 * n_pts))
+        self.U = (Jc.T @ Jc).toarray()
+        self.W = (Jc.T @ Jp).tocsr()
+        products = np.einsum('mki,mkj->mij', Jp_w, Jp_w).reshape(m, 9)
+        self.V = np.stack([np.bincount(pt, products[:, k], n_pts) for k in range(9)], axis=1).reshape(n_pts, 3, 3)
+        self.g_c = Jc.T @ r_w
+        self.g_p = Jp.T @ r_w
+        self.keep, self.n_pts = keep, n_pts
+
+    def reduced(self, damping: float):
+        """The damped reduced camera system S, its right-hand side, and V^-1 (block-sparse)."""
+        U = self.U + damping * np.diag(np.maximum(np.diag(self.U), 1e-9))
+        V_diag = np.einsum('nii->ni', self.V)
+        # a point seen only from behind has a zero block: a tiny ridge keeps the elimination defined
+        ridge = 1e-9 * max(float(V_diag.max(initial=0.0)), 1e-12)
+        V = self.V + (damping * V_diag + ridge)[:, :, None] * np.eye(3)
+        V_inv = sparse.bsr_matrix((np.linalg.inv(V), np.arange(self.n_pts), np.arange(self.n_pts + 1)),
+                                  shape=(3 * self.n_pts, 3 * self.n_pts))
+        WV = self.W @ V_inv
+        S = U - (WV @ self.W.T).toarray()
+        rhs = -self.g_c + WV @ self.g_p
+        keep = self.keep
+        return S[np.ix_(keep, keep)], rhs[keep], V_inv
+
+    def step(self, damping: float):
+        S, rhs, V_inv = self.reduced(damping)
+        d_keep = np.linalg.solve(S, rhs)
+        d_c = np.zeros(self.U.shape[0])
+        d_c[self.keep] = d_keep
+        d_p = -(V_inv @ (self.g_p + self.W.T @ d_c))
+        return d_c, d_p.reshape(-1, 3)
+
+
+def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int = 50) -> BundleFit:
+    """Refine intrinsics, poses and points in place (Levenberg-Marquardt, Cauchy loss by IRLS).
+
+    The gauge (a similarity) is fixed by holding the first camera and the
+    largest translation component of the second. Stops when a step lowers the
+    robust cost by less than RELATIVE_COST_TOLERANCE or no damping makes it descend.
+    """
     frames, point_ids, cam, pt, uv = _observations(reconstruction, tracks)
     n_cams, n_pts = len(frames), len(point_ids)
     K = reconstruction.K
@@ -126,88 +231,41 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, iterations: int = 30):
     Rs = np.array([reconstruction.cameras[f][0] for f in frames])
     ts = np.array([reconstruction.cameras[f][1] for f in frames])
     X = np.array([reconstruction.points[p] for p in point_ids])
-    # gauge: camera 0 fixed; the largest translation component of camera 1 fixed (scale)
     scale_axis = int(np.argmax(np.abs(ts[1])))
-    free = [(c, k) for c in range(1, n_cams) for k in range(6) if not (c == 1 and k == 3 + scale_axis)]
-    column_of = {key: 4 + n for n, key in enumerate(free)}
-    n_c = 4 + len(free)
+    gauge = {*range(4, 10), 4 + 6 + 3 + scale_axis}
+    keep = np.array([k for k in range(4 + 6 * n_cams) if k not in gauge])
 
-    def residuals_and_jacobians(intr, Rs, ts, X):
-        xc = np.einsum('nij,nj->ni', Rs[cam], X[pt]) + ts[cam]
-        # an observation whose point is (nearly) behind its camera cannot veto a step: it gets a
-        # fixed residual far out in the Cauchy tail and no gradient
-        behind = xc[:, 2] <= 1e-6 * np.maximum(np.linalg.norm(xc, axis=1), 1e-12)
-        z = np.where(behind, 1.0, xc[:, 2])
-        a, b = xc[:, 0] / z, xc[:, 1] / z
-        r = np.column_stack([intr[0] * a + intr[2] - uv[:, 0], intr[1] * b + intr[3] - uv[:, 1]])
-        r[behind] = BEHIND_RESIDUAL_PX
-        m = len(cam)
-        d_proj = np.zeros((m, 2, 3))  # d(u, v)/d(x_c)
-        d_proj[:, 0, 0], d_proj[:, 0, 2] = intr[0] / z, -intr[0] * a / z
-        d_proj[:, 1, 1], d_proj[:, 1, 2] = intr[1] / z, -intr[1] * b / z
-        Jc = np.zeros((m, 2, n_c))
-        Jc[:, 0, 0], Jc[:, 0, 2], Jc[:, 1, 1], Jc[:, 1, 3] = a, 1.0, b, 1.0
-        RX = xc - ts[cam]
-        skew = np.zeros((m, 3, 3))  # -[R X]x: d x_c / d w for R <- exp([w]x) R
-        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = RX[:, 2], -RX[:, 1], RX[:, 0]
-        skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = -RX[:, 2], RX[:, 1], -RX[:, 0]
-        d_pose = np.concatenate([np.einsum('mij,mjk->mik', d_proj, skew), d_proj], axis=2)  # (m, 2, 6): w, t
-        for (c, k), column in column_of.items():
-            rows = cam == c
-            Jc[rows, :, column] = d_pose[rows, :, k]
-        Jp = np.einsum('mij,mjk->mik', d_proj, Rs[cam])
-        Jc[behind], Jp[behind] = 0.0, 0.0
-        return r, Jc, Jp, z
-
-    r, Jc, Jp, z = residuals_and_jacobians(intr, Rs, ts, X)
+    r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv)
     sigma = 1.4826 * float(np.median(np.linalg.norm(r, axis=1))) / math.sqrt(2) + 1e-6
-    c_scale = 3.0 * sigma  # Cauchy scale
-    damping = 1e-3
+    c_scale = 3.0 * sigma  # Cauchy scale from the robust spread of the starting residuals
+
+    def cauchy(r):
+        return 1.0 / (1.0 + np.sum(r**2, axis=1) / c_scale**2)
 
     def robust_cost(r):
         return float(np.sum(c_scale**2 * np.log1p(np.sum(r**2, axis=1) / c_scale**2)))
 
-    cost = robust_cost(r)
-    for _ in range(iterations):
-        w = 1.0 / (1.0 + np.sum(r**2, axis=1) / c_scale**2)  # IRLS weights of the Cauchy loss
-        sw = np.sqrt(w)[:, None, None]
-        Jc_w, Jp_w, r_w = Jc * sw, Jp * sw, r * np.sqrt(w)[:, None]
-        U = np.einsum('mki,mkj->ij', Jc_w, Jc_w)
-        g_c = np.einsum('mki,mk->i', Jc_w, r_w)
-        V = np.zeros((n_pts, 3, 3))
-        np.add.at(V, pt, np.einsum('mki,mkj->mij', Jp_w, Jp_w))
-        W = np.zeros((n_pts, n_c, 3))
-        np.add.at(W, pt, np.einsum('mki,mkj->mij', Jc_w, Jp_w))
-        g_p = np.zeros((n_pts, 3))
-        np.add.at(g_p, pt, np.einsum('mki,mk->mi', Jp_w, r_w))
-        improved = False
+    cost, damping, iteration = robust_cost(r), 1e-3, 0
+    while iteration < max_iterations:
+        iteration += 1
+        J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind)
+        normal = _NormalEquations(r, J_cam, J_point, cauchy(r), cam, pt, n_cams, n_pts, keep)
+        improved = converged = False
         while damping < 1e10:
-            U_d = U + damping * np.diag(np.maximum(np.diag(U), 1e-9))
-            V_d = V + damping * np.maximum(np.einsum('nii->ni', V), 1e-9)[:, :, None] * np.eye(3)
-            V_inv = np.linalg.inv(V_d)
-            WV = np.einsum('nci,nij->ncj', W, V_inv)
-            S = U_d - np.einsum('nci,ndi->cd', WV, W)  # Schur complement: the reduced camera system
-            rhs = -g_c + np.einsum('nci,ni->c', WV, g_p)
             try:
-                d_c = np.linalg.solve(S, rhs)
+                d_c, d_p = normal.step(damping)
             except np.linalg.LinAlgError:
                 damping *= 10
                 continue
-            d_p = -np.einsum('nij,nj->ni', V_inv, g_p + np.einsum('nci,c->ni', W, d_c))
             intr_new = intr + d_c[:4]
-            Rs_new, ts_new = Rs.copy(), ts.copy()
-            for (c, k), column in column_of.items():
-                if k < 3:
-                    continue
-                ts_new[c, k - 3] += d_c[column]
-            for c in range(1, n_cams):
-                w_vec = np.array([d_c[column_of[(c, k)]] for k in range(3)])
-                Rs_new[c] = rotation_from_rotvec(w_vec) @ Rs[c]
-            X_new = X + d_p
-            r_new, Jc_new, Jp_new, z_new = residuals_and_jacobians(intr_new, Rs_new, ts_new, X_new)
+            d_pose = d_c[4:].reshape(n_cams, 6)
+            Rs_new = np.array([rotation_from_rotvec(w) @ R for w, R in zip(d_pose[:, :3], Rs)])
+            ts_new, X_new = ts + d_pose[:, 3:], X + d_p
+            r_new, xc_new, z_new, behind_new = _project(intr_new, Rs_new, ts_new, X_new, cam, pt, uv)
             if (new_cost := robust_cost(r_new)) < cost:
-                converged = cost - new_cost < 1e-10 * cost
-                intr, Rs, ts, X, r, Jc, Jp, cost = intr_new, Rs_new, ts_new, X_new, r_new, Jc_new, Jp_new, new_cost
+                converged = cost - new_cost < RELATIVE_COST_TOLERANCE * cost
+                intr, Rs, ts, X, cost = intr_new, Rs_new, ts_new, X_new, new_cost
+                r, xc, z, behind = r_new, xc_new, z_new, behind_new
                 damping = max(damping / 10, 1e-12)
                 improved = True
                 break
@@ -216,19 +274,10 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, iterations: int = 30):
             break
 
     # covariance of the intrinsics: sigma^2 (S^-1)[:4, :4] of the undamped reduced system
-    w = 1.0 / (1.0 + np.sum(r**2, axis=1) / c_scale**2)
-    sw = np.sqrt(w)[:, None, None]
-    Jc_w, Jp_w = Jc * sw, Jp * sw
-    U = np.einsum('mki,mkj->ij', Jc_w, Jc_w)
-    V = np.zeros((n_pts, 3, 3))
-    np.add.at(V, pt, np.einsum('mki,mkj->mij', Jp_w, Jp_w))
-    W = np.zeros((n_pts, n_c, 3))
-    np.add.at(W, pt, np.einsum('mki,mkj->mij', Jc_w, Jp_w))
-    # a point seen only from behind has a zero block: a tiny ridge keeps the elimination defined
-    ridge = 1e-9 * max(float(np.max(np.einsum('nii->n', V))), 1e-12)
-    S = U - np.einsum('nci,nij,ndj->cd', W, np.linalg.inv(V + ridge * np.eye(3)), W)
+    J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind)
+    S, _, _ = _NormalEquations(r, J_cam, J_point, cauchy(r), cam, pt, n_cams, n_pts, keep).reduced(0.0)
     inliers = np.linalg.norm(r, axis=1) < 3 * c_scale
-    dof = max(2 * int(inliers.sum()) - (n_c + 3 * n_pts), 1)
+    dof = max(2 * int(inliers.sum()) - (len(keep) + 3 * n_pts), 1)
     sigma_px = math.sqrt(float(np.sum(r[inliers] ** 2)) / dof)
     covariance = sigma_px**2 * np.linalg.pinv(S)[:4, :4]
     for k, f in enumerate(frames):
@@ -236,44 +285,71 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, iterations: int = 30):
     for k, p in enumerate(point_ids):
         reconstruction.points[p] = X[k]
     reconstruction.K = np.array([[intr[0], 0, intr[2]], [0, intr[1], intr[3]], [0, 0, 1.0]])
-    return intr, covariance, sigma_px, float(inliers.mean())
+    median_px = float(np.median(np.linalg.norm(r, axis=1)))
+    return BundleFit(intr, covariance, sigma_px, float(inliers.mean()), median_px, iteration)
 
 
-FOCAL_RETRIES = (1.4, 0.7, 2.0)  # focal scalings tried when the Kruppa start lands in a wrong minimum
+FOCAL_RETRIES = (1.4, 0.7, 2.0)  # focal scalings tried when no start fits the tracks to the noise
 
 
-def refine_calibration(result, tracks: Sequence[Mapping[int, tuple[float, float]]]) -> Calibration:
+def adjust_from(result, tracks, K: NDArray[np.float64]) -> tuple[Reconstruction, BundleFit] | None:
+    """Reconstruct with K, then rounds of bundle adjustment until the intrinsics settle.
+
+    Each round first triangulates the tracks that the refined cameras now
+    explain, and starts the Cauchy scale afresh from the current residuals.
+    """
+    reconstruction = initial_reconstruction(result, tracks, K)
+    if len(reconstruction.cameras) < 2 or len(reconstruction.points) < 10:
+        return None
+    previous = None
+    for _ in range(MAX_ROUNDS):
+        reconstruction.triangulate_tracks(tracks)
+        fit = bundle_adjust(reconstruction, tracks)
+        if previous is not None and np.max(np.abs(fit.intrinsics / previous - 1.0)) < 1e-5:
+            break
+        previous = fit.intrinsics
+    return reconstruction, fit
+
+
+def refine_calibration(
+    result, tracks: Sequence[Mapping[int, tuple[float, float]]], image_size: tuple[int, int],
+) -> Calibration:
     """The Kruppa calibration refined by bundle adjustment over the tracks.
 
-    A right metric reconstruction fits the tracks to the pixel noise that the
-    fundamental-matrix fits measured. Near critical motions the Kruppa K can be
-    far enough off for the bundle adjustment to settle in a wrong minimum
-    that fits much worse; then it is restarted from the Kruppa intrinsics
-    with the focal lengths scaled by ``FOCAL_RETRIES`` and the best fit kept.
+    Near critical motions the Kruppa principal point is poorly determined
+    (fountain_p11: v0 off by a quarter of the image height) and the bundle
+    adjustment from it can settle in a wrong minimum. So it starts twice, from
+    the Kruppa K and from the Kruppa focal lengths with the principal point at
+    the image centre (the start of Sec. 6.1), and keeps the fit with the
+    smaller median reprojection error. If that still fits the tracks worse than
+    the pixel noise the fundamental matrices measured, it restarts with the
+    focal lengths scaled by ``FOCAL_RETRIES``.
     """
     noise = float(np.median([p.estimate.sigma_px for p in result.pairs if p.estimate is not None and not p.reason]))
-    kruppa_K = result.calibration.K
+    kruppa_K = result.calibration.K.copy()
+    kruppa_K[0, 1] = 0.0
+    centred_K = kruppa_K.copy()
+    centred_K[:2, 2] = ImageFrame.for_image(image_size).center
     best = None
     for scale in (1.0, *FOCAL_RETRIES):
-        K = kruppa_K.copy()
-        K[0, 0] *= scale
-        K[1, 1] *= scale
-        K[0, 1] = 0.0
-        reconstruction = initial_reconstruction(result, tracks, K)
-        if len(reconstruction.cameras) < 2 or len(reconstruction.points) < 10:
-            continue
-        fit = bundle_adjust(reconstruction, tracks)
-        if best is None or fit[2] < best[1][2]:
-            best = (reconstruction, fit)
-        if fit[2] <= 1.5 * max(noise, 0.1):  # fits the tracks as well as the noise allows: done
+        for start in (kruppa_K, centred_K):
+            K = start.copy()
+            K[0, 0] *= scale
+            K[1, 1] *= scale
+            if (adjusted := adjust_from(result, tracks, K)) is None:
+                continue
+            if best is None or adjusted[1].median_px < best[1].median_px:
+                best = adjusted
+        if best is not None and best[1].sigma_px <= 1.5 * max(noise, 0.1):  # fits as well as the noise allows
             break
     if best is None:
         raise ValueError('bundle adjustment: too little of the scene could be reconstructed')
-    reconstruction, (intr, covariance, sigma_px, _) = best
-    std = np.sqrt(np.maximum(np.diag(covariance), 0.0))
+    reconstruction, fit = best
+    std = np.sqrt(np.maximum(np.diag(fit.covariance), 0.0))
     kruppa = result.calibration
     return replace(
-        kruppa, fx=float(intr[0]), fy=float(intr[1]), u0=float(intr[2]), v0=float(intr[3]),
-        K=reconstruction.K.copy(), std={'fx': std[0], 'fy': std[1], 'u0': std[2], 'v0': std[3]},
-        residual=sigma_px, method=kruppa.method + '+bundle adjustment',
+        kruppa, fx=float(fit.intrinsics[0]), fy=float(fit.intrinsics[1]), u0=float(fit.intrinsics[2]),
+        v0=float(fit.intrinsics[3]), K=reconstruction.K.copy(),
+        std={'fx': std[0], 'fy': std[1], 'u0': std[2], 'v0': std[3]},
+        residual=fit.sigma_px, method=kruppa.method + '+bundle adjustment',
     )

@@ -159,7 +159,7 @@ def calibrate_from_tracks(
         return result.calibration
     from ici_selfcalib.bundle import refine_calibration
 
-    return refine_calibration(result, tracks)
+    return refine_calibration(result, tracks, image_size)
 
 
 __all__ = ['calibrate_from_tracks', 'calibrate_tracks', 'critical_motion']

@@ -44,8 +44,10 @@ def test_fountain_images_calibrate_within_two_percent_focal_and_five_percent_pri
     """fountain_p11, 4x downscaled (768x512): the images alone against the data's K, scaled to match.
 
     The motion is close to critical (rotation axes a median 4 deg apart), so the
-    Kruppa stage alone is off by ~15 %; the bundle adjustment, restarted when it
-    fits the tracks worse than the measured noise, recovers the intrinsics.
+    Kruppa stage alone is off by ~15 % in focal length and a quarter of the image
+    height in v0; the bundle adjustment started from the Kruppa focal lengths and
+    the image centre reaches the right minimum (measured: 0.1-0.3 % focal, < 0.5 px
+    principal point, 0.16 px reprojection RMS). The tolerances are the issue's.
     """
     import cv2
 
