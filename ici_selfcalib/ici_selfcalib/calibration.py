@@ -22,12 +22,13 @@ from numpy.typing import ArrayLike, NDArray
 from ici_geometry.least_squares import levenberg_marquardt
 from ici_selfcalib.kruppa import (
     ImageFrame,
-    KruppaPair,
+    RatioConstraints,
+    SimplifiedKruppa,
     closed_form_focals,
     intrinsic_matrix,
     intrinsic_matrix_jacobian,
 )
-from ici_selfcalib.zf import ClassicalKruppaPair
+from ici_selfcalib.zf import classical_kruppa
 
 
 @dataclass(frozen=True)
@@ -82,14 +83,16 @@ def self_calibrate(
     if covariances is not None and method == 'zf':
         raise ValueError('weighting is implemented for the SVD method only')
     frame = ImageFrame.for_image(image_size)
-    pairs = []
-    for index, F in enumerate(Fs):
-        covariance = None if covariances is None else np.asarray(covariances[index], float)
-        Fn, cov_n = frame.fundamental(F, covariance)
-        pairs.append(KruppaPair.from_fundamental(Fn, cov_n) if method == 'svd' else ClassicalKruppaPair.from_fundamental(Fn))
+    normalised = [frame.fundamental(F, None if covariances is None else np.asarray(covariances[k], float))
+                  for k, F in enumerate(Fs)]
+    Fns = [Fn for Fn, _ in normalised]
+    if method == 'svd':
+        pairs = SimplifiedKruppa.from_fundamentals(Fns, None if covariances is None else [c for _, c in normalised])
+    else:
+        pairs = classical_kruppa(Fns)
 
     try:
-        starts = [closed_form_focals([KruppaPair.from_fundamental(frame.fundamental(F)[0]) for F in Fs])]
+        starts = [closed_form_focals(pairs if method == 'svd' else SimplifiedKruppa.from_fundamentals(Fns))]
     except ValueError:
         # e.g. translations along an image axis make every pair's conics dependent (Table 2):
         # start from a few fields of view instead, principal point at the centre
@@ -102,6 +105,7 @@ def self_calibrate(
     for _ in range(10):
         if weighted:
             scales = _residual_scales(pairs, params, weighted)
+        previous = params
         params, residuals, jacobian, iterations = _levenberg_marquardt(pairs, params, weights, scales, max_iterations)
         total_iterations += iterations
         new_weights = weights
@@ -111,7 +115,8 @@ def self_calibrate(
             new_weights = 1.0 / (1.0 + (per_pair / scale) ** 2)
         settled = np.allclose(new_weights, weights, atol=1e-3)
         weights = new_weights
-        if settled and (not weighted or iterations <= 1):
+        # the normalised frame has unit scale ~ the image size: 1e-5 of it is < 0.01 px
+        if settled and (not weighted or iterations <= 1 or np.max(np.abs(params - previous)) < 1e-5):
             break
 
     params[:2] = np.abs(params[:2])  # the same K: alpha enters only squared
@@ -138,15 +143,14 @@ def self_calibrate(
     )
 
 
-def _residual_scales(pairs, params, weighted: bool) -> NDArray[np.float64]:
+def _residual_scales(pairs: RatioConstraints, params, weighted: bool) -> NDArray[np.float64]:
     """Standard deviation of every residual (Eq. 31) at ``params``; ones when unweighted or before a start."""
-    count = pairs[0].RESIDUALS
     if not weighted or params is None:
-        return np.ones((len(pairs), count))
+        return np.ones((len(pairs), pairs.residual_count))
     A = intrinsic_matrix(params)
     K = A @ A.T
     with np.errstate(divide='ignore', invalid='ignore'):
-        variances = np.array([pair.residual_variances(K) for pair in pairs])
+        variances = pairs.residual_variances(K)
     return np.sqrt(np.where(np.isfinite(variances) & (variances > 0), variances, 1.0))
 
 
@@ -168,21 +172,17 @@ def _best_start(pairs, starts, skew, weights, scales, max_iterations) -> NDArray
     return best
 
 
-def _evaluate(pairs, params, weights, scales):
+def _evaluate(pairs: RatioConstraints, params, weights, scales):
     A = intrinsic_matrix(params)
     dA = intrinsic_matrix_jacobian(params)
     K = A @ A.T
-    dK = np.einsum('ijp,kj->ikp', dA, A) + np.einsum('ij,kjp->ikp', A, dA)  # dA A^T + A dA^T
-    dK_flat = dK.reshape(9, -1)
-    residuals, jacobians = [], []
+    dA_p = np.moveaxis(dA, 2, 0)  # (p, 3, 3)
+    dK = dA_p @ A.T + A @ dA_p.transpose(0, 2, 1)  # dA A^T + A dA^T, one 3x3 per parameter
+    root_w = np.sqrt(weights)[:, None]
     # a trial K can make a ratio 0 / 0 (a degenerate pair); non-finite results reject that step below
     with np.errstate(divide='ignore', invalid='ignore'):
-        for pair, w, sd in zip(pairs, weights, scales):
-            r = pair.residuals(K) / sd
-            J = (pair.residual_jacobian_K(K) @ dK_flat) / sd[:, None]
-            residuals.append(math.sqrt(w) * r)
-            jacobians.append(math.sqrt(w) * J)
-    residuals, jacobian = np.concatenate(residuals), np.vstack(jacobians)
+        residuals = (root_w * pairs.residuals(K) / scales).ravel()
+        jacobian = ((root_w / scales)[:, :, None] * (pairs.jacobian(K) @ dK.reshape(len(params), 9).T)).reshape(len(residuals), -1)
     if not np.all(np.isfinite(residuals)) or not np.all(np.isfinite(jacobian)):
         return None
     return residuals, jacobian

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -47,7 +46,8 @@ class ImageFrame:
 
     def fundamental(self, F: NDArray[np.float64], covariance: NDArray[np.float64] | None = None):  # noqa: N803
         """F_n = T^-T F T^-1 / |.| and its covariance (row-major vec), for x2n^T F_n x1n = 0."""
-        T_inv = np.linalg.inv(self.T)
+        cx, cy = self.center
+        T_inv = np.array([[self.scale, 0, cx], [0, self.scale, cy], [0, 0, 1.0]])
         G = T_inv.T @ F @ T_inv
         norm = np.linalg.norm(G)
         Fn = G / norm
@@ -101,80 +101,109 @@ def intrinsics_from_K(K: NDArray[np.float64]) -> NDArray[np.float64]:  # noqa: N
     return A / A[2, 2]
 
 
+def _outer(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Row-major vec of a b^T for stacks of 3-vectors, (N, 9): the linear form x -> a^T K b on vec_r(K)."""
+    return np.einsum('ni,nj->nij', a, b).reshape(len(a), 9)
+
+
 @dataclass(frozen=True, eq=False)
-class KruppaPair:
-    """One fundamental matrix in SVD form, with its 9x9 covariance (normalised frame)."""
+class RatioConstraints:
+    """Per pair of views, ratios n_k(K) / d_k(K) that must all be equal, every n_k, d_k linear in vec_r(K).
 
-    RESIDUALS = 3  # pi_12, pi_13, pi_23
+    Stacked over N pairs so one call evaluates all of them; the residuals are
+    the differences ``differences @ q`` of the ratios q. Both the simplified
+    (Eq. 29) and the classical (Eq. 21) Kruppa equations take this form.
+    """
 
-    r: float
-    s: float
-    U: NDArray[np.float64]
-    V: NDArray[np.float64]
-    covariance: NDArray[np.float64] | None
+    numerators: NDArray[np.float64]  # (N, 3, 9)
+    denominators: NDArray[np.float64]  # (N, 3, 9)
+    differences: NDArray[np.float64]  # (R, 3)
+
+    def __len__(self) -> int:
+        return len(self.numerators)
+
+    @property
+    def residual_count(self) -> int:
+        return len(self.differences)
+
+    def ratios(self, K: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:  # noqa: N803
+        k = np.asarray(K, float).ravel()
+        return self.numerators @ k, self.denominators @ k
+
+    def residuals(self, K: NDArray[np.float64]) -> NDArray[np.float64]:  # noqa: N803
+        """(N, R): for the simplified equations pi_12, pi_13, pi_23 of Sec. 6.2."""
+        n, d = self.ratios(K)
+        return (n / d) @ self.differences.T
+
+    def jacobian(self, K: NDArray[np.float64]) -> NDArray[np.float64]:  # noqa: N803
+        """d(residuals)/d(vec_r K), (N, R, 9), for symmetric K."""
+        n, d = self.ratios(K)
+        dq = (self.numerators * d[..., None] - n[..., None] * self.denominators) / d[..., None] ** 2
+        return self.differences @ dq
+
+
+PI_DIFFERENCES = np.array([[1.0, -1.0, 0.0], [1.0, 0.0, -1.0], [0.0, 1.0, -1.0]])  # pi_12, pi_13, pi_23
+
+
+@dataclass(frozen=True, eq=False)
+class SimplifiedKruppa(RatioConstraints):
+    """Eq. 29 for N fundamental matrices F = U diag(r, s, 0) V^T (normalised frame), with their covariances.
+
+    rho = (r^2 v1'K v1, r s v1'K v2, s^2 v2'K v2), phi = (u2'K u2, -u2'K u1, u1'K u1).
+    """
+
+    covariances: NDArray[np.float64] | None  # (N, 9, 9) of row-major vec(F)
+    # d(coefficients)/dF through r, s, U, V (App. B): (N, 3, 9 entries of F, 9 entries of K)
+    numerator_gradients: NDArray[np.float64] | None
+    denominator_gradients: NDArray[np.float64] | None
 
     @classmethod
-    def from_fundamental(cls, F: NDArray[np.float64], covariance: NDArray[np.float64] | None = None) -> KruppaPair:  # noqa: N803
-        U, d, Vt = np.linalg.svd(F)
-        if d[1] < 1e-9 * d[0]:
+    def from_fundamentals(cls, fundamentals, covariances=None) -> SimplifiedKruppa:
+        U, d, Vt = np.linalg.svd(np.asarray(fundamentals, float).reshape(-1, 3, 3))
+        if np.any(d[:, 1] < 1e-9 * d[:, 0]):
             raise ValueError('F has rank below 2')
-        return cls(float(d[0]), float(d[1]), U, Vt.T, covariance)
+        V = Vt.transpose(0, 2, 1)
+        r, s = d[:, 0], d[:, 1]
+        u1, u2, v1, v2 = U[:, :, 0], U[:, :, 1], V[:, :, 0], V[:, :, 1]
+        numerators = np.stack([(r**2)[:, None] * _outer(v1, v1), (r * s)[:, None] * _outer(v1, v2),
+                               (s**2)[:, None] * _outer(v2, v2)], axis=1)
+        denominators = np.stack([_outer(u2, u2), -_outer(u2, u1), _outer(u1, u1)], axis=1)
+        if covariances is None:
+            return cls(numerators, denominators, PI_DIFFERENCES, None, None, None)
+        jac = [svd_jacobian(Uk, np.array([rk, sk, 0.0]), Vk) for Uk, rk, sk, Vk in zip(U, r, s, V)]
+        dr, ds_ = np.array([j[0][0] for j in jac]), np.array([j[0][1] for j in jac])  # (N, 9)
+        dU, dV = np.array([j[1] for j in jac]), np.array([j[2] for j in jac])  # (N, 3, 3, 9)
+        du1, du2, dv1, dv2 = dU[:, :, 0], dU[:, :, 1], dV[:, :, 0], dV[:, :, 1]  # (N, 3, 9)
 
-    @cached_property
-    def svd_jacobian(self):
-        return svd_jacobian(self.U, np.array([self.r, self.s, 0.0]), self.V)
+        def d_outer(a, da, b, db):  # d vec(a b^T) / dF, (N, 9 of F, 9 of K)
+            return (np.einsum('nif,nj->nfij', da, b) + np.einsum('ni,njf->nfij', a, db)).reshape(len(a), 9, 9)
 
-    def ratios(self, K: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """rho (3,) and phi (3,) of Eq. 29."""
-        u1, u2 = self.U[:, 0], self.U[:, 1]
-        v1, v2 = self.V[:, 0], self.V[:, 1]
-        rho = np.array([self.r**2 * v1 @ K @ v1, self.r * self.s * v1 @ K @ v2, self.s**2 * v2 @ K @ v2])
-        phi = np.array([u2 @ K @ u2, -(u2 @ K @ u1), u1 @ K @ u1])
-        return rho, phi
+        def times(scalar, d_scalar, a, da, b, db):  # d (scalar a b^T) / dF
+            return (np.einsum('nf,nq->nfq', d_scalar, _outer(a, b)) + scalar[:, None, None] * d_outer(a, da, b, db))
 
-    def residuals(self, K: NDArray[np.float64]) -> NDArray[np.float64]:
-        """pi_12, pi_13, pi_23 (Sec. 6.2)."""
-        rho, phi = self.ratios(K)
-        q = rho / phi
-        return np.array([q[0] - q[1], q[0] - q[2], q[1] - q[2]])
+        numerator_gradients = np.stack([
+            times(r**2, 2 * r[:, None] * dr, v1, dv1, v1, dv1),
+            times(r * s, s[:, None] * dr + r[:, None] * ds_, v1, dv1, v2, dv2),
+            times(s**2, 2 * s[:, None] * ds_, v2, dv2, v2, dv2),
+        ], axis=1)
+        denominator_gradients = np.stack([d_outer(u2, du2, u2, du2), -d_outer(u2, du2, u1, du1),
+                                          d_outer(u1, du1, u1, du1)], axis=1)
+        return cls(numerators, denominators, PI_DIFFERENCES, np.asarray(covariances, float),
+                   numerator_gradients, denominator_gradients)
 
-    def residual_jacobian_K(self, K: NDArray[np.float64]) -> NDArray[np.float64]:
-        """d(pi)/d(vec_r K), (3, 9), for symmetric K."""
-        u1, u2 = self.U[:, 0], self.U[:, 1]
-        v1, v2 = self.V[:, 0], self.V[:, 1]
-        rho, phi = self.ratios(K)
-        d_rho = np.array([self.r**2 * np.outer(v1, v1).ravel(), self.r * self.s * np.outer(v1, v2).ravel(),
-                          self.s**2 * np.outer(v2, v2).ravel()])
-        d_phi = np.array([np.outer(u2, u2).ravel(), -np.outer(u2, u1).ravel(), np.outer(u1, u1).ravel()])
-        d_q = (d_rho * phi[:, None] - rho[:, None] * d_phi) / phi[:, None] ** 2
-        return np.array([d_q[0] - d_q[1], d_q[0] - d_q[2], d_q[1] - d_q[2]])
-
-    def residual_variances(self, K: NDArray[np.float64]) -> NDArray[np.float64]:
-        """sigma^2 of pi_12, pi_13, pi_23: Eqs. 31-32 with the analytic SVD Jacobian (App. B)."""
-        if self.covariance is None:
+    def residual_variances(self, K: NDArray[np.float64]) -> NDArray[np.float64]:  # noqa: N803
+        """sigma^2 of pi_12, pi_13, pi_23 per pair, (N, 3): Eqs. 31-32 with the SVD Jacobian of App. B."""
+        if self.covariances is None:
             raise ValueError('no covariance of F')
-        U, V = self.U, self.V
-        dd, dU, dV = self.svd_jacobian  # depends on F only: computed once per pair
-        u1, u2, v1, v2 = U[:, 0], U[:, 1], V[:, 0], V[:, 1]
-        du1, du2, dv1, dv2 = dU[:, 0, :], dU[:, 1, :], dV[:, 0, :], dV[:, 1, :]  # (3, 9)
-        dr, ds = dd[0], dd[1]
-        r, s = self.r, self.s
-        Kv1, Kv2, Ku1, Ku2 = K @ v1, K @ v2, K @ u1, K @ u2
-        rho = np.array([r**2 * v1 @ Kv1, r * s * v1 @ Kv2, s**2 * v2 @ Kv2])
-        phi = np.array([u2 @ Ku2, -(u2 @ Ku1), u1 @ Ku1])
-        # derivatives of rho, phi with respect to the 9 entries of F, through (r, s, U, V)
-        d_rho = np.array([
-            2 * r * (v1 @ Kv1) * dr + r**2 * 2 * Kv1 @ dv1,
-            (s * dr + r * ds) * (v1 @ Kv2) + r * s * (Kv2 @ dv1 + Kv1 @ dv2),
-            2 * s * (v2 @ Kv2) * ds + s**2 * 2 * Kv2 @ dv2,
-        ])
-        d_phi = np.array([2 * Ku2 @ du2, -(Ku1 @ du2 + Ku2 @ du1), 2 * Ku1 @ du1])
-        d_q = (d_rho * phi[:, None] - rho[:, None] * d_phi) / phi[:, None] ** 2
-        g = np.array([d_q[0] - d_q[1], d_q[0] - d_q[2], d_q[1] - d_q[2]])  # (3, 9)
-        return np.einsum('ij,jk,ik->i', g, self.covariance, g)
+        k = np.asarray(K, float).ravel()
+        n, d = self.ratios(K)
+        dn, dd = self.numerator_gradients @ k, self.denominator_gradients @ k  # (N, 3, 9 of F)
+        dq = (dn * d[..., None] - n[..., None] * dd) / d[..., None] ** 2
+        g = self.differences @ dq  # (N, R, 9 of F)
+        return np.sum((g @ self.covariances) * g, axis=2)
 
 
-def closed_form_focals(pairs: list[KruppaPair], max_aspect: float = 2.0) -> tuple[float, float]:
+def closed_form_focals(pairs: SimplifiedKruppa, max_aspect: float = 2.0) -> tuple[float, float]:
     """Sec. 6.1: principal point at the centre, zero skew, K = diag(k1, k2, 1) in the normalised frame.
 
     Each pair gives two conics in (k1, k2) (Eq. 30): rho1 phi2 - phi1 rho2 = 0 and
@@ -183,10 +212,9 @@ def closed_form_focals(pairs: list[KruppaPair], max_aspect: float = 2.0) -> tupl
     median over all pairs' candidates is returned as (alpha_u, alpha_v).
     """
     candidates = []
-    for pair in pairs:
-        u1, u2, v1, v2 = pair.U[:, 0], pair.U[:, 1], pair.V[:, 0], pair.V[:, 1]
-        rho = [pair.r**2 * v1 * v1, pair.r * pair.s * v1 * v2, pair.s**2 * v2 * v2]  # coefficient 3-vectors
-        phi = [u2 * u2, -u2 * u1, u1 * u1]
+    diagonal = [0, 4, 8]  # K11, K22, K33 in vec_r(K)
+    for numerators, denominators in zip(pairs.numerators, pairs.denominators):
+        rho, phi = numerators[:, diagonal], denominators[:, diagonal]  # coefficient 3-vectors in (k1, k2, 1)
         conics = []
         for i in (1, 2):
             Q = np.outer(rho[0], phi[i]) - np.outer(phi[0], rho[i])
@@ -203,29 +231,32 @@ def closed_form_focals(pairs: list[KruppaPair], max_aspect: float = 2.0) -> tupl
 def _conic_intersections(Q1: NDArray[np.float64], Q2: NDArray[np.float64]) -> list[tuple[float, float]]:  # noqa: N803
     """Real (x, y) with [x, y, 1] Q [x, y, 1]^T = 0 for both conics, via the resultant in y."""
     def as_quadratic_in_x(Q):
-        # a x^2 + (b y + d) x + (c y^2 + e y + f)
-        a, b, d = Q[0, 0], 2 * Q[0, 1], 2 * Q[0, 2]
-        c, e, f = Q[1, 1], 2 * Q[1, 2], Q[2, 2]
-        return np.array([a]), np.array([b, d]), np.array([c, e, f])  # numpy.polynomial: highest first via poly1d
+        # a x^2 + (b y + d) x + (c y^2 + e y + f): coefficients in y, ascending powers
+        return np.array([Q[0, 0]]), np.array([2 * Q[0, 2], 2 * Q[0, 1]]), np.array([Q[2, 2], 2 * Q[1, 2], Q[1, 1]])
+
+    def minus(p, q):
+        out = np.zeros(max(len(p), len(q)))
+        out[:len(p)] += p
+        out[:len(q)] -= q
+        return out
+
     A1, B1, C1 = as_quadratic_in_x(Q1)
     A2, B2, C2 = as_quadratic_in_x(Q2)
-    p = np.polynomial.polynomial
-    # highest-first arrays -> ascending for numpy.polynomial.polynomial
-    A1, B1, C1, A2, B2, C2 = (x[::-1] for x in (A1, B1, C1, A2, B2, C2))
-    m = p.polysub(p.polymul(A1, C2), p.polymul(A2, C1))  # A1 C2 - A2 C1
-    n = p.polysub(p.polymul(A1, B2), p.polymul(A2, B1))  # A1 B2 - A2 B1
-    o = p.polysub(p.polymul(B1, C2), p.polymul(B2, C1))  # B1 C2 - B2 C1
-    resultant = p.polysub(p.polymul(m, m), p.polymul(n, o))
-    if np.allclose(resultant, 0):
+    m = minus(np.convolve(A1, C2), np.convolve(A2, C1))  # A1 C2 - A2 C1
+    n = minus(np.convolve(A1, B2), np.convolve(A2, B1))  # A1 B2 - A2 B1
+    o = minus(np.convolve(B1, C2), np.convolve(B2, C1))  # B1 C2 - B2 C1
+    resultant = minus(np.convolve(m, m), np.convolve(n, o))  # Sylvester resultant in y, degree 4
+    if np.max(np.abs(resultant)) < 1e-14:  # the conics share a component (unit-norm F: O(1) coefficients)
         return []
+    nonzero = np.flatnonzero(np.abs(resultant) > 0)
     solutions = []
-    for y in p.polyroots(resultant):
+    for y in np.roots(resultant[: nonzero[-1] + 1][::-1]):
         if abs(y.imag) > 1e-8 * max(1.0, abs(y)):
             continue
         y = float(y.real)
-        n_y = p.polyval(y, n)
+        n_y = np.polyval(n[::-1], y)
         if abs(n_y) < 1e-14:
             continue
-        x = -p.polyval(y, m) / n_y  # the common root of the two quadratics in x
+        x = -np.polyval(m[::-1], y) / n_y  # the common root of the two quadratics in x
         solutions.append((float(x), y))
     return solutions

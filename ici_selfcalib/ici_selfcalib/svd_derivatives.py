@@ -20,24 +20,17 @@ from numpy.typing import NDArray
 
 def svd_jacobian(U: NDArray[np.float64], d: NDArray[np.float64], V: NDArray[np.float64]):  # noqa: N803
     """dd/dA (3, 9), dU/dA (3, 3, 9), dV/dA (3, 3, 9); A's entries in row-major order (i, j) -> 3 i + j."""
-    dd = np.empty((3, 9))
-    dU = np.zeros((3, 3, 9))
-    dV = np.zeros((3, 3, 9))
-    pairs = [(0, 1), (0, 2), (1, 2)]
-    for i in range(3):
-        for j in range(3):
-            e = 3 * i + j
-            dd[:, e] = U[i, :] * V[j, :]
-            psi_u, psi_v = np.zeros((3, 3)), np.zeros((3, 3))
-            for k, l in pairs:
-                # [[d_l, d_k], [d_k, d_l]] (psi_U, psi_V) = (b1, b2), by Cramer's rule
-                b1, b2 = U[i, k] * V[j, l], -U[i, l] * V[j, k]
-                determinant = d[l] ** 2 - d[k] ** 2
-                if abs(determinant) < 1e-14 * max(d[0] ** 2, 1e-300):
-                    raise ValueError('repeated singular values: the SVD is not differentiable here')
-                psi_u[k, l] = (b1 * d[l] - d[k] * b2) / determinant
-                psi_v[k, l] = (d[l] * b2 - d[k] * b1) / determinant
-                psi_u[l, k], psi_v[l, k] = -psi_u[k, l], -psi_v[k, l]
-            dU[:, :, e] = U @ psi_u
-            dV[:, :, e] = V @ psi_v.T
+    dd = np.einsum('ik,jk->kij', U, V).reshape(3, 9)  # Eq. 41
+    psi_u, psi_v = np.zeros((9, 3, 3)), np.zeros((9, 3, 3))  # one antisymmetric pair per entry of A
+    for k, l in ((0, 1), (0, 2), (1, 2)):
+        # [[d_l, d_k], [d_k, d_l]] (psi_U, psi_V) = (b1, b2), by Cramer's rule, for all 9 entries at once
+        b1, b2 = np.outer(U[:, k], V[:, l]).ravel(), -np.outer(U[:, l], V[:, k]).ravel()
+        determinant = d[l] ** 2 - d[k] ** 2
+        if abs(determinant) < 1e-14 * max(d[0] ** 2, 1e-300):
+            raise ValueError('repeated singular values: the SVD is not differentiable here')
+        psi_u[:, k, l] = (b1 * d[l] - d[k] * b2) / determinant
+        psi_v[:, k, l] = (d[l] * b2 - d[k] * b1) / determinant
+        psi_u[:, l, k], psi_v[:, l, k] = -psi_u[:, k, l], -psi_v[:, k, l]
+    dU = np.einsum('ab,ebc->ace', U, psi_u)  # dU = U Psi_U
+    dV = np.einsum('ab,ecb->ace', V, psi_v)  # dV = V Psi_V^T
     return dd, dU, dV

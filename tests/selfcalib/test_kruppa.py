@@ -12,7 +12,7 @@ from ici_geometry import project, rotation_from_rotvec
 from ici_geometry.rotations import hat
 from ici_selfcalib.calibration import self_calibrate
 from ici_selfcalib.fundamental import estimate_fundamental
-from ici_selfcalib.kruppa import ImageFrame, KruppaPair, closed_form_focals, intrinsic_matrix, intrinsics_from_K
+from ici_selfcalib.kruppa import ImageFrame, SimplifiedKruppa, closed_form_focals, intrinsic_matrix, intrinsics_from_K
 from ici_selfcalib.svd_derivatives import svd_jacobian
 
 TRUTH = np.array([840.0, 770.0, 310.0, 270.0])
@@ -58,6 +58,30 @@ def test_svd_derivatives_match_finite_differences() -> None:
             assert np.allclose((V2[:, :2] - V[:, :2]) / eps, dV[:, :2, e], atol=1e-5)
 
 
+def test_residual_variances_match_monte_carlo_propagation_of_the_f_covariance() -> None:
+    """Eqs. 31-32 with the App. B derivatives against sampling F from its own covariance.
+
+    The covariance is shrunk 1e4 times so that first-order propagation holds;
+    50000 draws estimate a variance to 0.6 % (sqrt(2 / 50000)), so 3 % is ~5 sigma,
+    and dropping any one term of the derivatives by 20 % moves a variance by 3-35 %.
+    """
+    rng = np.random.default_rng(8)
+    _, _, tracks = section_7_1_tracks(rng, sigma=1.0)
+    frame = ImageFrame.for_image(IMAGE_SIZE)
+    estimate = estimate_fundamental(tracks[0], tracks[2])
+    Fn, covariance = frame.fundamental(estimate.F, estimate.covariance)
+    covariance = covariance * 1e-4
+    pairs = SimplifiedKruppa.from_fundamentals([Fn], [covariance])
+    A_n = frame.T @ A_TRUE
+    K = A_n @ A_n.T
+    predicted = pairs.residual_variances(K)[0]
+    values, vectors = np.linalg.eigh(covariance)
+    root = vectors * np.sqrt(np.maximum(values, 0.0))
+    perturbed = Fn + (rng.normal(size=(50000, 9)) @ root.T).reshape(-1, 3, 3)
+    samples = SimplifiedKruppa.from_fundamentals(perturbed).residuals(K)
+    assert np.allclose(np.var(samples, axis=0), predicted, rtol=0.03)
+
+
 @pytest.mark.parametrize('skew', [False, True])
 @pytest.mark.parametrize('method', ['svd', 'zf'])
 def test_exact_fundamental_matrices_give_the_exact_intrinsics(method, skew) -> None:
@@ -81,7 +105,7 @@ def test_closed_form_start_is_exact_when_its_assumptions_hold() -> None:
     """Sec. 6.1 assumes the principal point at the image centre and zero skew: then it is exact."""
     A = np.array([[840.0, 0, 319.5], [0, 770.0, 239.5], [0, 0, 1.0]])
     frame = ImageFrame.for_image(IMAGE_SIZE)
-    pairs = [KruppaPair.from_fundamental(frame.fundamental(F)[0]) for F in exact_fundamentals(camera_sequence(TABLE_1), A)]
+    pairs = SimplifiedKruppa.from_fundamentals([frame.fundamental(F)[0] for F in exact_fundamentals(camera_sequence(TABLE_1), A)])
     au, av = closed_form_focals(pairs)
     assert (au * frame.scale, av * frame.scale) == (pytest.approx(840.0), pytest.approx(770.0))
 
