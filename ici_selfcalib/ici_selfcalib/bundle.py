@@ -21,28 +21,17 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from scipy import sparse
 
 from ici_geometry import rotation_from_rotvec
 from ici_selfcalib.calibration import Calibration
-from ici_selfcalib.essential import motion_from_fundamental
+from ici_selfcalib.essential import motion_from_fundamental, triangulate_views
 from ici_selfcalib.kruppa import ImageFrame
 
 BEHIND_RESIDUAL_PX = 1e3  # residual given to an observation whose point is behind the camera
 # converged when a step lowers the robust cost by less than this fraction; the IRLS tail below it
 # only trades weight between outliers and moves the intrinsics by < 0.01 px (fountain_p11)
 RELATIVE_COST_TOLERANCE = 1e-6
-MAX_ROUNDS = 4  # bundle adjustment, re-triangulation and a new Cauchy scale, until K settles
-
-
-def triangulate_views(projections: list[NDArray[np.float64]], pixels: list[NDArray[np.float64]]) -> NDArray[np.float64]:
-    """Linear triangulation of one point from two or more views (pixels, full P)."""
-    rows = []
-    for P, (u, v) in zip(projections, pixels):
-        rows += [u * P[2] - P[0], v * P[2] - P[1]]
-    _, _, vt = np.linalg.svd(np.array(rows))
-    X = vt[-1]
-    return X[:3] / X[3]
+MAX_ROUNDS = 4  # re-triangulation, a new Cauchy scale and bundle adjustment, until K settles
 
 
 class Reconstruction:
@@ -58,23 +47,27 @@ class Reconstruction:
         return self.K @ np.hstack([R, t[:, None]])
 
     def triangulate_tracks(self, tracks, max_error_px: float = 8.0) -> None:
-        ids = set().union(*(tracks[f].keys() for f in self.cameras))
-        for track in ids:
-            frames = [f for f in self.cameras if track in tracks[f]]
-            if len(frames) < 2 or track in self.points:
-                continue
-            X = triangulate_views([self.projection(f) for f in frames], [tracks[f][track] for f in frames])
-            errors = []
-            for f in frames:
-                R, t = self.cameras[f]
-                xc = R @ X + t
-                if xc[2] <= 0:
-                    errors.append(np.inf)
-                    break
-                p = self.K @ xc
-                errors.append(np.hypot(*(p[:2] / p[2] - tracks[f][track])))
-            if max(errors) < max_error_px:
-                self.points[track] = X
+        """Add every track seen by two or more cameras whose DLT point reprojects within ``max_error_px``."""
+        frames = sorted(self.cameras)
+        ids = sorted(set().union(*(tracks[f].keys() for f in frames)) - self.points.keys())
+        if not ids:
+            return
+        seen = np.array([[k in tracks[f] for f in frames] for k in ids])
+        pixels = np.array([[tracks[f].get(k, (0.0, 0.0)) for f in frames] for k in ids], float)
+        enough = seen.sum(axis=1) >= 2
+        ids, seen, pixels = [k for k, e in zip(ids, enough) if e], seen[enough], pixels[enough]
+        if not ids:
+            return
+        X = triangulate_views(np.array([self.projection(f) for f in frames]), pixels, seen)
+        Rs = np.array([self.cameras[f][0] for f in frames])
+        ts = np.array([self.cameras[f][1] for f in frames])
+        xc = np.einsum('vij,nj->nvi', Rs, X) + ts  # (n, V, 3)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            projected = xc @ self.K.T
+            errors = np.linalg.norm(projected[..., :2] / projected[..., 2:] - pixels, axis=2)
+        good = np.where(seen, (xc[..., 2] > 0) & (errors < max_error_px), True).all(axis=1) & np.isfinite(X).all(axis=1)
+        for k, X_k in zip(np.array(ids)[good], X[good]):
+            self.points[int(k)] = X_k
 
 
 def initial_reconstruction(result, tracks, K=None) -> Reconstruction:
@@ -135,7 +128,7 @@ class BundleFit:
 
 def _project(intr, Rs, ts, X, cam, pt, uv):
     """Reprojection residuals (m, 2), camera-frame points and which observations are behind."""
-    xc = np.einsum('nij,nj->ni', Rs[cam], X[pt]) + ts[cam]
+    xc = (Rs[cam] @ X[pt][:, :, None])[:, :, 0] + ts[cam]
     # an observation whose point is (nearly) behind its camera cannot veto a step: it gets a
     # fixed residual far out in the Cauchy tail and no gradient
     behind = xc[:, 2] <= 1e-6 * np.maximum(np.linalg.norm(xc, axis=1), 1e-12)
@@ -158,9 +151,9 @@ def _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind):
     skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = -RX[:, 2], RX[:, 1], -RX[:, 0]
     J_cam = np.zeros((m, 2, 10))
     J_cam[:, 0, 0], J_cam[:, 0, 2], J_cam[:, 1, 1], J_cam[:, 1, 3] = a, 1.0, b, 1.0
-    J_cam[:, :, 4:7] = np.einsum('mij,mjk->mik', d_proj, skew)
+    J_cam[:, :, 4:7] = d_proj @ skew
     J_cam[:, :, 7:10] = d_proj
-    J_point = np.einsum('mij,mjk->mik', d_proj, Rs[cam])
+    J_point = d_proj @ Rs[cam]
     J_cam[behind], J_point[behind] = 0.0, 0.0
     return J_cam, J_point
 
@@ -169,52 +162,62 @@ class _NormalEquations:
     """The Gauss-Newton system of one IRLS step, points eliminated by the Schur complement.
 
     Camera parameters: (fx, fy, u0, v0) then (w, t) of every camera; ``keep``
-    drops the gauge columns. U = Jc^T Jc, W = Jc^T Jp (sparse), V block-diagonal
-    3x3 per point.
+    drops the gauge columns. U = Jc^T Jc, W = Jc^T Jp held per point (n_pts,
+    n_cam_params, 3), V block-diagonal 3x3 per point: dense per point, which
+    suits the keyframe windows self-calibration works on (tens of views).
     """
 
     def __init__(self, r, J_cam, J_point, weights, cam, pt, n_cams, n_pts, keep):
         m = len(cam)
+        n_cp = 4 + 6 * n_cams
         sw = np.sqrt(weights)
-        r_w = (r * sw[:, None]).ravel()
-        rows = np.repeat(np.arange(2 * m), 10)
-        cam_cols = np.concatenate([np.tile(np.arange(4), (m, 1)), 4 + 6 * cam[:, None] + np.arange(6)], axis=1)
-        Jc = sparse.csr_matrix(((J_cam * sw[:, None, None]).ravel(), (rows, np.repeat(cam_cols, 2, axis=0).ravel())),
-                               shape=(2 * m, 4 + 6 * n_cams))
-        Jp_w = J_point * sw[:, None, None]
-        Jp = sparse.csr_matrix((Jp_w.ravel(), (np.repeat(np.arange(2 * m), 3),
-                                               np.repeat(3 * pt[:, None] + np.arange(3), 2, axis=0).ravel())),
-                               shape=(2 * m, 3 * n_pts))
-        self.U = (Jc.T @ Jc).toarray()
-        self.W = (Jc.T @ Jp).tocsr()
-        products = np.einsum('mki,mkj->mij', Jp_w, Jp_w).reshape(m, 9)
+        r_w = r * sw[:, None]
+        Jc_w, Jp_w = J_cam * sw[:, None, None], J_point * sw[:, None, None]
+        cols = np.concatenate([np.tile(np.arange(4), (m, 1)), 4 + 6 * cam[:, None] + np.arange(6)], axis=1)  # (m, 10)
+        Jc = np.zeros((m, 2, n_cp))
+        Jc[np.arange(m)[:, None], :, cols] = Jc_w.transpose(0, 2, 1)
+        Jc = Jc.reshape(2 * m, n_cp)
+        self.U = Jc.T @ Jc
+        self.g_c = Jc.T @ r_w.ravel()
+        W_obs = Jc_w.transpose(0, 2, 1) @ Jp_w  # (m, 10, 3): this observation's share of W
+        W = np.zeros((n_pts, n_cp, 3))
+        np.add.at(W, (pt, slice(0, 4)), W_obs[:, :4])  # the intrinsics: summed over a point's views
+        W[pt[:, None], cols[:, 4:]] = W_obs[:, 4:]  # a pose: one observation per (point, camera)
+        self.W = W
+        products = (Jp_w.transpose(0, 2, 1) @ Jp_w).reshape(m, 9)
         self.V = np.stack([np.bincount(pt, products[:, k], n_pts) for k in range(9)], axis=1).reshape(n_pts, 3, 3)
-        self.g_c = Jc.T @ r_w
-        self.g_p = Jp.T @ r_w
-        self.keep, self.n_pts = keep, n_pts
+        g = (Jp_w.transpose(0, 2, 1) @ r_w[:, :, None])[:, :, 0]
+        self.g_p = np.stack([np.bincount(pt, g[:, k], n_pts) for k in range(3)], axis=1)
+        self.keep = keep
 
     def reduced(self, damping: float):
-        """The damped reduced camera system S, its right-hand side, and V^-1 (block-sparse)."""
+        """The damped reduced camera system S, its right-hand side, and V^-1 per point."""
         U = self.U + damping * np.diag(np.maximum(np.diag(self.U), 1e-9))
-        V_diag = np.einsum('nii->ni', self.V)
+        V_diag = np.diagonal(self.V, axis1=1, axis2=2)
         # a point seen only from behind has a zero block: a tiny ridge keeps the elimination defined
         ridge = 1e-9 * max(float(V_diag.max(initial=0.0)), 1e-12)
-        V = self.V + (damping * V_diag + ridge)[:, :, None] * np.eye(3)
-        V_inv = sparse.bsr_matrix((np.linalg.inv(V), np.arange(self.n_pts), np.arange(self.n_pts + 1)),
-                                  shape=(3 * self.n_pts, 3 * self.n_pts))
-        WV = self.W @ V_inv
-        S = U - (WV @ self.W.T).toarray()
-        rhs = -self.g_c + WV @ self.g_p
+        V_inv = np.linalg.inv(self.V + (damping * V_diag + ridge)[:, :, None] * np.eye(3))
+        WV = self.W @ V_inv  # (n_pts, n_cp, 3)
+        n_pts, n_cp, _ = WV.shape
+        S = U - WV.transpose(1, 0, 2).reshape(n_cp, -1) @ self.W.transpose(1, 0, 2).reshape(n_cp, -1).T
+        rhs = -self.g_c + (WV @ self.g_p[:, :, None]).sum(axis=0)[:, 0]
         keep = self.keep
         return S[np.ix_(keep, keep)], rhs[keep], V_inv
+
+    def predicted_reduction(self, damping: float, d_c, d_p) -> float:
+        """Decrease of the weighted squared residuals the linear model promises for this step."""
+        D_c = np.maximum(np.diag(self.U), 1e-9)
+        D_p = np.diagonal(self.V, axis1=1, axis2=2)
+        gradient_term = float(self.g_c @ d_c + np.sum(self.g_p * d_p))
+        return -gradient_term + damping * float(D_c @ d_c**2 + np.sum(D_p * d_p**2))
 
     def step(self, damping: float):
         S, rhs, V_inv = self.reduced(damping)
         d_keep = np.linalg.solve(S, rhs)
         d_c = np.zeros(self.U.shape[0])
         d_c[self.keep] = d_keep
-        d_p = -(V_inv @ (self.g_p + self.W.T @ d_c))
-        return d_c, d_p.reshape(-1, 3)
+        d_p = -(V_inv @ (self.g_p + d_c @ self.W)[:, :, None])[:, :, 0]
+        return d_c, d_p
 
 
 def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int = 50) -> BundleFit:
@@ -245,7 +248,9 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     def robust_cost(r):
         return float(np.sum(c_scale**2 * np.log1p(np.sum(r**2, axis=1) / c_scale**2)))
 
-    cost, damping, iteration = robust_cost(r), 1e-3, 0
+    # Levenberg-Marquardt with Nielsen's damping update (gain ratio of actual to predicted decrease):
+    # on this ill-conditioned problem (depth and baseline trade off) the classic x10 / /10 rule zig-zags
+    cost, damping, growth, iteration = robust_cost(r), 1e-4, 2.0, 0
     while iteration < max_iterations:
         iteration += 1
         J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind)
@@ -255,7 +260,7 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
             try:
                 d_c, d_p = normal.step(damping)
             except np.linalg.LinAlgError:
-                damping *= 10
+                damping, growth = damping * growth, 2 * growth
                 continue
             intr_new = intr + d_c[:4]
             d_pose = d_c[4:].reshape(n_cams, 6)
@@ -263,13 +268,15 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
             ts_new, X_new = ts + d_pose[:, 3:], X + d_p
             r_new, xc_new, z_new, behind_new = _project(intr_new, Rs_new, ts_new, X_new, cam, pt, uv)
             if (new_cost := robust_cost(r_new)) < cost:
+                gain = (cost - new_cost) / max(normal.predicted_reduction(damping, d_c, d_p), 1e-300)
                 converged = cost - new_cost < RELATIVE_COST_TOLERANCE * cost
                 intr, Rs, ts, X, cost = intr_new, Rs_new, ts_new, X_new, new_cost
                 r, xc, z, behind = r_new, xc_new, z_new, behind_new
-                damping = max(damping / 10, 1e-12)
+                damping = max(damping * max(1 / 3, 1 - (2 * min(gain, 1.0) - 1) ** 3), 1e-12)
+                growth = 2.0
                 improved = True
                 break
-            damping *= 10
+            damping, growth = damping * growth, 2 * growth
         if not improved or converged:
             break
 
@@ -290,6 +297,9 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
 
 
 FOCAL_RETRIES = (1.4, 0.7, 2.0)  # focal scalings tried when no start fits the tracks to the noise
+# a second start at the image centre unless the Kruppa principal point is this close to it (fraction of
+# the image size; Sec. 7.1 scenario: ~5 %, fountain_p11: 17 %)
+CENTRED_START_SKIP = 0.10
 
 
 def adjust_from(result, tracks, K: NDArray[np.float64]) -> tuple[Reconstruction, BundleFit] | None:
@@ -297,6 +307,8 @@ def adjust_from(result, tracks, K: NDArray[np.float64]) -> tuple[Reconstruction,
 
     Each round first triangulates the tracks that the refined cameras now
     explain, and starts the Cauchy scale afresh from the current residuals.
+    The intrinsics have settled when a round moves each by less than a tenth
+    of its standard deviation: further change is statistically irrelevant.
     """
     reconstruction = initial_reconstruction(result, tracks, K)
     if len(reconstruction.cameras) < 2 or len(reconstruction.points) < 10:
@@ -305,7 +317,8 @@ def adjust_from(result, tracks, K: NDArray[np.float64]) -> tuple[Reconstruction,
     for _ in range(MAX_ROUNDS):
         reconstruction.triangulate_tracks(tracks)
         fit = bundle_adjust(reconstruction, tracks)
-        if previous is not None and np.max(np.abs(fit.intrinsics / previous - 1.0)) < 1e-5:
+        std = np.sqrt(np.maximum(np.diag(fit.covariance), 0.0))
+        if previous is not None and np.all(np.abs(fit.intrinsics - previous) <= 0.1 * std):
             break
         previous = fit.intrinsics
     return reconstruction, fit
@@ -321,7 +334,9 @@ def refine_calibration(
     adjustment from it can settle in a wrong minimum. So it starts twice, from
     the Kruppa K and from the Kruppa focal lengths with the principal point at
     the image centre (the start of Sec. 6.1), and keeps the fit with the
-    smaller median reprojection error. If that still fits the tracks worse than
+    smaller median reprojection error; the second start is skipped when the
+    Kruppa principal point is already within ``CENTRED_START_SKIP`` of the
+    image size from the centre (the same basin). If that still fits the tracks worse than
     the pixel noise the fundamental matrices measured, it restarts with the
     focal lengths scaled by ``FOCAL_RETRIES``.
     """
@@ -330,9 +345,12 @@ def refine_calibration(
     kruppa_K[0, 1] = 0.0
     centred_K = kruppa_K.copy()
     centred_K[:2, 2] = ImageFrame.for_image(image_size).center
+    starts = [kruppa_K]
+    if np.hypot(*(kruppa_K[:2, 2] - centred_K[:2, 2])) > CENTRED_START_SKIP * max(image_size):
+        starts.append(centred_K)
     best = None
     for scale in (1.0, *FOCAL_RETRIES):
-        for start in (kruppa_K, centred_K):
+        for start in starts:
             K = start.copy()
             K[0, 0] *= scale
             K[1, 1] *= scale

@@ -37,15 +37,30 @@ def essential_from_fundamental(F: ArrayLike, A: ArrayLike) -> NDArray[np.float64
     return U @ np.diag([1.0, 1.0, 0.0]) @ Vt
 
 
-def triangulate(P1: NDArray[np.float64], P2: NDArray[np.float64], x1: NDArray[np.float64], x2: NDArray[np.float64]):  # noqa: N803
-    """Linear (DLT) triangulation of normalised image points; returns (n, 3)."""
-    rows = np.stack([
-        x1[:, :1] * P1[2] - P1[0], x1[:, 1:2] * P1[2] - P1[1],
-        x2[:, :1] * P2[2] - P2[0], x2[:, 1:2] * P2[2] - P2[1],
-    ], axis=1)  # (n, 4, 4)
+def triangulate_views(
+    projections: NDArray[np.float64], points: NDArray[np.float64], seen: NDArray[np.bool_] | None = None,
+) -> NDArray[np.float64]:
+    """Linear (DLT) triangulation of n points from V views at once; returns (n, 3).
+
+    ``projections`` (V, 3, 4), ``points`` (n, V, 2) in the projections' image
+    coordinates, ``seen`` (n, V) which views observe each point: an unseen view
+    contributes zero rows, which leave the null vector unchanged.
+    """
+    P = np.asarray(projections, float)
+    x = np.asarray(points, float)
+    rows = np.concatenate([x[:, :, :1] * P[None, :, 2] - P[None, :, 0],
+                           x[:, :, 1:2] * P[None, :, 2] - P[None, :, 1]], axis=1)  # (n, 2V, 4)
+    if seen is not None:
+        rows = rows * np.concatenate([seen, seen], axis=1)[:, :, None]
     _, _, vt = np.linalg.svd(rows)
     X = vt[:, -1, :]
-    return X[:, :3] / X[:, 3:4]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        return X[:, :3] / X[:, 3:4]
+
+
+def triangulate(P1: NDArray[np.float64], P2: NDArray[np.float64], x1: NDArray[np.float64], x2: NDArray[np.float64]):  # noqa: N803
+    """Two-view DLT triangulation; returns (n, 3)."""
+    return triangulate_views(np.array([P1, P2]), np.stack([x1, x2], axis=1))
 
 
 def motion_from_fundamental(F: ArrayLike, A: ArrayLike, pts1: ArrayLike, pts2: ArrayLike) -> RelativeMotion:  # noqa: N803
