@@ -19,7 +19,8 @@ from ici_selfcalib.calibration import Calibration
 from ici_selfcalib.tracks import calibrate_from_tracks
 
 
-def _gray(image: NDArray) -> NDArray[np.uint8]:
+def gray_image(image: NDArray) -> NDArray[np.uint8]:
+    """(H, W) uint8 grey from grey or BGR uint8; ValueError for anything else."""
     image = np.asarray(image)
     if image.dtype != np.uint8:
         raise ValueError(f'images must be uint8, got {image.dtype}')
@@ -89,7 +90,7 @@ def build_tracks(points: list[NDArray[np.float64]], matches: dict[tuple[int, int
 
 
 def tracks_from_images(images: Sequence[NDArray], *, features: str = 'sift', max_features: int = 4000, ratio: float = 0.8):
-    grays = [_gray(image) for image in images]
+    grays = [gray_image(image) for image in images]
     if len({g.shape for g in grays}) != 1:
         raise ValueError('all images must have the same size (one camera)')
     detected = [detect(g, features, max_features) for g in grays]

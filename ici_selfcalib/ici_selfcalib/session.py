@@ -1,11 +1,18 @@
-"""A running self-calibration: keyframes from a stream of tracked frames, recalibrated as they come.
+"""A running self-calibration: keyframes from a stream of frames, recalibrated as they come.
 
-ROS-free; the node feeds it. A frame becomes a keyframe when it shares enough
-tracks with the last keyframe and they have moved far enough (parallax); the
-last ``window`` keyframes are kept. After each new keyframe the camera is
-recalibrated from them; the result is published only if it is well
+ROS-free; the node feeds it. :class:`TrackSession` takes tracked points
+(id -> pixel), :class:`ImageSession` takes images and tracks features itself
+(SIFT or ORB, matched with a ratio test between keyframes and chained into
+tracks). A frame becomes a keyframe when it shares enough tracks (matches)
+with the last keyframe and they have moved far enough (parallax); the last
+``window`` keyframes are kept. After each new keyframe the camera can be
+recalibrated from them; the result is accepted only if it is well
 conditioned (every relative standard deviation below ``max_relative_std``),
 otherwise the reason is kept for diagnostics.
+
+``assess`` is pure (it reads a snapshot of keyframes), so a node can run it
+off the executor thread and ``record`` the outcome afterwards; ``generation``
+changes on ``reset`` so that a calibration of the old lens is discarded.
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ici_selfcalib.calibration import Calibration
+from ici_selfcalib.images import build_tracks, detect, gray_image, match
 from ici_selfcalib.tracks import calibrate_from_tracks
 
 
@@ -38,11 +46,14 @@ class TrackSession:
     calibrations: int = 0
     last: Calibration | None = None
     last_reason: str = 'no keyframes yet'
+    calibrated_keyframes: int = 0  # keyframes behind ``last``
+    generation: int = 0
 
     def reset(self) -> None:
         self.keyframes.clear()
         self.stamps.clear()
-        self.last, self.last_reason = None, 'reset: no keyframes yet'
+        self.last, self.last_reason, self.calibrated_keyframes = None, 'reset: no keyframes yet', 0
+        self.generation += 1
 
     def add_frame(self, stamp_ns: int, ids: np.ndarray, pixels: np.ndarray) -> bool:
         """True if the frame became a keyframe."""
@@ -67,23 +78,87 @@ class TrackSession:
 
     def calibrate(self) -> Calibration | None:
         """Recalibrate from the keyframes; None (and ``last_reason``) if the result is not trustworthy."""
-        if len(self.keyframes) < 3:
-            self.last_reason = f'{len(self.keyframes)} keyframes; self-calibration needs 3'
-            return None
+        frames = list(self.keyframes)
+        return self.record(frames, *self.assess(frames))
+
+    def assess(self, frames: list[dict[int, tuple[float, float]]]) -> tuple[Calibration | None, str]:
+        """Calibrate from ``frames``: (calibration, '') if trustworthy, else (None, why not). No state changes."""
+        if len(frames) < 3:
+            return None, f'{len(frames)} keyframes; self-calibration needs 3'
         try:
             calibration = calibrate_from_tracks(
-                self.keyframes, self.settings.image_size, refine=self.settings.refine, skew=self.settings.skew,
+                frames, self.settings.image_size, refine=self.settings.refine, skew=self.settings.skew,
             )
         except ValueError as exc:
-            self.last_reason = str(exc)
-            return None
-        self.calibrations += 1
+            return None, str(exc)
         relative = {k: calibration.std[k] / max(abs(getattr(calibration, k)), 1.0) for k in ('fx', 'fy')}
         relative.update({k: calibration.std[k] / max(self.settings.image_size) for k in ('u0', 'v0')})
         worst = max(relative, key=relative.get)
         if not relative[worst] <= self.settings.max_relative_std:
-            self.last_reason = (f'ill-conditioned: std of {worst} is {100 * relative[worst]:.1f}% '
-                                f'(limit {100 * self.settings.max_relative_std:.0f}%)')
+            return None, (f'ill-conditioned: std of {worst} is {100 * relative[worst]:.1f}% '
+                          f'(limit {100 * self.settings.max_relative_std:.0f}%)')
+        return calibration, ''
+
+    def record(self, frames, calibration: Calibration | None, reason: str) -> Calibration | None:
+        if len(frames) >= 3:
+            self.calibrations += 1
+        if calibration is None:
+            self.last_reason = reason
             return None
-        self.last, self.last_reason = calibration, ''
+        self.last, self.last_reason, self.calibrated_keyframes = calibration, '', len(frames)
         return calibration
+
+
+@dataclass
+class ImageSession(TrackSession):
+    """Keyframes from images: features detected per image, matched to the last keyframe to decide.
+
+    On a new keyframe its features are matched with every keyframe in the
+    window (mutual nearest neighbours passing Lowe's ratio test) and the
+    window's matches are chained into tracks, so ``keyframes`` holds the same
+    id -> pixel frames as a :class:`TrackSession`.
+    """
+
+    features: str = 'sift'
+    max_features: int = 4000
+    ratio: float = 0.8
+    _features: list = field(default_factory=list)  # (points, descriptors, serial) per keyframe
+    _matches: dict = field(default_factory=dict)  # (serial_i, serial_j) -> [(feature_i, feature_j)]
+    _serial: int = 0
+
+    def reset(self) -> None:
+        super().reset()
+        self._features.clear()
+        self._matches.clear()
+
+    def add_image(self, stamp_ns: int, pixels: np.ndarray) -> bool:
+        """True if the image became a keyframe. ``pixels``: (H, W) grey or (H, W, 3) BGR uint8."""
+        self.frames_seen += 1
+        gray = gray_image(pixels)
+        if gray.shape[::-1] != tuple(self.settings.image_size):
+            raise ValueError(f'image is {gray.shape[1]}x{gray.shape[0]}, the session is for '
+                             f'{self.settings.image_size[0]}x{self.settings.image_size[1]}')
+        points, descriptors = detect(gray, self.features, self.max_features)
+        if len(points) < self.settings.min_common_tracks:
+            self.last_reason = f'{len(points)} features in the latest image (< {self.settings.min_common_tracks})'
+            return False
+        if self._features:
+            last_points, last_descriptors, _ = self._features[-1]
+            pairs = match(last_descriptors, descriptors, self.features, self.ratio)
+            if len(pairs) < self.settings.min_common_tracks:
+                return False
+            i, j = np.array(pairs).T
+            if np.median(np.linalg.norm(points[j] - last_points[i], axis=1)) < self.settings.keyframe_parallax_px:
+                return False
+        serial, self._serial = self._serial, self._serial + 1
+        for other_points, other_descriptors, other in self._features:
+            self._matches[(other, serial)] = match(other_descriptors, descriptors, self.features, self.ratio)
+        self._features.append((points, descriptors, serial))
+        del self._features[: -self.settings.window]
+        kept = {f[2]: position for position, f in enumerate(self._features)}
+        self._matches = {pair: m for pair, m in self._matches.items() if pair[0] in kept and pair[1] in kept}
+        self.keyframes[:] = build_tracks([f[0] for f in self._features],
+                                         {(kept[a], kept[b]): m for (a, b), m in self._matches.items()})
+        self.stamps.append(int(stamp_ns))
+        del self.stamps[: -self.settings.window]
+        return True

@@ -63,10 +63,12 @@ def test_kruppa_bag_gives_camera_info_and_yaml_within_the_stated_uncertainty(mak
     try:
         with spinning(rclpy_context, node, probe):
             replay_through(make_node('selfcalib_replay'), BAGS / 'kruppa_tracks', rate=4.0, topics=['/landmarks'])
-            infos.wait_for('/camera_info', 2, timeout_s=60)  # after the 3rd and the 4th keyframe
-            deadline = time.monotonic() + 30
-            while not diagnosed(diagnostics, keyframes='4', calibrations='2') and time.monotonic() < deadline:
+            # the last calibration uses all 4 keyframes (the 3-keyframe one may be folded into it)
+            deadline = time.monotonic() + 60
+            while not diagnosed(diagnostics, keyframes='4', calibrated_keyframes='4', calibrating='False') \
+                    and time.monotonic() < deadline:
                 time.sleep(0.05)
+            infos.wait_for('/camera_info', 1, timeout_s=10)
         calibration = node.session.last
     finally:
         node.destroy_node()
@@ -96,7 +98,7 @@ def test_planar_motion_bag_is_withheld_with_the_reason(make_node, rclpy_context)
             deadline = time.monotonic() + 60
             while node.session.frames_seen < 10 and time.monotonic() < deadline:
                 time.sleep(0.05)
-            time.sleep(0.5)
+            assert node.worker.wait_idle(timeout_s=60)
         reason, keyframes = node.session.last_reason, len(node.session.keyframes)
     finally:
         node.destroy_node()
