@@ -46,6 +46,7 @@ bags: $(STAMP)
 	$(BIN)/ici-convert-vgg $(SHARED_DATA)/model_house bags/model_house --force
 	$(BIN)/ici-convert-vgg $(SHARED_DATA)/merton1 bags/merton1 --force
 	$(BIN)/ici-convert-vgg $(SHARED_DATA)/wadham bags/wadham --force
+	$(BIN)/ici-convert-images $(SHARED_DATA)/fountain_p11/images bags/fountain_p11_images --scale 0.25 --rate-hz 1.0 --force
 
 # Build the colcon workspace as a full ROS install would (outputs under ros2_ws/).
 colcon: $(STAMP)

@@ -20,6 +20,7 @@ setup(
     entry_points={'console_scripts': [
         'ici-make-bag = ici_msgs_shim.make_bag:main',
         'ici-convert-vgg = ici_msgs_shim.vgg:main',
+        'ici-convert-images = ici_msgs_shim.image_bag:main',
         'ici-replay = ici_msgs_shim.replay:main',
         'ici-listen = ici_msgs_shim.listen:main',
     ]},

@@ -8,6 +8,7 @@ LANDMARKS = '/landmarks'  # sensor_msgs/PointCloud2 (id, u, v), one per image
 LANDMARK_MAP = '/landmark_map'  # sensor_msgs/PointCloud2 (id, x, y, z), latched
 GROUND_TRUTH_POSE = '/ground_truth/pose'  # geometry_msgs/PoseStamped, camera in map
 GROUND_TRUTH_CAMERA_INFO = '/ground_truth/camera_info'  # sensor_msgs/CameraInfo per image
+IMAGE = '/image'  # sensor_msgs/Image (mono8, rgb8, bgr8): image bags, for self-calibration
 
 MAP_FRAME = 'map'
 CAMERA_FRAME = 'camera_optical_frame'
@@ -15,6 +16,7 @@ CAMERA_FRAME = 'camera_optical_frame'
 POINT_CLOUD2 = 'sensor_msgs/msg/PointCloud2'
 POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
 CAMERA_INFO = 'sensor_msgs/msg/CameraInfo'
+IMAGE_MSG = 'sensor_msgs/msg/Image'
 
 # (type, offered QoS) of every topic a recorded ici bag carries. A tracker's
 # observations are offered reliably so that both reliable and sensor-data

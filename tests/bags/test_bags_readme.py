@@ -19,9 +19,11 @@ def test_every_bag_is_listed_with_its_remake_command() -> None:
         row = next(line for line in readme.splitlines() if line.startswith(f'| `{bag.name}` |'))
         listed = shlex.split(row.rsplit('`', 2)[-2])  # the last code span of the row
         assert listed == recorded, f'{bag.name}: README says {listed}, the bag was made by {recorded}'
-        assert map_yaml_path(bag).is_file()
+        if '/landmarks' in {t.name for t in bag_info(bag).topics}:  # image bags carry no landmarks, no map
+            assert map_yaml_path(bag).is_file()
 
 
 def test_committed_bags_stay_small() -> None:
     total = sum(f.stat().st_size for f in BAGS.rglob('*') if f.is_file())
-    assert total < 5 * 2**20, f'bags/ holds {total / 2**20:.1f} MiB; keep it to a few MB'
+    # the fountain_p11 image bag is 4.2 MiB of it (11 mono8 images, 768x512); the track bags ~1 MiB
+    assert total < 6 * 2**20, f'bags/ holds {total / 2**20:.1f} MiB; keep it to a few MB'
