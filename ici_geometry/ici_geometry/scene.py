@@ -158,12 +158,15 @@ KRUPPA_TABLE_1 = (((320, -215, 170), (0.554, -0.832, 0.028), 8.0),
 KRUPPA_TABLE_2 = (((600, 0, 0), (0.409, 0.818, 0.409), 7.0), ((700, 0, 0), (0.802, 0.267, 0.534), 6.0))
 
 
-def displacement_sequence(motions) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+def displacement_sequence(motions, *, chained: bool = True) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
     """World-to-camera (R, t) of a reference view and of each view after a rigid displacement.
 
     A displacement (t, axis, angle in degrees) maps the previous camera frame to
     the next, x' = R x + t, so the next view is P' = A [R | t] relative to the
-    previous one (the papers' Eq. 4).
+    previous one (the papers' Eq. 4). That is the paper's reading: Sec. 7.1.3
+    names its third motion "motion1 followed by motion2". With ``chained=False``
+    every displacement starts from the reference view instead (the other
+    reading of Table 1, reported beside it in bench/selfcalib.md).
     """
     from ici_geometry.rotations import rotation_from_rotvec
 
@@ -171,7 +174,7 @@ def displacement_sequence(motions) -> list[tuple[NDArray[np.float64], NDArray[np
     for t, axis, angle in motions:
         axis = np.asarray(axis, float) / np.linalg.norm(axis)
         R = rotation_from_rotvec(axis * np.radians(angle))
-        R_prev, t_prev = cameras[-1]
+        R_prev, t_prev = cameras[-1] if chained else cameras[0]
         cameras.append((R @ R_prev, R @ t_prev + np.asarray(t, float)))
     return cameras
 
@@ -186,6 +189,7 @@ def kruppa_sequence(
     image_size: tuple[int, int] = KRUPPA_IMAGE_SIZE,
     rate_hz: float = 1.0,
     start_ns: int = 1_700_000_000_000_000_000,
+    chained: bool = True,
 ) -> SyntheticSequence:
     """Sec. 7.1: n random points seen by all views of a displaced camera with constant intrinsics.
 
@@ -194,7 +198,7 @@ def kruppa_sequence(
     reference image and kept only if every view sees them.
     """
     rng = np.random.default_rng(seed)
-    cameras = displacement_sequence(motions)
+    cameras = displacement_sequence(motions, chained=chained)
     K = intrinsics.K
     world = []
     while len(world) < n_points:

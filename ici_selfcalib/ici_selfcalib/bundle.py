@@ -116,6 +116,23 @@ def _observations(reconstruction: Reconstruction, tracks):
     return frames, point_ids, np.array(cam), np.array(pt), np.array(uv, float)
 
 
+def _unpack(reconstruction: Reconstruction, tracks):
+    """Observations, the state as arrays, and the free camera parameters.
+
+    The gauge (a similarity) is fixed by holding the first camera and the
+    largest translation component of the second.
+    """
+    frames, point_ids, cam, pt, uv = _observations(reconstruction, tracks)
+    K = reconstruction.K
+    intr = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+    Rs = np.array([reconstruction.cameras[f][0] for f in frames])
+    ts = np.array([reconstruction.cameras[f][1] for f in frames])
+    X = np.array([reconstruction.points[p] for p in point_ids])
+    gauge = {*range(4, 10), 4 + 6 + 3 + int(np.argmax(np.abs(ts[1])))}
+    keep = np.array([k for k in range(4 + 6 * len(frames)) if k not in gauge])
+    return frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep
+
+
 @dataclass(frozen=True)
 class BundleFit:
     intrinsics: NDArray[np.float64]  # fx, fy, u0, v0
@@ -227,16 +244,8 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     largest translation component of the second. Stops when a step lowers the
     robust cost by less than RELATIVE_COST_TOLERANCE or no damping makes it descend.
     """
-    frames, point_ids, cam, pt, uv = _observations(reconstruction, tracks)
+    frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep = _unpack(reconstruction, tracks)
     n_cams, n_pts = len(frames), len(point_ids)
-    K = reconstruction.K
-    intr = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
-    Rs = np.array([reconstruction.cameras[f][0] for f in frames])
-    ts = np.array([reconstruction.cameras[f][1] for f in frames])
-    X = np.array([reconstruction.points[p] for p in point_ids])
-    scale_axis = int(np.argmax(np.abs(ts[1])))
-    gauge = {*range(4, 10), 4 + 6 + 3 + scale_axis}
-    keep = np.array([k for k in range(4 + 6 * n_cams) if k not in gauge])
 
     r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv)
     sigma = 1.4826 * float(np.median(np.linalg.norm(r, axis=1))) / math.sqrt(2) + 1e-6
@@ -269,7 +278,8 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
             r_new, xc_new, z_new, behind_new = _project(intr_new, Rs_new, ts_new, X_new, cam, pt, uv)
             if (new_cost := robust_cost(r_new)) < cost:
                 gain = (cost - new_cost) / max(normal.predicted_reduction(damping, d_c, d_p), 1e-300)
-                converged = cost - new_cost < RELATIVE_COST_TOLERANCE * cost
+                # (or noise-free data fitted to 1e-9 px RMS)
+                converged = cost - new_cost < RELATIVE_COST_TOLERANCE * cost or new_cost < 1e-18 * len(cam)
                 intr, Rs, ts, X, cost = intr_new, Rs_new, ts_new, X_new, new_cost
                 r, xc, z, behind = r_new, xc_new, z_new, behind_new
                 damping = max(damping * max(1 / 3, 1 - (2 * min(gain, 1.0) - 1) ** 3), 1e-12)
@@ -294,6 +304,19 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     reconstruction.K = np.array([[intr[0], 0, intr[2]], [0, intr[1], intr[3]], [0, 0, 1.0]])
     median_px = float(np.median(np.linalg.norm(r, axis=1)))
     return BundleFit(intr, covariance, sigma_px, float(inliers.mean()), median_px, iteration)
+
+
+def intrinsics_covariance(reconstruction: Reconstruction, tracks, sigma_px: float) -> NDArray[np.float64]:
+    """4x4 covariance of (fx, fy, u0, v0) for Gaussian pixel noise sigma_px, linearised at this state.
+
+    At the true cameras and points this is the Cramer-Rao bound of the bundle
+    adjustment: no unbiased self-calibration from these tracks does better.
+    """
+    frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep = _unpack(reconstruction, tracks)
+    r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv)
+    J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind)
+    S, _, _ = _NormalEquations(r, J_cam, J_point, np.ones(len(cam)), cam, pt, len(frames), len(point_ids), keep).reduced(0.0)
+    return sigma_px**2 * np.linalg.pinv(S)[:4, :4]
 
 
 FOCAL_RETRIES = (1.4, 0.7, 2.0)  # focal scalings tried when no start fits the tracks to the noise
