@@ -32,7 +32,16 @@ LOCALIZER_PARAMETERS = {'model_house': {'ransac_threshold_px': 3.0}}
 VARYING_INTRINSICS = {'synthetic_zoom', 'synthetic_zoom_sqlite3'}
 
 
+def image_bag(bag: Path) -> bool:
+    """An image bag (no landmarks, no map): self-calibration from the images only."""
+    return '/image' in {t.name for t in bag_info(bag).topics}
+
+
 def bringup_parameters(bag: Path, width: int, height: int) -> dict:
+    if image_bag(bag):
+        return {'ici_selfcalib': {'ros__parameters': {
+            'source': 'image', 'image_reliable': True, 'image_queue_depth': 100, 'keyframe_parallax_px': 10.0,
+        }}}
     common = {'landmarks_reliable': True, 'landmarks_queue_depth': 1000}  # every frame of the replay
     parameters = {'ici_localizer': {'ros__parameters': {
         'map_file': str(map_yaml_path(bag)), 'image_width': width, 'image_height': height,
@@ -60,8 +69,10 @@ def run_bag(bag: Path) -> bool:
         [str(BIN / 'ici-bringup'), str(params), '--ros-args', '--log-level', 'warn'],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
+    report_args = (['--calibration-only', '--timeout', '240'] if image_bag(bag)
+                   else ['--map-file', str(map_file), '--timeout', '90'])
     report = subprocess.Popen(
-        [str(BIN / 'ici-pose-report'), '--map-file', str(map_file), '--idle-timeout', '3', '--timeout', '90'],
+        [str(BIN / 'ici-pose-report'), *report_args, '--idle-timeout', '3'],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
     try:
@@ -69,7 +80,7 @@ def run_bag(bag: Path) -> bool:
             [str(BIN / 'ici-replay'), str(bag), '--rate', f'{rate:g}', '--wait-for-subscribers', '30'],
             capture_output=True, text=True, timeout=120,
         )
-        result, _ = report.communicate(timeout=120)
+        result, _ = report.communicate(timeout=300)
     finally:
         localizer.terminate()
         localizer_output, _ = localizer.communicate(timeout=30)
@@ -95,7 +106,7 @@ def main() -> int:
         print(f'demo: error: {exc}', file=sys.stderr)
         return 1
     failed = [name for name, ok in results.items() if not ok]
-    print(f'\n{len(results) - len(failed)}/{len(results)} bags localized in {time.monotonic() - start:.1f} s')
+    print(f'\n{len(results) - len(failed)}/{len(results)} bags done in {time.monotonic() - start:.1f} s')
     return 1 if failed else 0
 
 

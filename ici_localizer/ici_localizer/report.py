@@ -34,6 +34,7 @@ class PoseComparison:
     true_intrinsics: list = field(default_factory=list)  # per-frame ground truth (Intrinsics)
     calibrated: object = None  # the latest self-calibrated Intrinsics (camera_info), if any
     selfcalib_status: str = ''  # the latest ici_selfcalib diagnostics message
+    selfcalib_busy: bool = False  # ici_selfcalib says it is (about to be) calibrating
 
     def summary(self) -> dict[str, float]:
         stamps = sorted(set(self.truth) & set(self.estimates))
@@ -56,20 +57,24 @@ class PoseComparison:
             'focal_median_pct': float(np.median(focal)) if focal else nan,
         }
 
-    def format(self) -> str:
+    def format(self, poses: bool = True) -> str:
         s = self.summary()
         unit = '%' if self.scene_center is not None else ' (map units)'
-        text = (f'{s["poses"]}/{s["frames"]} frames localized; rotation error median {s["rot_median_deg"]:.3f} deg, '
-                f'max {s["rot_max_deg"]:.3f} deg; centre error median {s["center_median"]:.3f}{unit}, '
-                f'max {s["center_max"]:.3f}{unit}; focal error median {s["focal_median_pct"]:.2f}%')
+        lines = []
+        if poses:
+            lines.append(f'{s["poses"]}/{s["frames"]} frames localized; rotation error median {s["rot_median_deg"]:.3f} deg, '
+                         f'max {s["rot_max_deg"]:.3f} deg; centre error median {s["center_median"]:.3f}{unit}, '
+                         f'max {s["center_max"]:.3f}{unit}; focal error median {s["focal_median_pct"]:.2f}%')
         if self.calibrated is not None and self.true_intrinsics:
             truth = np.mean([[k.fx, k.fy, k.u0, k.v0] for k in self.true_intrinsics], axis=0)
             got = np.array([self.calibrated.fx, self.calibrated.fy, self.calibrated.u0, self.calibrated.v0])
-            text += ('\n  self-calibration: fx %.1f fy %.1f u0 %.1f v0 %.1f px; truth (mean over frames) '
-                     'fx %.1f fy %.1f u0 %.1f v0 %.1f' % (*got, *truth))
+            focal_error = 100 * (got[:2] / truth[:2] - 1)
+            lines.append('self-calibration: fx %.1f fy %.1f u0 %.1f v0 %.1f px; truth (mean over frames) '
+                         'fx %.1f fy %.1f u0 %.1f v0 %.1f; focal error %+.2f%% / %+.2f%%'
+                         % (*got, *truth, *focal_error))
         elif self.selfcalib_status:
-            text += f'\n  self-calibration: {self.selfcalib_status}'
-        return text
+            lines.append(f'self-calibration: {self.selfcalib_status}')
+        return '\n  '.join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -77,6 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--map-file', type=Path, help='landmark map YAML: centre errors as % of distance')
     parser.add_argument('--idle-timeout', type=float, default=2.0)
     parser.add_argument('--timeout', type=float, default=120.0)
+    parser.add_argument('--calibration-only', action='store_true',
+                        help='no poses expected (an image bag): wait for ici_selfcalib to finish, report its CameraInfo')
     args = parser.parse_args(argv)
 
     import rclpy
@@ -119,6 +126,9 @@ def main(argv: list[str] | None = None) -> int:
         for status in msg.status:
             if status.name.startswith('ici_selfcalib'):
                 comparison.selfcalib_status = status.message
+                comparison.selfcalib_busy = any(v.key == 'calibrating' and v.value == 'True' for v in status.values)
+                if comparison.selfcalib_busy:
+                    last[0] = time.monotonic()
 
     rclpy.init()
     try:
@@ -133,11 +143,14 @@ def main(argv: list[str] | None = None) -> int:
         deadline = time.monotonic() + args.timeout
         while time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.05)
-            if comparison.truth and time.monotonic() - last[0] > args.idle_timeout:
+            started = comparison.true_intrinsics if args.calibration_only else comparison.truth
+            if started and time.monotonic() - last[0] > args.idle_timeout and not comparison.selfcalib_busy:
                 break
         for _ in range(20):  # let a last latched camera_info / diagnostics message arrive
             rclpy.spin_once(node, timeout_sec=0.05)
-        print(comparison.format())
+        print(comparison.format(poses=not args.calibration_only))
+        if args.calibration_only:
+            return 0 if comparison.calibrated is not None else 1
         return 0 if comparison.summary()['poses'] else 1
     except KeyboardInterrupt:
         return 130

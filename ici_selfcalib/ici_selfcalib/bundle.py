@@ -290,10 +290,11 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
         if not improved or converged:
             break
 
-    # covariance of the intrinsics: sigma^2 (S^-1)[:4, :4] of the undamped reduced system
-    J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind)
-    S, _, _ = _NormalEquations(r, J_cam, J_point, cauchy(r), cam, pt, n_cams, n_pts, keep).reduced(0.0)
+    # covariance of the intrinsics: sigma^2 (S^-1)[:4, :4] of the undamped reduced system of the
+    # inliers, unweighted: the Cauchy weights (< 1 even on clean residuals) would inflate it ~10 %
     inliers = np.linalg.norm(r, axis=1) < 3 * c_scale
+    J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind)
+    S, _, _ = _NormalEquations(r, J_cam, J_point, inliers.astype(float), cam, pt, n_cams, n_pts, keep).reduced(0.0)
     dof = max(2 * int(inliers.sum()) - (len(keep) + 3 * n_pts), 1)
     sigma_px = math.sqrt(float(np.sum(r[inliers] ** 2)) / dof)
     covariance = sigma_px**2 * np.linalg.pinv(S)[:4, :4]

@@ -75,3 +75,25 @@ def test_too_few_frames_or_pairs_are_refused() -> None:
     sparse = [{k: v for k, v in frame.items() if k < 20} for frame in as_tracks(pixels)]
     with pytest.raises(ValueError, match='usable frame pairs'):
         calibrate_from_tracks(sparse, IMAGE_SIZE)
+
+
+def test_cramer_rao_bound_at_the_truth_matches_the_fitted_uncertainty() -> None:
+    """bundle.intrinsics_covariance at the true scene is the bound the benchmark quotes.
+
+    The bundle adjustment's own standard deviations come from the same Jacobian
+    (of its inliers, unweighted) at its optimum, a fraction of a std away, scaled
+    by the fitted sigma (~1 px from ~1500 residual dof: within ~4 %); they agree
+    to 10 %. (With the Cauchy IRLS weights in the Jacobian they came out 11-16 %
+    larger.)
+    """
+    from ici_selfcalib import bundle
+
+    landmarks, cameras, pixels = section_7_1_tracks(np.random.default_rng(31), sigma=1.0)
+    reconstruction = bundle.Reconstruction(np.diag([840.0, 770.0, 1.0]) + np.array([[0, 0, 310], [0, 0, 270], [0, 0, 0.0]]))
+    reconstruction.cameras = dict(enumerate(cameras))
+    reconstruction.points = dict(enumerate(landmarks))
+    bound = np.sqrt(np.diag(bundle.intrinsics_covariance(reconstruction, as_tracks(pixels), 1.0)))
+    c = calibrate_from_tracks(as_tracks(pixels), IMAGE_SIZE)
+    fitted = np.array([c.std[k] for k in ('fx', 'fy', 'u0', 'v0')])
+    assert np.allclose(fitted, bound, rtol=0.10)
+    assert np.all(bound > 1.0) and np.all(bound < 20.0)  # a few px: the scale the benchmark reports
