@@ -140,6 +140,7 @@ class SelfCalibrationNode(Node):
         except Exception as exc:  # noqa: BLE001 - bad layouts (ImageLayoutError) and undecodable bytes alike
             self._reject(str(exc))
             return
+        reason, keyframe = '', False
         with self.lock:
             if self.session is None:
                 self.image_size = image.size
@@ -147,10 +148,11 @@ class SelfCalibrationNode(Node):
             if image.size != self.image_size:
                 reason = f'image is {image.size[0]}x{image.size[1]}, expected {self.image_size[0]}x{self.image_size[1]}'
             else:
-                reason = ''
                 self.frame_id = image.frame_id
-                # feature detection and matching run here: a slow consumer drops images at the queue
-                keyframe = self.session.add_image(image.stamp_ns, image.pixels)
+                try:  # feature detection and matching run here: a slow consumer drops images at the queue
+                    keyframe = self.session.add_image(image.stamp_ns, image.pixels)
+                except Exception as exc:  # noqa: BLE001 - e.g. an OpenCV error on a pathological image
+                    reason = f'feature tracking failed: {exc}'
         if reason:
             self._reject(reason)
         elif keyframe:

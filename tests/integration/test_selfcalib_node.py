@@ -157,3 +157,28 @@ def test_fountain_image_bag_gives_camera_info_within_two_percent_focal_five_perc
     assert frame == 'camera_optical_frame' and size == (768, 512)
     assert abs(intrinsics.fx / truth.fx - 1) < 0.02 and abs(intrinsics.fy / truth.fy - 1) < 0.02
     assert abs(intrinsics.u0 - truth.u0) < 0.05 * 768 and abs(intrinsics.v0 - truth.v0) < 0.05 * 512
+
+
+def test_bad_images_are_counted_and_the_node_keeps_going(rclpy_context) -> None:
+    from rclpy.serialization import serialize_message
+
+    from ici_msgs_shim import RclpyBackend
+    from ici_msgs_shim.images import image_to_msg
+
+    node = start_selfcalib(rclpy_context, source='image')
+    try:
+        blank = image_to_msg(RclpyBackend(), 5, 'cam', np.zeros((48, 64), np.uint8), 'mono8')
+        node._on_image(serialize_message(blank))  # the first image fixes the size; no features, no keyframe
+        assert node.image_size == (64, 48) and node.session.frames_seen == 1 and node.rejected_messages == 0
+        wrong_size = image_to_msg(RclpyBackend(), 6, 'cam', np.zeros((10, 10), np.uint8), 'mono8')
+        node._on_image(serialize_message(wrong_size))
+        wrong_encoding = image_to_msg(RclpyBackend(), 7, 'cam', np.zeros((48, 64), np.uint8), 'mono8')
+        wrong_encoding.encoding = '16UC1'
+        node._on_image(serialize_message(wrong_encoding))
+        node._on_image(b'\x00\x01garbage')
+        assert node.rejected_messages == 3 and node.session.frames_seen == 1
+        assert 'rejected message' in node.session.last_reason
+    finally:
+        node.destroy_node()
+    with pytest.raises(ValueError, match="source must be 'landmarks' or 'image'"):
+        start_selfcalib(rclpy_context, source='video')
