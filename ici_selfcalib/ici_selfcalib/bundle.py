@@ -31,6 +31,7 @@ BEHIND_RESIDUAL_PX = 1e3  # residual given to an observation whose point is behi
 # converged when a step lowers the robust cost by less than this fraction; the IRLS tail below it
 # only trades weight between outliers and moves the intrinsics by < 0.01 px (fountain_p11)
 RELATIVE_COST_TOLERANCE = 1e-6
+MIN_POINTS = 10  # fewer reconstructed points cannot pin the intrinsics down
 MAX_ROUNDS = 4  # re-triangulation, a new Cauchy scale and bundle adjustment, until K settles
 
 
@@ -113,7 +114,7 @@ def _observations(reconstruction: Reconstruction, tracks):
                 cam.append(frame_index[f])
                 pt.append(point_index[track])
                 uv.append(pixel)
-    return frames, point_ids, np.array(cam), np.array(pt), np.array(uv, float)
+    return frames, point_ids, np.array(cam, int), np.array(pt, int), np.array(uv, float).reshape(-1, 2)
 
 
 def _unpack(reconstruction: Reconstruction, tracks):
@@ -244,6 +245,9 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     largest translation component of the second. Stops when a step lowers the
     robust cost by less than RELATIVE_COST_TOLERANCE or no damping makes it descend.
     """
+    if len(reconstruction.cameras) < 2 or len(reconstruction.points) < MIN_POINTS:
+        raise ValueError(f'bundle adjustment needs 2 cameras and {MIN_POINTS} points, got '
+                         f'{len(reconstruction.cameras)} and {len(reconstruction.points)}')
     frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep = _unpack(reconstruction, tracks)
     n_cams, n_pts = len(frames), len(point_ids)
 
@@ -335,7 +339,7 @@ def adjust_from(result, tracks, K: NDArray[np.float64]) -> tuple[Reconstruction,
     of its standard deviation: further change is statistically irrelevant.
     """
     reconstruction = initial_reconstruction(result, tracks, K)
-    if len(reconstruction.cameras) < 2 or len(reconstruction.points) < 10:
+    if len(reconstruction.cameras) < 2 or len(reconstruction.points) < MIN_POINTS:
         return None
     previous = None
     for _ in range(MAX_ROUNDS):
