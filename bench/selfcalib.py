@@ -14,8 +14,9 @@ closed-form focal length given the true principal point (median over the
 pairs and both views); PoseLib's focals_from_fundamental (the same closed
 form) and focals_from_fundamental_iterative; and the bundle-adjustment
 refinement of calibrate_from_tracks; and two references: calibration with
-the true 3D points (OpenCV calibrateCamera over all four views, distortion
-fixed at zero: the upper bound on what any method gets from these pixels) and
+the true 3D points (maximum likelihood K and poses of all four views, scipy
+least_squares from the truth: the upper bound on what any method gets from
+these pixels) and
 the Cramer-Rao bound of the self-calibration bundle adjustment (expected mean
 |error| = sqrt(2/pi) std, from its Jacobian at the true scene). For
 single-focal methods the one focal is compared with alpha_u and with alpha_v.
@@ -100,20 +101,30 @@ def poselib_focal(estimates, iterative: bool):
 
 
 def true_3d_calibration(sequence) -> np.ndarray:
-    """OpenCV calibrateCamera with the known 3D points (non-planar: needs a start; the DLT of view 0)."""
-    import cv2
+    """Maximum likelihood K (and the four poses) with the 3D points known: the upper bound.
 
-    from ici_localizer.dlt import dlt_pose
+    A reference, not a competitor: scipy least_squares on the reprojection
+    error, started at the true K and poses (OpenCV's calibrateCamera, tried
+    first, diverges in some trials at sigma >= 3 even from the true K: its
+    per-view PnP initialisation is ill-conditioned on this narrow, deep scene).
+    """
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
 
-    world = (sequence.landmarks / 1000.0).astype(np.float32)  # a similarity: the intrinsics do not change
-    pixels = [f.pixels.astype(np.float32) for f in sequence.frames]
-    K0, _, _ = dlt_pose(world.astype(float), pixels[0].astype(float))
-    K0 = K0 / K0[2, 2]
-    K0[0, 1] = 0.0
-    flags = (cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2
-             | cv2.CALIB_FIX_K3)
-    _, K, _, _, _ = cv2.calibrateCamera([world] * len(pixels), pixels, KRUPPA_IMAGE_SIZE, K0, np.zeros(5), flags=flags)
-    return np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+    X = sequence.landmarks
+    observed = np.array([f.pixels for f in sequence.frames])
+
+    def residuals(params):
+        fx, fy, u0, v0 = params[:4]
+        poses = params[4:].reshape(-1, 6)
+        out = []
+        for (rotvec, t), uv in zip(((p[:3], p[3:]) for p in poses), observed):
+            xc = Rotation.from_rotvec(rotvec).apply(X) + t
+            out.append(np.column_stack([fx * xc[:, 0] / xc[:, 2] + u0, fy * xc[:, 1] / xc[:, 2] + v0]) - uv)
+        return np.concatenate(out).ravel()
+
+    start = [*TRUTH] + [v for f in sequence.frames for v in (*Rotation.from_matrix(f.R).as_rotvec(), *f.t)]
+    return least_squares(residuals, np.array(start), x_scale='jac', method='lm').x[:4]
 
 
 def cramer_rao_mean_error(sequence, sigma: float) -> np.ndarray:
@@ -153,7 +164,7 @@ def run_trial(seed: int, sigma: float, chained: bool = True):
         'PoseLib focals_from_fundamental (true pp)': lambda: poselib_focal(Fs, False),
         'PoseLib focals_from_fundamental_iterative': lambda: poselib_focal(Fs, True),
         'SVD 4p weighted + bundle adjustment': lambda: calibrated(calibrate_from_tracks(tracks, KRUPPA_IMAGE_SIZE)),
-        'true 3D points (OpenCV calibrateCamera; upper bound)': lambda: true_3d_calibration(sequence),
+        'true 3D points (ML K and poses; upper bound)': lambda: true_3d_calibration(sequence),
     }
     if not chained:
         methods = {k: v for k, v in methods.items() if k in READING_METHODS}
@@ -181,7 +192,7 @@ def run_trial(seed: int, sigma: float, chained: bool = True):
 
 
 READING_METHODS = ('SVD 4p, weighted', 'ZF 4p (classical Kruppa)', 'SVD 4p weighted + bundle adjustment',
-                   'true 3D points (OpenCV calibrateCamera; upper bound)')
+                   'true 3D points (ML K and poses; upper bound)')
 
 
 def metric_errors(sequence, estimates, Fs, covariances, count: int = 100, seed: int = 0):

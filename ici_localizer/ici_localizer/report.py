@@ -35,6 +35,7 @@ class PoseComparison:
     calibrated: object = None  # the latest self-calibrated Intrinsics (camera_info), if any
     selfcalib_status: str = ''  # the latest ici_selfcalib diagnostics message
     selfcalib_busy: bool = False  # ici_selfcalib says it is (about to be) calibrating
+    selfcalib_frames: int = 0  # frames ici_selfcalib has taken in
 
     def summary(self) -> dict[str, float]:
         stamps = sorted(set(self.truth) & set(self.estimates))
@@ -126,7 +127,9 @@ def main(argv: list[str] | None = None) -> int:
         for status in msg.status:
             if status.name.startswith('ici_selfcalib'):
                 comparison.selfcalib_status = status.message
-                comparison.selfcalib_busy = any(v.key == 'calibrating' and v.value == 'True' for v in status.values)
+                values = {v.key: v.value for v in status.values}
+                comparison.selfcalib_busy = values.get('calibrating') == 'True'
+                comparison.selfcalib_frames = int(values.get('frames', 0))
                 if comparison.selfcalib_busy:
                     last[0] = time.monotonic()
 
@@ -143,8 +146,12 @@ def main(argv: list[str] | None = None) -> int:
         deadline = time.monotonic() + args.timeout
         while time.monotonic() < deadline:
             rclpy.spin_once(node, timeout_sec=0.05)
-            started = comparison.true_intrinsics if args.calibration_only else comparison.truth
-            if started and time.monotonic() - last[0] > args.idle_timeout and not comparison.selfcalib_busy:
+            if args.calibration_only:  # every replayed image taken in and the last calibration done
+                done = (comparison.true_intrinsics and not comparison.selfcalib_busy
+                        and comparison.selfcalib_frames >= len(comparison.true_intrinsics))
+            else:  # poses stopped; a self-calibration still running gets to finish
+                done = bool(comparison.truth) and not comparison.selfcalib_busy
+            if done and time.monotonic() - last[0] > args.idle_timeout:
                 break
         for _ in range(20):  # let a last latched camera_info / diagnostics message arrive
             rclpy.spin_once(node, timeout_sec=0.05)
