@@ -3,9 +3,9 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data:
     ici.command: ici-convert-images ../shared/data/fountain_p11/images 
-      bags/fountain_p11_images --scale 0.25 --rate-hz 1.0
+      bags/fountain_p11_images --scale 0.25 --rate-hz 1.0 --force
     ici.image_size: 768x512
-    ici.source: images of images
+    ici.source: images of fountain_p11, scaled by 0.25
   duration:
     nanoseconds: 10000000000
   files:

@@ -50,6 +50,12 @@ def load_images(folder: Path, scale: float):
     return images, intrinsics
 
 
+def dataset_name(folder: Path) -> str:
+    """fountain_p11 for .../fountain_p11/images: the set, not its images folder."""
+    folder = folder.resolve()
+    return folder.parent.name if folder.name.lower() == 'images' else folder.name
+
+
 def write_image_bag(path: Path, images, intrinsics: Intrinsics | None, *, encoding: str, rate_hz: float,
                     storage: str, custom_data: dict[str, str]) -> None:
     import cv2
@@ -89,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         height, width = images[0].shape[:2]
         write_image_bag(args.output, images, intrinsics, encoding=args.encoding, rate_hz=args.rate_hz,
                         storage=args.storage, custom_data={
-                            'ici.source': f'images of {args.folder.name}',
+                            'ici.source': f'images of {dataset_name(args.folder)}, scaled by {args.scale:g}',
                             'ici.command': invocation('ici-convert-images', argv),
                             'ici.image_size': f'{width}x{height}',
                         })
