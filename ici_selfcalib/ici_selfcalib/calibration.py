@@ -68,7 +68,9 @@ def self_calibrate(
     """Constant intrinsics of one camera from N >= 2 (4 unknowns) or 3 (5 unknowns) fundamental matrices.
 
     ``fundamentals`` satisfy x2^T F x1 = 0 in pixels; ``covariances`` (9x9, row-major
-    vec(F)) switch on the weighting of Eqs. 31-32 (SVD method only).
+    vec(F)) switch on the weighting of Eqs. 31-32 (SVD method only). Raises
+    ValueError for invalid input, unconstrained parameters, or a fit whose
+    intrinsics no camera has (see :func:`implausibility`).
     """
     if method not in {'svd', 'zf'}:
         raise ValueError(f"method must be 'svd' or 'zf', got {method!r}")
@@ -135,12 +137,34 @@ def self_calibrate(
     std = {'fx': std_n[0] * frame.scale, 'fy': std_n[1] * frame.scale, 'u0': std_n[2] * frame.scale, 'v0': std_n[3] * frame.scale}
     if skew:
         std['skew_angle'] = float(std_n[4])
-    return Calibration(
+    calibration = Calibration(
         fx=float(A[0, 0]), fy=float(A[1, 1]), u0=float(A[0, 2]), v0=float(A[1, 2]),
         skew_angle=float(params[4]) if skew else math.pi / 2, K=A, std=std,
         residual=float(np.sqrt(np.mean(residuals**2))), pair_weights=weights, method=method,
         iterations=total_iterations,
     )
+    # far-off noise or a near-critical motion can drive the fit to intrinsics no camera has
+    if (reason := implausibility(calibration, image_size)) is not None:
+        raise ValueError(f'the Kruppa fit gave implausible intrinsics ({reason})')
+    return calibration
+
+
+def implausibility(calibration, image_size: tuple[int, int]) -> str | None:
+    """Why these intrinsics (anything with fx, fy, u0, v0) cannot be a real camera's, or None.
+
+    Focal lengths from 0.2 to 20 image sizes (fields of view from ~3 to ~140
+    degrees), aspect ratio within 2, principal point at most half an image
+    outside it.
+    """
+    width, height = image_size
+    size = max(width, height)
+    if not (0.2 * size < calibration.fx < 20 * size and 0.2 * size < calibration.fy < 20 * size):
+        return f'focal lengths {calibration.fx:.0f}, {calibration.fy:.0f} px for a {width}x{height} image'
+    if not 0.5 < calibration.fy / calibration.fx < 2.0:
+        return f'aspect ratio {calibration.fy / calibration.fx:.2f}'
+    if not (-0.5 * width < calibration.u0 < 1.5 * width and -0.5 * height < calibration.v0 < 1.5 * height):
+        return f'principal point ({calibration.u0:.0f}, {calibration.v0:.0f}) far outside the image'
+    return None
 
 
 def _residual_scales(pairs: RatioConstraints, params, weighted: bool) -> NDArray[np.float64]:

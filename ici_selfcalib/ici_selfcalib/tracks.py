@@ -102,22 +102,18 @@ def calibrate_tracks(
             [p.estimate.F for p in used], image_size, covariances=[p.estimate.covariance for p in used], skew=skew,
         )
     except ValueError as exc:
-        # the Kruppa fit failed: a critical motion is the likeliest cause, and the one worth reporting
+        # the Kruppa fit failed or gave intrinsics no camera has: a critical motion is the likeliest
+        # cause and the one worth reporting; a nominal K is enough to see it
         motions = [motion_from_fundamental(p.estimate.F, nominal_intrinsics(image_size), p.pts1[p.estimate.inliers],
                                            p.pts2[p.estimate.inliers]) for p in used]
         reason = critical_motion(motions)
         raise ValueError(f'degenerate: {reason}' if reason else str(exc)) from None
     trusted = [p for p, w in zip(used, calibration.pair_weights) if w >= 0.1]
-    implausible = implausibility(calibration, image_size)
-    # the motions need a K; if the estimate is nonsense, a nominal K still shows a critical motion
-    K = calibration.K if implausible is None else nominal_intrinsics(image_size)
-    motions = [motion_from_fundamental(p.estimate.F, K, p.pts1[p.estimate.inliers], p.pts2[p.estimate.inliers])
-               for p in trusted]
+    motions = [motion_from_fundamental(p.estimate.F, calibration.K, p.pts1[p.estimate.inliers],
+                                       p.pts2[p.estimate.inliers]) for p in trusted]
     reason = critical_motion(motions)
     if reason is not None:
         raise ValueError(f'degenerate: {reason}')
-    if implausible is not None:
-        raise ValueError(f'degenerate: the Kruppa fit gave implausible intrinsics ({implausible})')
     return TrackCalibration(calibration, pairs, motions)
 
 
@@ -126,19 +122,6 @@ def nominal_intrinsics(image_size: tuple[int, int]) -> np.ndarray:
     width, height = image_size
     f = float(max(width, height))
     return np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]])
-
-
-def implausibility(calibration: Calibration, image_size: tuple[int, int]) -> str | None:
-    """Why these intrinsics cannot be a real camera's, or None."""
-    width, height = image_size
-    size = max(width, height)
-    if not (0.2 * size < calibration.fx < 20 * size and 0.2 * size < calibration.fy < 20 * size):
-        return f'focal lengths {calibration.fx:.0f}, {calibration.fy:.0f} px for a {width}x{height} image'
-    if not 0.5 < calibration.fy / calibration.fx < 2.0:
-        return f'aspect ratio {calibration.fy / calibration.fx:.2f}'
-    if not (-0.5 * width < calibration.u0 < 1.5 * width and -0.5 * height < calibration.v0 < 1.5 * height):
-        return f'principal point ({calibration.u0:.0f}, {calibration.v0:.0f}) far outside the image'
-    return None
 
 
 def calibrate_from_tracks(

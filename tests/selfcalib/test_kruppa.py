@@ -132,6 +132,20 @@ def test_weighted_svd_beats_zf_on_the_principal_point_with_noise() -> None:
     assert svd[2] < zf[2] and svd[3] < zf[3]
 
 
+def test_intrinsics_no_camera_has_are_named() -> None:
+    from types import SimpleNamespace
+
+    from ici_selfcalib.calibration import implausibility
+
+    def camera(fx, fy, u0, v0):
+        return SimpleNamespace(fx=fx, fy=fy, u0=u0, v0=v0)
+
+    assert implausibility(camera(840, 770, 310, 270), IMAGE_SIZE) is None
+    assert 'focal lengths' in implausibility(camera(3e7, 770, 310, 270), IMAGE_SIZE)  # the sigma = 4 blow-up
+    assert 'aspect ratio' in implausibility(camera(840, 300, 310, 270), IMAGE_SIZE)
+    assert 'principal point' in implausibility(camera(840, 770, 2000, 270), IMAGE_SIZE)
+
+
 def test_invalid_input_is_rejected() -> None:
     Fs = exact_fundamentals(camera_sequence(TABLE_1))
     with pytest.raises(ValueError, match="method must be 'svd' or 'zf'"):
