@@ -8,6 +8,8 @@ the principal point here): every parameter within 4 of them.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +48,20 @@ def outputs(node):
     return collector, collector_latched
 
 
+@contextmanager
+def replayed(make_node, rclpy_context, node, bag: str, topic: str, rate: float) -> Iterator[tuple]:
+    """Spin ``node`` with a probe, replay ``topic`` of ``bag`` into it; yields the probe's
+    (diagnostics, camera_info) collectors while the graph still spins; destroys ``node`` after."""
+    probe = make_node(f'{bag}_probe')
+    collectors = outputs(probe)
+    try:
+        with spinning(rclpy_context, node, probe):
+            replay_through(make_node(f'{bag}_replay'), BAGS / bag, rate=rate, topics=[topic])
+            yield collectors
+    finally:
+        node.destroy_node()
+
+
 def diagnosed(collector, **expected) -> bool:
     """Whether the latest /diagnostics message carries these values."""
     messages = collector.messages['/diagnostics']
@@ -58,20 +74,14 @@ def diagnosed(collector, **expected) -> bool:
 def test_kruppa_bag_gives_camera_info_and_yaml_within_the_stated_uncertainty(make_node, rclpy_context, tmp_path) -> None:
     output = tmp_path / 'camera.yaml'
     node = start_selfcalib(rclpy_context, image_width=640, image_height=480, output_yaml=str(output), camera_name='sim')
-    probe = make_node('selfcalib_probe')
-    diagnostics, infos = outputs(probe)
-    try:
-        with spinning(rclpy_context, node, probe):
-            replay_through(make_node('selfcalib_replay'), BAGS / 'kruppa_tracks', rate=4.0, topics=['/landmarks'])
-            # the last calibration uses all 4 keyframes (the 3-keyframe one may be folded into it)
-            deadline = time.monotonic() + 60
-            while not diagnosed(diagnostics, keyframes='4', calibrated_keyframes='4', calibrating='False') \
-                    and time.monotonic() < deadline:
-                time.sleep(0.05)
-            infos.wait_for('/camera_info', 1, timeout_s=10)
-        calibration = node.session.last
-    finally:
-        node.destroy_node()
+    with replayed(make_node, rclpy_context, node, 'kruppa_tracks', '/landmarks', rate=4.0) as (diagnostics, infos):
+        # the last calibration uses all 4 keyframes (the 3-keyframe one may be folded into it)
+        deadline = time.monotonic() + 60
+        while not diagnosed(diagnostics, keyframes='4', calibrated_keyframes='4', calibrating='False') \
+                and time.monotonic() < deadline:
+            time.sleep(0.05)
+        infos.wait_for('/camera_info', 1, timeout_s=10)
+    calibration = node.session.last
     assert calibration is not None, node.session.last_reason
     _, frame, intrinsics, size = intrinsics_from_camera_info(infos.messages['/camera_info'][-1])
     assert frame == 'camera_optical_frame' and size == (640, 480)
@@ -90,18 +100,12 @@ def test_kruppa_bag_gives_camera_info_and_yaml_within_the_stated_uncertainty(mak
 
 def test_planar_motion_bag_is_withheld_with_the_reason(make_node, rclpy_context) -> None:
     node = start_selfcalib(rclpy_context, image_width=768, image_height=576, keyframe_parallax_px=5.0, refine=False)
-    probe = make_node('selfcalib_planar_probe')
-    diagnostics, infos = outputs(probe)
-    try:
-        with spinning(rclpy_context, node, probe):
-            replay_through(make_node('selfcalib_planar_replay'), BAGS / 'model_house', rate=10.0, topics=['/landmarks'])
-            deadline = time.monotonic() + 60
-            while node.session.frames_seen < 10 and time.monotonic() < deadline:
-                time.sleep(0.05)
-            assert node.worker.wait_idle(timeout_s=60)
-        reason, keyframes = node.session.last_reason, len(node.session.keyframes)
-    finally:
-        node.destroy_node()
+    with replayed(make_node, rclpy_context, node, 'model_house', '/landmarks', rate=10.0) as (diagnostics, infos):
+        deadline = time.monotonic() + 60
+        while node.session.frames_seen < 10 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert node.worker.wait_idle(timeout_s=60)
+    reason, keyframes = node.session.last_reason, len(node.session.keyframes)
     assert keyframes >= 3
     assert infos.messages['/camera_info'] == []
     assert 'degenerate' in reason
@@ -138,19 +142,13 @@ def test_fountain_image_bag_gives_camera_info_within_two_percent_focal_five_perc
                  if topic == '/ground_truth/camera_info')
     node = start_selfcalib(rclpy_context, source='image', image_reliable=True, image_queue_depth=20,
                            keyframe_parallax_px=10.0)
-    probe = make_node('selfcalib_image_probe')
-    diagnostics, infos = outputs(probe)
-    try:
-        with spinning(rclpy_context, node, probe):
-            replay_through(make_node('selfcalib_image_replay'), BAGS / 'fountain_p11_images', rate=4.0, topics=['/image'])
-            deadline = time.monotonic() + 120
-            while (node.session is None or node.session.frames_seen < 11) and time.monotonic() < deadline:
-                time.sleep(0.1)
-            assert node.worker.wait_idle(timeout_s=240)
-            infos.wait_for('/camera_info', 1, timeout_s=10)
-        session = node.session
-    finally:
-        node.destroy_node()
+    with replayed(make_node, rclpy_context, node, 'fountain_p11_images', '/image', rate=4.0) as (_, infos):
+        deadline = time.monotonic() + 120
+        while (node.session is None or node.session.frames_seen < 11) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert node.worker.wait_idle(timeout_s=240)
+        infos.wait_for('/camera_info', 1, timeout_s=10)
+    session = node.session
     assert session.last is not None, session.last_reason
     assert session.calibrated_keyframes == len(session.keyframes) >= 8
     _, frame, intrinsics, size = intrinsics_from_camera_info(infos.messages['/camera_info'][-1])
