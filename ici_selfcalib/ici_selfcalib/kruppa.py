@@ -101,7 +101,7 @@ def intrinsics_from_K(K: NDArray[np.float64]) -> NDArray[np.float64]:  # noqa: N
     return A / A[2, 2]
 
 
-def _outer(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+def bilinear_form(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
     """Row-major vec of a b^T for stacks of 3-vectors, (N, 9): the linear form x -> a^T K b on vec_r(K)."""
     return np.einsum('ni,nj->nij', a, b).reshape(len(a), 9)
 
@@ -165,9 +165,9 @@ class SimplifiedKruppa(RatioConstraints):
         V = Vt.transpose(0, 2, 1)
         r, s = d[:, 0], d[:, 1]
         u1, u2, v1, v2 = U[:, :, 0], U[:, :, 1], V[:, :, 0], V[:, :, 1]
-        numerators = np.stack([(r**2)[:, None] * _outer(v1, v1), (r * s)[:, None] * _outer(v1, v2),
-                               (s**2)[:, None] * _outer(v2, v2)], axis=1)
-        denominators = np.stack([_outer(u2, u2), -_outer(u2, u1), _outer(u1, u1)], axis=1)
+        numerators = np.stack([(r**2)[:, None] * bilinear_form(v1, v1), (r * s)[:, None] * bilinear_form(v1, v2),
+                               (s**2)[:, None] * bilinear_form(v2, v2)], axis=1)
+        denominators = np.stack([bilinear_form(u2, u2), -bilinear_form(u2, u1), bilinear_form(u1, u1)], axis=1)
         if covariances is None:
             return cls(numerators, denominators, PI_DIFFERENCES, None, None, None)
         jac = [svd_jacobian(Uk, np.array([rk, sk, 0.0]), Vk) for Uk, rk, sk, Vk in zip(U, r, s, V)]
@@ -179,7 +179,7 @@ class SimplifiedKruppa(RatioConstraints):
             return (np.einsum('nif,nj->nfij', da, b) + np.einsum('ni,njf->nfij', a, db)).reshape(len(a), 9, 9)
 
         def times(scalar, d_scalar, a, da, b, db):  # d (scalar a b^T) / dF
-            return (np.einsum('nf,nq->nfq', d_scalar, _outer(a, b)) + scalar[:, None, None] * d_outer(a, da, b, db))
+            return (np.einsum('nf,nq->nfq', d_scalar, bilinear_form(a, b)) + scalar[:, None, None] * d_outer(a, da, b, db))
 
         numerator_gradients = np.stack([
             times(r**2, 2 * r[:, None] * dr, v1, dv1, v1, dv1),

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ici_geometry.rotations import hat
-from ici_selfcalib.kruppa import RatioConstraints, _outer
+from ici_selfcalib.kruppa import RatioConstraints, bilinear_form
 
 
 ZF_ENTRIES = ((0, 0), (0, 1), (1, 1))  # X11 / Y11 = X12 / Y12 = X22 / Y22
@@ -23,6 +23,6 @@ def classical_kruppa(fundamentals) -> RatioConstraints:
     """The two ZF constraints per F: X_ab = F_a' K F_b and Y_ab = [e']x_a' K [e']x_b are linear in K."""
     Fs = np.array([np.asarray(F, float) for F in fundamentals])
     crosses = np.array([hat(np.linalg.svd(F)[0][:, 2]) for F in Fs])  # [e']x, F^T e' = 0
-    numerators = np.stack([_outer(Fs[:, a], Fs[:, b]) for a, b in ZF_ENTRIES], axis=1)
-    denominators = np.stack([_outer(crosses[:, a], crosses[:, b]) for a, b in ZF_ENTRIES], axis=1)
+    numerators = np.stack([bilinear_form(Fs[:, a], Fs[:, b]) for a, b in ZF_ENTRIES], axis=1)
+    denominators = np.stack([bilinear_form(crosses[:, a], crosses[:, b]) for a, b in ZF_ENTRIES], axis=1)
     return RatioConstraints(numerators, denominators, ZF_DIFFERENCES)
