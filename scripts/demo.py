@@ -32,13 +32,9 @@ LOCALIZER_PARAMETERS = {'model_house': {'ransac_threshold_px': 3.0}}
 VARYING_INTRINSICS = {'synthetic_zoom', 'synthetic_zoom_sqlite3'}
 
 
-def image_bag(bag: Path) -> bool:
-    """An image bag (no landmarks, no map): self-calibration from the images only."""
-    return '/image' in {t.name for t in bag_info(bag).topics}
-
-
-def bringup_parameters(bag: Path, width: int, height: int) -> dict:
-    if image_bag(bag):
+def bringup_parameters(bag: Path, width: int, height: int, images: bool) -> dict:
+    """``images``: an image bag (no landmarks, no map), for self-calibration from the images only."""
+    if images:
         return {'ici_selfcalib': {'ros__parameters': {
             'source': 'image', 'image_reliable': True, 'image_queue_depth': 100, 'keyframe_parallax_px': 10.0,
         }}}
@@ -60,16 +56,17 @@ def bundled_bags() -> list[Path]:
 
 def run_bag(bag: Path) -> bool:
     info = bag_info(bag)
+    images = '/image' in {t.name for t in info.topics}
     rate = max(1.0, info.duration_s / 3.0)  # about three seconds per bag
     map_file = map_yaml_path(bag)
     width, height = (int(x) for x in info.custom_data.get('ici.image_size', '0x0').split('x'))
     params = Path(tempfile.mkdtemp()) / f'{bag.name}.yaml'
-    params.write_text(yaml.safe_dump(bringup_parameters(bag, width, height)))
+    params.write_text(yaml.safe_dump(bringup_parameters(bag, width, height, images)))
     localizer = subprocess.Popen(
         [str(BIN / 'ici-bringup'), str(params), '--ros-args', '--log-level', 'warn'],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
-    report_args = (['--calibration-only', '--timeout', '240'] if image_bag(bag)
+    report_args = (['--calibration-only', '--timeout', '240'] if images
                    else ['--map-file', str(map_file), '--timeout', '90'])
     report = subprocess.Popen(
         [str(BIN / 'ici-pose-report'), *report_args, '--idle-timeout', '3'],

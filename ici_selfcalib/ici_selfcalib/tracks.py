@@ -22,6 +22,7 @@ import numpy as np
 from ici_selfcalib.calibration import Calibration, self_calibrate
 from ici_selfcalib.essential import RelativeMotion, motion_from_fundamental
 from ici_selfcalib.fundamental import FundamentalEstimate, estimate_fundamental
+from ici_selfcalib.kruppa import ImageFrame
 
 MIN_COMMON_TRACKS = 30
 PARALLEL_AXES_DEG = 10.0  # all rotation axes within this cone: planar / turntable motion
@@ -119,9 +120,9 @@ def calibrate_tracks(
 
 def nominal_intrinsics(image_size: tuple[int, int]) -> np.ndarray:
     """A camera with a ~53 degree field of view across the larger side, principal point at the centre."""
-    width, height = image_size
-    f = float(max(width, height))
-    return np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]])
+    f = float(max(image_size))
+    u0, v0 = ImageFrame.for_image(image_size).center
+    return np.array([[f, 0, u0], [0, f, v0], [0, 0, 1.0]])
 
 
 def calibrate_from_tracks(
