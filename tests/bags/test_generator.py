@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from bag_helpers import raw_messages, recorded_command, run_tool
+from bag_helpers import recorded_command, run_tool
+from bag_meaning import bag_differences, map_differences
 
 from ici_geometry import project
 from ici_msgs_shim import intrinsics_from_camera_info, load_landmark_map, observations_from_cloud, pose_from_pose_stamped
@@ -70,9 +71,11 @@ def test_noisy_bag_carries_the_requested_pixel_noise(tmp_path: Path) -> None:
 def test_same_seed_gives_the_same_messages_and_another_seed_does_not(tmp_path: Path) -> None:
     for name, seed in [('a', '5'), ('b', '5'), ('c', '6')]:
         run_tool('ici-make-bag', str(tmp_path / name), '--seed', seed, '--frames', '8')
-    a, b, c = (raw_messages(tmp_path / n) for n in 'abc')
-    assert a == b
-    assert a != c
+    assert bag_differences(tmp_path / 'a', tmp_path / 'b') == []
+    different = bag_differences(tmp_path / 'a', tmp_path / 'c')
+    # another seed is another scene: pixels, poses and intrinsics all differ far beyond the tolerance
+    assert any('/landmarks' in d and 'data[u]' in d for d in different)
+    assert any('/ground_truth/pose' in d for d in different)
 
 
 def test_committed_synthetic_bags_regenerate_with_the_same_meaning(tmp_path: Path) -> None:
@@ -81,8 +84,8 @@ def test_committed_synthetic_bags_regenerate_with_the_same_meaning(tmp_path: Pat
         options = [o for o in options if o != '--force']
         fresh = tmp_path / committed.name
         run_tool(tool, str(fresh), *options)
-        assert raw_messages(fresh) == raw_messages(committed)
-        assert map_yaml_path(fresh).read_text() == map_yaml_path(committed).read_text()
+        assert bag_differences(fresh, committed) == [], committed.name
+        assert map_differences(map_yaml_path(fresh), map_yaml_path(committed)) == [], committed.name
 
 
 def test_refuses_to_overwrite_without_force(tmp_path: Path) -> None:

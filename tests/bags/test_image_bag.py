@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from bag_helpers import raw_messages, run_tool
+from bag_helpers import run_tool
+from bag_meaning import bag_differences
 
 from ici_geometry import Intrinsics
 from ici_msgs_shim import intrinsics_from_camera_info
@@ -16,10 +17,12 @@ REPO = Path(__file__).resolve().parents[2]
 BAG = REPO / 'bags' / 'fountain_p11_images'
 
 
-def test_committed_image_bag_regenerates_identically(shared_data: Path, tmp_path: Path) -> None:
+def test_committed_image_bag_regenerates_with_the_same_meaning(shared_data: Path, tmp_path: Path) -> None:
+    # pixels are compared exactly: JPEG decoding, the integer-factor INTER_AREA resize and the
+    # fixed-point grey conversion are integer arithmetic, the same on every CPU
     run_tool('ici-convert-images', str(shared_data / 'fountain_p11' / 'images'), str(tmp_path / 'bag'),
              '--scale', '0.25', '--rate-hz', '1.0')
-    assert raw_messages(tmp_path / 'bag') == raw_messages(BAG)
+    assert bag_differences(tmp_path / 'bag', BAG) == []
 
 
 def test_image_bag_holds_the_downscaled_images_and_the_scaled_k(shared_data: Path) -> None:

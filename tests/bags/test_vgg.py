@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from bag_helpers import raw_messages, run_tool
+from bag_helpers import run_tool
+from bag_meaning import bag_differences, map_differences
 
 from ici_geometry import project
 from ici_msgs_shim.vgg import load_vgg_set, vgg_frames
@@ -34,9 +35,8 @@ def test_ground_truth_reprojects_the_tracks_as_the_data_readme_says(shared_data:
 @pytest.mark.parametrize('name', sorted(PUBLISHED_RMS))
 def test_committed_vgg_bags_regenerate_with_the_same_meaning(shared_data: Path, tmp_path: Path, name: str) -> None:
     run_tool('ici-convert-vgg', str(shared_data / name), str(tmp_path / name))
-    fresh, committed = raw_messages(tmp_path / name), raw_messages(REPO / 'bags' / name)
-    assert fresh == committed
-    assert (tmp_path / f'{name}_map.yaml').read_text() == (REPO / 'bags' / f'{name}_map.yaml').read_text()
+    assert bag_differences(tmp_path / name, REPO / 'bags' / name) == []
+    assert map_differences(tmp_path / f'{name}_map.yaml', REPO / 'bags' / f'{name}_map.yaml') == []
 
 
 def test_a_folder_that_is_not_a_vgg_set_is_a_clear_error(tmp_path: Path) -> None:

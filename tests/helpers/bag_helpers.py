@@ -1,4 +1,4 @@
-"""Helpers for tests that drive the project's console scripts and compare bags."""
+"""Helpers for tests that drive the project's console scripts (bags are compared in bag_meaning)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from ici_msgs_shim.bagio import bag_info, iter_raw
+from ici_msgs_shim.bagio import bag_info
 
 BIN = Path(sys.executable).parent
 
@@ -21,7 +21,3 @@ def run_tool(*args: str, check: bool = True) -> subprocess.CompletedProcess:
 def recorded_command(bag: Path) -> list[str]:
     """The command that made a bag, from its custom data (what bags/README.md also lists)."""
     return shlex.split(bag_info(bag).custom_data['ici.command'])
-
-
-def raw_messages(bag: Path) -> list[tuple[str, int, bytes]]:
-    return [(c.topic, stamp, raw) for c, stamp, raw in iter_raw(bag)]
