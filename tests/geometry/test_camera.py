@@ -53,7 +53,11 @@ def test_project_puts_the_principal_point_on_the_optical_axis() -> None:
 
 def test_intrinsics_from_matrix_normalises_and_validates() -> None:
     K = 2.0 * Intrinsics(700, 710, 300, 200, 0.5).K
-    assert Intrinsics.from_matrix(K) == Intrinsics(700, 710, 300, 200, 0.5)
+    normalised = Intrinsics.from_matrix(K)
+    expected = Intrinsics(700, 710, 300, 200, 0.5)
+    # one division per entry: within an ulp of the expected values
+    assert np.allclose([normalised.fx, normalised.fy, normalised.u0, normalised.v0, normalised.skew],
+                       [expected.fx, expected.fy, expected.u0, expected.v0, expected.skew], rtol=1e-15, atol=0)
     with pytest.raises(ValueError, match='upper triangular'):
         Intrinsics.from_matrix(np.ones((3, 3)))
     with pytest.raises(ValueError, match='finite'):
@@ -63,7 +67,7 @@ def test_intrinsics_from_matrix_normalises_and_validates() -> None:
 def test_scaled_intrinsics_follow_the_pixel_centre_convention() -> None:
     # a 2x2 block of pixels whose centres are 0 and 1 becomes one pixel with centre 0
     half = Intrinsics(1000, 1000, 0.5, 0.5).scaled(0.5)
-    assert (half.fx, half.u0, half.v0) == (500, 0.0, 0.0)
+    assert np.allclose([half.fx, half.u0, half.v0], [500.0, 0.0, 0.0], rtol=1e-15, atol=1e-12)
 
 
 def test_look_at_points_the_optical_axis_at_the_target_with_y_down() -> None:

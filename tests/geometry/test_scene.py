@@ -8,6 +8,8 @@ from ici_geometry.scene import zoom_sequence
 
 
 def test_same_seed_same_sequence_other_seed_other_sequence() -> None:
+    # a and b run the same code on the same machine in one process, so they agree bit for bit;
+    # across machines only "the same meaning" holds (tests/bags: the committed bags regenerate)
     a, b, c = zoom_sequence(seed=3, n_frames=5), zoom_sequence(seed=3, n_frames=5), zoom_sequence(seed=4, n_frames=5)
     for fa, fb in zip(a.frames, b.frames):
         np.testing.assert_array_equal(fa.pixels, fb.pixels)

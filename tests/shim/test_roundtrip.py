@@ -5,6 +5,10 @@ message written to a bag by rosbags is the message a live node publishes.
 "The same" is modulo alignment padding: CDR leaves padding bytes unspecified,
 and Fast CDR (rclpy) does not zero them while rosbags does, so rclpy's bytes
 are compared after a decode/encode through rosbags, which zeroes the padding.
+
+Bytes may be compared here, unlike between machines: both encodings are built
+in one process from the same numpy values by the same code, and serialising a
+float never changes its bits.
 """
 
 import numpy as np
