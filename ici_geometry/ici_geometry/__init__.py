@@ -1,14 +1,17 @@
 """ROS-free geometry shared by every ici package.
 
-Conventions (see ``../shared/DESIGN.md``):
+Conventions (the README's Architecture section; every package follows them):
 
 * a pose is ``(R, t)`` mapping world to camera, ``x_cam = R @ X + t``;
 * the camera frame is the ROS optical frame: x right, y down, z forward;
 * pixels have their origin at the centre of the top-left pixel, u right, v down;
 * ``K = [[fx, s, u0], [0, fy, v0], [0, 0, 1]]`` with zero skew ``s`` unless stated.
+
+Failures raise the types of :mod:`ici_geometry.errors` (all ValueError).
 """
 
 from ici_geometry.camera import Intrinsics, decompose_projection, project, projection_matrix
+from ici_geometry.errors import Degenerate, IciError, InvalidInput, NoSolution
 from ici_geometry.rotations import (
     look_at,
     quaternion_xyzw_from_rotation,
@@ -19,7 +22,11 @@ from ici_geometry.rotations import (
 )
 
 __all__ = [
+    'Degenerate',
+    'IciError',
     'Intrinsics',
+    'InvalidInput',
+    'NoSolution',
     'decompose_projection',
     'look_at',
     'project',

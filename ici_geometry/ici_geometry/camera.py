@@ -8,6 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ici_geometry.errors import Degenerate, InvalidInput
+
 
 @dataclass(frozen=True)
 class Intrinsics:
@@ -30,9 +32,9 @@ class Intrinsics:
         """Read an upper-triangular K; it is normalised so that K[2, 2] = 1."""
         K = np.asarray(K, dtype=float)
         if K.shape != (3, 3) or not np.all(np.isfinite(K)):
-            raise ValueError(f'K must be a finite 3x3 matrix, got shape {K.shape}')
+            raise InvalidInput(f'K must be a finite 3x3 matrix, got shape {K.shape}')
         if abs(K[2, 2]) < 1e-12 or np.any(np.abs(K[[1, 2, 2], [0, 0, 1]]) > 1e-9 * abs(K[2, 2])):
-            raise ValueError('K must be upper triangular with K[2, 2] != 0')
+            raise InvalidInput('K must be upper triangular with K[2, 2] != 0')
         K = K / K[2, 2]
         return cls(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), float(K[0, 1]))
 
@@ -85,13 +87,13 @@ def decompose_projection(
     """
     P = np.asarray(P, dtype=float)
     if P.shape != (3, 4) or not np.all(np.isfinite(P)):
-        raise ValueError(f'P must be a finite 3x4 matrix, got shape {P.shape}')
+        raise InvalidInput(f'P must be a finite 3x4 matrix, got shape {P.shape}')
     # plain floats: for 3-vectors they are several times faster than numpy calls
     (a, b, c, p), (d, e, f, q), (g, h, i, r) = P.tolist()
     det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
     norm = math.sqrt(a * a + b * b + c * c + d * d + e * e + f * f + g * g + h * h + i * i)
     if abs(det) < 1e-12 * norm**3:
-        raise ValueError('P has a singular left 3x3 block (camera at infinity)')
+        raise Degenerate('P has a singular left 3x3 block (camera at infinity)')
     if det < 0:
         a, b, c, p, d, e, f, q, g, h, i, r = (-v for v in (a, b, c, p, d, e, f, q, g, h, i, r))
     k33 = math.sqrt(g * g + h * h + i * i)

@@ -19,19 +19,27 @@ from __future__ import annotations
 
 
 class IciError(ValueError):
-    """Base of every failure ici raises on purpose."""
+    """Base of every failure ici raises on purpose; ``kind`` names it in counters and diagnostics."""
+
+    kind = 'error'
 
 
 class InvalidInput(IciError):
     """Malformed input: shapes, non-finite values, duplicates, unknown options, too few measurements."""
 
+    kind = 'invalid_input'
+
 
 class Degenerate(IciError):
     """Well-formed input whose geometry cannot determine the answer (critical configuration)."""
 
+    kind = 'degenerate'
+
 
 class NoSolution(IciError):
     """A well-posed problem for which the solver found no acceptable answer."""
+
+    kind = 'no_solution'
 
 
 __all__ = ['Degenerate', 'IciError', 'InvalidInput', 'NoSolution']

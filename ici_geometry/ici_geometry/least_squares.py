@@ -16,6 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg.lapack import dposv
 
+from ici_geometry.errors import NoSolution
+
 State = TypeVar('State')
 Evaluation = tuple[NDArray[np.float64], NDArray[np.float64]]  # residuals, Jacobian
 
@@ -44,7 +46,7 @@ def levenberg_marquardt(
     """Minimise |r(state)|^2. ``evaluate`` returns None for an invalid state (e.g. points behind)."""
     evaluation = evaluate(state)
     if evaluation is None:
-        raise ValueError(invalid_start)
+        raise NoSolution(invalid_start)
     residuals, jacobian = evaluation
     cost = residuals @ residuals
     damping = 1e-4

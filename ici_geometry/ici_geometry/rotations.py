@@ -8,6 +8,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from ici_geometry.errors import Degenerate, InvalidInput
+
 
 def cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
     """a x b for 3-vectors or (n, 3) rows; several times faster than np.cross on small arrays."""
@@ -54,7 +56,7 @@ def quaternion_xyzw_from_rotation(R: ArrayLike) -> NDArray[np.float64]:  # noqa:
 def rotation_from_quaternion_xyzw(q: ArrayLike) -> NDArray[np.float64]:
     q = np.asarray(q, float)
     if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-9:
-        raise ValueError(f'a quaternion needs 4 finite components, not all zero; got {q!r}')
+        raise InvalidInput(f'a quaternion needs 4 finite components, not all zero; got {q!r}')
     return Rotation.from_quat(q).as_matrix()
 
 
@@ -83,7 +85,7 @@ def look_at(
     x = cross(z, np.asarray(up, float))
     norm = np.linalg.norm(x)
     if norm < 1e-9:
-        raise ValueError('the line of sight is parallel to the up vector')
+        raise Degenerate('the line of sight is parallel to the up vector')
     x /= norm
     y = cross(z, x)
     return np.vstack([x, y, z])

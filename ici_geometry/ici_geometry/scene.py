@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ici_geometry.camera import Intrinsics, project
+from ici_geometry.errors import InvalidInput
 from ici_geometry.rotations import look_at
 
 
@@ -95,9 +96,9 @@ def zoom_sequence(
       ``noise_px`` on u and v.
     """
     if n_frames < 1 or n_landmarks < 1:
-        raise ValueError('need at least one frame and one landmark')
+        raise InvalidInput('need at least one frame and one landmark')
     if noise_px < 0 or rate_hz <= 0:
-        raise ValueError('noise_px must be >= 0 and rate_hz > 0')
+        raise InvalidInput('noise_px must be >= 0 and rate_hz > 0')
     rng = np.random.default_rng(seed)
     width, height = image_size
 

@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 from scipy.linalg.lapack import dsyevd
 
 from ici_geometry import decompose_projection
+from ici_geometry.errors import Degenerate, InvalidInput
 
 
 @dataclass(frozen=True)
@@ -37,7 +38,7 @@ def normalized_dlt(world: NDArray[np.float64], pixels: NDArray[np.float64]) -> N
     world_scale = math.sqrt(float(np.einsum('ij,ij->', X[:, :3], X[:, :3])) / n)  # RMS distance to the centroid
     pixel_scale = math.sqrt(float(np.einsum('ij,ij->', x, x)) / n)
     if world_scale < 1e-12 or pixel_scale < 1e-12:
-        raise ValueError('all points coincide')
+        raise Degenerate('all points coincide')
     X[:, :3] /= world_scale
     x /= pixel_scale
     A = np.zeros((2 * n, 12))
@@ -55,13 +56,13 @@ def normalized_dlt(world: NDArray[np.float64], pixels: NDArray[np.float64]) -> N
 def dlt_projection(world: NDArray[np.float64], pixels: NDArray[np.float64]) -> NDArray[np.float64]:
     """Least-squares P (3x4) from n >= 6 correspondences in general position (not coplanar)."""
     if len(world) < 6:
-        raise ValueError(f'the DLT needs at least 6 landmarks, got {len(world)}')
+        raise InvalidInput(f'the DLT needs at least 6 landmarks, got {len(world)}')
     system = normalized_dlt(world, pixels)
     # the null vector from the 12x12 normal matrix (LAPACK syevd): after Hartley normalisation its
     # squared conditioning is harmless for a starting point, and it is twice as fast as an SVD here
     eigenvalues, eigenvectors, info = dsyevd(system.matrix.T @ system.matrix)
     if info != 0 or eigenvalues[1] < 1e-18 * eigenvalues[-1]:
-        raise ValueError('degenerate landmark configuration for the DLT (coplanar or collinear points)')
+        raise Degenerate('degenerate landmark configuration for the DLT (coplanar or collinear points)')
     return system.projection(eigenvectors[:, 0])
 
 

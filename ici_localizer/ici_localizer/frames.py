@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from ici_geometry.errors import IciError, InvalidInput
 from ici_localizer.intrinsics import OPTIONS
 from ici_localizer.motion import MOTION_DOF
 from ici_localizer.pose import PoseEstimate, estimate_pose, required_landmarks
@@ -30,16 +31,16 @@ class LocalizerSettings:
     def validate(self) -> LocalizerSettings:
         """Raise ValueError naming the first inconsistent setting."""
         if self.motion not in MOTION_DOF:
-            raise ValueError(f'motion must be one of {sorted(MOTION_DOF)}, got {self.motion!r}')
+            raise InvalidInput(f'motion must be one of {sorted(MOTION_DOF)}, got {self.motion!r}')
         if self.unknown_intrinsics not in OPTIONS:
-            raise ValueError(f'unknown_intrinsics must be one of {list(OPTIONS)}, got {self.unknown_intrinsics!r}')
+            raise InvalidInput(f'unknown_intrinsics must be one of {list(OPTIONS)}, got {self.unknown_intrinsics!r}')
         if (self.unknown_intrinsics == 'f') != (self.principal_point is not None):
-            raise ValueError("principal_point is required exactly when unknown_intrinsics is 'f'")
+            raise InvalidInput("principal_point is required exactly when unknown_intrinsics is 'f'")
         if self.ransac_threshold_px is not None and not self.ransac_threshold_px > 0:
-            raise ValueError('ransac_threshold_px must be positive (or unset)')
+            raise InvalidInput('ransac_threshold_px must be positive (or unset)')
         needed = required_landmarks(self.motion, self.unknown_intrinsics)
         if self.min_landmarks < needed:
-            raise ValueError(
+            raise InvalidInput(
                 f'min_landmarks {self.min_landmarks} is below the {needed} that motion {self.motion!r} with '
                 f'unknown intrinsics {self.unknown_intrinsics!r} needs',
             )
@@ -49,7 +50,9 @@ class LocalizerSettings:
 @dataclass(frozen=True)
 class FrameOutcome:
     estimate: PoseEstimate | None
-    category: str  # 'pose' or why not: 'layout', 'no_map', 'duplicate_ids', 'too_few_landmarks', 'solver'
+    # 'pose' or why not: 'layout', 'no_map', 'duplicate_ids', 'too_few_landmarks', or the solver's
+    # verdict by exception type: 'invalid_input', 'degenerate', 'no_solution'
+    category: str
     reason: str
     known: int = 0
     unknown: int = 0
@@ -110,6 +113,6 @@ def localize_frame(
             principal_point=settings.principal_point, ransac_threshold_px=settings.ransac_threshold_px,
             rng=rng, planar_height=settings.planar_height,
         )
-    except ValueError as exc:
-        return rejected('solver', str(exc), known=n_known, unknown=n_unknown, dropped_non_finite=dropped)
+    except IciError as exc:  # only the solver's own verdicts; any other exception is a bug and propagates
+        return rejected(exc.kind, str(exc), known=n_known, unknown=n_unknown, dropped_non_finite=dropped)
     return FrameOutcome(estimate, 'pose', '', known=n_known, unknown=n_unknown, dropped_non_finite=dropped)

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ici_geometry import Intrinsics
+from ici_geometry.errors import InvalidInput
 
 OPTIONS = ('fx fy u0 v0', 'f u0 v0', 'f')
 
@@ -53,16 +54,16 @@ class IntrinsicsModel:
 
 def intrinsics_model(name: str, principal_point: tuple[float, float] | None) -> IntrinsicsModel:
     if name not in OPTIONS:
-        raise ValueError(f'unknown_intrinsics must be one of {OPTIONS}, got {name!r}')
+        raise InvalidInput(f'unknown_intrinsics must be one of {OPTIONS}, got {name!r}')
     if name == 'f':
         if principal_point is None:
-            raise ValueError("unknown_intrinsics='f' needs principal_point=(u0, v0)")
+            raise InvalidInput("unknown_intrinsics='f' needs principal_point=(u0, v0)")
         u0, v0 = (float(c) for c in principal_point)
         if not (np.isfinite(u0) and np.isfinite(v0)):
-            raise ValueError('principal_point must be finite')
+            raise InvalidInput('principal_point must be finite')
         return IntrinsicsModel(name, np.array([[1.0], [1.0], [0.0], [0.0]]), np.array([0.0, 0.0, u0, v0]))
     if principal_point is not None:
-        raise ValueError(f"principal_point is given but unknown_intrinsics={name!r} estimates it; use 'f'")
+        raise InvalidInput(f"principal_point is given but unknown_intrinsics={name!r} estimates it; use 'f'")
     if name == 'f u0 v0':
         return IntrinsicsModel(name, np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]), np.zeros(4))
     return IntrinsicsModel(name, np.eye(4), np.zeros(4))

@@ -32,6 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ici_geometry.errors import Degenerate
+
 
 @dataclass(frozen=True)
 class InvariantSet:
@@ -71,7 +73,7 @@ def invariant_set(coordinates: NDArray[np.float64], literal: bool = False) -> In
     base_i, base_k = (0, 1) if literal else choose_base_pair(coordinates)
     scale = float(coordinates[base_i] - coordinates[base_k])
     if base_i == base_k or abs(scale) < 1e-9:
-        raise ValueError('all landmarks share one image coordinate; the invariants are undefined')
+        raise Degenerate('all landmarks share one image coordinate; the invariants are undefined')
     keep = np.ones(n, dtype=bool)
     keep[[base_i, base_k]] = False
     others = np.flatnonzero(keep)

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ici_geometry import Intrinsics, decompose_projection
+from ici_geometry.errors import Degenerate, InvalidInput
 from ici_localizer.dlt import normalized_dlt
 
 
@@ -64,12 +65,12 @@ def solve_p5_zero_skew(world: NDArray[np.float64], pixels: NDArray[np.float64]) 
     world = np.asarray(world, float)
     pixels = np.asarray(pixels, float)
     if world.shape != (5, 3) or pixels.shape != (5, 2):
-        raise ValueError('the minimal solver takes exactly 5 landmarks')
+        raise InvalidInput('the minimal solver takes exactly 5 landmarks')
     system = normalized_dlt(world, pixels)
     _, singular, vt = np.linalg.svd(system.matrix)  # 10 singular values; vt is 12 x 12
     if singular[-1] < 1e-9 * singular[0]:
         # rank below 10: the null space is 3-D or more (degenerate configuration)
-        raise ValueError('degenerate landmark configuration for the 5-point solver (coplanar or collinear points)')
+        raise Degenerate('degenerate landmark configuration for the 5-point solver (coplanar or collinear points)')
     P1, P2 = vt[-2].reshape(3, 4), vt[-1].reshape(3, 4)
 
     coefficients = skew_quartic(P1, P2)
@@ -90,7 +91,7 @@ def solve_p5_zero_skew(world: NDArray[np.float64], pixels: NDArray[np.float64]) 
         P = system.pixels_from_normalized @ P_normalized @ system.normalized_from_world
         try:
             K, R, t = decompose_projection(P)
-        except ValueError:
+        except (InvalidInput, Degenerate):  # a non-finite or at-infinity candidate is no camera
             continue
         depth = world @ R[2] + t[2]
         if np.all(depth > 0) and K[0, 0] > 0 and K[1, 1] > 0:

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ici_geometry import rotation_from_rotvec, rotvec_from_rotation
+from ici_geometry.errors import InvalidInput
 from ici_geometry.rotations import cross
 
 MIN_DEPTH = 1e-9
@@ -242,4 +243,4 @@ def motion_model(motion: str, planar_height: float = 0.0) -> MotionModel:
         return AxisRotationMotion(motion[-1])
     if motion == 'planar':
         return PlanarMotion(planar_height)
-    raise ValueError(f'motion must be one of {sorted(MOTION_DOF)}, got {motion!r}')
+    raise InvalidInput(f'motion must be one of {sorted(MOTION_DOF)}, got {motion!r}')

@@ -32,6 +32,7 @@ from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, PointCloud2
 
+from ici_geometry.errors import InvalidInput
 from ici_localizer.frames import LocalizerSettings, LocalizerStats, localize_frame, rejected
 from ici_localizer.intrinsics import OPTIONS
 from ici_localizer.motion import MOTION_DOF
@@ -44,10 +45,10 @@ from ici_msgs_shim import (
     observations_from_cloud,
     pose_stamped,
 )
-from ici_msgs_shim.runner import run_node
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN, diagnostic_array
 from ici_msgs_shim.poses import pose_with_covariance_stamped
 from ici_msgs_shim.qos import LATCHED, RELIABLE, QosSpec, to_rclpy
+from ici_msgs_shim.runner import run_node
 
 BACKEND = RclpyBackend()
 
@@ -132,7 +133,7 @@ class LocalizerNode(Node):
         if principal_point is not None and len(principal_point) == 0:
             principal_point = None
         if principal_point is not None and len(principal_point) != 2:
-            raise ValueError('principal_point must be [u0, v0]')
+            raise InvalidInput('principal_point must be [u0, v0]')
         threshold = float(self._value('ransac_threshold_px', overrides))
         return LocalizerSettings(
             motion=self._value('motion', overrides),
@@ -150,8 +151,8 @@ class LocalizerNode(Node):
             if overrides.get('map_file'):
                 load_landmark_map(overrides['map_file'])
             if 'diagnostics_period_s' in overrides and not overrides['diagnostics_period_s'] > 0:
-                raise ValueError('diagnostics_period_s must be positive')
-        except ValueError as exc:
+                raise InvalidInput('diagnostics_period_s must be positive')
+        except InvalidInput as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
 

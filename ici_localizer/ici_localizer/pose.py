@@ -18,10 +18,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ici_geometry import Intrinsics, project
+from ici_geometry.errors import Degenerate, InvalidInput, NoSolution
+from ici_geometry.least_squares import Fit, levenberg_marquardt, parameter_covariance
 from ici_localizer.dlt import dlt_pose
 from ici_localizer.intrinsics import IntrinsicsModel, intrinsics_model
 from ici_localizer.invariants import InvariantSystem
-from ici_geometry.least_squares import Fit, levenberg_marquardt, parameter_covariance
 from ici_localizer.minimal import CameraSolution, solve_p5_zero_skew
 from ici_localizer.motion import MOTION_DOF, CameraState, MotionModel, motion_model
 from ici_localizer.residuals import invariant_residuals, reprojection_residuals
@@ -81,18 +82,18 @@ def _validated(world_points: ArrayLike, pixels: ArrayLike) -> tuple[NDArray[np.f
     world = np.asarray(world_points, dtype=float)
     image = np.asarray(pixels, dtype=float)
     if world.ndim != 2 or world.shape[1] != 3:
-        raise ValueError(f'world_points must be (n, 3), got shape {world.shape}')
+        raise InvalidInput(f'world_points must be (n, 3), got shape {world.shape}')
     if image.shape != (len(world), 2):
-        raise ValueError(f'pixels must be ({len(world)}, 2) to match world_points, got shape {image.shape}')
+        raise InvalidInput(f'pixels must be ({len(world)}, 2) to match world_points, got shape {image.shape}')
     if not (np.all(np.isfinite(world)) and np.all(np.isfinite(image))):
         bad = np.flatnonzero(~(np.isfinite(world).all(axis=1) & np.isfinite(image).all(axis=1)))
-        raise ValueError(f'non-finite coordinates at landmarks {bad.tolist()}')
+        raise InvalidInput(f'non-finite coordinates at landmarks {bad.tolist()}')
     for name, points in (('world points', world), ('pixels', image)):
         order = np.lexsort(points.T)
         repeated = np.flatnonzero(np.all(points[order[1:]] == points[order[:-1]], axis=1))
         if repeated.size:
             indices = sorted({int(order[i]) for i in repeated} | {int(order[i + 1]) for i in repeated})
-            raise ValueError(f'duplicate landmarks: identical {name} at indices {indices}')
+            raise InvalidInput(f'duplicate landmarks: identical {name} at indices {indices}')
     return world, image
 
 
@@ -100,14 +101,14 @@ def _check_geometry(world: NDArray[np.float64], model: MotionModel, unknown: str
     centred = world - world.mean(axis=0)
     singular = np.sqrt(np.maximum(np.linalg.eigvalsh(centred.T @ centred)[::-1], 0.0))
     if singular[1] < PLANARITY_TOLERANCE * singular[0]:
-        raise ValueError('degenerate geometry: the landmarks are collinear')
+        raise Degenerate('degenerate geometry: the landmarks are collinear')
     if model.name == 'general' and singular[2] < PLANARITY_TOLERANCE * singular[0]:
         if unknown == 'fx fy u0 v0':
-            raise ValueError(
+            raise Degenerate(
                 'degenerate geometry: the landmarks are coplanar; one view of a plane cannot fix the pose '
                 'and four intrinsics (8 constraints for 10 unknowns)',
             )
-        raise ValueError(
+        raise Degenerate(
             'coplanar landmarks: solvable with these intrinsics in principle, but this version starts '
             'from the DLT, which needs landmarks off a plane',
         )
@@ -147,7 +148,7 @@ def _refine(model, intrinsics, start: CameraState, k0, world, pixels) -> _Refine
     if k0 is None:
         coordinates = model.normalized_coordinates(start, world)
         if coordinates is None:
-            raise ValueError('the initial pose puts landmarks behind the camera')
+            raise NoSolution('the initial pose puts landmarks behind the camera')
         k0 = intrinsics.fit(coordinates[0][: len(world)], coordinates[0][len(world):], pixels)
     fit = _fit_reprojection(model, intrinsics, start, k0, world, pixels)
     camera, k = fit.state
@@ -173,14 +174,14 @@ def _initial_cameras(model: MotionModel, world, pixels) -> tuple[list[CameraSolu
     if n == 5:
         solutions = solve_p5_zero_skew(world, pixels)
         if not solutions:
-            raise ValueError('the 5-point problem has no physically valid solution (points behind the camera)')
+            raise NoSolution('the 5-point problem has no physically valid solution (points behind the camera)')
         return solutions, len(solutions)
     if n >= 6:
         K, R, t = dlt_pose(world, pixels)
         return [CameraSolution(R, t, Intrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2]))], 0
     if model.name != 'general':
         return heading_search_starts(model, world), 0
-    raise ValueError(f'general motion needs at least 5 landmarks, got {n}')
+    raise InvalidInput(f'general motion needs at least 5 landmarks, got {n}')
 
 
 def heading_search_starts(model: MotionModel, world, headings: int = 16) -> list[CameraState]:
@@ -200,7 +201,7 @@ def heading_search_starts(model: MotionModel, world, headings: int = 16) -> list
             if np.all(world @ state.R[2] + state.t[2] > 0):
                 starts.append(state)
     if not starts:
-        raise ValueError(f'no heading puts the landmarks in front of a {model.name!r} camera')
+        raise NoSolution(f'no heading puts the landmarks in front of a {model.name!r} camera')
     return starts
 
 
@@ -214,14 +215,14 @@ def _solve(model, intrinsics, world, pixels) -> tuple[_Refined, int]:
             state, k0 = model.state_from_pose(start.R, start.t), intrinsics.initial(start.intrinsics)
         try:
             refined = _refine(model, intrinsics, state, k0, world, pixels)
-        except ValueError:
+        except (Degenerate, NoSolution):  # this start leads nowhere valid; others may
             continue
         if best is None or refined.fit.cost < best.fit.cost - 1e-12 * max(best.fit.cost, 1.0) or (
             abs(refined.fit.cost - best.fit.cost) <= 1e-12 * max(best.fit.cost, 1.0) and _aspect_gap(refined, intrinsics) < _aspect_gap(best, intrinsics)
         ):
             best = refined
     if best is None:
-        raise ValueError('no start converged to a pose with every landmark in front of the camera')
+        raise NoSolution('no start converged to a pose with every landmark in front of the camera')
     return best, solutions
 
 
@@ -236,7 +237,7 @@ def _ransac(model, intrinsics, world, pixels, threshold: float, rng: np.random.G
     """Inlier mask of the best 5-point hypothesis (MSAC score)."""
     n = len(world)
     if n < 6:
-        raise ValueError(f'RANSAC needs more landmarks than the 5 of a minimal sample, got {n}')
+        raise InvalidInput(f'RANSAC needs more landmarks than the 5 of a minimal sample, got {n}')
     best_score, best_inliers = math.inf, None
     needed, iteration = max_iterations, 0
     while iteration < min(needed, max_iterations):
@@ -244,7 +245,7 @@ def _ransac(model, intrinsics, world, pixels, threshold: float, rng: np.random.G
         sample = rng.choice(n, size=5, replace=False)
         try:
             hypotheses = solve_p5_zero_skew(world[sample], pixels[sample])
-        except ValueError:
+        except Degenerate:  # a coplanar or collinear sample: draw another
             continue
         for h in hypotheses:
             errors = reprojection_errors(h.R, h.t, h.intrinsics, world, pixels)
@@ -254,7 +255,7 @@ def _ransac(model, intrinsics, world, pixels, threshold: float, rng: np.random.G
                 ratio = best_inliers.mean()
                 needed = math.ceil(math.log(1 - confidence) / math.log(max(1e-12, 1 - ratio**5))) if ratio < 1 else 1
     if best_inliers is None or best_inliers.sum() < 6:
-        raise ValueError('RANSAC found no consistent set of at least 6 landmarks')
+        raise NoSolution('RANSAC found no consistent set of at least 6 landmarks')
     return best_inliers
 
 
@@ -294,7 +295,7 @@ def estimate_pose(
     intrinsics = intrinsics_model(unknown_intrinsics, principal_point)
     n, needed = len(world), required_landmarks(motion, unknown_intrinsics)
     if n < needed:
-        raise ValueError(
+        raise InvalidInput(
             f'motion {motion!r} with unknown intrinsics {unknown_intrinsics!r} has {model.dof} + {intrinsics.count} '
             f'unknowns; {n} landmarks give {2 * n} measurements, at least {needed} landmarks are needed',
         )
@@ -303,7 +304,7 @@ def estimate_pose(
     inliers = np.ones(n, dtype=bool)
     if ransac_threshold_px is not None:
         if not ransac_threshold_px > 0:
-            raise ValueError(f'ransac_threshold_px must be positive, got {ransac_threshold_px}')
+            raise InvalidInput(f'ransac_threshold_px must be positive, got {ransac_threshold_px}')
         generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         inliers = _ransac(model, intrinsics, world, image, float(ransac_threshold_px), generator)
     refined, solutions = _solve(model, intrinsics, world[inliers], image[inliers])

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ici_geometry import rotation_angle_deg
+from ici_geometry.errors import InvalidInput
 
 
 @dataclass
@@ -99,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.map_file:
         try:
             comparison.scene_center = load_landmark_map(args.map_file).points.mean(axis=0)
-        except ValueError as exc:
+        except InvalidInput as exc:
             print(f'ici-pose-report: error: {exc}', file=sys.stderr)
             return 2
     last = [time.monotonic()]

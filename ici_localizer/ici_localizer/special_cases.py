@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ici_geometry import Intrinsics
+from ici_geometry.errors import Degenerate, NoSolution
 from ici_localizer.minimal import CameraSolution
 
 ON_PLANE = 1e-9  # relative to the landmark spread
@@ -62,7 +63,7 @@ def rotation_z_pose(world: NDArray[np.float64], pixels: NDArray[np.float64]) -> 
     plane = np.flatnonzero(np.abs(world[:, 2]) <= tol)
     off = np.flatnonzero(np.abs(world[:, 2]) > tol)
     if len(plane) < 3 or len(off) < 2:
-        raise ValueError(
+        raise Degenerate(
             f'rotation_z closed form needs >= 3 landmarks on the plane Z = 0 and >= 2 off it '
             f'(Sec. 4.2); got {len(plane)} on and {len(off)} off',
         )
@@ -97,7 +98,7 @@ def rotation_z_pose(world: NDArray[np.float64], pixels: NDArray[np.float64]) -> 
             best = candidate
             break
     if best is None:
-        raise ValueError('rotation_z closed form: no solution puts the landmarks in front of the camera')
+        raise NoSolution('rotation_z closed form: no solution puts the landmarks in front of the camera')
     return best
 
 
@@ -111,7 +112,7 @@ def rotation_y_pose(world: NDArray[np.float64], pixels: NDArray[np.float64]) -> 
     yz_plane = np.flatnonzero(on_x0 & ~on_z0)
     general = np.flatnonzero(~on_x0 & ~on_z0)
     if len(axis) < 2 or len(xy_plane) < 2 or len(yz_plane) < 1 or len(general) < 1:
-        raise ValueError(
+        raise Degenerate(
             'rotation_y closed form needs 2 landmarks on the Y axis, 2 on the plane Z = 0, 1 on the plane '
             f'X = 0 and 1 elsewhere (Sec. 4.3); got {len(axis)}, {len(xy_plane)}, {len(yz_plane)}, {len(general)}',
         )
@@ -128,7 +129,7 @@ def rotation_y_pose(world: NDArray[np.float64], pixels: NDArray[np.float64]) -> 
     alpha_k, beta_k = affine_in_ty(k, X[k])
     alpha_l, beta_l = affine_in_ty(l, X[l])
     if abs(beta_k - beta_l) < 1e-12 * max(abs(beta_k), abs(beta_l), 1e-300):
-        raise ValueError('rotation_y closed form: the two landmarks on Z = 0 do not fix ty (Eq. 30)')
+        raise Degenerate('rotation_y closed form: the two landmarks on Z = 0 do not fix ty (Eq. 30)')
     ty = (alpha_l - alpha_k) / (beta_k - beta_l)
     t_s = alpha_k + beta_k * ty  # tz / sin(theta)
     m = int(yz_plane[0])
@@ -154,7 +155,7 @@ def rotation_y_pose(world: NDArray[np.float64], pixels: NDArray[np.float64]) -> 
     tx = float(rows_array @ np.array(rhs) / (rows_array @ rows_array))
     solution = _solution(R, np.array([tx, ty, tz]), world, pixels)
     if solution is None:
-        raise ValueError('rotation_y closed form: no solution puts the landmarks in front of the camera')
+        raise NoSolution('rotation_y closed form: no solution puts the landmarks in front of the camera')
     return solution
 
 
@@ -165,5 +166,5 @@ def closed_form_start(model, world: NDArray[np.float64], pixels: NDArray[np.floa
         return None
     try:
         return solver(world, pixels)
-    except ValueError:
+    except (Degenerate, NoSolution):  # the landmarks do not suit the closed form: search instead
         return None

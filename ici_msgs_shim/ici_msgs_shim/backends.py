@@ -1,6 +1,7 @@
 """Two ways to build the same ROS 2 message: live rclpy objects, or rosbags typestore objects.
 
-The conversions in :mod:`ici_msgs_shim.messages` are written once against the
+The conversions (:mod:`ici_msgs_shim.observations`, ``landmark_map``, ``poses``,
+``images``, ``diagnostics``) are written once against the
 small :class:`MessageBackend` protocol: both libraries expose the same field
 names, so a message is built from keyword arguments, and only byte and float
 arrays need a library-specific container. rclpy is imported lazily, so the
@@ -15,6 +16,8 @@ from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+from ici_geometry.errors import InvalidInput
 
 
 class MessageBackend(Protocol):
@@ -79,9 +82,9 @@ def rclpy_message_class(typename: str) -> type:
     """``'sensor_msgs/msg/PointCloud2'`` -> the rclpy class; ``ValueError`` if not installed."""
     parts = typename.split('/')
     if len(parts) != 3 or parts[1] not in {'msg', 'srv', 'action'}:
-        raise ValueError(f'not a ROS 2 message type name: {typename!r}')
+        raise InvalidInput(f'not a ROS 2 message type name: {typename!r}')
     package, kind, name = parts
     try:
         return getattr(importlib.import_module(f'{package}.{kind}'), name)
     except (ImportError, AttributeError) as exc:
-        raise ValueError(f'message type {typename} is not installed: {exc}') from None
+        raise InvalidInput(f'message type {typename} is not installed: {exc}') from None

@@ -10,6 +10,7 @@ from typing import Any
 
 import yaml
 
+from ici_geometry.errors import InvalidInput
 from ici_msgs_shim.backends import jazzy_typestore
 from ici_msgs_shim.qos import QosSpec, to_rosbags
 
@@ -157,7 +158,7 @@ class BagWriter:
 
         plugins = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
         if storage not in plugins:
-            raise ValueError(f'storage must be one of {sorted(plugins)}, got {storage!r}')
+            raise InvalidInput(f'storage must be one of {sorted(plugins)}, got {storage!r}')
         self.typestore = jazzy_typestore()
         self._writer = Writer(Path(path), version=9, storage_plugin=plugins[storage])
         self._connections: dict[str, Any] = {}

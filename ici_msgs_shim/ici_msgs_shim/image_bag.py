@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ici_geometry import Intrinsics
+from ici_geometry.errors import IciError, InvalidInput
 from ici_msgs_shim.backends import RosbagsBackend
 from ici_msgs_shim.bagio import BagWriter
 from ici_msgs_shim.images import CHANNELS, image_to_msg
@@ -34,17 +35,17 @@ def load_images(folder: Path, scale: float):
 
     paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
     if not paths:
-        raise ValueError(f'no images in {folder}')
+        raise InvalidInput(f'no images in {folder}')
     images = []
     for path in paths:
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if image is None:
-            raise ValueError(f'{path} is not a readable image')
+            raise InvalidInput(f'{path} is not a readable image')
         if scale != 1.0:
             image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
         images.append(image)
     if len({image.shape for image in images}) != 1:
-        raise ValueError('the images differ in size: one camera at one resolution is expected')
+        raise InvalidInput('the images differ in size: one camera at one resolution is expected')
     k_path = folder / 'K.txt'
     intrinsics = Intrinsics.from_matrix(np.loadtxt(k_path)[:3]).scaled(scale) if k_path.exists() else None
     return images, intrinsics
@@ -89,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         if not 0 < args.scale <= 1 or not args.rate_hz > 0:
-            raise ValueError('--scale must be in (0, 1] and --rate-hz positive')
+            raise InvalidInput('--scale must be in (0, 1] and --rate-hz positive')
         images, intrinsics = load_images(args.folder, args.scale)
         prepare_output(args.output, args.force)
         height, width = images[0].shape[:2]
@@ -99,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
                             'ici.command': invocation('ici-convert-images', argv),
                             'ici.image_size': f'{width}x{height}',
                         })
-    except (ValueError, OSError) as exc:
+    except (IciError, OSError) as exc:
         print(f'ici-convert-images: error: {exc}', file=sys.stderr)
         return 2
     print(f'wrote {args.output} ({len(images)} images, {width}x{height}, {args.encoding})')

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ici_geometry.errors import InvalidInput
 from ici_msgs_shim.backends import MessageBackend
 from ici_msgs_shim.layout import LayoutError
 from ici_msgs_shim.stamps import header, stamp_ns_of
@@ -64,12 +65,12 @@ def image_to_msg(backend: MessageBackend, stamp_ns: int, frame_id: str, pixels: 
     """A sensor_msgs/Image from (H, W) grey or (H, W, 3) BGR pixels, written as ``encoding``."""
     pixels = np.asarray(pixels)
     if pixels.dtype != np.uint8:
-        raise ValueError(f'pixels must be uint8, got {pixels.dtype}')
+        raise InvalidInput(f'pixels must be uint8, got {pixels.dtype}')
     channels = CHANNELS.get(encoding)
     if channels is None:
-        raise ValueError(f'encoding {encoding!r} is not one of {", ".join(CHANNELS)}')
+        raise InvalidInput(f'encoding {encoding!r} is not one of {", ".join(CHANNELS)}')
     if channels == 1 and pixels.ndim != 2 or channels == 3 and (pixels.ndim != 3 or pixels.shape[2] != 3):
-        raise ValueError(f'{encoding} needs {"(H, W)" if channels == 1 else "(H, W, 3)"} pixels, got {pixels.shape}')
+        raise InvalidInput(f'{encoding} needs {"(H, W)" if channels == 1 else "(H, W, 3)"} pixels, got {pixels.shape}')
     if encoding == 'rgb8':
         pixels = pixels[:, :, ::-1]
     height, width = pixels.shape[:2]

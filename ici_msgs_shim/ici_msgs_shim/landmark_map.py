@@ -19,6 +19,7 @@ import numpy as np
 import yaml
 from numpy.typing import ArrayLike, NDArray
 
+from ici_geometry.errors import InvalidInput
 from ici_msgs_shim.backends import MessageBackend
 from ici_msgs_shim.clouds import cloud_message, read_cloud
 from ici_msgs_shim.layout import MAP_LAYOUT
@@ -34,15 +35,15 @@ class LandmarkMap:
     def create(cls, frame_id: str, ids: ArrayLike, points: ArrayLike) -> LandmarkMap:
         ids_array = np.asarray(ids)
         if ids_array.size and (ids_array.min() < 0 or ids_array.max() >= 2**32):
-            raise ValueError('landmark ids must be in [0, 2^32)')
+            raise InvalidInput('landmark ids must be in [0, 2^32)')
         ids_array = ids_array.astype(np.uint32)
         points_array = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if len(points_array) != len(ids_array):
-            raise ValueError(f'{len(ids_array)} ids but {len(points_array)} points')
+            raise InvalidInput(f'{len(ids_array)} ids but {len(points_array)} points')
         if len(np.unique(ids_array)) != len(ids_array):
-            raise ValueError('landmark map has duplicate ids')
+            raise InvalidInput('landmark map has duplicate ids')
         if not np.all(np.isfinite(points_array)):
-            raise ValueError('landmark map has non-finite coordinates')
+            raise InvalidInput('landmark map has non-finite coordinates')
         return cls(str(frame_id), ids_array, points_array)
 
     def __len__(self) -> int:
@@ -67,7 +68,7 @@ def _construct_unique_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -
     for key_node, value_node in node.value:
         key = loader.construct_object(key_node, deep=True)
         if key in mapping:
-            raise ValueError(f'duplicate key {key!r} (line {key_node.start_mark.line + 1})')
+            raise InvalidInput(f'duplicate key {key!r} (line {key_node.start_mark.line + 1})')
         mapping[key] = loader.construct_object(value_node, deep=True)
     return mapping
 
@@ -82,27 +83,27 @@ def load_landmark_map(path: str | Path) -> LandmarkMap:
     path = Path(path)
     try:
         document = yaml.load(path.read_text(), Loader=_UniqueKeyLoader)  # noqa: S506 - safe loader
-    except (OSError, yaml.YAMLError, ValueError) as exc:
-        raise ValueError(f'{path}: cannot read landmark map: {exc}') from None
+    except (OSError, yaml.YAMLError, ValueError) as exc:  # PyYAML's constructors raise ValueError too
+        raise InvalidInput(f'{path}: cannot read landmark map: {exc}') from None
     if not isinstance(document, dict) or not isinstance(document.get('landmarks'), dict):
-        raise ValueError(f'{path}: expected a mapping with "frame_id" and "landmarks"')
+        raise InvalidInput(f'{path}: expected a mapping with "frame_id" and "landmarks"')
     frame_id = document.get('frame_id', 'map')
     ids, points = [], []
     for key, value in document['landmarks'].items():
         if not isinstance(key, int) or isinstance(key, bool):
-            raise ValueError(f'{path}: landmark id {key!r} is not an integer')
+            raise InvalidInput(f'{path}: landmark id {key!r} is not an integer')
         if (
             not isinstance(value, list)
             or len(value) != 3
             or not all(isinstance(c, (int, float)) and math.isfinite(c) for c in value)
         ):
-            raise ValueError(f'{path}: landmark {key}: expected [x, y, z], got {value!r}')
+            raise InvalidInput(f'{path}: landmark {key}: expected [x, y, z], got {value!r}')
         ids.append(key)
         points.append(value)
     try:
         return LandmarkMap.create(str(frame_id), np.array(ids, dtype=np.int64), points)
-    except ValueError as exc:
-        raise ValueError(f'{path}: {exc}') from None
+    except InvalidInput as exc:
+        raise InvalidInput(f'{path}: {exc}') from None
 
 
 def save_landmark_map(landmark_map: LandmarkMap, path: str | Path) -> None:

@@ -16,6 +16,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ici_geometry.errors import InvalidInput
+
 # sensor_msgs/PointField datatype constants
 INT8, UINT8, INT16, UINT16, INT32, UINT32, FLOAT32, FLOAT64 = range(1, 9)
 NUMPY_TYPES: Mapping[int, str] = {
@@ -28,7 +30,7 @@ DATATYPE_NAMES: Mapping[int, str] = {
 }
 
 
-class LayoutError(ValueError):
+class LayoutError(InvalidInput):
     """A PointCloud2 does not follow the wire contract; the message says how."""
 
 

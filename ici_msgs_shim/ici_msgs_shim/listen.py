@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
+from ici_geometry.errors import IciError, InvalidInput
 from ici_msgs_shim.backends import rclpy_message_class
 from ici_msgs_shim.landmark_map import landmark_map_from_cloud
-from ici_msgs_shim.layout import LayoutError
 from ici_msgs_shim.observations import observations_from_cloud
 from ici_msgs_shim.poses import intrinsics_from_camera_info, pose_from_pose_stamped
 from ici_msgs_shim.qos import QosSpec, to_rclpy
@@ -52,7 +52,7 @@ class TopicStats:
             elif self.msgtype == CAMERA_INFO:
                 _, _, intrinsics, _ = intrinsics_from_camera_info(msg)
                 self.focals.append((intrinsics.fx, intrinsics.fy))
-        except (LayoutError, ValueError) as exc:
+        except IciError as exc:  # LayoutError included
             reason = str(exc)
             self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
@@ -104,7 +104,7 @@ def listen(node: Any, topics: list[str], *, idle_timeout: float, timeout: float)
                 continue
             try:
                 msg_class = rclpy_message_class(types[0])
-            except ValueError:
+            except InvalidInput:  # a type this installation does not have
                 continue
             stats[topic] = TopicStats(types[0])
             subscriptions.append(node.create_subscription(msg_class, topic, stats[topic].add, to_rclpy(qos)))

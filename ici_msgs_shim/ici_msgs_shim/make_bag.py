@@ -13,6 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ici_geometry.errors import IciError
 from ici_geometry.scene import kruppa_sequence, zoom_sequence
 from ici_msgs_shim.landmark_map import LandmarkMap
 from ici_msgs_shim.recording import invocation, prepare_output, write_ici_bag
@@ -69,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
                 'ici.seed': str(args.seed),
             },
         )
-    except (ValueError, OSError) as exc:
+    except (IciError, OSError) as exc:
         print(f'ici-make-bag: error: {exc}', file=sys.stderr)
         return 2
     print(f'wrote {args.output} ({len(sequence.frames)} frames, {len(sequence.landmarks)} landmarks) and {map_path}')

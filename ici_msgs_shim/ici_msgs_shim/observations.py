@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ici_geometry.errors import InvalidInput
 from ici_msgs_shim.backends import MessageBackend
 from ici_msgs_shim.clouds import cloud_message, read_cloud
 from ici_msgs_shim.layout import OBSERVATION_LAYOUT
@@ -35,10 +36,10 @@ class Observations:
             or ids_array.min() < 0
             or ids_array.max() >= 2**32
         ):
-            raise ValueError('landmark ids must be integers in [0, 2^32)')
+            raise InvalidInput('landmark ids must be integers in [0, 2^32)')
         pixel_array = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
         if len(pixel_array) != len(ids_array):
-            raise ValueError(f'{len(ids_array)} ids but {len(pixel_array)} pixels')
+            raise InvalidInput(f'{len(ids_array)} ids but {len(pixel_array)} pixels')
         return cls(int(stamp_ns), str(frame_id), ids_array.astype(np.uint32), pixel_array)
 
     def __len__(self) -> int:

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ici_geometry import Intrinsics, quaternion_xyzw_from_rotation, rotation_from_quaternion_xyzw
+from ici_geometry.errors import InvalidInput
 from ici_msgs_shim.backends import MessageBackend
 from ici_msgs_shim.stamps import header, stamp_ns_of
 
@@ -94,7 +95,7 @@ def pose_with_covariance_stamped(
     """
     covariance = np.asarray(covariance, dtype=np.float64)
     if covariance.shape != (6, 6):
-        raise ValueError(f'covariance must be 6x6, got {covariance.shape}')
+        raise InvalidInput(f'covariance must be 6x6, got {covariance.shape}')
     stamped = pose_stamped(backend, stamp_ns, frame_id, R, t)
     with_covariance = backend.new(
         'geometry_msgs/msg/PoseWithCovariance', pose=stamped.pose, covariance=backend.float64_array(covariance.ravel()),

@@ -13,6 +13,7 @@ import sys
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
+from ici_geometry.errors import InvalidInput
 from ici_geometry.scene import SceneFrame
 from ici_msgs_shim.backends import RosbagsBackend
 from ici_msgs_shim.bagio import BagWriter
@@ -66,7 +67,7 @@ def write_ici_bag(
     backend = RosbagsBackend()
     frames = list(frames)
     if not frames:
-        raise ValueError('no frames to record')
+        raise InvalidInput('no frames to record')
     with BagWriter(path, storage=storage) as writer:
         for key, value in (custom_data or {}).items():
             writer.set_custom_data(key, value)

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ici_geometry.errors import InvalidInput
 from ici_msgs_shim.backends import rclpy_message_class
 from ici_msgs_shim.bagio import BagError, BagInfo, bag_info, iter_raw
 from ici_msgs_shim.qos import QosSpec, from_rosbags, to_rclpy
@@ -51,7 +52,7 @@ class BagReplayer:
         clock: bool = False,
     ) -> None:
         if not (rate > 0 and math.isfinite(rate)):
-            raise ValueError(f'rate must be a positive number, got {rate}')
+            raise InvalidInput(f'rate must be a positive number, got {rate}')
         self.bag = Path(bag)
         self.info: BagInfo = bag_info(self.bag)
         self.rate = rate
@@ -68,7 +69,7 @@ class BagReplayer:
             summary = by_topic[topic]
             try:
                 msg_class = rclpy_message_class(summary.msgtype)
-            except ValueError as exc:
+            except InvalidInput as exc:  # a message type this installation does not have
                 self.report.skipped_topics[topic] = str(exc)
                 continue
             self.qos[topic] = from_rosbags(summary.offered_qos)
@@ -214,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
         node = rclpy.create_node('ici_replay')
         try:
             replayer = BagReplayer(node, args.bag, rate=args.rate, topics=args.topics, clock=args.clock)
-        except (BagError, ValueError) as exc:
+        except (BagError, InvalidInput) as exc:
             print(f'ici-replay: error: {exc}', file=sys.stderr)
             return 2
         wait, count = args.wait_for_subscribers, args.min_subscribers

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from ici_geometry.errors import InvalidInput
 from ici_msgs_shim.backends import MessageBackend
 
 _MAX_STAMP_NS = (2**31) * 10**9  # builtin_interfaces/Time.sec is int32
@@ -12,7 +13,7 @@ _MAX_STAMP_NS = (2**31) * 10**9  # builtin_interfaces/Time.sec is int32
 def split_stamp(stamp_ns: int) -> tuple[int, int]:
     stamp_ns = int(stamp_ns)
     if not 0 <= stamp_ns < _MAX_STAMP_NS:
-        raise ValueError(f'stamp {stamp_ns} ns is outside builtin_interfaces/Time')
+        raise InvalidInput(f'stamp {stamp_ns} ns is outside builtin_interfaces/Time')
     return stamp_ns // 10**9, stamp_ns % 10**9
 
 

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ici_geometry import Intrinsics, decompose_projection, project
+from ici_geometry.errors import IciError, InvalidInput
 from ici_geometry.scene import SceneFrame
 from ici_msgs_shim.landmark_map import LandmarkMap
 from ici_msgs_shim.recording import invocation, prepare_output, write_ici_bag
@@ -40,9 +41,12 @@ class VggSet:
 
 
 def _read_matrix(path: Path, columns: int) -> NDArray[np.float64]:
-    values = np.loadtxt(path, ndmin=2)
+    try:
+        values = np.loadtxt(path, ndmin=2)
+    except ValueError as exc:  # numpy's parse error: not a matrix of numbers
+        raise InvalidInput(f'{path}: {exc}') from None
     if values.shape[1] < columns:
-        raise ValueError(f'{path}: expected {columns} columns, got {values.shape[1]}')
+        raise InvalidInput(f'{path}: expected {columns} columns, got {values.shape[1]}')
     return values[:, :columns]
 
 
@@ -50,7 +54,7 @@ def _one(directory: Path, *names: str) -> Path:
     for name in names:
         if (directory / name).exists():
             return directory / name
-    raise ValueError(f'{directory}: none of {", ".join(names)} found')
+    raise InvalidInput(f'{directory}: none of {", ".join(names)} found')
 
 
 def load_vgg_set(directory: str | Path, image_size: tuple[int, int] | None = None) -> VggSet:
@@ -59,28 +63,31 @@ def load_vgg_set(directory: str | Path, image_size: tuple[int, int] | None = Non
     name = directory.name
     p_files = sorted(directory.glob('*.P'))
     if not p_files:
-        raise ValueError(f'{directory}: no *.P files; not a VGG multi-view set')
+        raise InvalidInput(f'{directory}: no *.P files; not a VGG multi-view set')
     prefix = 'house.' if p_files[0].name.startswith('house.') else ''
     projections = [_read_matrix(p, 4)[:3] for p in p_files]
     corners = [_read_matrix(p.with_suffix('.corners'), 2) for p in p_files]
     points = _read_matrix(_one(directory, f'{prefix}p3d', 'p3d'), 3)
     rows = _one(directory, f'{prefix}nview-corners', 'nview-corners').read_text().split('\n')
-    tracks = np.array(
-        [[-1 if token == '*' else int(token) for token in row.split()] for row in rows if row.strip()],
-        dtype=np.int64,
-    )
+    try:
+        tracks = np.array(
+            [[-1 if token == '*' else int(token) for token in row.split()] for row in rows if row.strip()],
+            dtype=np.int64,
+        )
+    except ValueError as exc:  # a token that is no integer, or rows of different lengths
+        raise InvalidInput(f'{directory}: malformed nview-corners: {exc}') from None
     if tracks.shape != (len(points), len(p_files)):
-        raise ValueError(f'{directory}: tracks are {tracks.shape}, expected ({len(points)}, {len(p_files)})')
+        raise InvalidInput(f'{directory}: tracks are {tracks.shape}, expected ({len(points)}, {len(p_files)})')
 
     mirrored = _median_depth_sign(points, projections, tracks) < 0
     if mirrored:  # negate the points, P <- P diag(-1, -1, -1, 1): projections unchanged
         points = -points
         projections = [P @ np.diag([-1.0, -1.0, -1.0, 1.0]) for P in projections]
         if _median_depth_sign(points, projections, tracks) < 0:
-            raise ValueError(f'{directory}: points lie behind the cameras either way')
+            raise InvalidInput(f'{directory}: points lie behind the cameras either way')
     size = image_size or IMAGE_SIZES.get(name)
     if size is None:
-        raise ValueError(f'{directory}: unknown image size; pass it explicitly')
+        raise InvalidInput(f'{directory}: unknown image size; pass it explicitly')
     return VggSet(name, size, points, tuple(projections), tuple(corners), tracks, mirrored)
 
 
@@ -141,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
                 'ici.units': 'arbitrary (reconstruction scale), not metres',
             },
         )
-    except (ValueError, OSError) as exc:
+    except (IciError, OSError) as exc:
         print(f'ici-convert-vgg: error: {exc}', file=sys.stderr)
         return 2
     print(f'wrote {args.output} ({len(data.projections)} views, {len(data.points)} points) and {map_path}')

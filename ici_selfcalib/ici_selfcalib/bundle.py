@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ici_geometry import rotation_from_rotvec
+from ici_geometry.errors import NoSolution
 from ici_selfcalib.calibration import Calibration
 from ici_selfcalib.essential import motion_from_fundamental, triangulate_views
 from ici_selfcalib.kruppa import ImageFrame
@@ -246,7 +247,7 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     robust cost by less than RELATIVE_COST_TOLERANCE or no damping makes it descend.
     """
     if len(reconstruction.cameras) < 2 or len(reconstruction.points) < MIN_POINTS:
-        raise ValueError(f'bundle adjustment needs 2 cameras and {MIN_POINTS} points, got '
+        raise NoSolution(f'bundle adjustment needs 2 cameras and {MIN_POINTS} points, got '
                          f'{len(reconstruction.cameras)} and {len(reconstruction.points)}')
     frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep = _unpack(reconstruction, tracks)
     n_cams, n_pts = len(frames), len(point_ids)
@@ -389,7 +390,7 @@ def refine_calibration(
         if best is not None and best[1].sigma_px <= 1.5 * max(noise, 0.1):  # fits as well as the noise allows
             break
     if best is None:
-        raise ValueError('bundle adjustment: too little of the scene could be reconstructed')
+        raise NoSolution('bundle adjustment: too little of the scene could be reconstructed')
     reconstruction, fit = best
     std = np.sqrt(np.maximum(np.diag(fit.covariance), 0.0))
     kruppa = result.calibration

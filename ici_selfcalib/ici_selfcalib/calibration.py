@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ici_geometry.errors import Degenerate, InvalidInput, NoSolution
 from ici_geometry.least_squares import levenberg_marquardt
 from ici_selfcalib.kruppa import (
     ImageFrame,
@@ -73,17 +74,17 @@ def self_calibrate(
     intrinsics no camera has (see :func:`implausibility`).
     """
     if method not in {'svd', 'zf'}:
-        raise ValueError(f"method must be 'svd' or 'zf', got {method!r}")
+        raise InvalidInput(f"method must be 'svd' or 'zf', got {method!r}")
     Fs = [np.asarray(F, float) for F in fundamentals]
     if any(F.shape != (3, 3) or not np.all(np.isfinite(F)) for F in Fs):
-        raise ValueError('every fundamental matrix must be a finite 3x3 matrix')
+        raise InvalidInput('every fundamental matrix must be a finite 3x3 matrix')
     unknowns = 5 if skew else 4
     if 2 * len(Fs) < unknowns:
-        raise ValueError(f'{unknowns} unknowns need at least {math.ceil(unknowns / 2)} fundamental matrices, got {len(Fs)}')
+        raise InvalidInput(f'{unknowns} unknowns need at least {math.ceil(unknowns / 2)} fundamental matrices, got {len(Fs)}')
     if covariances is not None and len(covariances) != len(Fs):
-        raise ValueError('one covariance per fundamental matrix')
+        raise InvalidInput('one covariance per fundamental matrix')
     if covariances is not None and method == 'zf':
-        raise ValueError('weighting is implemented for the SVD method only')
+        raise InvalidInput('weighting is implemented for the SVD method only')
     frame = ImageFrame.for_image(image_size)
     normalised = [frame.fundamental(F, None if covariances is None else np.asarray(covariances[k], float))
                   for k, F in enumerate(Fs)]
@@ -93,9 +94,10 @@ def self_calibrate(
     else:
         pairs = classical_kruppa(Fns)
 
+    start_pairs = pairs if method == 'svd' else SimplifiedKruppa.from_fundamentals(Fns)  # rank < 2: Degenerate
     try:
-        starts = [closed_form_focals(pairs if method == 'svd' else SimplifiedKruppa.from_fundamentals(Fns))]
-    except ValueError:
+        starts = [closed_form_focals(start_pairs)]
+    except NoSolution:
         # e.g. translations along an image axis make every pair's conics dependent (Table 2):
         # start from a few fields of view instead, principal point at the centre
         starts = [(f, f) for f in (0.6, 1.0, 1.6)]
@@ -124,7 +126,7 @@ def self_calibrate(
     params[:2] = np.abs(params[:2])  # the same K: alpha enters only squared
     singular = np.linalg.svd(jacobian, compute_uv=False)
     if singular[-1] < 1e-8 * singular[0]:
-        raise ValueError(
+        raise Degenerate(
             'the fundamental matrices do not constrain every intrinsic parameter '
             f'(Jacobian rank {int(np.sum(singular >= 1e-8 * singular[0]))} < {len(params)}); e.g. ZF with '
             'translations along an image axis (Table 2), or too few independent pairs',
@@ -145,7 +147,7 @@ def self_calibrate(
     )
     # far-off noise or a near-critical motion can drive the fit to intrinsics no camera has
     if (reason := implausibility(calibration, image_size)) is not None:
-        raise ValueError(f'the Kruppa fit gave implausible intrinsics ({reason})')
+        raise NoSolution(f'the Kruppa fit gave implausible intrinsics ({reason})')
     return calibration
 
 
@@ -186,13 +188,13 @@ def _best_start(pairs, starts, skew, weights, scales, max_iterations) -> NDArray
             return params
         try:
             fitted, residuals, _, _ = _levenberg_marquardt(pairs, params, weights, scales, max_iterations)
-        except ValueError:
+        except NoSolution:  # the residuals are undefined at this start
             continue
         fitted[:2] = np.abs(fitted[:2])  # K = A A^T depends on alpha_u, alpha_v only through their squares
         if residuals @ residuals < best_cost and fitted[0] > 0 and fitted[1] > 0:
             best, best_cost = fitted, residuals @ residuals
     if best is None:
-        raise ValueError('no start led to a valid calibration (degenerate fundamental matrices?)')
+        raise NoSolution('no start led to a valid calibration (degenerate fundamental matrices?)')
     return best
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ici_geometry import rotation_from_rotvec
+from ici_geometry.errors import InvalidInput, NoSolution
 from ici_geometry.rotations import hat
 
 MIN_INLIERS = 15
@@ -132,18 +133,18 @@ def estimate_fundamental(
     """F with x2^T F x1 = 0 from matched pixels (n >= 8), its covariance, inliers and usability flags."""
     p1, p2 = np.asarray(pts1, float), np.asarray(pts2, float)
     if p1.ndim != 2 or p1.shape[1] != 2 or p1.shape != p2.shape:
-        raise ValueError(f'pts1 and pts2 must both be (n, 2), got {p1.shape} and {p2.shape}')
+        raise InvalidInput(f'pts1 and pts2 must both be (n, 2), got {p1.shape} and {p2.shape}')
     if not (np.all(np.isfinite(p1)) and np.all(np.isfinite(p2))):
-        raise ValueError('non-finite pixel coordinates')
+        raise InvalidInput('non-finite pixel coordinates')
     if len(p1) < 8:
-        raise ValueError(f'a fundamental matrix needs at least 8 correspondences, got {len(p1)}')
+        raise InvalidInput(f'a fundamental matrix needs at least 8 correspondences, got {len(p1)}')
     cv2.setRNGSeed(rng_seed)
     F_robust, mask = cv2.findFundamentalMat(p1, p2, cv2.USAC_MAGSAC, threshold_px, confidence, 10000)
     if F_robust is None or F_robust.shape != (3, 3):
-        raise ValueError('no fundamental matrix is consistent with these correspondences')
+        raise NoSolution('no fundamental matrix is consistent with these correspondences')
     inliers = mask.ravel().astype(bool)
     if inliers.sum() < 8:
-        raise ValueError(f'only {int(inliers.sum())} correspondences agree on a fundamental matrix')
+        raise NoSolution(f'only {int(inliers.sum())} correspondences agree on a fundamental matrix')
     T1, T2 = _normalizer(p1[inliers]), _normalizer(p2[inliers])
     F_n = None
     for _ in range(3):  # refine, then re-classify with the refined F (the robust stage's F is rough)

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from ici_geometry.errors import InvalidInput
 from ici_selfcalib.calibration import Calibration
 from ici_selfcalib.tracks import calibrate_from_tracks
 
@@ -23,12 +24,12 @@ def gray_image(image: NDArray) -> NDArray[np.uint8]:
     """(H, W) uint8 grey from grey or BGR uint8; ValueError for anything else."""
     image = np.asarray(image)
     if image.dtype != np.uint8:
-        raise ValueError(f'images must be uint8, got {image.dtype}')
+        raise InvalidInput(f'images must be uint8, got {image.dtype}')
     if image.ndim == 2:
         return image
     if image.ndim == 3 and image.shape[2] == 3:
         return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    raise ValueError(f'images must be grayscale (H, W) or BGR (H, W, 3), got shape {image.shape}')
+    raise InvalidInput(f'images must be grayscale (H, W) or BGR (H, W, 3), got shape {image.shape}')
 
 
 def detect(gray: NDArray[np.uint8], features: str = 'sift', max_features: int = 4000):
@@ -37,7 +38,7 @@ def detect(gray: NDArray[np.uint8], features: str = 'sift', max_features: int = 
     elif features == 'orb':
         detector = cv2.ORB_create(nfeatures=max_features)
     else:
-        raise ValueError(f"features must be 'sift' or 'orb', got {features!r}")
+        raise InvalidInput(f"features must be 'sift' or 'orb', got {features!r}")
     keypoints, descriptors = detector.detectAndCompute(gray, None)
     points = np.array([k.pt for k in keypoints], float).reshape(-1, 2)
     return points, descriptors
@@ -92,7 +93,7 @@ def build_tracks(points: list[NDArray[np.float64]], matches: dict[tuple[int, int
 def tracks_from_images(images: Sequence[NDArray], *, features: str = 'sift', max_features: int = 4000, ratio: float = 0.8):
     grays = [gray_image(image) for image in images]
     if len({g.shape for g in grays}) != 1:
-        raise ValueError('all images must have the same size (one camera)')
+        raise InvalidInput('all images must have the same size (one camera)')
     detected = [detect(g, features, max_features) for g in grays]
     matches = {
         (i, j): match(detected[i][1], detected[j][1], features, ratio)
@@ -111,6 +112,6 @@ def calibrate_from_images(
 ) -> Calibration:
     """Constant intrinsics of the camera that took ``images`` (grayscale or BGR uint8, one size)."""
     if len(images) < 3:
-        raise ValueError(f'self-calibration needs at least 3 images, got {len(images)}')
+        raise InvalidInput(f'self-calibration needs at least 3 images, got {len(images)}')
     tracks, image_size = tracks_from_images(images, features=features, max_features=max_features)
     return calibrate_from_tracks(tracks, image_size, refine=refine)

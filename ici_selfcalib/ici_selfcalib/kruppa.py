@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ici_geometry.errors import Degenerate, InvalidInput, NoSolution
 from ici_selfcalib.svd_derivatives import svd_jacobian
 
 
@@ -96,7 +97,7 @@ def intrinsics_from_K(K: NDArray[np.float64]) -> NDArray[np.float64]:  # noqa: N
     try:
         L = np.linalg.cholesky(np.linalg.inv(K))  # K^-1 = L L^T = A^-T A^-1 with A^-T = L
     except np.linalg.LinAlgError:
-        raise ValueError('K is not positive definite') from None
+        raise InvalidInput('K is not positive definite') from None
     A = np.linalg.inv(L.T)
     return A / A[2, 2]
 
@@ -161,7 +162,7 @@ class SimplifiedKruppa(RatioConstraints):
     def from_fundamentals(cls, fundamentals, covariances=None) -> SimplifiedKruppa:
         U, d, Vt = np.linalg.svd(np.asarray(fundamentals, float).reshape(-1, 3, 3))
         if np.any(d[:, 1] < 1e-9 * d[:, 0]):
-            raise ValueError('F has rank below 2')
+            raise Degenerate('F has rank below 2')
         V = Vt.transpose(0, 2, 1)
         r, s = d[:, 0], d[:, 1]
         u1, u2, v1, v2 = U[:, :, 0], U[:, :, 1], V[:, :, 0], V[:, :, 1]
@@ -194,7 +195,7 @@ class SimplifiedKruppa(RatioConstraints):
     def residual_variances(self, K: NDArray[np.float64]) -> NDArray[np.float64]:  # noqa: N803
         """sigma^2 of pi_12, pi_13, pi_23 per pair, (N, 3): Eqs. 31-32 with the SVD Jacobian of App. B."""
         if self.covariances is None:
-            raise ValueError('no covariance of F')
+            raise InvalidInput('no covariance of F')
         k = np.asarray(K, float).ravel()
         n, d = self.ratios(K)
         dn, dd = self.numerator_gradients @ k, self.denominator_gradients @ k  # (N, 3, 9 of F)
@@ -223,7 +224,7 @@ def closed_form_focals(pairs: SimplifiedKruppa, max_aspect: float = 2.0) -> tupl
             if k1 > 0 and k2 > 0 and 1 / max_aspect**2 < k2 / k1 < max_aspect**2:
                 candidates.append((math.sqrt(k1), math.sqrt(k2)))
     if not candidates:
-        raise ValueError('the closed-form start found no positive-definite solution with a sane aspect ratio')
+        raise NoSolution('the closed-form start found no positive-definite solution with a sane aspect ratio')
     focal = np.median(np.array(candidates), axis=0)
     return float(focal[0]), float(focal[1])
 

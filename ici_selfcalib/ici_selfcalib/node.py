@@ -31,12 +31,13 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_srvs.srv import Trigger
 
 from ici_geometry import Intrinsics
+from ici_geometry.errors import InvalidInput
 from ici_msgs_shim import RclpyBackend, camera_info, observations_from_cloud
 from ici_msgs_shim.camera_yaml import write_camera_yaml
-from ici_msgs_shim.runner import run_node
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN, diagnostic_array
 from ici_msgs_shim.images import image_from_msg
 from ici_msgs_shim.qos import LATCHED, QosSpec, to_rclpy
+from ici_msgs_shim.runner import run_node
 from ici_selfcalib.session import ImageSession, SessionSettings, TrackSession
 
 BACKEND = RclpyBackend()
@@ -75,13 +76,13 @@ class SelfCalibrationNode(Node):
         self.declare_parameter('diagnostics_period_s', 1.0, _descriptor('seconds between /diagnostics', P.PARAMETER_DOUBLE))
         self.source = self.get_parameter('source').value
         if self.source not in ('landmarks', 'image'):
-            raise ValueError(f"source must be 'landmarks' or 'image', got {self.source!r}")
+            raise InvalidInput(f"source must be 'landmarks' or 'image', got {self.source!r}")
         features = self.get_parameter('features').value
         if features not in ('sift', 'orb'):
-            raise ValueError(f"features must be 'sift' or 'orb', got {features!r}")
+            raise InvalidInput(f"features must be 'sift' or 'orb', got {features!r}")
         width, height = self.get_parameter('image_width').value, self.get_parameter('image_height').value
         if self.source == 'landmarks' and (width <= 0 or height <= 0):
-            raise ValueError('image_width and image_height must be set (positive) for the landmarks source')
+            raise InvalidInput('image_width and image_height must be set (positive) for the landmarks source')
         self.image_size = (width, height) if width > 0 and height > 0 else None  # image source: from the first image
         self.session: TrackSession | None = None
         if self.image_size is not None:

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ici_geometry.errors import IciError, InvalidInput
 from ici_selfcalib.calibration import Calibration
 from ici_selfcalib.images import build_tracks, detect, gray_image, match
 from ici_selfcalib.tracks import calibrate_from_tracks
@@ -89,7 +90,7 @@ class TrackSession:
             calibration = calibrate_from_tracks(
                 frames, self.settings.image_size, refine=self.settings.refine, skew=self.settings.skew,
             )
-        except ValueError as exc:
+        except IciError as exc:  # refused with a reason (degenerate, too little data, ...)
             return None, str(exc)
         relative = {k: calibration.std[k] / max(abs(getattr(calibration, k)), 1.0) for k in ('fx', 'fy')}
         relative.update({k: calibration.std[k] / max(self.settings.image_size) for k in ('u0', 'v0')})
@@ -136,7 +137,7 @@ class ImageSession(TrackSession):
         self.frames_seen += 1
         gray = gray_image(pixels)
         if gray.shape[::-1] != tuple(self.settings.image_size):
-            raise ValueError(f'image is {gray.shape[1]}x{gray.shape[0]}, the session is for '
+            raise InvalidInput(f'image is {gray.shape[1]}x{gray.shape[0]}, the session is for '
                              f'{self.settings.image_size[0]}x{self.settings.image_size[1]}')
         points, descriptors = detect(gray, self.features, self.max_features)
         if len(points) < self.settings.min_common_tracks:

@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from ici_geometry.errors import Degenerate
+
 
 def svd_jacobian(U: NDArray[np.float64], d: NDArray[np.float64], V: NDArray[np.float64]):  # noqa: N803
     """dd/dA (3, 9), dU/dA (3, 3, 9), dV/dA (3, 3, 9); A's entries in row-major order (i, j) -> 3 i + j."""
@@ -27,7 +29,7 @@ def svd_jacobian(U: NDArray[np.float64], d: NDArray[np.float64], V: NDArray[np.f
         b1, b2 = np.outer(U[:, k], V[:, l]).ravel(), -np.outer(U[:, l], V[:, k]).ravel()
         determinant = d[l] ** 2 - d[k] ** 2
         if abs(determinant) < 1e-14 * max(d[0] ** 2, 1e-300):
-            raise ValueError('repeated singular values: the SVD is not differentiable here')
+            raise Degenerate('repeated singular values: the SVD is not differentiable here')
         psi_u[:, k, l] = (b1 * d[l] - d[k] * b2) / determinant
         psi_v[:, k, l] = (d[l] * b2 - d[k] * b1) / determinant
         psi_u[:, l, k], psi_v[:, l, k] = -psi_u[:, k, l], -psi_v[:, k, l]

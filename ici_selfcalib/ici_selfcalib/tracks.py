@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ici_geometry.errors import Degenerate, IciError, InvalidInput, NoSolution
 from ici_selfcalib.calibration import Calibration, self_calibrate
 from ici_selfcalib.essential import RelativeMotion, motion_from_fundamental
 from ici_selfcalib.fundamental import FundamentalEstimate, estimate_fundamental
@@ -53,7 +54,7 @@ def estimate_pairs(tracks, min_common: int = MIN_COMMON_TRACKS, threshold_px: fl
             continue
         try:
             estimate = estimate_fundamental(pts1, pts2, threshold_px=threshold_px)
-        except ValueError as exc:
+        except IciError as exc:  # the pair is unusable, and the reason says why
             pairs.append(PairEstimate((i, j), None, str(exc), pts1, pts2))
             continue
         pairs.append(PairEstimate((i, j), estimate, '; '.join(estimate.flags), pts1, pts2))
@@ -92,29 +93,31 @@ def calibrate_tracks(
 ) -> TrackCalibration:
     """The Kruppa stage with everything it used and why pairs were left out."""
     if len(tracks) < 3:
-        raise ValueError(f'self-calibration needs at least 3 frames, got {len(tracks)}')
+        raise InvalidInput(f'self-calibration needs at least 3 frames, got {len(tracks)}')
     pairs = estimate_pairs(tracks, threshold_px=threshold_px)
     used = [p for p in pairs if p.estimate is not None and not p.reason]
     if 2 * len(used) < (5 if skew else 4):
         reasons = '; '.join(f'{p.frames}: {p.reason}' for p in pairs if p.reason)
-        raise ValueError(f'only {len(used)} usable frame pairs ({reasons})')
+        raise Degenerate(f'only {len(used)} usable frame pairs ({reasons})')
     try:
         calibration = self_calibrate(
             [p.estimate.F for p in used], image_size, covariances=[p.estimate.covariance for p in used], skew=skew,
         )
-    except ValueError as exc:
+    except (Degenerate, NoSolution):
         # the Kruppa fit failed or gave intrinsics no camera has: a critical motion is the likeliest
         # cause and the one worth reporting; a nominal K is enough to see it
         motions = [motion_from_fundamental(p.estimate.F, nominal_intrinsics(image_size), p.pts1[p.estimate.inliers],
                                            p.pts2[p.estimate.inliers]) for p in used]
         reason = critical_motion(motions)
-        raise ValueError(f'degenerate: {reason}' if reason else str(exc)) from None
+        if reason is None:
+            raise
+        raise Degenerate(f'degenerate: {reason}') from None
     trusted = [p for p, w in zip(used, calibration.pair_weights) if w >= 0.1]
     motions = [motion_from_fundamental(p.estimate.F, calibration.K, p.pts1[p.estimate.inliers],
                                        p.pts2[p.estimate.inliers]) for p in trusted]
     reason = critical_motion(motions)
     if reason is not None:
-        raise ValueError(f'degenerate: {reason}')
+        raise Degenerate(f'degenerate: {reason}')
     return TrackCalibration(calibration, pairs, motions)
 
 
