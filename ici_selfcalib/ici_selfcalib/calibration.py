@@ -94,6 +94,14 @@ def self_calibrate(
     else:
         pairs = classical_kruppa(Fns)
 
+    defined = pairs.defined()
+    if defined.sum() < unknowns:
+        undefined_pairs = np.flatnonzero(~defined.all(axis=1)).tolist()
+        raise Degenerate(
+            f'the fundamental matrices do not constrain every intrinsic parameter: {int((~defined).sum())} of '
+            f'{defined.size} constraints are 0 / 0 for every K (pairs {undefined_pairs}), {int(defined.sum())} remain '
+            f'for {unknowns} unknowns; e.g. ZF with translations along an image axis (Table 2)',
+        )
     start_pairs = pairs if method == 'svd' else SimplifiedKruppa.from_fundamentals(Fns)  # rank < 2: Degenerate
     try:
         starts = [closed_form_focals(start_pairs)]
@@ -103,19 +111,20 @@ def self_calibrate(
         starts = [(f, f) for f in (0.6, 1.0, 1.6)]
     weights = np.ones(len(pairs))
     weighted = covariances is not None
-    scales = _residual_scales(pairs, None, weighted)
+    scales = _residual_scales(pairs, None, weighted, defined)
     params = _best_start(pairs, starts, skew, weights, scales, max_iterations)
     total_iterations = 0
     for _ in range(10):
         if weighted:
-            scales = _residual_scales(pairs, params, weighted)
+            scales = _residual_scales(pairs, params, weighted, defined)
         previous = params
         params, residuals, jacobian, iterations = _levenberg_marquardt(pairs, params, weights, scales, max_iterations)
         total_iterations += iterations
         new_weights = weights
         if robust:
             per_pair = np.sqrt(np.sum(residuals.reshape(len(pairs), -1) ** 2, axis=1) / np.maximum(weights, 1e-12))
-            scale = 2.5 * max(float(np.median(per_pair)), 1e-12)  # Cauchy scale from the median pair residual
+            # Cauchy scale from the median residual of the pairs that constrain anything
+            scale = 2.5 * max(float(np.median(per_pair[defined.any(axis=1)])), 1e-12)
             new_weights = 1.0 / (1.0 + (per_pair / scale) ** 2)
         settled = np.allclose(new_weights, weights, atol=1e-3)
         weights = new_weights
@@ -124,15 +133,21 @@ def self_calibrate(
             break
 
     params[:2] = np.abs(params[:2])  # the same K: alpha enters only squared
+    # Rank: relative to the largest singular value of the fitted (weighted) Jacobian, and absolutely for
+    # the raw one. Unweighted, the residuals are differences of ratios of forms in unit vectors, in a
+    # frame where focal lengths are ~1, so a constraining pair has derivatives of order one; a
+    # Jacobian that is all rounding noise (pure translation: every K fits, ~1e-13) has no rank at all.
+    raw = _evaluate(pairs, params, np.ones(len(pairs)), np.where(defined, 1.0, np.inf))
     singular = np.linalg.svd(jacobian, compute_uv=False)
-    if singular[-1] < 1e-8 * singular[0]:
+    raw_singular = np.linalg.svd(raw[1], compute_uv=False) if raw is not None else np.zeros(len(params))
+    rank = min(int(np.sum(singular >= 1e-8 * singular[0])), int(np.sum(raw_singular >= 1e-8 * max(raw_singular[0], 1.0))))
+    if rank < len(params):
         raise Degenerate(
-            'the fundamental matrices do not constrain every intrinsic parameter '
-            f'(Jacobian rank {int(np.sum(singular >= 1e-8 * singular[0]))} < {len(params)}); e.g. ZF with '
-            'translations along an image axis (Table 2), or too few independent pairs',
+            f'the fundamental matrices do not constrain every intrinsic parameter (Jacobian rank {rank} < '
+            f'{len(params)}); e.g. pure translation (a critical motion) or too few independent pairs',
         )
     A = _parameters_to_pixels(params, frame)
-    m, p = len(residuals), len(params)
+    m, p = int(defined.sum()), len(params)  # undefined residuals are held at zero
     sigma2 = float(residuals @ residuals) / max(m - p, 1) if not weighted else max(float(residuals @ residuals) / max(m - p, 1), 1e-300)
     covariance = sigma2 * np.linalg.pinv(jacobian.T @ jacobian)
     std_n = np.sqrt(np.maximum(np.diag(covariance), 0.0))
@@ -142,7 +157,7 @@ def self_calibrate(
     calibration = Calibration(
         fx=float(A[0, 0]), fy=float(A[1, 1]), u0=float(A[0, 2]), v0=float(A[1, 2]),
         skew_angle=float(params[4]) if skew else math.pi / 2, K=A, std=std,
-        residual=float(np.sqrt(np.mean(residuals**2))), pair_weights=weights, method=method,
+        residual=float(np.sqrt(np.sum(residuals**2) / m)), pair_weights=weights, method=method,
         iterations=total_iterations,
     )
     # far-off noise or a near-critical motion can drive the fit to intrinsics no camera has
@@ -169,15 +184,20 @@ def implausibility(calibration, image_size: tuple[int, int]) -> str | None:
     return None
 
 
-def _residual_scales(pairs: RatioConstraints, params, weighted: bool) -> NDArray[np.float64]:
-    """Standard deviation of every residual (Eq. 31) at ``params``; ones when unweighted or before a start."""
+def _residual_scales(pairs: RatioConstraints, params, weighted: bool, defined) -> NDArray[np.float64]:
+    """Standard deviation of every residual (Eq. 31) at ``params``; ones when unweighted or before a start.
+
+    Undefined (0 / 0) residuals get an infinite scale: :func:`_evaluate` holds them at zero.
+    """
     if not weighted or params is None:
-        return np.ones((len(pairs), pairs.residual_count))
-    A = intrinsic_matrix(params)
-    K = A @ A.T
-    with np.errstate(divide='ignore', invalid='ignore'):
-        variances = pairs.residual_variances(K)
-    return np.sqrt(np.where(np.isfinite(variances) & (variances > 0), variances, 1.0))
+        scales = np.ones((len(pairs), pairs.residual_count))
+    else:
+        A = intrinsic_matrix(params)
+        K = A @ A.T
+        with np.errstate(divide='ignore', invalid='ignore'):
+            variances = pairs.residual_variances(K)
+        scales = np.sqrt(np.where(np.isfinite(variances) & (variances > 0), variances, 1.0))
+    return np.where(defined, scales, np.inf)
 
 
 def _best_start(pairs, starts, skew, weights, scales, max_iterations) -> NDArray[np.float64]:
@@ -206,9 +226,11 @@ def _evaluate(pairs: RatioConstraints, params, weights, scales):
     dK = dA_p @ A.T + A @ dA_p.transpose(0, 2, 1)  # dA A^T + A dA^T, one 3x3 per parameter
     root_w = np.sqrt(weights)[:, None]
     # a trial K can make a ratio 0 / 0 (a degenerate pair); non-finite results reject that step below
+    used = np.isfinite(scales)  # undefined residuals (infinite scale) are held at zero
     with np.errstate(divide='ignore', invalid='ignore'):
-        residuals = (root_w * pairs.residuals(K) / scales).ravel()
-        jacobian = ((root_w / scales)[:, :, None] * (pairs.jacobian(K) @ dK.reshape(len(params), 9).T)).reshape(len(residuals), -1)
+        residuals = np.where(used, root_w * pairs.residuals(K) / scales, 0.0).ravel()
+        jacobian = np.where(used[:, :, None], (root_w / scales)[:, :, None] * (pairs.jacobian(K) @ dK.reshape(len(params), 9).T),
+                            0.0).reshape(len(residuals), -1)
     if not np.all(np.isfinite(residuals)) or not np.all(np.isfinite(jacobian)):
         return None
     return residuals, jacobian

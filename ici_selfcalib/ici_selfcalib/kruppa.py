@@ -142,6 +142,20 @@ class RatioConstraints:
         dq = (self.numerators * d[..., None] - n[..., None] * self.denominators) / d[..., None] ** 2
         return self.differences @ dq
 
+    def defined(self, tolerance: float = 1e-8) -> NDArray[np.bool_]:
+        """(N, R): residuals that are not 0 / 0 for every K.
+
+        A ratio is undefined when its numerator and denominator forms both
+        vanish (below ``tolerance`` times the pair's largest form): ZF's
+        top-row constraints when a translation lies along the x axis (Table 2).
+        A residual is undefined if it involves an undefined ratio. With F of
+        unit norm every form of a well-posed pair has a norm of order one.
+        """
+        n_norm, d_norm = np.linalg.norm(self.numerators, axis=2), np.linalg.norm(self.denominators, axis=2)
+        scale = np.maximum(n_norm.max(axis=1), d_norm.max(axis=1))[:, None]
+        undefined_ratio = (n_norm <= tolerance * scale) & (d_norm <= tolerance * scale)  # (N, 3)
+        return ~((undefined_ratio.astype(float) @ (self.differences != 0).T) > 0)
+
 
 PI_DIFFERENCES = np.array([[1.0, -1.0, 0.0], [1.0, 0.0, -1.0], [0.0, 1.0, -1.0]])  # pi_12, pi_13, pi_23
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from selfcalib_scenes import A_TRUE, IMAGE_SIZE, TABLE_1, TABLE_2, camera_sequence, section_7_1_tracks
 
-from ici_geometry import project, rotation_from_rotvec
+from ici_geometry import Degenerate, InvalidInput, NoSolution, project, rotation_from_rotvec
 from ici_geometry.rotations import hat
 from ici_selfcalib.calibration import self_calibrate
 from ici_selfcalib.fundamental import estimate_fundamental
@@ -97,8 +97,44 @@ def test_table_2_motions_are_singular_for_zf_but_not_for_svd() -> None:
     Fs = exact_fundamentals(cameras)
     assert np.allclose(Fs[0][0], 0, atol=1e-12) and np.allclose(Fs[2][0], 0, atol=1e-12)
     assert np.allclose(calibrated(self_calibrate(Fs, IMAGE_SIZE)), TRUTH, rtol=1e-6)
-    with pytest.raises(ValueError):
+    # pairs 0 and 2 lose both ZF constraints; pair 1's two cannot fix four unknowns
+    with pytest.raises(Degenerate, match=r'4 of 6 constraints are 0 / 0 for every K \(pairs \[0, 2\]\), 2 remain'):
         self_calibrate(Fs, IMAGE_SIZE, method='zf')
+
+
+def test_zf_fits_the_constraints_that_remain_defined() -> None:
+    """Table 2's pairs beside Table 1's: the 0 / 0 constraints are left out, the rest fix K exactly."""
+    Fs = exact_fundamentals(camera_sequence(TABLE_2)) + exact_fundamentals(camera_sequence(TABLE_1))
+    assert np.allclose(calibrated(self_calibrate(Fs, IMAGE_SIZE, method='zf')), TRUTH, rtol=1e-6)
+
+
+@pytest.mark.parametrize('method', ['svd', 'zf'])
+def test_pure_translation_leaves_the_intrinsics_unconstrained(method) -> None:
+    """F = A^-T [t]x A^-1 satisfies the Kruppa equations for every K: a critical motion (rank check)."""
+    A_inv = np.linalg.inv(A_TRUE)
+    Fs = [A_inv.T @ hat(np.array(t)) @ A_inv for t in ([0.0, 0.0, 1.0], [0.3, 0.1, 1.0], [-0.2, 0.4, 1.0])]
+    with pytest.raises(Degenerate, match=r'do not constrain every intrinsic parameter \(Jacobian rank'):
+        self_calibrate([F / np.linalg.norm(F) for F in Fs], IMAGE_SIZE, method=method)
+
+
+def test_a_fit_no_camera_could_give_is_refused() -> None:
+    """Exact F of a 60 px focal length (a 158 degree field of view) give exactly that: implausible."""
+    A = np.array([[60.0, 0, 310.0], [0, 60.0, 270.0], [0, 0, 1.0]])
+    with pytest.raises(NoSolution, match=r'implausible intrinsics \(focal lengths 60, 60 px'):
+        self_calibrate(exact_fundamentals(camera_sequence(TABLE_1), A), IMAGE_SIZE)
+
+
+def test_no_valid_start_is_refused_with_the_reason(monkeypatch) -> None:
+    """When the closed form fails and the fit is undefined at every fallback start."""
+    import ici_selfcalib.calibration as calibration
+
+    def undefined(*_args, **_kwargs):
+        raise NoSolution('undefined at this start')
+
+    monkeypatch.setattr(calibration, 'closed_form_focals', undefined)
+    monkeypatch.setattr(calibration, '_levenberg_marquardt', undefined)
+    with pytest.raises(NoSolution, match='no start led to a valid calibration'):
+        self_calibrate(exact_fundamentals(camera_sequence(TABLE_1)), IMAGE_SIZE)
 
 
 def test_closed_form_start_is_exact_when_its_assumptions_hold() -> None:
