@@ -15,6 +15,8 @@ from pathlib import Path
 
 import yaml
 
+from ici_geometry.errors import InvalidInput
+
 NODES = ('ici_localizer', 'ici_selfcalib')
 
 
@@ -22,62 +24,44 @@ def load_parameters(path: Path) -> dict[str, dict]:
     try:
         document = yaml.safe_load(path.read_text())
     except (OSError, yaml.YAMLError) as exc:
-        raise ValueError(f'{path}: cannot read parameters: {exc}') from None
+        raise InvalidInput(f'{path}: cannot read parameters: {exc}') from None
     if not isinstance(document, dict):
-        raise ValueError(f'{path}: expected a mapping of node names')
+        raise InvalidInput(f'{path}: expected a mapping of node names')
     unknown = sorted(set(document) - set(NODES))
     if unknown:
-        raise ValueError(f'{path}: unknown nodes {unknown} (expected some of {list(NODES)})')
+        raise InvalidInput(f'{path}: unknown nodes {unknown} (expected some of {list(NODES)})')
     parameters = {}
     for name, section in document.items():
         values = (section or {}).get('ros__parameters', {})
         if not isinstance(values, dict):
-            raise ValueError(f'{path}: {name}.ros__parameters must be a mapping')
+            raise InvalidInput(f'{path}: {name}.ros__parameters must be a mapping')
         parameters[name] = values
     return parameters
 
 
 def main(argv: list[str] | None = None) -> int:
+    from ici_msgs_shim.runner import parse_command_line, report_failure, run_nodes
+
     parser = argparse.ArgumentParser(prog='ici-bringup', description=__doc__.splitlines()[0])
     parser.add_argument('params', type=Path, help='ROS 2 parameters YAML naming the nodes to run')
-    args, ros_args = parser.parse_known_args(argv)
     try:
+        args, ros_argv = parse_command_line(parser, argv)
         parameters = load_parameters(args.params)
-    except ValueError as exc:
-        print(f'ici-bringup: error: {exc}', file=sys.stderr)
-        return 2
+    except InvalidInput as exc:
+        return report_failure('ici-bringup', exc)
 
-    import rclpy
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
     from rclpy.parameter import Parameter
 
     from ici_localizer.node import LocalizerNode
     from ici_selfcalib.node import SelfCalibrationNode
 
     classes = {'ici_localizer': LocalizerNode, 'ici_selfcalib': SelfCalibrationNode}
-    rclpy.init(args=[sys.argv[0], *ros_args])
-    nodes = []
-    try:
-        for name, values in parameters.items():
-            overrides = [Parameter(k, value=v) for k, v in values.items()]
-            nodes.append(classes[name](parameter_overrides=overrides))
-    except ValueError as exc:
-        print(f'ici-bringup: error: {exc}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    executor = MultiThreadedExecutor(num_threads=4)
-    for node in nodes:
-        executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        for node in nodes:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+
+    def factory(name: str, values: dict):
+        return lambda: classes[name](parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
+
+    # one multi-threaded executor: a slow self-calibration callback must not hold up localization
+    return run_nodes('ici-bringup', [factory(n, v) for n, v in parameters.items()], ros_argv=ros_argv, threads=4)
 
 
 if __name__ == '__main__':

@@ -20,12 +20,13 @@ reported in diagnostics, and that frame publishes no pose.
 from __future__ import annotations
 
 import sys
+import traceback
 from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult
+from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -37,6 +38,7 @@ from ici_localizer.frames import LocalizerSettings, LocalizerStats, localize_fra
 from ici_localizer.intrinsics import OPTIONS
 from ici_localizer.motion import MOTION_DOF
 from ici_msgs_shim import (
+    LandmarkMap,
     LayoutError,
     RclpyBackend,
     camera_info,
@@ -46,6 +48,7 @@ from ici_msgs_shim import (
     pose_stamped,
 )
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN, diagnostic_array
+from ici_msgs_shim.node_parameters import DiagnosticsTimer, descriptor
 from ici_msgs_shim.poses import pose_with_covariance_stamped
 from ici_msgs_shim.qos import LATCHED, RELIABLE, QosSpec, to_rclpy
 from ici_msgs_shim.runner import run_node
@@ -53,57 +56,47 @@ from ici_msgs_shim.runner import run_node
 BACKEND = RclpyBackend()
 
 
-def _descriptor(description: str, kind: int, **extra: Any) -> ParameterDescriptor:
-    return ParameterDescriptor(description=description, type=kind, **extra)
-
-
 class LocalizerNode(Node):
+    """Every parameter is validated when set; each accepted change takes effect from the next frame.
+
+    ``landmarks_reliable`` and ``landmarks_queue_depth`` shape the subscription
+    and are read-only (a change is refused, not ignored).
+    """
+
     def __init__(self, **node_options: Any) -> None:
         super().__init__('ici_localizer', **node_options)
-        string, double, integer = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_INTEGER
-        self.declare_parameter('map_file', '', _descriptor('Landmark map YAML; empty: subscribe to landmark_map', string))
-        self.declare_parameter('map_frame', 'map', _descriptor('frame_id of published poses', string))
-        self.declare_parameter('motion', 'general', _descriptor(f'one of {sorted(MOTION_DOF)}', string))
-        self.declare_parameter('unknown_intrinsics', 'fx fy u0 v0', _descriptor(f'one of {list(OPTIONS)}', string))
-        self.declare_parameter(
-            'principal_point', Parameter.Type.DOUBLE_ARRAY,
-            _descriptor("[u0, v0] in pixels; required with unknown_intrinsics 'f'", ParameterType.PARAMETER_DOUBLE_ARRAY),
-        )
-        self.declare_parameter(
-            'ransac_threshold_px', 0.0,
-            _descriptor('RANSAC inlier threshold in pixels; 0 disables RANSAC', double,
-                        floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1000.0)]),
-        )
-        self.declare_parameter(
-            'min_landmarks', 6,
-            _descriptor('frames with fewer known landmarks are rejected', integer,
-                        integer_range=[IntegerRange(from_value=1, to_value=100000)]),
-        )
-        self.declare_parameter('ransac_seed', 0, _descriptor('seed of the RANSAC sampler: replays are reproducible', integer))
-        self.declare_parameter('planar_height', 0.0, _descriptor("camera centre Y for motion 'planar'", double))
-        self.declare_parameter('image_width', 0, _descriptor('for estimated_camera_info (0: unknown)', integer))
-        self.declare_parameter('image_height', 0, _descriptor('for estimated_camera_info (0: unknown)', integer))
-        self.declare_parameter('diagnostics_period_s', 1.0, _descriptor('seconds between /diagnostics messages', double))
-        boolean = ParameterType.PARAMETER_BOOL
+        P = ParameterType
+        self.declare_parameter('map_file', '', descriptor('landmark map YAML; empty: the latched landmark_map topic', P.PARAMETER_STRING))
+        self.declare_parameter('map_frame', 'map', descriptor('frame_id of published poses', P.PARAMETER_STRING))
+        self.declare_parameter('motion', 'general', descriptor(f'one of {sorted(MOTION_DOF)}', P.PARAMETER_STRING))
+        self.declare_parameter('unknown_intrinsics', 'fx fy u0 v0', descriptor(f'one of {list(OPTIONS)}', P.PARAMETER_STRING))
+        self.declare_parameter('principal_point', Parameter.Type.DOUBLE_ARRAY,
+                               descriptor("[u0, v0] in pixels; required with unknown_intrinsics 'f'", P.PARAMETER_DOUBLE_ARRAY))
+        self.declare_parameter('ransac_threshold_px', 0.0, descriptor('RANSAC inlier threshold in pixels; 0 disables RANSAC',
+                                                                      P.PARAMETER_DOUBLE, floating=(0.0, 1000.0)))
+        self.declare_parameter('min_landmarks', 6, descriptor('frames with fewer known landmarks are rejected',
+                                                              P.PARAMETER_INTEGER, integer=(1, 100000)))
+        self.declare_parameter('ransac_seed', 0, descriptor('seed of the RANSAC sampler (replays are reproducible); '
+                                                            'setting it reseeds', P.PARAMETER_INTEGER, integer=(0, 2**63 - 1)))
+        self.declare_parameter('planar_height', 0.0, descriptor("camera centre Y for motion 'planar'", P.PARAMETER_DOUBLE))
+        self.declare_parameter('image_width', 0, descriptor('for estimated_camera_info (0: unknown)', P.PARAMETER_INTEGER,
+                                                            integer=(0, 100000)))
+        self.declare_parameter('image_height', 0, descriptor('for estimated_camera_info (0: unknown)', P.PARAMETER_INTEGER,
+                                                             integer=(0, 100000)))
         self.declare_parameter(
             'landmarks_reliable', False,
-            _descriptor('subscribe reliably (every frame, e.g. replaying a bag for evaluation) instead of with '
-                        'sensor-data QoS (latest frames, best effort); read at start-up', boolean, read_only=True),
+            descriptor('subscribe reliably (every frame, e.g. replaying a bag for evaluation) instead of with '
+                       'sensor-data QoS (latest frames, best effort); read at start-up', P.PARAMETER_BOOL, read_only=True),
         )
-        self.declare_parameter(
-            'landmarks_queue_depth', 5,
-            _descriptor('landmarks subscription queue depth; read at start-up', integer, read_only=True,
-                        integer_range=[IntegerRange(from_value=1, to_value=10000)]),
-        )
+        self.declare_parameter('landmarks_queue_depth', 5, descriptor('landmarks subscription queue depth; read at start-up',
+                                                                      P.PARAMETER_INTEGER, read_only=True, integer=(1, 10000)))
 
         self.stats = LocalizerStats()
         self._rng = np.random.default_rng(self.get_parameter('ransac_seed').value)
         self.settings = self._settings_from({})
-        self.landmark_map = None
-        self._map_source = ''
+        self._file_map: LandmarkMap | None = None
+        self._topic_map: LandmarkMap | None = None  # kept even while a file is used: clearing map_file falls back to it
         self._load_map_file(self.get_parameter('map_file').value)
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
 
         self.pose_publisher = self.create_publisher(PoseStamped, 'pose', to_rclpy(RELIABLE))
         self.covariance_publisher = self.create_publisher(PoseWithCovarianceStamped, 'pose_with_covariance', to_rclpy(RELIABLE))
@@ -117,7 +110,14 @@ class LocalizerNode(Node):
         self.create_subscription(PointCloud2, 'landmarks', self._on_landmarks, to_rclpy(landmarks_qos), raw=True)
         self.create_subscription(PointCloud2, 'landmark_map', self._on_map, to_rclpy(LATCHED), raw=True)
         self._last_estimate = None
-        self._diagnostics_timer = self.create_timer(self.get_parameter('diagnostics_period_s').value, self._publish_diagnostics)
+        self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+    @property
+    def landmark_map(self) -> LandmarkMap | None:
+        """The map in use: the file's if ``map_file`` is set, else the latest on ``landmark_map``."""
+        return self._file_map if self.get_parameter('map_file').value else self._topic_map
 
     # --- parameters -------------------------------------------------------------
     def _value(self, name: str, overrides: dict[str, Any]) -> Any:
@@ -145,36 +145,38 @@ class LocalizerNode(Node):
         ).validate()
 
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        """Refuse a change the node could not apply; rclpy has checked types, ranges and read-only flags."""
         overrides = {p.name: p.value for p in parameters}
         try:
             self._settings_from(overrides)
             if overrides.get('map_file'):
                 load_landmark_map(overrides['map_file'])
-            if 'diagnostics_period_s' in overrides and not overrides['diagnostics_period_s'] > 0:
-                raise InvalidInput('diagnostics_period_s must be positive')
         except InvalidInput as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         self.settings = self._settings_from({})
+        self.diagnostics.apply(parameters)
         for p in parameters:
             if p.name == 'map_file':
                 self._load_map_file(p.value)
+            elif p.name == 'ransac_seed':  # the sampler restarts: frames after this replay like a fresh start
+                self._rng = np.random.default_rng(p.value)
 
     def _load_map_file(self, path: str) -> None:
-        if path:
-            self.landmark_map = load_landmark_map(path)  # validated before: raises only at start-up
-            self._map_source = path
-            self.get_logger().info(f'loaded {len(self.landmark_map)} landmarks from {path}')
+        if not path:
+            self._file_map = None
+            source = f'the landmark_map topic ({len(self._topic_map)} landmarks)' if self._topic_map else 'the landmark_map topic'
+            self.get_logger().info(f'no map_file: using {source}')
+            return
+        self._file_map = load_landmark_map(path)  # validated before a change; at start-up a bad file fails here
+        self.get_logger().info(f'loaded {len(self._file_map)} landmarks from {path}')
 
     # --- callbacks -------------------------------------------------------------
     def _on_map(self, data: bytes) -> None:
-        if self._map_source and self._map_source != 'landmark_map':
-            return  # a map file takes precedence
         try:
-            self.landmark_map = landmark_map_from_cloud(deserialize_message(data, PointCloud2))
-            self._map_source = 'landmark_map'
+            self._topic_map = landmark_map_from_cloud(deserialize_message(data, PointCloud2))
         except Exception as exc:  # noqa: BLE001 - any bad map message is reported, never fatal
             self.get_logger().warning(f'ignoring landmark_map: {exc}')
 
@@ -189,7 +191,11 @@ class LocalizerNode(Node):
         except LayoutError as exc:
             self.stats.record(rejected('layout', str(exc)))
             return
-        outcome = localize_frame(observations.ids, observations.pixels, self.landmark_map, self.settings, self._rng)
+        try:
+            outcome = localize_frame(observations.ids, observations.pixels, self.landmark_map, self.settings, self._rng)
+        except Exception as exc:  # noqa: BLE001 - a bug: logged with its traceback and counted, never a pose
+            self.get_logger().error(f'internal error on the frame at {observations.stamp_ns} ns:\n{traceback.format_exc()}')
+            outcome = rejected('internal_error', f'internal error: {type(exc).__name__}: {exc}')
         self.stats.record(outcome)
         if outcome.estimate is None:
             self.get_logger().debug(f'frame at {observations.stamp_ns} ns rejected: {outcome.reason}')
@@ -210,6 +216,8 @@ class LocalizerNode(Node):
         stats, estimate = self.stats, self._last_estimate
         if self.landmark_map is None:
             level, message = ERROR, 'no landmark map'
+        elif stats.rejected['internal_error']:
+            level, message = ERROR, f'{stats.rejected["internal_error"]} frames hit an internal error (see the log)'
         elif stats.frames and stats.poses == 0:
             level, message = ERROR, f'no pose yet: {stats.last_reason}'
         elif sum(stats.rejected.values()):

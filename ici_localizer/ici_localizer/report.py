@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from ici_geometry import rotation_angle_deg
 from ici_geometry.errors import InvalidInput
+from ici_msgs_shim.runner import parse_command_line, report_failure, ros_graph
 
 
 @dataclass
@@ -86,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--timeout', type=float, default=120.0)
     parser.add_argument('--calibration-only', action='store_true',
                         help='no poses expected (an image bag): wait for ici_selfcalib to finish, report its CameraInfo')
-    args = parser.parse_args(argv)
+    args, ros_argv = parse_command_line(parser, argv)
 
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -101,8 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             comparison.scene_center = load_landmark_map(args.map_file).points.mean(axis=0)
         except InvalidInput as exc:
-            print(f'ici-pose-report: error: {exc}', file=sys.stderr)
-            return 2
+            return report_failure('ici-pose-report', exc)
     last = [time.monotonic()]
 
     def on_pose(target):
@@ -134,36 +134,34 @@ def main(argv: list[str] | None = None) -> int:
                 if comparison.selfcalib_busy:
                     last[0] = time.monotonic()
 
-    rclpy.init()
     try:
-        node = rclpy.create_node('ici_pose_report')
-        qos = to_rclpy(RELIABLE)
-        node.create_subscription(PoseStamped, 'pose', on_pose(comparison.estimates), qos)
-        node.create_subscription(PoseStamped, 'ground_truth/pose', on_pose(comparison.truth), qos)
-        node.create_subscription(CameraInfo, 'estimated_camera_info', on_info(comparison.estimated_focal), qos)
-        node.create_subscription(CameraInfo, 'ground_truth/camera_info', on_info(comparison.true_focal), qos)
-        node.create_subscription(CameraInfo, 'camera_info', on_calibration, to_rclpy(LATCHED))
-        node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
-        deadline = time.monotonic() + args.timeout
-        while time.monotonic() < deadline:
-            rclpy.spin_once(node, timeout_sec=0.05)
-            if args.calibration_only:  # every replayed image taken in and the last calibration done
-                done = (comparison.true_intrinsics and not comparison.selfcalib_busy
-                        and comparison.selfcalib_frames >= len(comparison.true_intrinsics))
-            else:  # poses stopped; a self-calibration still running gets to finish
-                done = bool(comparison.truth) and not comparison.selfcalib_busy
-            if done and time.monotonic() - last[0] > args.idle_timeout:
-                break
-        for _ in range(20):  # let a last latched camera_info / diagnostics message arrive
-            rclpy.spin_once(node, timeout_sec=0.05)
-        print(comparison.format(poses=not args.calibration_only))
-        if args.calibration_only:
-            return 0 if comparison.calibrated is not None else 1
-        return 0 if comparison.summary()['poses'] else 1
+        with ros_graph(ros_argv):
+            node = rclpy.create_node('ici_pose_report')
+            qos = to_rclpy(RELIABLE)
+            node.create_subscription(PoseStamped, 'pose', on_pose(comparison.estimates), qos)
+            node.create_subscription(PoseStamped, 'ground_truth/pose', on_pose(comparison.truth), qos)
+            node.create_subscription(CameraInfo, 'estimated_camera_info', on_info(comparison.estimated_focal), qos)
+            node.create_subscription(CameraInfo, 'ground_truth/camera_info', on_info(comparison.true_focal), qos)
+            node.create_subscription(CameraInfo, 'camera_info', on_calibration, to_rclpy(LATCHED))
+            node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
+            deadline = time.monotonic() + args.timeout
+            while time.monotonic() < deadline:
+                rclpy.spin_once(node, timeout_sec=0.05)
+                if args.calibration_only:  # every replayed image taken in and the last calibration done
+                    done = (comparison.true_intrinsics and not comparison.selfcalib_busy
+                            and comparison.selfcalib_frames >= len(comparison.true_intrinsics))
+                else:  # poses stopped; a self-calibration still running gets to finish
+                    done = bool(comparison.truth) and not comparison.selfcalib_busy
+                if done and time.monotonic() - last[0] > args.idle_timeout:
+                    break
+            for _ in range(20):  # let a last latched camera_info / diagnostics message arrive
+                rclpy.spin_once(node, timeout_sec=0.05)
+            print(comparison.format(poses=not args.calibration_only))
+            if args.calibration_only:
+                return 0 if comparison.calibrated is not None else 1
+            return 0 if comparison.summary()['poses'] else 1
     except KeyboardInterrupt:
         return 130
-    finally:
-        rclpy.try_shutdown()
 
 
 if __name__ == '__main__':

@@ -22,6 +22,7 @@ from ici_msgs_shim.landmark_map import landmark_map_from_cloud
 from ici_msgs_shim.observations import observations_from_cloud
 from ici_msgs_shim.poses import intrinsics_from_camera_info, pose_from_pose_stamped
 from ici_msgs_shim.qos import QosSpec, to_rclpy
+from ici_msgs_shim.runner import parse_command_line, ros_graph
 from ici_msgs_shim.topics import CAMERA_INFO, POINT_CLOUD2, POSE_STAMPED
 
 
@@ -135,21 +136,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('topics', nargs='+')
     parser.add_argument('--idle-timeout', type=float, default=2.0, help='stop after this long without messages')
     parser.add_argument('--timeout', type=float, default=120.0, help='stop after this long in any case')
-    args = parser.parse_args(argv)
+    args, ros_argv = parse_command_line(parser, argv)
     import rclpy
 
-    rclpy.init()
     try:
-        node = rclpy.create_node('ici_listen')
-        stats = listen(node, args.topics, idle_timeout=args.idle_timeout, timeout=args.timeout)
-        total = sum(len(s.arrivals) for s in stats.values())
-        print(f'ici-listen: received {total} messages on {len(stats)}/{len(args.topics)} topics')
-        print(format_stats(stats, args.topics))
-        return 0 if total else 1
+        with ros_graph(ros_argv):
+            node = rclpy.create_node('ici_listen')
+            stats = listen(node, args.topics, idle_timeout=args.idle_timeout, timeout=args.timeout)
+            total = sum(len(s.arrivals) for s in stats.values())
+            print(f'ici-listen: received {total} messages on {len(stats)}/{len(args.topics)} topics')
+            print(format_stats(stats, args.topics))
+            return 0 if total else 1
     except KeyboardInterrupt:
         return 130
-    finally:
-        rclpy.try_shutdown()
 
 
 if __name__ == '__main__':

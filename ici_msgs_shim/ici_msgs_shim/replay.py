@@ -22,6 +22,7 @@ from ici_geometry.errors import InvalidInput
 from ici_msgs_shim.backends import rclpy_message_class
 from ici_msgs_shim.bagio import BagError, BagInfo, bag_info, iter_raw
 from ici_msgs_shim.qos import QosSpec, from_rosbags, to_rclpy
+from ici_msgs_shim.runner import parse_command_line, report_failure, ros_graph
 
 
 @dataclass
@@ -201,23 +202,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument('--min-subscribers', type=int, default=1, metavar='N', help='(default 1)')
     parser.add_argument('--delay', type=float, default=0.0, metavar='SECONDS', help='sleep before playing')
-    args = parser.parse_args(argv)
+    args, ros_argv = parse_command_line(parser, argv)
 
     try:
         info = bag_info(args.bag)
     except BagError as exc:
-        print(f'ici-replay: error: {exc}', file=sys.stderr)
-        return 2
+        return report_failure('ici-replay', str(exc))
     import rclpy
 
-    rclpy.init()
-    try:
+    with ros_graph(ros_argv):
         node = rclpy.create_node('ici_replay')
         try:
             replayer = BagReplayer(node, args.bag, rate=args.rate, topics=args.topics, clock=args.clock)
         except (BagError, InvalidInput) as exc:
-            print(f'ici-replay: error: {exc}', file=sys.stderr)
-            return 2
+            return report_failure('ici-replay', str(exc))
         wait, count = args.wait_for_subscribers, args.min_subscribers
         if wait > 0 and not replayer.wait_for_subscribers(wait, count):
             waiting = ', '.join(replayer.unmatched_topics(count))
@@ -231,8 +229,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f'ici-replay: error: {report.error}', file=sys.stderr)
             return 1
         return 130 if report.interrupted else 0
-    finally:
-        rclpy.try_shutdown()
 
 
 if __name__ == '__main__':

@@ -1,29 +1,131 @@
-"""Running an ici node as a program: start-up errors as one line, clean shutdown on Ctrl-C."""
+"""Running ici programs on a ROS 2 graph: the command line, rclpy's life cycle, start-up errors.
+
+Every ici program that joins the graph (the two nodes, ``ici-bringup``,
+``ici-replay``, ``ici-listen``, ``ici-pose-report``) starts and stops here, so
+all of them take ROS arguments the same way, after their own options::
+
+    ici-listen /pose --ros-args -r __ns:=/robot1 -p use_sim_time:=true
+
+and all of them turn a failure to start (a bad parameter, an unreadable map,
+malformed ROS arguments) into one line ``PROGRAM: error: REASON`` and exit
+status 2 instead of a traceback.
+"""
 
 from __future__ import annotations
 
+import argparse
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
+STARTUP_FAILURE = 2  # exit status of a program that could not start, as for a bad command-line option
 
-def run_node(factory: Callable[[], Any], program: str, argv: list[str] | None = None) -> int:
-    """rclpy.init, build the node (ValueError: bad parameters -> exit 2), spin until interrupted."""
+
+def split_command_line(argv: Sequence[str] | None = None) -> tuple[list[str], list[str]]:
+    """(the program's own arguments, for argparse; the whole command line, for ``rclpy.init``).
+
+    ``argv`` excludes the program name, as argparse takes it; None means ``sys.argv[1:]``.
+    """
+    from rclpy.utilities import remove_ros_args
+
+    full = [sys.argv[0], *(sys.argv[1:] if argv is None else argv)]
+    return remove_ros_args(full)[1:], full
+
+
+def parse_command_line(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None) -> tuple[argparse.Namespace, list[str]]:
+    """The program's options (``--ros-args ...`` removed) and the whole command line for :func:`ros_graph`."""
+    own, full = split_command_line(argv)
+    return parser.parse_args(own), full
+
+
+def describe_failure(exc: BaseException) -> str:
+    """One line for a start-up failure: the reason, prefixed by its type unless it is a plain refusal.
+
+    ici's own errors and rclpy's parameter errors say what is wrong in their
+    message; anything else (an rcl error, a bug) also names its type, so the
+    line is still enough to search for.
+    """
+    from rclpy.exceptions import ParameterException
+
+    from ici_geometry.errors import IciError
+
+    message = ' '.join(str(exc).split()) or type(exc).__name__
+    if isinstance(exc, (IciError, ParameterException)):
+        return message
+    return f'{type(exc).__name__}: {message}'
+
+
+def report_failure(program: str, exc: BaseException | str) -> int:
+    reason = exc if isinstance(exc, str) else describe_failure(exc)
+    print(f'{program}: error: {reason}', file=sys.stderr)
+    return STARTUP_FAILURE
+
+
+@contextmanager
+def ros_graph(ros_argv: Sequence[str]) -> Iterator[None]:
+    """rclpy initialised with the whole command line (remappings, ``-p``, ``--params-file``); shut down after."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException
 
-    rclpy.init(args=argv if argv is not None else sys.argv)
+    rclpy.init(args=list(ros_argv))
     try:
-        node = factory()
-    except ValueError as exc:
-        print(f'{program}: error: {exc}', file=sys.stderr)
+        yield
+    finally:
         rclpy.try_shutdown()
-        return 2
+
+
+def spin_until_shutdown(nodes: Sequence[Any], *, threads: int = 1) -> None:
+    """Spin ``nodes`` until Ctrl-C or an external shutdown, then destroy them."""
+    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+
+    executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
+    for node in nodes:
+        executor.add_node(node)
     try:
-        rclpy.spin(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+        executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+
+
+def run_nodes(
+    program: str,
+    factories: Sequence[Callable[[], Any]],
+    argv: Sequence[str] | None = None,
+    *,
+    threads: int = 1,
+    ros_argv: Sequence[str] | None = None,
+) -> int:
+    """Start the nodes ``factories`` build and spin them; any start-up failure is one line and exit 2.
+
+    ``ros_argv`` (the whole command line) is given by programs that parsed
+    their own options first; otherwise ``argv`` must hold ROS arguments only.
+    """
+    try:
+        if ros_argv is None:
+            own, ros_argv = split_command_line(argv)
+            if own:
+                return report_failure(program, f'unexpected arguments {own}; set parameters with --ros-args -p NAME:=VALUE')
+        with ros_graph(ros_argv):
+            nodes = []
+            try:
+                for factory in factories:
+                    nodes.append(factory())
+            except Exception as exc:  # noqa: BLE001 - any start-up failure is reported in one line, never a traceback
+                for node in nodes:
+                    node.destroy_node()
+                return report_failure(program, exc)
+            spin_until_shutdown(nodes, threads=threads)
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:  # noqa: BLE001 - malformed --ros-args and rcl initialisation errors
+        return report_failure(program, exc)
     return 0
+
+
+def run_node(factory: Callable[[], Any], program: str, argv: Sequence[str] | None = None) -> int:
+    """One node as a program: ``PROGRAM --ros-args ...``."""
+    return run_nodes(program, [factory], argv)

@@ -21,10 +21,11 @@ from __future__ import annotations
 
 import sys
 import threading
+from dataclasses import replace
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import ParameterType
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
@@ -36,6 +37,7 @@ from ici_msgs_shim import RclpyBackend, camera_info, observations_from_cloud
 from ici_msgs_shim.camera_yaml import write_camera_yaml
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN, diagnostic_array
 from ici_msgs_shim.images import image_from_msg
+from ici_msgs_shim.node_parameters import DiagnosticsTimer, descriptor
 from ici_msgs_shim.qos import LATCHED, QosSpec, to_rclpy
 from ici_msgs_shim.runner import run_node
 from ici_selfcalib.session import ImageSession, SessionSettings, TrackSession
@@ -43,37 +45,38 @@ from ici_selfcalib.session import ImageSession, SessionSettings, TrackSession
 BACKEND = RclpyBackend()
 
 
-def _descriptor(description: str, kind: int, **extra: Any) -> ParameterDescriptor:
-    return ParameterDescriptor(description=description, type=kind, read_only=True, **extra)
-
-
 class SelfCalibrationNode(Node):
+    """Parameters that shape the session (source, image size, keyframe selection, features, QoS) are
+    read-only: a change is refused. ``max_relative_std``, ``output_yaml``, ``camera_name`` and
+    ``diagnostics_period_s`` apply from the next calibration or diagnostics message.
+    """
+
     def __init__(self, **node_options: Any) -> None:
         super().__init__('ici_selfcalib', **node_options)
         P = ParameterType
-        self.declare_parameter('source', 'landmarks', _descriptor("'landmarks' (tracked points) or 'image'", P.PARAMETER_STRING))
-        self.declare_parameter('image_width', 0, _descriptor('image width in pixels (required for landmarks)', P.PARAMETER_INTEGER))
-        self.declare_parameter('image_height', 0, _descriptor('image height in pixels (required for landmarks)', P.PARAMETER_INTEGER))
-        self.declare_parameter('camera_name', 'camera', _descriptor('camera_name in the YAML', P.PARAMETER_STRING))
-        self.declare_parameter('output_yaml', '', _descriptor('write each published calibration here', P.PARAMETER_STRING))
-        self.declare_parameter('min_common_tracks', 30, _descriptor('tracks a keyframe shares with the last', P.PARAMETER_INTEGER,
-                               integer_range=[IntegerRange(from_value=8, to_value=100000)]))
-        self.declare_parameter('keyframe_parallax_px', 20.0, _descriptor('median track motion for a new keyframe', P.PARAMETER_DOUBLE,
-                               floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10000.0)]))
-        self.declare_parameter('window_keyframes', 12, _descriptor('keyframes kept', P.PARAMETER_INTEGER,
-                               integer_range=[IntegerRange(from_value=3, to_value=1000)]))
-        self.declare_parameter('max_relative_std', 0.05, _descriptor('withhold estimates less certain than this', P.PARAMETER_DOUBLE))
-        self.declare_parameter('refine', True, _descriptor('bundle-adjust after the Kruppa stage', P.PARAMETER_BOOL))
-        self.declare_parameter('features', 'sift', _descriptor("image source: 'sift' or 'orb'", P.PARAMETER_STRING))
-        self.declare_parameter('max_features', 4000, _descriptor('image source: features per image', P.PARAMETER_INTEGER,
-                               integer_range=[IntegerRange(from_value=50, to_value=100000)]))
-        self.declare_parameter('match_ratio', 0.8, _descriptor("image source: Lowe's ratio test", P.PARAMETER_DOUBLE,
-                               floating_point_range=[FloatingPointRange(from_value=0.1, to_value=1.0)]))
-        self.declare_parameter('landmarks_reliable', False, _descriptor('reliable landmarks subscription', P.PARAMETER_BOOL))
-        self.declare_parameter('landmarks_queue_depth', 10, _descriptor('landmarks queue depth', P.PARAMETER_INTEGER))
-        self.declare_parameter('image_reliable', False, _descriptor('reliable image subscription (default: sensor data)', P.PARAMETER_BOOL))
-        self.declare_parameter('image_queue_depth', 5, _descriptor('image queue depth', P.PARAMETER_INTEGER))
-        self.declare_parameter('diagnostics_period_s', 1.0, _descriptor('seconds between /diagnostics', P.PARAMETER_DOUBLE))
+
+        def fixed(name, default, description, kind, **ranges):
+            self.declare_parameter(name, default, descriptor(f'{description}; read at start-up', kind, read_only=True, **ranges))
+
+        fixed('source', 'landmarks', "'landmarks' (tracked points) or 'image'", P.PARAMETER_STRING)
+        fixed('image_width', 0, 'image width in pixels (required for landmarks)', P.PARAMETER_INTEGER, integer=(0, 100000))
+        fixed('image_height', 0, 'image height in pixels (required for landmarks)', P.PARAMETER_INTEGER, integer=(0, 100000))
+        fixed('min_common_tracks', 30, 'tracks a keyframe shares with the last', P.PARAMETER_INTEGER, integer=(8, 100000))
+        fixed('keyframe_parallax_px', 20.0, 'median track motion for a new keyframe', P.PARAMETER_DOUBLE, floating=(0.0, 10000.0))
+        fixed('window_keyframes', 12, 'keyframes kept', P.PARAMETER_INTEGER, integer=(3, 1000))
+        fixed('refine', True, 'bundle-adjust after the Kruppa stage', P.PARAMETER_BOOL)
+        fixed('features', 'sift', "image source: 'sift' or 'orb'", P.PARAMETER_STRING)
+        fixed('max_features', 4000, 'image source: features per image', P.PARAMETER_INTEGER, integer=(50, 100000))
+        fixed('match_ratio', 0.8, "image source: Lowe's ratio test", P.PARAMETER_DOUBLE, floating=(0.1, 1.0))
+        fixed('landmarks_reliable', False, 'reliable landmarks subscription', P.PARAMETER_BOOL)
+        fixed('landmarks_queue_depth', 10, 'landmarks queue depth', P.PARAMETER_INTEGER, integer=(1, 10000))
+        fixed('image_reliable', False, 'reliable image subscription (default: sensor data)', P.PARAMETER_BOOL)
+        fixed('image_queue_depth', 5, 'image queue depth', P.PARAMETER_INTEGER, integer=(1, 10000))
+        self.declare_parameter('camera_name', 'camera', descriptor('camera_name in the YAML', P.PARAMETER_STRING))
+        self.declare_parameter('output_yaml', '', descriptor('write each published calibration here', P.PARAMETER_STRING))
+        self.declare_parameter('max_relative_std', 0.05, descriptor(
+            'withhold estimates whose focal std / focal or principal-point std / image size exceeds this',
+            P.PARAMETER_DOUBLE, floating=(0.0, 1.0)))
         self.source = self.get_parameter('source').value
         if self.source not in ('landmarks', 'image'):
             raise InvalidInput(f"source must be 'landmarks' or 'image', got {self.source!r}")
@@ -99,8 +102,18 @@ class SelfCalibrationNode(Node):
             qos = QosSpec(self.get_parameter('image_reliable').value, False, self.get_parameter('image_queue_depth').value)
             self.create_subscription(Image, 'image', self._on_image, to_rclpy(qos), raw=True)
         self.create_service(Trigger, 'reset', self._on_reset)
-        self.create_timer(self.get_parameter('diagnostics_period_s').value, self._publish_diagnostics)
+        self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics)
         self.worker = CalibrationWorker(self._calibrate_once)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+    def _apply_parameters(self, parameters: list[Any]) -> None:
+        """rclpy has checked types, ranges and read-only flags; camera_name and output_yaml are read when used."""
+        self.diagnostics.apply(parameters)
+        for p in parameters:
+            if p.name == 'max_relative_std':
+                with self.lock:
+                    if self.session is not None:  # the next assessment judges by the new limit
+                        self.session.settings = replace(self.session.settings, max_relative_std=p.value)
 
     def _new_session(self, image_size: tuple[int, int]) -> TrackSession:
         settings = SessionSettings(

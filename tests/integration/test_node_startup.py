@@ -1,0 +1,83 @@
+"""Starting the programs as a user would: a bad parameter is one line and exit status 2, never a traceback.
+
+Each case runs the installed console script with ``--ros-args`` and must end
+within seconds (a zero diagnostics period used to spin one core forever).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+BIN = Path(sys.executable).parent
+WADHAM_MAP = str(REPO / 'bags' / 'wadham_map.yaml')
+pytestmark = pytest.mark.ros
+
+# (program, its arguments, what the one error line must name)
+BAD_STARTS = [
+    ('ici_localizer', ['-p', 'diagnostics_period_s:=0.0'], 'diagnostics_period_s'),
+    ('ici_localizer', ['-p', 'diagnostics_period_s:=-1.0'], 'diagnostics_period_s'),
+    ('ici_localizer', ['-p', 'ransac_threshold_px:=3'], "expecting type 'DOUBLE'"),
+    ('ici_localizer', ['-p', 'image_width:=640.0'], "expecting type 'INTEGER'"),
+    ('ici_localizer', ['-p', 'image_width:=-640'], 'image_width out of range'),
+    ('ici_localizer', ['-p', 'min_landmarks:=3'], 'min_landmarks 3 is below the 5'),
+    ('ici_localizer', ['-p', 'motion:=teleport'], 'motion must be one of'),
+    ('ici_localizer', ['-p', 'map_file:=/no/such/map.yaml'], 'cannot read landmark map'),
+    ('ici_localizer', ['-p', 'unknown_intrinsics:=f'], 'principal_point is required'),
+    ('ici_localizer', ['-p', 'ransac_seed:=-1'], 'ransac_seed out of range'),
+    ('ici_localizer', ['-p', 'no_value_given'], 'Failed to parse ROS arguments'),
+    ('ici_selfcalib', ['-p', 'image_width:=640', '-p', 'image_height:=480', '-p', 'diagnostics_period_s:=0.0'],
+     'diagnostics_period_s'),
+    ('ici_selfcalib', ['-p', 'image_width:=640', '-p', 'image_height:=480', '-p', 'max_relative_std:=-1.0'],
+     'max_relative_std out of range'),
+    ('ici_selfcalib', [], 'image_width and image_height must be set'),
+    ('ici_selfcalib', ['-p', 'source:=video'], "source must be 'landmarks' or 'image'"),
+]
+
+
+@pytest.mark.parametrize(('program', 'ros_args', 'reason'), BAD_STARTS, ids=[' '.join(c[1]) or c[0] for c in BAD_STARTS])
+def test_a_bad_parameter_is_refused_at_start_up_in_one_line(program: str, ros_args: list[str], reason: str) -> None:
+    result = subprocess.run([str(BIN / program), '--ros-args', *ros_args], capture_output=True, text=True, timeout=60)
+    errors = [line for line in result.stderr.splitlines() if line.startswith(f'{program}: error: ')]
+    assert result.returncode == 2, result.stderr
+    assert len(errors) == 1 and reason in errors[0], result.stderr
+    assert 'Traceback' not in result.stderr
+
+
+def test_bringup_refuses_a_bad_parameter_of_either_node_in_one_line(tmp_path: Path) -> None:
+    params = tmp_path / 'ici.yaml'
+    params.write_text('ici_localizer:\n  ros__parameters:\n    diagnostics_period_s: 0.0\n')
+    result = subprocess.run([str(BIN / 'ici-bringup'), str(params)], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and 'Traceback' not in result.stderr
+    assert [line for line in result.stderr.splitlines() if line.startswith('ici-bringup: error: ')][0].count('diagnostics_period_s')
+
+
+def test_arguments_that_are_not_ros_arguments_are_refused() -> None:
+    result = subprocess.run([str(BIN / 'ici_localizer'), 'map.yaml'], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert "ici_localizer: error: unexpected arguments ['map.yaml']; set parameters with --ros-args" in result.stderr
+
+
+def test_a_good_start_runs_until_interrupted() -> None:
+    """The counterpart: valid parameters start the node; SIGINT ends it cleanly with status 0."""
+    import signal
+    import time
+
+    node = subprocess.Popen(
+        [str(BIN / 'ici_localizer'), '--ros-args', '-p', f'map_file:={WADHAM_MAP}', '-p', 'diagnostics_period_s:=0.5'],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    deadline = time.monotonic() + 30
+    started = ''
+    while time.monotonic() < deadline and 'loaded 1331 landmarks' not in started:
+        started += node.stderr.readline()
+    time.sleep(0.5)
+    assert node.poll() is None, started
+    node.send_signal(signal.SIGINT)
+    _, err = node.communicate(timeout=30)
+    assert node.returncode == 0, started + err
+    assert 'Traceback' not in err
