@@ -1,0 +1,281 @@
+"""Every parameter change a node accepts takes effect; every change it cannot apply is refused.
+
+Each parameter of both nodes is exercised here: the dynamic ones by setting
+them on a running node and observing the next frame, calibration or
+diagnostics message; the read-only ones by checking that a change is refused.
+A completeness check makes a newly declared parameter fail until it is
+covered.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from graph_helpers import Collector, spinning
+
+from ici_msgs_shim import Observations, RclpyBackend, landmark_map_to_cloud, load_landmark_map, observations_from_cloud
+from ici_msgs_shim.bagio import read_messages
+
+REPO = Path(__file__).resolve().parents[2]
+BAGS = REPO / 'bags'
+WADHAM_MAP = str(BAGS / 'wadham_map.yaml')
+pytestmark = pytest.mark.ros
+
+LOCALIZER_DYNAMIC = {
+    'map_file', 'map_frame', 'motion', 'unknown_intrinsics', 'principal_point', 'ransac_threshold_px', 'ransac_seed',
+    'min_landmarks', 'planar_height', 'image_width', 'image_height', 'diagnostics_period_s',
+}
+LOCALIZER_READ_ONLY = {'landmarks_reliable': True, 'landmarks_queue_depth': 50}
+SELFCALIB_DYNAMIC = {'max_relative_std', 'output_yaml', 'camera_name', 'diagnostics_period_s'}
+SELFCALIB_READ_ONLY = {
+    'source': 'image', 'image_width': 320, 'image_height': 240, 'min_common_tracks': 10, 'keyframe_parallax_px': 5.0,
+    'window_keyframes': 4, 'refine': False, 'features': 'orb', 'max_features': 100, 'match_ratio': 0.7,
+    'landmarks_reliable': False, 'landmarks_queue_depth': 3, 'image_reliable': True, 'image_queue_depth': 3,
+}
+ROS_OWN = {'use_sim_time', 'start_type_description_service'}  # declared by rclpy for every node
+
+
+def serialized_cloud(observations: Observations) -> bytes:
+    from rclpy.serialization import serialize_message
+
+    from ici_msgs_shim import observations_to_cloud
+
+    return serialize_message(observations_to_cloud(RclpyBackend(), observations))
+
+
+def wadham_frame() -> Observations:
+    msg = next(m for _, _, m in read_messages(BAGS / 'wadham', ['/landmarks']))
+    return observations_from_cloud(msg)
+
+
+def set_one(node, name: str, value) -> object:
+    from rclpy.parameter import Parameter
+
+    return node.set_parameters([Parameter(name, value=value)])[0]
+
+
+@pytest.fixture
+def localizer_graph(rclpy_context, make_node):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import CameraInfo
+
+    from ici_localizer.node import LocalizerNode
+
+    localizer = LocalizerNode(context=rclpy_context, parameter_overrides=[
+        Parameter('map_file', value=WADHAM_MAP), Parameter('diagnostics_period_s', value=0.1)])
+    probe = make_node('parameter_probe')
+    outputs = Collector(probe, {'/pose': PoseStamped, '/estimated_camera_info': CameraInfo, '/diagnostics': DiagnosticArray})
+    try:
+        with spinning(rclpy_context, localizer, probe):
+            deadline = time.monotonic() + 20
+            while probe.count_publishers('/pose') == 0 and time.monotonic() < deadline:
+                time.sleep(0.02)
+            yield localizer, probe, outputs
+    finally:
+        localizer.destroy_node()
+
+
+def localize(localizer, frame: Observations):
+    """Feed one frame through the node's subscription callback: (poses before, poses after, last estimate)."""
+    before = localizer.stats.poses
+    localizer._on_landmarks(serialized_cloud(frame))
+    return localizer.stats.poses - before, localizer._last_estimate
+
+
+def test_every_parameter_is_covered_here(localizer_graph, rclpy_context) -> None:
+    from rclpy.parameter import Parameter
+
+    from ici_selfcalib.node import SelfCalibrationNode
+
+    localizer, _, _ = localizer_graph
+    assert set(localizer._parameters) - ROS_OWN == LOCALIZER_DYNAMIC | set(LOCALIZER_READ_ONLY)
+    selfcalib = SelfCalibrationNode(context=rclpy_context, parameter_overrides=[
+        Parameter('image_width', value=640), Parameter('image_height', value=480)])
+    try:
+        assert set(selfcalib._parameters) - ROS_OWN == SELFCALIB_DYNAMIC | set(SELFCALIB_READ_ONLY)
+    finally:
+        selfcalib.destroy_node()
+
+
+def test_map_frame_and_image_size_reach_the_next_messages(localizer_graph) -> None:
+    localizer, _, outputs = localizer_graph
+    frame = wadham_frame()
+    for name, value in [('map_frame', 'world'), ('image_width', 1024), ('image_height', 768)]:
+        assert set_one(localizer, name, value).successful
+    assert localize(localizer, frame)[0] == 1
+    pose = outputs.wait_for('/pose', 1)[-1]
+    info = outputs.wait_for('/estimated_camera_info', 1)[-1]
+    assert pose.header.frame_id == 'world'
+    assert (info.width, info.height) == (1024, 768)
+
+
+def test_min_landmarks_motion_and_intrinsics_options_change_the_next_frame(localizer_graph) -> None:
+    localizer, _, _ = localizer_graph
+    frame = wadham_frame()
+    assert set_one(localizer, 'min_landmarks', 2000).successful
+    assert localize(localizer, frame)[0] == 0 and localizer.stats.rejected['too_few_landmarks'] == 1
+    assert set_one(localizer, 'min_landmarks', 6).successful
+
+    from rclpy.parameter import Parameter
+
+    assert localizer.set_parameters_atomically([
+        Parameter('unknown_intrinsics', value='f'), Parameter('principal_point', value=[511.5, 383.5])]).successful
+    published, estimate = localize(localizer, frame)
+    assert published == 1 and estimate.unknown_intrinsics == 'f' and (estimate.u0, estimate.v0) == (511.5, 383.5)
+
+    assert localizer.set_parameters_atomically([
+        Parameter('unknown_intrinsics', value='fx fy u0 v0'), Parameter('principal_point', Parameter.Type.DOUBLE_ARRAY, [])]).successful
+    assert set_one(localizer, 'motion', 'rotation_z').successful
+    before = localizer.stats.frames
+    published, estimate = localize(localizer, frame)
+    assert localizer.stats.frames == before + 1
+    assert (published == 1 and estimate.motion == 'rotation_z') or (published == 0 and localizer.stats.last_reason)
+    assert set_one(localizer, 'motion', 'planar').successful and set_one(localizer, 'planar_height', 1.5).successful
+    assert localizer.settings.motion == 'planar' and localizer.settings.planar_height == 1.5  # what the next frame uses
+
+
+def test_ransac_threshold_and_seed_take_effect(localizer_graph) -> None:
+    localizer, _, _ = localizer_graph
+    frame = wadham_frame()
+    rng = np.random.default_rng(0)
+    corrupted = frame.pixels.copy()
+    outliers = rng.choice(len(corrupted), size=len(corrupted) // 10, replace=False)
+    corrupted[outliers] += rng.uniform(30, 60, size=(len(outliers), 2))  # 10 % of tracks 30-60 px off
+    noisy = Observations.create(frame.stamp_ns, frame.frame_id, frame.ids, corrupted)
+
+    _, estimate = localize(localizer, noisy)
+    assert estimate.inliers.all()  # no RANSAC: every landmark is used
+    assert set_one(localizer, 'ransac_threshold_px', 3.0).successful
+    published, estimate = localize(localizer, noisy)
+    assert published == 1 and not estimate.inliers[outliers].any() and estimate.inliers.sum() > 0.8 * len(corrupted)
+
+    # a new seed restarts the sampler: its state is that of a fresh generator with this seed
+    assert set_one(localizer, 'ransac_seed', 12345).successful
+    assert localizer._rng.bit_generator.state == np.random.default_rng(12345).bit_generator.state
+    localize(localizer, noisy)  # draws samples
+    assert localizer._rng.bit_generator.state != np.random.default_rng(12345).bit_generator.state
+    assert set_one(localizer, 'ransac_seed', 12345).successful
+    assert localizer._rng.bit_generator.state == np.random.default_rng(12345).bit_generator.state
+
+
+def test_map_file_switches_maps_and_clearing_it_falls_back_to_the_topic(localizer_graph) -> None:
+    from ici_msgs_shim.qos import LATCHED, to_rclpy
+
+    localizer, probe, _ = localizer_graph
+    frame = wadham_frame()
+    assert set_one(localizer, 'map_file', str(BAGS / 'merton1_map.yaml')).successful
+    assert len(localizer.landmark_map) == len(load_landmark_map(BAGS / 'merton1_map.yaml'))
+    # a map on the topic while a file is set is kept, not used
+    from sensor_msgs.msg import PointCloud2
+
+    wadham = load_landmark_map(WADHAM_MAP)
+    publisher = probe.create_publisher(PointCloud2, '/landmark_map', to_rclpy(LATCHED))
+    publisher.publish(landmark_map_to_cloud(RclpyBackend(), wadham))
+    deadline = time.monotonic() + 10
+    while localizer._topic_map is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert localizer.landmark_map is localizer._file_map
+    assert set_one(localizer, 'map_file', '').successful
+    assert localizer.landmark_map is localizer._topic_map and len(localizer.landmark_map) == len(wadham)
+    assert localize(localizer, frame)[0] == 1
+    refused = set_one(localizer, 'map_file', '/no/such/map.yaml')
+    assert not refused.successful and 'cannot read landmark map' in refused.reason
+
+
+def test_diagnostics_period_changes_the_rate(localizer_graph) -> None:
+    localizer, _, outputs = localizer_graph
+
+    def count_during(seconds: float) -> int:
+        before = len(outputs.messages['/diagnostics'])
+        time.sleep(seconds)
+        return len(outputs.messages['/diagnostics']) - before
+
+    assert set_one(localizer, 'diagnostics_period_s', 0.05).successful
+    assert localizer.diagnostics.period_s == pytest.approx(0.05)
+    assert count_during(1.0) >= 5  # 20 expected; generous for a loaded machine
+    assert set_one(localizer, 'diagnostics_period_s', 60.0).successful
+    assert localizer.diagnostics.period_s == pytest.approx(60.0)
+    time.sleep(0.2)  # one already on its way may still arrive
+    assert count_during(1.0) == 0
+    for bad in (0.0, -1.0):
+        assert not set_one(localizer, 'diagnostics_period_s', bad).successful
+    assert localizer.diagnostics.period_s == pytest.approx(60.0)
+
+
+def test_read_only_localizer_parameters_refuse_changes(localizer_graph) -> None:
+    localizer, _, _ = localizer_graph
+    for name, value in LOCALIZER_READ_ONLY.items():
+        result = set_one(localizer, name, value)
+        assert not result.successful and 'read-only' in result.reason, name
+
+
+def test_an_internal_error_is_counted_apart_and_the_node_keeps_localizing(localizer_graph, monkeypatch) -> None:
+    import ici_localizer.node as node_module
+
+    localizer, _, _ = localizer_graph
+    frame = wadham_frame()
+
+    def broken(*_args, **_kwargs):
+        raise ValueError('operands could not be broadcast together')  # what a numpy bug looks like
+
+    monkeypatch.setattr(node_module, 'localize_frame', broken)
+    assert localize(localizer, frame)[0] == 0
+    assert localizer.stats.rejected['internal_error'] == 1 and 'ValueError' in localizer.stats.last_reason
+    monkeypatch.undo()
+    assert localize(localizer, frame)[0] == 1
+
+
+def kruppa_frames() -> list[Observations]:
+    return [observations_from_cloud(m) for _, _, m in read_messages(BAGS / 'kruppa_tracks', ['/landmarks'])]
+
+
+def test_selfcalib_dynamic_parameters_apply_to_the_next_calibration(rclpy_context, tmp_path: Path) -> None:
+    from rclpy.parameter import Parameter
+
+    from ici_selfcalib.node import SelfCalibrationNode
+
+    first, second = tmp_path / 'first.yaml', tmp_path / 'second.yaml'
+    node = SelfCalibrationNode(context=rclpy_context, parameter_overrides=[
+        Parameter('image_width', value=640), Parameter('image_height', value=480), Parameter('output_yaml', value=str(first)),
+        Parameter('camera_name', value='before')])
+    try:
+        for frame in kruppa_frames():
+            node._on_landmarks(serialized_cloud(frame))
+            assert node.worker.wait_idle(60.0)
+        assert node.session.last is not None and yaml.safe_load(first.read_text())['camera_name'] == 'before'
+
+        assert set_one(node, 'output_yaml', str(second)).successful and set_one(node, 'camera_name', 'after').successful
+        node.worker.request()
+        assert node.worker.wait_idle(60.0)
+        assert yaml.safe_load(second.read_text())['camera_name'] == 'after'
+
+        assert set_one(node, 'max_relative_std', 1e-6).successful  # no estimate is that certain
+        node.worker.request()
+        assert node.worker.wait_idle(60.0)
+        assert node.session.settings.max_relative_std == 1e-6 and 'ill-conditioned' in node.session.last_reason
+
+        assert set_one(node, 'diagnostics_period_s', 0.5).successful and node.diagnostics.period_s == pytest.approx(0.5)
+        assert not set_one(node, 'max_relative_std', -1.0).successful
+    finally:
+        node.destroy_node()
+
+
+def test_read_only_selfcalib_parameters_refuse_changes(rclpy_context) -> None:
+    from rclpy.parameter import Parameter
+
+    from ici_selfcalib.node import SelfCalibrationNode
+
+    node = SelfCalibrationNode(context=rclpy_context, parameter_overrides=[
+        Parameter('image_width', value=640), Parameter('image_height', value=480)])
+    try:
+        for name, value in SELFCALIB_READ_ONLY.items():
+            result = set_one(node, name, value)
+            assert not result.successful and 'read-only' in result.reason, name
+    finally:
+        node.destroy_node()
