@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from localizer_problems import random_problem
 
-from ici_geometry import Intrinsics, project, rotation_angle_deg, rotvec_from_rotation
+from ici_geometry import Degenerate, Intrinsics, InvalidInput, project, rotation_angle_deg, rotvec_from_rotation
 from ici_localizer import estimate_pose, required_landmarks
 from ici_localizer.invariants import invariant_covariance, invariant_set
 from ici_localizer.minimal import solve_p5_zero_skew
@@ -199,7 +199,7 @@ def test_covariance_is_honest_on_noisy_data(rng) -> None:
     (np.ones((6, 3)), np.zeros((5, 2)), r'pixels must be \(6, 2\)'),
 ])
 def test_malformed_shapes_are_rejected(world, pixels, reason) -> None:
-    with pytest.raises(ValueError, match=reason):
+    with pytest.raises(InvalidInput, match=reason):
         estimate_pose(world, pixels)
 
 
@@ -207,28 +207,45 @@ def test_nan_duplicates_and_degenerate_geometry_are_rejected(rng) -> None:
     p = random_problem(rng, 8)
     bad = p.pixels.copy()
     bad[3, 1] = np.nan
-    with pytest.raises(ValueError, match=r'non-finite coordinates at landmarks \[3\]'):
+    with pytest.raises(InvalidInput, match=r'non-finite coordinates at landmarks \[3\]'):
         estimate_pose(p.world, bad)
     world = p.world.copy()
     world[5] = world[2]
-    with pytest.raises(ValueError, match=r'duplicate landmarks: identical world points at indices \[2, 5\]'):
+    with pytest.raises(InvalidInput, match=r'duplicate landmarks: identical world points at indices \[2, 5\]'):
         estimate_pose(world, p.pixels)
     flat = p.world.copy()
     flat[:, 2] = 8.0
     pixels, _ = project(p.intrinsics.K, p.R, p.t, flat)
-    with pytest.raises(ValueError, match='coplanar'):
+    with pytest.raises(Degenerate, match='coplanar'):
         estimate_pose(flat, pixels)
-    with pytest.raises(ValueError, match='coplanar landmarks: solvable'):  # not yet: says so plainly
+    with pytest.raises(Degenerate, match='coplanar landmarks: solvable'):  # not yet: says so plainly
         estimate_pose(flat, pixels, unknown_intrinsics='f u0 v0')
 
 
 def test_option_errors_are_clear(rng) -> None:
     p = random_problem(rng, 8)
-    with pytest.raises(ValueError, match="needs principal_point"):
+    with pytest.raises(InvalidInput, match="needs principal_point"):
         estimate_pose(p.world, p.pixels, unknown_intrinsics='f')
-    with pytest.raises(ValueError, match='principal_point is given'):
+    with pytest.raises(InvalidInput, match='principal_point is given'):
         estimate_pose(p.world, p.pixels, principal_point=(1, 2))
-    with pytest.raises(ValueError, match='motion must be one of'):
+    with pytest.raises(InvalidInput, match='motion must be one of'):
         estimate_pose(p.world, p.pixels, motion='helicopter')
-    with pytest.raises(ValueError, match='unknown_intrinsics must be one of'):
+    with pytest.raises(InvalidInput, match='unknown_intrinsics must be one of'):
         estimate_pose(p.world, p.pixels, unknown_intrinsics='k1')
+
+
+def test_a_bug_inside_the_fit_is_not_reported_as_no_solution(rng, monkeypatch) -> None:
+    """Only the solver's own verdicts mean "this start failed"; any other ValueError is a bug and surfaces."""
+    import ici_localizer.pose as pose
+
+    def broken(*_args, **_kwargs):
+        raise ValueError('operands could not be broadcast together')
+
+    p = random_problem(rng, 12, sigma=0.5)
+    monkeypatch.setattr(pose, '_refine', broken)
+    with pytest.raises(ValueError, match='operands could not be broadcast'):
+        estimate_pose(p.world, p.pixels)
+    monkeypatch.undo()
+    monkeypatch.setattr(pose, 'solve_p5_zero_skew', broken)  # inside RANSAC
+    with pytest.raises(ValueError, match='operands could not be broadcast'):
+        estimate_pose(p.world, p.pixels, ransac_threshold_px=2.0, rng=0)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from selfcalib_scenes import IMAGE_SIZE, section_7_1_tracks
 
+from ici_geometry import Degenerate, InvalidInput
 from ici_selfcalib import calibrate_from_tracks
 from ici_selfcalib.tracks import calibrate_tracks
 
@@ -64,16 +65,16 @@ def test_wadham_tracks_calibrate_within_ten_percent(shared_data) -> None:
 def test_critical_motions_are_refused_with_the_reason(shared_data, name) -> None:
     """model_house: planar motion; merton1: rotation axes within a few degrees (data README)."""
     data, _, tracks = vgg_tracks(shared_data, name)
-    with pytest.raises(ValueError, match='degenerate: rotation axes parallel'):
+    with pytest.raises(Degenerate, match='degenerate: rotation axes parallel'):
         calibrate_from_tracks(tracks, data.image_size)
 
 
 def test_too_few_frames_or_pairs_are_refused() -> None:
     _, _, pixels = section_7_1_tracks(np.random.default_rng(1), sigma=0.5)
-    with pytest.raises(ValueError, match='at least 3 frames'):
+    with pytest.raises(InvalidInput, match='at least 3 frames'):
         calibrate_from_tracks(as_tracks(pixels[:2]), IMAGE_SIZE)
     sparse = [{k: v for k, v in frame.items() if k < 20} for frame in as_tracks(pixels)]
-    with pytest.raises(ValueError, match='usable frame pairs'):
+    with pytest.raises(Degenerate, match='usable frame pairs'):
         calibrate_from_tracks(sparse, IMAGE_SIZE)
 
 
@@ -97,3 +98,37 @@ def test_cramer_rao_bound_at_the_truth_matches_the_fitted_uncertainty() -> None:
     fitted = np.array([c.std[k] for k in ('fx', 'fy', 'u0', 'v0')])
     assert np.allclose(fitted, bound, rtol=0.10)
     assert np.all(bound > 1.0) and np.all(bound < 20.0)  # a few px: the scale the benchmark reports
+
+
+def test_a_bug_in_the_kruppa_fit_is_not_relabelled_a_critical_motion(monkeypatch) -> None:
+    """The critical-motion diagnosis explains the fit's own refusals only; a bug surfaces as itself."""
+    import ici_selfcalib.tracks as tracks_module
+
+    def broken(*_args, **_kwargs):
+        raise ValueError('operands could not be broadcast together')
+
+    _, _, pixels = section_7_1_tracks(np.random.default_rng(1), sigma=0.5)
+    monkeypatch.setattr(tracks_module, 'self_calibrate', broken)
+    monkeypatch.setattr(tracks_module, 'critical_motion', lambda motions: 'rotation axes parallel (planted)')
+    with pytest.raises(ValueError, match='operands could not be broadcast'):
+        calibrate_tracks(as_tracks(pixels), IMAGE_SIZE)
+
+
+def test_a_session_reports_refusals_and_lets_bugs_through(monkeypatch) -> None:
+    import ici_selfcalib.session as session_module
+    from ici_selfcalib.session import SessionSettings, TrackSession
+
+    session = TrackSession(SessionSettings(image_size=IMAGE_SIZE))
+    frames = as_tracks(section_7_1_tracks(np.random.default_rng(1), sigma=0.5)[2])
+
+    def refuse(*_args, **_kwargs):
+        raise Degenerate('degenerate: planted')
+
+    def broken(*_args, **_kwargs):
+        raise ValueError('operands could not be broadcast together')
+
+    monkeypatch.setattr(session_module, 'calibrate_from_tracks', refuse)
+    assert session.assess(frames) == (None, 'degenerate: planted')
+    monkeypatch.setattr(session_module, 'calibrate_from_tracks', broken)
+    with pytest.raises(ValueError, match='operands could not be broadcast'):
+        session.assess(frames)
