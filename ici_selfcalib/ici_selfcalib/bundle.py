@@ -3,13 +3,15 @@
 1. Metric reconstruction: the best pair's motion from E = A^T F A (Kruppa A),
    triangulation, the other views by PnP (OpenCV, RANSAC), then every track
    seen by two or more registered views triangulated linearly.
-2. Levenberg-Marquardt over (fx, fy, u0, v0), the camera poses and the points,
-   on the reprojection error with a Cauchy loss (iteratively reweighted). The
-   points are eliminated by the Schur complement: each point's 3x3 block is
-   inverted and the reduced camera system (4 + 6 views - 7 unknowns) is solved.
-   The gauge (a similarity) is fixed by holding the first camera and the
-   largest translation component of the second.
-3. Standard deviations of fx, fy, u0, v0 from the reduced system at the optimum.
+2. Levenberg-Marquardt over the intrinsics (fx, fy, u0, v0, and the skew s of
+   K = [[fx, s, u0], [0, fy, v0], [0, 0, 1]] when it is estimated too), the
+   camera poses and the points, on the reprojection error with a Cauchy loss
+   (iteratively reweighted). The points are eliminated by the Schur
+   complement: each point's 3x3 block is inverted and the reduced camera
+   system (q intrinsics + 6 views - 7 unknowns) is solved. The gauge (a
+   similarity) is fixed by holding the first camera and the largest
+   translation component of the second.
+3. The covariance of the intrinsics from the reduced system at the optimum.
 """
 
 from __future__ import annotations
@@ -37,10 +39,14 @@ MAX_ROUNDS = 4  # re-triangulation, a new Cauchy scale and bundle adjustment, un
 
 
 class Reconstruction:
-    """Cameras (R, t) by frame index and points by track id, with the observations that tie them."""
+    """Cameras (R, t) by frame index and points by track id, with the observations that tie them.
 
-    def __init__(self, K: NDArray[np.float64]) -> None:  # noqa: N803
+    ``skew``: whether K[0, 1] is a free parameter of the adjustment (else it is held at its value, 0).
+    """
+
+    def __init__(self, K: NDArray[np.float64], skew: bool = False) -> None:  # noqa: N803
         self.K = K
+        self.skew = skew
         self.cameras: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
         self.points: dict[int, NDArray[np.float64]] = {}
 
@@ -72,14 +78,14 @@ class Reconstruction:
             self.points[int(k)] = X_k
 
 
-def initial_reconstruction(result, tracks, K=None) -> Reconstruction:
+def initial_reconstruction(result, tracks, K=None, skew: bool = False) -> Reconstruction:
     K = result.calibration.K if K is None else K
     used = [p for p in result.pairs if p.estimate is not None and not p.reason]
     best = max(used, key=lambda p: int(p.estimate.inliers.sum()))
     i, j = best.frames
     inl = best.estimate.inliers
     motion = motion_from_fundamental(best.estimate.F, K, best.pts1[inl], best.pts2[inl])
-    reconstruction = Reconstruction(K)
+    reconstruction = Reconstruction(K, skew)
     reconstruction.cameras[i] = (np.eye(3), np.zeros(3))
     reconstruction.cameras[j] = (motion.R, motion.t)
     reconstruction.triangulate_tracks(tracks)
@@ -126,23 +132,30 @@ def _unpack(reconstruction: Reconstruction, tracks):
     """
     frames, point_ids, cam, pt, uv = _observations(reconstruction, tracks)
     K = reconstruction.K
-    intr = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+    intr = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], *([K[0, 1]] if reconstruction.skew else [])])
     Rs = np.array([reconstruction.cameras[f][0] for f in frames])
     ts = np.array([reconstruction.cameras[f][1] for f in frames])
     X = np.array([reconstruction.points[p] for p in point_ids])
-    gauge = {*range(4, 10), 4 + 6 + 3 + int(np.argmax(np.abs(ts[1])))}
-    keep = np.array([k for k in range(4 + 6 * len(frames)) if k not in gauge])
+    q = len(intr)
+    gauge = {*range(q, q + 6), q + 6 + 3 + int(np.argmax(np.abs(ts[1])))}
+    keep = np.array([k for k in range(q + 6 * len(frames)) if k not in gauge])
     return frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep
+
+
+def intrinsic_matrix(intr: NDArray[np.float64]) -> NDArray[np.float64]:
+    """K from (fx, fy, u0, v0[, s])."""
+    skew = intr[4] if len(intr) == 5 else 0.0
+    return np.array([[intr[0], skew, intr[2]], [0, intr[1], intr[3]], [0, 0, 1.0]])
 
 
 @dataclass(frozen=True)
 class BundleFit:
-    intrinsics: NDArray[np.float64]  # fx, fy, u0, v0
-    covariance: NDArray[np.float64]  # 4x4, of the intrinsics
+    intrinsics: NDArray[np.float64]  # fx, fy, u0, v0[, s]
+    covariance: NDArray[np.float64]  # q x q, of the intrinsics
     sigma_px: float  # RMS reprojection error of the inliers, per coordinate, dof-corrected
     inlier_fraction: float
     median_px: float  # median reprojection error over all observations: comparable between starts
-    iterations: int
+    iterations: int  # Levenberg-Marquardt iterations (over every round, from adjust_from)
 
 
 def _project(intr, Rs, ts, X, cam, pt, uv):
@@ -152,26 +165,31 @@ def _project(intr, Rs, ts, X, cam, pt, uv):
     # fixed residual far out in the Cauchy tail and no gradient
     behind = xc[:, 2] <= 1e-6 * np.maximum(np.linalg.norm(xc, axis=1), 1e-12)
     z = np.where(behind, 1.0, xc[:, 2])
-    r = np.column_stack([intr[0] * xc[:, 0] / z + intr[2] - uv[:, 0], intr[1] * xc[:, 1] / z + intr[3] - uv[:, 1]])
+    skew = intr[4] if len(intr) == 5 else 0.0
+    a, b = xc[:, 0] / z, xc[:, 1] / z
+    r = np.column_stack([intr[0] * a + skew * b + intr[2] - uv[:, 0], intr[1] * b + intr[3] - uv[:, 1]])
     r[behind] = BEHIND_RESIDUAL_PX
     return r, xc, z, behind
 
 
 def _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind):
-    """Per observation: d r / d(fx, fy, u0, v0, w, t) (m, 2, 10) and d r / d X (m, 2, 3)."""
-    m = len(cam)
+    """Per observation: d r / d(fx, fy, u0, v0[, s], w, t) (m, 2, q + 6) and d r / d X (m, 2, 3)."""
+    m, q = len(cam), len(intr)
+    skew = intr[4] if q == 5 else 0.0
     a, b = xc[:, 0] / z, xc[:, 1] / z
     d_proj = np.zeros((m, 2, 3))  # d(u, v)/d(x_c)
-    d_proj[:, 0, 0], d_proj[:, 0, 2] = intr[0] / z, -intr[0] * a / z
+    d_proj[:, 0, 0], d_proj[:, 0, 1], d_proj[:, 0, 2] = intr[0] / z, skew / z, -(intr[0] * a + skew * b) / z
     d_proj[:, 1, 1], d_proj[:, 1, 2] = intr[1] / z, -intr[1] * b / z
     RX = xc - ts[cam]
-    skew = np.zeros((m, 3, 3))  # -[R X]x: d x_c / d w for R <- exp([w]x) R
-    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = RX[:, 2], -RX[:, 1], RX[:, 0]
-    skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = -RX[:, 2], RX[:, 1], -RX[:, 0]
-    J_cam = np.zeros((m, 2, 10))
+    rotation_part = np.zeros((m, 3, 3))  # -[R X]x: d x_c / d w for R <- exp([w]x) R
+    rotation_part[:, 0, 1], rotation_part[:, 0, 2], rotation_part[:, 1, 2] = RX[:, 2], -RX[:, 1], RX[:, 0]
+    rotation_part[:, 1, 0], rotation_part[:, 2, 0], rotation_part[:, 2, 1] = -RX[:, 2], RX[:, 1], -RX[:, 0]
+    J_cam = np.zeros((m, 2, q + 6))
     J_cam[:, 0, 0], J_cam[:, 0, 2], J_cam[:, 1, 1], J_cam[:, 1, 3] = a, 1.0, b, 1.0
-    J_cam[:, :, 4:7] = d_proj @ skew
-    J_cam[:, :, 7:10] = d_proj
+    if q == 5:
+        J_cam[:, 0, 4] = b
+    J_cam[:, :, q:q + 3] = d_proj @ rotation_part
+    J_cam[:, :, q + 3:q + 6] = d_proj
     J_point = d_proj @ Rs[cam]
     J_cam[behind], J_point[behind] = 0.0, 0.0
     return J_cam, J_point
@@ -180,28 +198,28 @@ def _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind):
 class _NormalEquations:
     """The Gauss-Newton system of one IRLS step, points eliminated by the Schur complement.
 
-    Camera parameters: (fx, fy, u0, v0) then (w, t) of every camera; ``keep``
+    Camera parameters: the q intrinsics then (w, t) of every camera; ``keep``
     drops the gauge columns. U = Jc^T Jc, W = Jc^T Jp held per point (n_pts,
     n_cam_params, 3), V block-diagonal 3x3 per point: dense per point, which
     suits the keyframe windows self-calibration works on (tens of views).
     """
 
     def __init__(self, r, J_cam, J_point, weights, cam, pt, n_cams, n_pts, keep):
-        m = len(cam)
-        n_cp = 4 + 6 * n_cams
+        m, q = len(cam), J_cam.shape[2] - 6
+        n_cp = q + 6 * n_cams
         sw = np.sqrt(weights)
         r_w = r * sw[:, None]
         Jc_w, Jp_w = J_cam * sw[:, None, None], J_point * sw[:, None, None]
-        cols = np.concatenate([np.tile(np.arange(4), (m, 1)), 4 + 6 * cam[:, None] + np.arange(6)], axis=1)  # (m, 10)
+        cols = np.concatenate([np.tile(np.arange(q), (m, 1)), q + 6 * cam[:, None] + np.arange(6)], axis=1)  # (m, q + 6)
         Jc = np.zeros((m, 2, n_cp))
         Jc[np.arange(m)[:, None], :, cols] = Jc_w.transpose(0, 2, 1)
         Jc = Jc.reshape(2 * m, n_cp)
         self.U = Jc.T @ Jc
         self.g_c = Jc.T @ r_w.ravel()
-        W_obs = Jc_w.transpose(0, 2, 1) @ Jp_w  # (m, 10, 3): this observation's share of W
+        W_obs = Jc_w.transpose(0, 2, 1) @ Jp_w  # (m, q + 6, 3): this observation's share of W
         W = np.zeros((n_pts, n_cp, 3))
-        np.add.at(W, (pt, slice(0, 4)), W_obs[:, :4])  # the intrinsics: summed over a point's views
-        W[pt[:, None], cols[:, 4:]] = W_obs[:, 4:]  # a pose: one observation per (point, camera)
+        np.add.at(W, (pt, slice(0, q)), W_obs[:, :q])  # the intrinsics: summed over a point's views
+        W[pt[:, None], cols[:, q:]] = W_obs[:, q:]  # a pose: one observation per (point, camera)
         self.W = W
         products = (Jp_w.transpose(0, 2, 1) @ Jp_w).reshape(m, 9)
         self.V = np.stack([np.bincount(pt, products[:, k], n_pts) for k in range(9)], axis=1).reshape(n_pts, 3, 3)
@@ -250,7 +268,7 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
         raise NoSolution(f'bundle adjustment needs 2 cameras and {MIN_POINTS} points, got '
                          f'{len(reconstruction.cameras)} and {len(reconstruction.points)}')
     frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep = _unpack(reconstruction, tracks)
-    n_cams, n_pts = len(frames), len(point_ids)
+    n_cams, n_pts, q = len(frames), len(point_ids), len(intr)
 
     r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv)
     sigma = 1.4826 * float(np.median(np.linalg.norm(r, axis=1))) / math.sqrt(2) + 1e-6
@@ -276,8 +294,8 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
             except np.linalg.LinAlgError:
                 damping, growth = damping * growth, 2 * growth
                 continue
-            intr_new = intr + d_c[:4]
-            d_pose = d_c[4:].reshape(n_cams, 6)
+            intr_new = intr + d_c[:q]
+            d_pose = d_c[q:].reshape(n_cams, 6)
             Rs_new = np.array([rotation_from_rotvec(w) @ R for w, R in zip(d_pose[:, :3], Rs)])
             ts_new, X_new = ts + d_pose[:, 3:], X + d_p
             r_new, xc_new, z_new, behind_new = _project(intr_new, Rs_new, ts_new, X_new, cam, pt, uv)
@@ -302,18 +320,18 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     S, _, _ = _NormalEquations(r, J_cam, J_point, inliers.astype(float), cam, pt, n_cams, n_pts, keep).reduced(0.0)
     dof = max(2 * int(inliers.sum()) - (len(keep) + 3 * n_pts), 1)
     sigma_px = math.sqrt(float(np.sum(r[inliers] ** 2)) / dof)
-    covariance = sigma_px**2 * np.linalg.pinv(S)[:4, :4]
+    covariance = sigma_px**2 * np.linalg.pinv(S)[:q, :q]  # the gauge columns come after the intrinsics
     for k, f in enumerate(frames):
         reconstruction.cameras[f] = (Rs[k], ts[k])
     for k, p in enumerate(point_ids):
         reconstruction.points[p] = X[k]
-    reconstruction.K = np.array([[intr[0], 0, intr[2]], [0, intr[1], intr[3]], [0, 0, 1.0]])
+    reconstruction.K = intrinsic_matrix(intr)
     median_px = float(np.median(np.linalg.norm(r, axis=1)))
     return BundleFit(intr, covariance, sigma_px, float(inliers.mean()), median_px, iteration)
 
 
 def intrinsics_covariance(reconstruction: Reconstruction, tracks, sigma_px: float) -> NDArray[np.float64]:
-    """4x4 covariance of (fx, fy, u0, v0) for Gaussian pixel noise sigma_px, linearised at this state.
+    """Covariance of (fx, fy, u0, v0[, s]) for Gaussian pixel noise sigma_px, linearised at this state.
 
     At the true cameras and points this is the Cramer-Rao bound of the bundle
     adjustment: no unbiased self-calibration from these tracks does better.
@@ -322,7 +340,7 @@ def intrinsics_covariance(reconstruction: Reconstruction, tracks, sigma_px: floa
     r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv)
     J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind)
     S, _, _ = _NormalEquations(r, J_cam, J_point, np.ones(len(cam)), cam, pt, len(frames), len(point_ids), keep).reduced(0.0)
-    return sigma_px**2 * np.linalg.pinv(S)[:4, :4]
+    return sigma_px**2 * np.linalg.pinv(S)[:len(intr), :len(intr)]
 
 
 FOCAL_RETRIES = (1.4, 0.7, 2.0)  # focal scalings tried when no start fits the tracks to the noise
@@ -331,7 +349,7 @@ FOCAL_RETRIES = (1.4, 0.7, 2.0)  # focal scalings tried when no start fits the t
 CENTRED_START_SKIP = 0.10
 
 
-def adjust_from(result, tracks, K: NDArray[np.float64]) -> tuple[Reconstruction, BundleFit] | None:
+def adjust_from(result, tracks, K: NDArray[np.float64], skew: bool = False) -> tuple[Reconstruction, BundleFit] | None:
     """Reconstruct with K, then rounds of bundle adjustment until the intrinsics settle.
 
     Each round first triangulates the tracks that the refined cameras now
@@ -339,24 +357,29 @@ def adjust_from(result, tracks, K: NDArray[np.float64]) -> tuple[Reconstruction,
     The intrinsics have settled when a round moves each by less than a tenth
     of its standard deviation: further change is statistically irrelevant.
     """
-    reconstruction = initial_reconstruction(result, tracks, K)
+    reconstruction = initial_reconstruction(result, tracks, K, skew)
     if len(reconstruction.cameras) < 2 or len(reconstruction.points) < MIN_POINTS:
         return None
-    previous = None
+    previous, iterations = None, 0
     for _ in range(MAX_ROUNDS):
         reconstruction.triangulate_tracks(tracks)
         fit = bundle_adjust(reconstruction, tracks)
+        iterations += fit.iterations
         std = np.sqrt(np.maximum(np.diag(fit.covariance), 0.0))
         if previous is not None and np.all(np.abs(fit.intrinsics - previous) <= 0.1 * std):
             break
         previous = fit.intrinsics
-    return reconstruction, fit
+    return reconstruction, replace(fit, iterations=iterations)
 
 
 def refine_calibration(
-    result, tracks: Sequence[Mapping[int, tuple[float, float]]], image_size: tuple[int, int],
+    result, tracks: Sequence[Mapping[int, tuple[float, float]]], image_size: tuple[int, int], *, skew: bool = False,
 ) -> Calibration:
-    """The Kruppa calibration refined by bundle adjustment over the tracks.
+    """The Kruppa calibration refined by bundle adjustment over the tracks (with the skew if ``skew``).
+
+    The result describes itself: its K, standard deviations, residual (px)
+    and iterations are the bundle adjustment's; ``initial`` is the Kruppa
+    calibration it started from (with that stage's pair weights).
 
     Near critical motions the Kruppa principal point is poorly determined
     (fountain_p11: v0 off by a quarter of the image height) and the bundle
@@ -371,7 +394,8 @@ def refine_calibration(
     """
     noise = float(np.median([p.estimate.sigma_px for p in result.pairs if p.estimate is not None and not p.reason]))
     kruppa_K = result.calibration.K.copy()
-    kruppa_K[0, 1] = 0.0
+    if not skew:
+        kruppa_K[0, 1] = 0.0
     centred_K = kruppa_K.copy()
     centred_K[:2, 2] = ImageFrame.for_image(image_size).center
     starts = [kruppa_K]
@@ -383,7 +407,7 @@ def refine_calibration(
             K = start.copy()
             K[0, 0] *= scale
             K[1, 1] *= scale
-            if (adjusted := adjust_from(result, tracks, K)) is None:
+            if (adjusted := adjust_from(result, tracks, K, skew)) is None:
                 continue
             if best is None or adjusted[1].median_px < best[1].median_px:
                 best = adjusted
@@ -392,11 +416,20 @@ def refine_calibration(
     if best is None:
         raise NoSolution('bundle adjustment: too little of the scene could be reconstructed')
     reconstruction, fit = best
+    fx, fy, u0, v0 = (float(v) for v in fit.intrinsics[:4])
     std = np.sqrt(np.maximum(np.diag(fit.covariance), 0.0))
+    stds = {'fx': float(std[0]), 'fy': float(std[1]), 'u0': float(std[2]), 'v0': float(std[3])}
+    skew_angle = math.pi / 2
+    if skew:
+        # K[0, 1] = s = -fx cot(theta) (Sec. 2): theta = atan2(fx, -s), its std by first-order propagation
+        s = float(fit.intrinsics[4])
+        skew_angle = math.atan2(fx, -s)
+        gradient = np.zeros(5)
+        gradient[0], gradient[4] = -s / (fx**2 + s**2), fx / (fx**2 + s**2)
+        stds['skew_angle'] = float(math.sqrt(max(gradient @ fit.covariance @ gradient, 0.0)))
     kruppa = result.calibration
-    return replace(
-        kruppa, fx=float(fit.intrinsics[0]), fy=float(fit.intrinsics[1]), u0=float(fit.intrinsics[2]),
-        v0=float(fit.intrinsics[3]), K=reconstruction.K.copy(),
-        std={'fx': std[0], 'fy': std[1], 'u0': std[2], 'v0': std[3]},
-        residual=fit.sigma_px, method=kruppa.method + '+bundle adjustment',
+    return Calibration(
+        fx=fx, fy=fy, u0=u0, v0=v0, skew_angle=skew_angle, K=reconstruction.K.copy(), std=stds,
+        residual=fit.sigma_px, pair_weights=np.ones(0), method=kruppa.method + '+bundle adjustment',
+        iterations=fit.iterations, initial=kruppa,
     )

@@ -34,22 +34,30 @@ from ici_selfcalib.zf import classical_kruppa
 
 @dataclass(frozen=True)
 class Calibration:
+    """Intrinsics as the stage that produced them (``method``) estimated them; every field is that stage's.
+
+    ``fx`` = K[0, 0], ``fy`` = K[1, 1], ``skew_angle`` the angle theta between
+    the image axes of K (pi/2: zero skew; K[0, 1] = -fx cot theta, Sec. 2).
+    """
+
     fx: float
     fy: float
     u0: float
     v0: float
-    skew_angle: float  # theta in radians (pi/2 for zero skew)
+    skew_angle: float  # theta in radians (pi/2 for zero skew), the angle K has
     K: NDArray[np.float64]  # 3x3 intrinsic matrix in pixels (the paper's A)
-    std: dict[str, float]  # standard deviations, pixels (and radians for skew_angle)
-    residual: float  # RMS of the (weighted) residuals at the optimum
-    pair_weights: NDArray[np.float64]  # final robust weight of each pair (1: fully trusted)
-    method: str
-    iterations: int
+    std: dict[str, float]  # standard deviations, pixels (and radians for skew_angle, when it was estimated)
+    residual: float  # RMS at the optimum: Kruppa, of the (weighted) pi residuals; bundle adjustment, px per coordinate
+    pair_weights: NDArray[np.float64]  # Kruppa: final robust weight of each pair (1: fully trusted); else empty
+    method: str  # 'svd', 'zf', or 'svd+bundle adjustment'
+    iterations: int  # Levenberg-Marquardt iterations of this stage
+    initial: Calibration | None = None  # a refinement: the Kruppa calibration it started from
 
     @property
     def dropped_pairs(self) -> list[int]:
-        """Pairs the robust loss all but ignored (weight below 0.1)."""
-        return [int(i) for i in np.flatnonzero(self.pair_weights < 0.1)]
+        """Pairs the robust Kruppa loss all but ignored (weight below 0.1), of this stage or the one refined."""
+        weights = self.pair_weights if self.initial is None else self.initial.pair_weights
+        return [int(i) for i in np.flatnonzero(weights < 0.1)]
 
 
 def _parameters_to_pixels(params: NDArray[np.float64], frame: ImageFrame) -> NDArray[np.float64]:

@@ -138,15 +138,16 @@ def calibrate_from_tracks(
     """Constant intrinsics from point tracks (a list of frames, each a dict id -> (u, v)).
 
     ``refine`` adds a bundle adjustment over the tracks after the Kruppa stage
-    (see :mod:`ici_selfcalib.bundle`). Raises ValueError for too little or
-    degenerate data, with the reason.
+    (see :mod:`ici_selfcalib.bundle`); ``skew`` estimates the angle between the
+    image axes in both stages. Raises InvalidInput, Degenerate or NoSolution
+    (all ValueError) for malformed, critical or unsolvable data, with the reason.
     """
     result = calibrate_tracks(tracks, image_size, skew=skew)
     if not refine:
         return result.calibration
     from ici_selfcalib.bundle import refine_calibration
 
-    return refine_calibration(result, tracks, image_size)
+    return refine_calibration(result, tracks, image_size, skew=skew)
 
 
 __all__ = ['calibrate_from_tracks', 'calibrate_tracks', 'critical_motion']

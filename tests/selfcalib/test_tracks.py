@@ -132,3 +132,88 @@ def test_a_session_reports_refusals_and_lets_bugs_through(monkeypatch) -> None:
     monkeypatch.setattr(session_module, 'calibrate_from_tracks', broken)
     with pytest.raises(ValueError, match='operands could not be broadcast'):
         session.assess(frames)
+
+
+@pytest.mark.parametrize('skew', [False, True])
+def test_bundle_jacobians_match_finite_differences(skew) -> None:
+    """d r / d(intrinsics, w, t) and d r / d X against central differences, with and without the skew."""
+    from ici_geometry import Intrinsics, rotation_from_rotvec
+    from ici_geometry.scene import kruppa_sequence
+    from ici_selfcalib import bundle
+
+    K = Intrinsics(840.0, 770.0, 310.0, 270.0, skew=-25.0 if skew else 0.0).K
+    sequence = kruppa_sequence(seed=4, noise_px=1.0, n_points=20, intrinsics=Intrinsics.from_matrix(K))
+    reconstruction = bundle.Reconstruction(K, skew)
+    reconstruction.cameras = {k: (f.R, f.t) for k, f in enumerate(sequence.frames)}
+    reconstruction.points = dict(enumerate(sequence.landmarks))
+    tracks = [dict(zip(f.ids.tolist(), map(tuple, f.pixels))) for f in sequence.frames]
+    _, _, cam, pt, uv, intr, Rs, ts, X, _ = bundle._unpack(reconstruction, tracks)
+    r, xc, z, behind = bundle._project(intr, Rs, ts, X, cam, pt, uv)
+    J_cam, J_point = bundle._jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind)
+    q = len(intr)
+    assert J_cam.shape == (len(cam), 2, q + 6) and not behind.any()
+
+    def residuals(d_intr=None, d_pose=None, d_point=None):
+        Rs2 = Rs if d_pose is None else np.array([rotation_from_rotvec(d_pose[:3]) @ R for R in Rs])
+        ts2 = ts if d_pose is None else ts + d_pose[3:]
+        return bundle._project(intr if d_intr is None else intr + d_intr, Rs2, ts2,
+                               X if d_point is None else X + d_point, cam, pt, uv)[0]
+
+    # steps ~1e-6 of each quantity's scale: central differences good to ~1e-8 relative here
+    for k, h in enumerate([1e-3] * q):
+        e = np.zeros(q)
+        e[k] = h
+        numeric = (residuals(d_intr=e) - residuals(d_intr=-e)) / (2 * h)
+        assert np.allclose(numeric, J_cam[:, :, k], rtol=1e-6, atol=1e-7)
+    for k, h in enumerate([1e-7] * 3 + [1e-4] * 3):  # the same step applied to every camera at once
+        e = np.zeros(6)
+        e[k] = h
+        numeric = (residuals(d_pose=e) - residuals(d_pose=-e)) / (2 * h)
+        assert np.allclose(numeric, J_cam[:, :, q + k], rtol=1e-5, atol=1e-4)
+    for k in range(3):
+        e = np.zeros_like(X)
+        e[:, k] = 1e-4
+        numeric = (residuals(d_point=e) - residuals(d_point=-e)) / 2e-4
+        assert np.allclose(numeric, J_point[:, :, k], rtol=1e-5, atol=1e-6)
+
+
+def skewed_tracks(noise_px: float, theta_deg: float = 85.0):
+    import math
+
+    from ici_geometry import Intrinsics
+    from ici_geometry.scene import kruppa_sequence
+
+    theta = math.radians(theta_deg)
+    truth = Intrinsics(840.0, 770.0 / math.sin(theta), 310.0, 270.0, skew=-840.0 / math.tan(theta))  # Sec. 2's A
+    sequence = kruppa_sequence(seed=3, noise_px=noise_px, intrinsics=truth)
+    return truth, [dict(zip(f.ids.tolist(), map(tuple, f.pixels))) for f in sequence.frames]
+
+
+def test_skew_is_refined_too_and_the_result_describes_its_own_k() -> None:
+    """With ``skew=True`` the bundle adjustment estimates K[0, 1]; skew_angle, std and iterations are its own."""
+    import math
+
+    truth, exact = skewed_tracks(0.0)
+    c = calibrate_from_tracks(exact, IMAGE_SIZE, skew=True)
+    assert c.method == 'svd+bundle adjustment' and c.initial is not None and c.initial.method == 'svd'
+    assert np.allclose(c.K, truth.K, rtol=1e-8, atol=1e-6)  # noise-free: exact
+    assert c.skew_angle == pytest.approx(math.radians(85.0), abs=1e-8)
+
+    _, noisy = skewed_tracks(1.0)
+    c = calibrate_from_tracks(noisy, IMAGE_SIZE, skew=True)
+    assert c.skew_angle == pytest.approx(math.atan2(c.K[0, 0], -c.K[0, 1]), abs=1e-12)  # the angle K has
+    assert set(c.std) == {'fx', 'fy', 'u0', 'v0', 'skew_angle'}
+    assert abs(c.skew_angle - math.radians(85.0)) < 4 * c.std['skew_angle']  # within its own uncertainty
+    assert c.std['skew_angle'] < c.initial.std['skew_angle']  # the bundle adjustment knows more than Kruppa
+    assert c.pair_weights.size == 0 and c.initial.pair_weights.size >= 3 and c.dropped_pairs == c.initial.dropped_pairs
+
+
+def test_a_zero_skew_refinement_reports_zero_skew() -> None:
+    """Without ``skew`` the K is zero-skew, and so is what the result says of itself."""
+    import math
+
+    _, pixels = section_7_1_tracks(np.random.default_rng(5), sigma=1.0)[1:]
+    c = calibrate_from_tracks(as_tracks(pixels), IMAGE_SIZE)
+    assert c.K[0, 1] == 0.0 and c.skew_angle == math.pi / 2 and 'skew_angle' not in c.std
+    assert c.residual == pytest.approx(1.0, rel=0.1)  # the bundle adjustment's reprojection RMS, px (sigma = 1)
+    assert c.initial.residual != c.residual and c.iterations >= 1
