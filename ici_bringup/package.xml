@@ -7,12 +7,15 @@
   <maintainer email="maintainers@ici.invalid">ici maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>ici_geometry</exec_depend>
+  <exec_depend>ici_msgs_shim</exec_depend>
   <exec_depend>ici_localizer</exec_depend>
   <exec_depend>ici_selfcalib</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 
