@@ -94,13 +94,16 @@ def listen(node: Any, topics: list[str], *, idle_timeout: float, timeout: float)
 
     stats: dict[str, TopicStats] = {}
     subscriptions = []
+    # the graph is queried by the name each topic resolves to (namespace, --ros-args -r remapping);
+    # subscribing by the given name resolves it the same way
+    resolved = {topic: node.resolve_topic_name(topic) for topic in topics}
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         for topic in topics:
             if topic in stats:
                 continue
-            types = dict(node.get_topic_names_and_types()).get(topic)
-            qos = publisher_compatible_qos(node, topic)
+            types = dict(node.get_topic_names_and_types()).get(resolved[topic])
+            qos = publisher_compatible_qos(node, resolved[topic])
             if not types or qos is None:
                 continue
             try:

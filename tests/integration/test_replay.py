@@ -172,3 +172,29 @@ def test_replay_publishes_bag_time_on_clock(make_node, rclpy_context) -> None:
         while len(ticks) < len(stamps) and time.monotonic() < deadline:
             time.sleep(0.02)
     assert ticks == stamps  # one tick per message, at its recorded time
+
+
+def test_the_tools_take_ros_arguments_remapping_and_namespace(make_node, rclpy_context) -> None:
+    """ici-replay remaps a topic and ici-listen runs in a namespace, both from --ros-args as ROS tools do."""
+    from sensor_msgs.msg import PointCloud2
+
+    probe_node = make_node('remap_probe')
+    received = []
+    probe_node.create_subscription(PointCloud2, '/robot1/landmarks', received.append, 100)
+    listener = subprocess.Popen(
+        [str(BIN / 'ici-listen'), 'landmarks', '--idle-timeout', '1.5', '--timeout', '60', '--ros-args', '-r', '__ns:=/robot1'],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    with spinning(rclpy_context, probe_node):
+        replay = subprocess.run(
+            [str(BIN / 'ici-replay'), str(BAGS / 'merton1'), '--topics', '/landmarks', '--wait-for-subscribers', '30',
+             '--min-subscribers', '2', '--ros-args', '-r', '/landmarks:=/robot1/landmarks'],
+            capture_output=True, text=True, timeout=90,
+        )
+        deadline = time.monotonic() + 20
+        while len(received) < 3 and time.monotonic() < deadline:
+            time.sleep(0.02)
+    out, err = listener.communicate(timeout=90)
+    assert replay.returncode == 0 and 'playing anyway' not in replay.stderr, replay.stderr
+    assert len(received) == 3  # the remapped topic carried the bag's three frames
+    assert listener.returncode == 0 and 'received 3 messages on 1/1 topics' in out, out + err
