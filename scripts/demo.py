@@ -74,7 +74,9 @@ def run_bag(bag: Path) -> bool:
     )
     try:
         replay = subprocess.run(
-            [str(BIN / 'ici-replay'), str(bag), '--rate', f'{rate:g}', '--wait-for-subscribers', '30'],
+            # the replay waits for its own subscribers; the delay lets the report's subscriptions to the
+            # localizer's outputs match too (else the first pose can go out before they have)
+            [str(BIN / 'ici-replay'), str(bag), '--rate', f'{rate:g}', '--wait-for-subscribers', '30', '--delay', '1.0'],
             capture_output=True, text=True, timeout=120,
         )
         result, _ = report.communicate(timeout=300)
