@@ -12,7 +12,6 @@ arrive unchanged.
 from __future__ import annotations
 
 import subprocess
-import sys
 import time
 from collections import defaultdict
 from pathlib import Path

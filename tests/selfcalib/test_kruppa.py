@@ -184,11 +184,11 @@ def test_intrinsics_no_camera_has_are_named() -> None:
 
 def test_invalid_input_is_rejected() -> None:
     Fs = exact_fundamentals(camera_sequence(TABLE_1))
-    with pytest.raises(ValueError, match="method must be 'svd' or 'zf'"):
+    with pytest.raises(InvalidInput, match="method must be 'svd' or 'zf'"):
         self_calibrate(Fs, IMAGE_SIZE, method='kruppa')
-    with pytest.raises(ValueError, match='need at least 3 fundamental matrices'):
+    with pytest.raises(InvalidInput, match='need at least 3 fundamental matrices'):
         self_calibrate(Fs[:2], IMAGE_SIZE, skew=True)
-    with pytest.raises(ValueError, match='finite 3x3'):
+    with pytest.raises(InvalidInput, match='finite 3x3'):
         self_calibrate([np.full((3, 3), np.nan)] * 3, IMAGE_SIZE)
 
 
