@@ -56,7 +56,9 @@ def _homogeneous(points: NDArray[np.float64]) -> NDArray[np.float64]:
 def eight_point(x1: NDArray[np.float64], x2: NDArray[np.float64]) -> NDArray[np.float64]:
     """Linear rank-2 F from >= 8 homogeneous correspondences (already normalised)."""
     A = np.einsum('ni,nj->nij', x2, x1).reshape(len(x1), 9)
-    _, _, vt = np.linalg.svd(A)
+    if len(A) < 9:  # a thin SVD of fewer than 9 rows would not return the null vector
+        A = np.vstack([A, np.zeros((9 - len(A), 9))])
+    _, _, vt = np.linalg.svd(A, full_matrices=False)  # thin: the full U of n points is n x n (3 GB at 20000)
     U, d, Vt = np.linalg.svd(vt[-1].reshape(3, 3))
     return U @ np.diag([d[0], d[1], 0.0]) @ Vt
 

@@ -263,3 +263,30 @@ def test_fundamental_input_errors() -> None:
     bad[3] = np.nan
     with pytest.raises(ValueError, match='non-finite'):
         estimate_fundamental(bad, np.ones((10, 2)))
+
+
+def test_eight_point_memory_is_linear_in_the_points() -> None:
+    """A full SVD of the n x 9 system builds an n x n U: 200 MB at n = 5000 (6 GB at 20000 tracks).
+
+    The thin SVD needs the system itself (n x 9 doubles, 0.36 MB here) and a
+    few copies; 20 MB leaves room for numpy's and LAPACK's temporaries. With 8
+    points the null vector still comes out (the system is padded to 9 rows).
+    """
+    import tracemalloc
+
+    from ici_selfcalib.fundamental import eight_point
+
+    rng = np.random.default_rng(4)
+    x1, x2, F = scene_pair(rng, 0.0, n=5000)
+    h1, h2 = np.column_stack([x1, np.ones(len(x1))]), np.column_stack([x2, np.ones(len(x2))])
+    tracemalloc.start()
+    try:
+        estimate = eight_point(h1, h2)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 20e6
+    estimate /= np.linalg.norm(estimate) * np.sign(estimate.ravel() @ F.ravel())
+    assert np.allclose(estimate, F, atol=1e-6)  # unnormalised pixels: conditioning costs a few digits
+    few = eight_point(h1[:8], h2[:8])
+    assert np.max(np.abs(np.einsum('ni,ij,nj->n', h2[:8], few, h1[:8]))) < 1e-6 * np.linalg.norm(few) * 640**2
