@@ -10,7 +10,7 @@ Conventions (the README's Architecture section; every package follows them):
 Failures raise the types of :mod:`ici_geometry.errors` (all ValueError).
 """
 
-from ici_geometry.camera import Intrinsics, decompose_projection, project, projection_matrix
+from ici_geometry.camera import Intrinsics, decompose_projection, implausibility, project, projection_matrix
 from ici_geometry.errors import Degenerate, IciError, InvalidInput, NoSolution
 from ici_geometry.rotations import (
     look_at,
@@ -28,6 +28,7 @@ __all__ = [
     'InvalidInput',
     'NoSolution',
     'decompose_projection',
+    'implausibility',
     'look_at',
     'project',
     'projection_matrix',

@@ -112,3 +112,29 @@ def decompose_projection(
     tx = (p - k12 * ty - k13 * tz) / k11
     K = np.array([[k11 / k33, k12 / k33, k13 / k33], [0.0, k22 / k33, k23 / k33], [0.0, 0.0, 1.0]])
     return K, R, np.array([tx, ty, tz])
+
+
+def implausibility(intrinsics, image_size: tuple[int, int] | None = None) -> str | None:
+    """Why these intrinsics (anything with fx, fy, u0, v0) cannot be a real camera's, or None.
+
+    Always: positive focal lengths with an aspect ratio within 2. With the
+    image size also: focal lengths from 0.2 to 20 image sizes (fields of view
+    from ~3 to ~140 degrees) and the principal point at most half an image
+    outside it. Fits to garbage (random pixels, a wrong match set) and near-
+    critical self-calibrations land outside these.
+    """
+    fx, fy = intrinsics.fx, intrinsics.fy
+    if not (math.isfinite(fx) and math.isfinite(fy) and fx > 0 and fy > 0):
+        return f'focal lengths {fx:.3g}, {fy:.3g} px'
+    if image_size is not None:
+        width, height = image_size
+        size = max(width, height)
+        if not (0.2 * size < fx < 20 * size and 0.2 * size < fy < 20 * size):
+            return f'focal lengths {fx:.0f}, {fy:.0f} px for a {width}x{height} image'
+    if not 0.5 < fy / fx < 2.0:
+        return f'aspect ratio {fy / fx:.2f}'
+    if image_size is None:
+        return None
+    if not (-0.5 * width < intrinsics.u0 < 1.5 * width and -0.5 * height < intrinsics.v0 < 1.5 * height):
+        return f'principal point ({intrinsics.u0:.0f}, {intrinsics.v0:.0f}) far outside the image'
+    return None

@@ -3,55 +3,101 @@
 The node calls :func:`localize_frame` for every landmark message; everything
 that can go wrong with real input ends as a :class:`FrameOutcome` with a
 category (for counters) and a human-readable reason (for diagnostics).
+
+A solved frame is published only if the evidence supports it (:func:`evidence_against`):
+enough inliers in count and as a fraction of the known landmarks, residuals
+the expected pixel noise explains (a chi-square test), and intrinsics a
+camera can have. RANSAC finds a consensus even in random pixels (6 of 300
+landmarks agree with some minimal sample); these gates are what keeps such a
+frame from becoming a confident, wrong pose.
 """
 
 from __future__ import annotations
 
-from collections import Counter
+import time
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
+from scipy.stats import chi2
+
+from ici_geometry import implausibility
 from ici_geometry.errors import IciError, InvalidInput
 from ici_localizer.intrinsics import OPTIONS
 from ici_localizer.motion import MOTION_DOF
 from ici_localizer.pose import PoseEstimate, estimate_pose, required_landmarks
 
 
+FIT_TEST_SIGNIFICANCE = 1e-3  # a frame the noise explains fails the chi-square test one time in a thousand
+# A RANSAC consensus must be at least twice the 5-point sample: random pixels give a 5-point sample
+# plus a chance inlier or two (measured: 6 of 300), never ten
+MIN_RANSAC_CONSENSUS = 10
+
+
 @dataclass(frozen=True)
 class LocalizerSettings:
     motion: str = 'general'
     unknown_intrinsics: str = 'fx fy u0 v0'
-    principal_point: tuple[float, float] | None = None
+    principal_point: tuple[float, float] | None = None  # used with unknown_intrinsics 'f' only
     ransac_threshold_px: float | None = None
     min_landmarks: int = 6
     planar_height: float = 0.0
+    min_inlier_ratio: float = 0.5  # inliers / known landmarks below this: no pose
+    pixel_noise_px: float = 1.0  # the tracker's noise (std per coordinate) the fit must be explained by
+    image_size: tuple[int, int] | None = None  # for the plausibility of the intrinsics, if known
 
-    def validate(self) -> LocalizerSettings:
-        """Raise ValueError naming the first inconsistent setting."""
+    def validate(self, *, complete: bool = True) -> LocalizerSettings:
+        """Raise InvalidInput naming the first invalid setting.
+
+        ``complete=False`` accepts a combination a frame cannot use yet (``unknown_intrinsics`` 'f'
+        before its ``principal_point``): parameters are set one at a time, and each frame checks
+        :meth:`incomplete` instead.
+        """
         if self.motion not in MOTION_DOF:
             raise InvalidInput(f'motion must be one of {sorted(MOTION_DOF)}, got {self.motion!r}')
         if self.unknown_intrinsics not in OPTIONS:
             raise InvalidInput(f'unknown_intrinsics must be one of {list(OPTIONS)}, got {self.unknown_intrinsics!r}')
-        if (self.unknown_intrinsics == 'f') != (self.principal_point is not None):
-            raise InvalidInput("principal_point is required exactly when unknown_intrinsics is 'f'")
+        if self.principal_point is not None and not (
+            len(self.principal_point) == 2 and all(np.isfinite(c) for c in self.principal_point)
+        ):
+            raise InvalidInput(f'principal_point must be two finite numbers [u0, v0], got {list(self.principal_point)}')
         if self.ransac_threshold_px is not None and not self.ransac_threshold_px > 0:
             raise InvalidInput('ransac_threshold_px must be positive (or unset)')
+        if not 0.0 <= self.min_inlier_ratio <= 1.0:
+            raise InvalidInput(f'min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio}')
+        if not (np.isfinite(self.pixel_noise_px) and self.pixel_noise_px > 0):
+            raise InvalidInput(f'pixel_noise_px must be positive, got {self.pixel_noise_px}')
         needed = required_landmarks(self.motion, self.unknown_intrinsics)
         if self.min_landmarks < needed:
             raise InvalidInput(
                 f'min_landmarks {self.min_landmarks} is below the {needed} that motion {self.motion!r} with '
                 f'unknown intrinsics {self.unknown_intrinsics!r} needs',
             )
+        if complete and (problem := self.incomplete()) is not None:
+            raise InvalidInput(problem)
         return self
+
+    def incomplete(self) -> str | None:
+        """Why a frame cannot be solved with these settings yet, or None."""
+        if self.unknown_intrinsics == 'f' and self.principal_point is None:
+            return "unknown_intrinsics 'f' needs principal_point [u0, v0]"
+        return None
+
+    def ignored(self) -> str | None:
+        """A setting that has no effect with the others (for diagnostics), or None."""
+        if self.principal_point is not None and self.unknown_intrinsics != 'f':
+            return f"principal_point is ignored: unknown_intrinsics {self.unknown_intrinsics!r} estimates it"
+        return None
 
 
 @dataclass(frozen=True)
 class FrameOutcome:
     estimate: PoseEstimate | None
-    # 'pose' or why not: 'layout', 'no_map', 'duplicate_ids', 'too_few_landmarks', or the solver's
-    # verdict by exception type: 'invalid_input', 'degenerate', 'no_solution'
+    # 'pose' or why not: 'layout', 'no_map', 'settings', 'duplicate_ids', 'too_few_landmarks', the
+    # solver's verdict by exception type ('invalid_input', 'degenerate', 'no_solution'), or the
+    # evidence against a solution ('too_few_inliers', 'poor_fit', 'implausible_intrinsics')
     category: str
     reason: str
     known: int = 0
@@ -61,14 +107,18 @@ class FrameOutcome:
 
 @dataclass
 class LocalizerStats:
+    """Totals since start-up, and the outcomes of the last ``window_s`` seconds (what holds now)."""
+
     frames: int = 0
     poses: int = 0
     unknown_ids: int = 0
     non_finite_pixels: int = 0
     rejected: Counter[str] = field(default_factory=Counter)
     last_reason: str = ''
+    window_s: float = 5.0
+    recent: deque[tuple[float, str, str]] = field(default_factory=deque)  # (monotonic s, category, reason)
 
-    def record(self, outcome: FrameOutcome) -> None:
+    def record(self, outcome: FrameOutcome, now_s: float | None = None) -> None:
         self.frames += 1
         self.unknown_ids += outcome.unknown
         self.non_finite_pixels += outcome.dropped_non_finite
@@ -77,6 +127,32 @@ class LocalizerStats:
         else:
             self.rejected[outcome.category] += 1
             self.last_reason = outcome.reason
+        self.recent.append((time.monotonic() if now_s is None else now_s, outcome.category, outcome.reason))
+        self._prune(self.recent[-1][0])
+
+    def _prune(self, now_s: float) -> None:
+        while self.recent and self.recent[0][0] < now_s - self.window_s:
+            self.recent.popleft()
+
+    def window(self, now_s: float | None = None) -> RecentFrames:
+        """The frames of the last ``window_s`` seconds."""
+        self._prune(time.monotonic() if now_s is None else now_s)
+        rejected = Counter(category for _, category, _ in self.recent if category != 'pose')
+        last = next((reason for _, category, reason in reversed(self.recent) if category != 'pose'), '')
+        return RecentFrames(len(self.recent), len(self.recent) - sum(rejected.values()), rejected, last, self.window_s)
+
+
+@dataclass(frozen=True)
+class RecentFrames:
+    frames: int
+    poses: int
+    rejected: Counter[str]
+    last_reason: str  # of the latest rejection in the window
+    seconds: float
+
+    @property
+    def rate_hz(self) -> float:
+        return self.frames / self.seconds
 
 
 def rejected(category: str, reason: str, **counts: int) -> FrameOutcome:
@@ -93,6 +169,8 @@ def localize_frame(
     """Pose of one frame of observations against a :class:`~ici_msgs_shim.LandmarkMap`."""
     if landmark_map is None:
         return rejected('no_map', 'no landmark map yet')
+    if (problem := settings.incomplete()) is not None:
+        return rejected('settings', problem)
     unique, counts = np.unique(ids, return_counts=True)
     if np.any(counts > 1):
         return rejected('duplicate_ids', f'duplicate landmark ids in one frame: {unique[counts > 1][:10].tolist()}')
@@ -106,13 +184,49 @@ def localize_frame(
             'too_few_landmarks', f'{n_known} known landmarks, need {settings.min_landmarks}',
             known=n_known, unknown=n_unknown, dropped_non_finite=dropped,
         )
+    counts = {'known': n_known, 'unknown': n_unknown, 'dropped_non_finite': dropped}
     try:
         estimate = estimate_pose(
             points, pixels[known],
             motion=settings.motion, unknown_intrinsics=settings.unknown_intrinsics,
-            principal_point=settings.principal_point, ransac_threshold_px=settings.ransac_threshold_px,
-            rng=rng, planar_height=settings.planar_height,
+            principal_point=settings.principal_point if settings.unknown_intrinsics == 'f' else None,
+            ransac_threshold_px=settings.ransac_threshold_px, rng=rng, planar_height=settings.planar_height,
+            min_inlier_ratio=settings.min_inlier_ratio,
         )
     except IciError as exc:  # only the solver's own verdicts; any other exception is a bug and propagates
-        return rejected(exc.kind, str(exc), known=n_known, unknown=n_unknown, dropped_non_finite=dropped)
-    return FrameOutcome(estimate, 'pose', '', known=n_known, unknown=n_unknown, dropped_non_finite=dropped)
+        return rejected(exc.kind, str(exc), **counts)
+    if (evidence := evidence_against(estimate, n_known, settings)) is not None:
+        return rejected(*evidence, **counts)
+    return FrameOutcome(estimate, 'pose', '', **counts)
+
+
+def evidence_against(estimate: PoseEstimate, n_known: int, settings: LocalizerSettings) -> tuple[str, str] | None:
+    """(category, reason) if the data do not support ``estimate``, else None.
+
+    * inliers: at least ``min_landmarks`` (with RANSAC at least MIN_RANSAC_CONSENSUS) and at least
+      ``min_inlier_ratio`` of the known landmarks;
+    * fit: the inliers' reprojection errors e_i (pixels, 2-D) against the pixel noise sigma:
+      T = sum |e_i|^2 / sigma^2 is chi-square with 2 n - p degrees of freedom (p: pose and
+      intrinsic unknowns) if the model and the noise level hold; T beyond its 1 - 1e-3 quantile
+      means the fit does not explain the data (outliers left in, a wrong solution);
+    * intrinsics: positive focal lengths, aspect within 2, and with the image size a focal length
+      and principal point a real camera can have (:func:`ici_geometry.implausibility`).
+    """
+    inliers = int(estimate.inliers.sum())
+    ratio = inliers / max(n_known, 1)
+    needed = max(settings.min_landmarks, MIN_RANSAC_CONSENSUS if settings.ransac_threshold_px else 0)
+    if inliers < needed or ratio < settings.min_inlier_ratio:
+        return 'too_few_inliers', (f'{inliers} of {n_known} landmarks are inliers ({100 * ratio:.0f}%; need '
+                                   f'{needed} and {100 * settings.min_inlier_ratio:.0f}%)')
+    unknowns = MOTION_DOF[estimate.motion] + {'fx fy u0 v0': 4, 'f u0 v0': 3, 'f': 1}[estimate.unknown_intrinsics]
+    dof = 2 * inliers - unknowns
+    if dof > 0:
+        statistic = inliers * estimate.rms_px**2 / settings.pixel_noise_px**2
+        limit = float(chi2.ppf(1.0 - FIT_TEST_SIGNIFICANCE, dof))
+        if not statistic <= limit:
+            return 'poor_fit', (f'the fit leaves {estimate.rms_px:.2f} px RMS on {inliers} inliers, more than '
+                                f'pixel_noise_px {settings.pixel_noise_px:g} explains (chi-square {statistic:.0f} > '
+                                f'{limit:.0f}, {dof} dof)')
+    if (reason := implausibility(estimate.intrinsics, settings.image_size)) is not None:
+        return 'implausible_intrinsics', f'the pose implies intrinsics no camera has: {reason}'
+    return None

@@ -67,15 +67,22 @@ class LocalizerNode(Node):
         super().__init__('ici_localizer', **node_options)
         P = ParameterType
         self.declare_parameter('map_file', '', descriptor('landmark map YAML; empty: the latched landmark_map topic', P.PARAMETER_STRING))
-        self.declare_parameter('map_frame', 'map', descriptor('frame_id of published poses', P.PARAMETER_STRING))
+        self.declare_parameter('map_frame', '', descriptor("frame_id of published poses; empty: the map's own frame_id",
+                                                          P.PARAMETER_STRING))
         self.declare_parameter('motion', 'general', descriptor(f'one of {sorted(MOTION_DOF)}', P.PARAMETER_STRING))
         self.declare_parameter('unknown_intrinsics', 'fx fy u0 v0', descriptor(f'one of {list(OPTIONS)}', P.PARAMETER_STRING))
         self.declare_parameter('principal_point', Parameter.Type.DOUBLE_ARRAY,
                                descriptor("[u0, v0] in pixels; required with unknown_intrinsics 'f'", P.PARAMETER_DOUBLE_ARRAY))
         self.declare_parameter('ransac_threshold_px', 0.0, descriptor('RANSAC inlier threshold in pixels; 0 disables RANSAC',
                                                                       P.PARAMETER_DOUBLE, floating=(0.0, 1000.0)))
-        self.declare_parameter('min_landmarks', 6, descriptor('frames with fewer known landmarks are rejected',
+        self.declare_parameter('min_landmarks', 6, descriptor('frames with fewer known landmarks (or inliers) are rejected',
                                                               P.PARAMETER_INTEGER, integer=(1, 100000)))
+        self.declare_parameter('min_inlier_ratio', 0.5, descriptor('frames whose inliers are a smaller fraction of the '
+                                                                   'known landmarks are rejected', P.PARAMETER_DOUBLE,
+                                                                   floating=(0.0, 1.0)))
+        self.declare_parameter('pixel_noise_px', 1.0, descriptor('tracker noise (std per coordinate, px): a fit whose '
+                                                                 'residuals it cannot explain (chi-square, p < 0.001) is '
+                                                                 'rejected', P.PARAMETER_DOUBLE, floating=(0.01, 100.0)))
         self.declare_parameter('ransac_seed', 0, descriptor('seed of the RANSAC sampler (replays are reproducible); '
                                                             'setting it reseeds', P.PARAMETER_INTEGER, integer=(0, 2**63 - 1)))
         self.declare_parameter('planar_height', 0.0, descriptor("camera centre Y for motion 'planar'", P.PARAMETER_DOUBLE))
@@ -93,7 +100,9 @@ class LocalizerNode(Node):
 
         self.stats = LocalizerStats()
         self._rng = np.random.default_rng(self.get_parameter('ransac_seed').value)
-        self.settings = self._settings_from({})
+        self.settings = self._settings_from({}, complete=True)  # a start-up combination must be usable
+        if (note := self.settings.ignored()) is not None:
+            self.get_logger().warning(note)
         self._file_map: LandmarkMap | None = None
         self._topic_map: LandmarkMap | None = None  # kept even while a file is used: clearing map_file falls back to it
         self._load_map_file(self.get_parameter('map_file').value)
@@ -128,13 +137,18 @@ class LocalizerNode(Node):
         except ParameterUninitializedException:
             return None
 
-    def _settings_from(self, overrides: dict[str, Any]) -> LocalizerSettings:
+    def _settings_from(self, overrides: dict[str, Any], complete: bool = False) -> LocalizerSettings:
+        """The settings these parameter values give; InvalidInput if one is invalid.
+
+        ``complete=False`` (a change at run time) accepts ``unknown_intrinsics`` 'f' before its
+        ``principal_point``, or the reverse, as ``ros2 param set`` sets one at a time; frames are
+        rejected with the reason until the combination is usable.
+        """
         principal_point = self._value('principal_point', overrides)
         if principal_point is not None and len(principal_point) == 0:
             principal_point = None
-        if principal_point is not None and len(principal_point) != 2:
-            raise InvalidInput('principal_point must be [u0, v0]')
         threshold = float(self._value('ransac_threshold_px', overrides))
+        width, height = int(self._value('image_width', overrides)), int(self._value('image_height', overrides))
         return LocalizerSettings(
             motion=self._value('motion', overrides),
             unknown_intrinsics=self._value('unknown_intrinsics', overrides),
@@ -142,18 +156,27 @@ class LocalizerNode(Node):
             ransac_threshold_px=threshold if threshold > 0 else None,
             min_landmarks=int(self._value('min_landmarks', overrides)),
             planar_height=float(self._value('planar_height', overrides)),
-        ).validate()
+            min_inlier_ratio=float(self._value('min_inlier_ratio', overrides)),
+            pixel_noise_px=float(self._value('pixel_noise_px', overrides)),
+            image_size=(width, height) if width > 0 and height > 0 else None,
+        ).validate(complete=complete)
 
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         """Refuse a change the node could not apply; rclpy has checked types, ranges and read-only flags."""
         overrides = {p.name: p.value for p in parameters}
         try:
-            self._settings_from(overrides)
+            settings = self._settings_from(overrides)
             if overrides.get('map_file'):
-                load_landmark_map(overrides['map_file'])
+                self._usable_map(load_landmark_map(overrides['map_file']), overrides['map_file'], settings)
         except InvalidInput as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
+
+    def _usable_map(self, landmark_map: LandmarkMap, source: str, settings: LocalizerSettings) -> LandmarkMap:
+        if len(landmark_map) < settings.min_landmarks:
+            raise InvalidInput(f'{source}: the map has {len(landmark_map)} landmarks, fewer than min_landmarks '
+                               f'({settings.min_landmarks}): no frame could be localized')
+        return landmark_map
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         self.settings = self._settings_from({})
@@ -170,13 +193,15 @@ class LocalizerNode(Node):
             source = f'the landmark_map topic ({len(self._topic_map)} landmarks)' if self._topic_map else 'the landmark_map topic'
             self.get_logger().info(f'no map_file: using {source}')
             return
-        self._file_map = load_landmark_map(path)  # validated before a change; at start-up a bad file fails here
-        self.get_logger().info(f'loaded {len(self._file_map)} landmarks from {path}')
+        # validated before a change; at start-up a bad file fails here
+        self._file_map = self._usable_map(load_landmark_map(path), path, self.settings)
+        self.get_logger().info(f'loaded {len(self._file_map)} landmarks from {path} (frame {self._file_map.frame_id!r})')
 
     # --- callbacks -------------------------------------------------------------
     def _on_map(self, data: bytes) -> None:
         try:
-            self._topic_map = landmark_map_from_cloud(deserialize_message(data, PointCloud2))
+            self._topic_map = self._usable_map(landmark_map_from_cloud(deserialize_message(data, PointCloud2)),
+                                               'landmark_map', self.settings)
         except Exception as exc:  # noqa: BLE001 - any bad map message is reported, never fatal
             self.get_logger().warning(f'ignoring landmark_map: {exc}')
 
@@ -191,8 +216,9 @@ class LocalizerNode(Node):
         except LayoutError as exc:
             self.stats.record(rejected('layout', str(exc)))
             return
+        landmark_map = self.landmark_map  # one map for the whole frame, whatever a parameter change does meanwhile
         try:
-            outcome = localize_frame(observations.ids, observations.pixels, self.landmark_map, self.settings, self._rng)
+            outcome = localize_frame(observations.ids, observations.pixels, landmark_map, self.settings, self._rng)
         except Exception as exc:  # noqa: BLE001 - a bug: logged with its traceback and counted, never a pose
             self.get_logger().error(f'internal error on the frame at {observations.stamp_ns} ns:\n{traceback.format_exc()}')
             outcome = rejected('internal_error', f'internal error: {type(exc).__name__}: {exc}')
@@ -200,10 +226,11 @@ class LocalizerNode(Node):
         if outcome.estimate is None:
             self.get_logger().debug(f'frame at {observations.stamp_ns} ns rejected: {outcome.reason}')
             return
-        self._publish(observations, outcome.estimate)
+        self._publish(observations, outcome.estimate, landmark_map)
 
-    def _publish(self, observations, estimate) -> None:
-        stamp, frame = observations.stamp_ns, self.get_parameter('map_frame').value
+    def _publish(self, observations, estimate, landmark_map: LandmarkMap) -> None:
+        # the pose is in the map's coordinates: its frame, unless map_frame names another on purpose
+        stamp, frame = observations.stamp_ns, self.get_parameter('map_frame').value or landmark_map.frame_id
         self.pose_publisher.publish(pose_stamped(BACKEND, stamp, frame, estimate.R, estimate.t))
         self.covariance_publisher.publish(
             pose_with_covariance_stamped(BACKEND, stamp, frame, estimate.R, estimate.t, estimate.covariance),
@@ -213,21 +240,31 @@ class LocalizerNode(Node):
         self._last_estimate = estimate
 
     def _publish_diagnostics(self) -> None:
-        stats, estimate = self.stats, self._last_estimate
+        """The state now (the last ``stats.window_s`` seconds of frames), then totals since start-up."""
+        stats, estimate, recent = self.stats, self._last_estimate, self.stats.window()
+        rejected = sum(recent.rejected.values())
         if self.landmark_map is None:
             level, message = ERROR, 'no landmark map'
-        elif stats.rejected['internal_error']:
-            level, message = ERROR, f'{stats.rejected["internal_error"]} frames hit an internal error (see the log)'
-        elif stats.frames and stats.poses == 0:
-            level, message = ERROR, f'no pose yet: {stats.last_reason}'
-        elif sum(stats.rejected.values()):
-            level, message = WARN, f'{sum(stats.rejected.values())} of {stats.frames} frames rejected; last: {stats.last_reason}'
+        elif (problem := self.settings.incomplete()) is not None:
+            level, message = ERROR, f'settings: {problem}'
+        elif recent.rejected['internal_error']:
+            level, message = ERROR, f'{recent.rejected["internal_error"]} recent frames hit an internal error (see the log)'
+        elif recent.frames == 0:
+            level, message = (WARN, f'no landmark frames in the last {recent.seconds:g} s') if stats.frames else (OK, 'waiting for landmark frames')
+        elif recent.poses == 0:
+            level, message = ERROR, f'no pose in the last {recent.frames} frames: {recent.last_reason}'
+        elif rejected:
+            level, message = WARN, f'{rejected} of the last {recent.frames} frames rejected; last: {recent.last_reason}'
         else:
-            level, message = OK, f'{stats.poses} poses'
+            level, message = OK, f'{recent.poses} poses in the last {recent.seconds:g} s'
         values: dict[str, object] = {
+            'recent_frames': recent.frames, 'recent_poses': recent.poses, 'recent_rate_hz': f'{recent.rate_hz:.1f}',
             'frames': stats.frames, 'poses': stats.poses, 'unknown_ids': stats.unknown_ids,
             'non_finite_pixels': stats.non_finite_pixels, 'map_landmarks': len(self.landmark_map or ()),
+            'map_frame': self.get_parameter('map_frame').value or (self.landmark_map.frame_id if self.landmark_map else ''),
         }
+        if (note := self.settings.ignored()) is not None:
+            values['settings_note'] = note
         values.update({f'rejected_{k}': v for k, v in sorted(stats.rejected.items())})
         if estimate is not None:
             values.update({

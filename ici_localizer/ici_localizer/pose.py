@@ -232,12 +232,30 @@ def _aspect_gap(refined: _Refined, intrinsics: IntrinsicsModel) -> float:
     return abs(math.log(abs(k.fy / k.fx))) if k.fx and k.fy else math.inf
 
 
+def ransac_iterations(inlier_ratio: float, confidence: float = 0.999, sample: int = 5) -> int:
+    """Samples needed to draw one all-inlier 5-point sample with ``confidence`` at this inlier ratio."""
+    if inlier_ratio >= 1.0:
+        return 1
+    miss = 1.0 - max(inlier_ratio, 1e-12) ** sample
+    return math.ceil(math.log(1.0 - confidence) / math.log(miss)) if miss < 1.0 else MAX_RANSAC_ITERATIONS
+
+
+MAX_RANSAC_ITERATIONS = 5000
+
+
 def _ransac(model, intrinsics, world, pixels, threshold: float, rng: np.random.Generator,
-            confidence: float = 0.999, max_iterations: int = 5000) -> NDArray[np.bool_]:
-    """Inlier mask of the best 5-point hypothesis (MSAC score)."""
+            confidence: float = 0.999, min_inlier_ratio: float = 0.0) -> NDArray[np.bool_]:
+    """Inlier mask of the best 5-point hypothesis (MSAC score).
+
+    A consensus of ``min_inlier_ratio`` or more is found within ``ransac_iterations(min_inlier_ratio)``
+    samples with ``confidence``: searching longer only finds consensus sets that would be refused
+    (random pixels cost 5000 samples otherwise).
+    """
     n = len(world)
     if n < 6:
         raise InvalidInput(f'RANSAC needs more landmarks than the 5 of a minimal sample, got {n}')
+    max_iterations = min(MAX_RANSAC_ITERATIONS, ransac_iterations(min_inlier_ratio, confidence)) if min_inlier_ratio > 0 \
+        else MAX_RANSAC_ITERATIONS
     best_score, best_inliers = math.inf, None
     needed, iteration = max_iterations, 0
     while iteration < min(needed, max_iterations):
@@ -253,7 +271,7 @@ def _ransac(model, intrinsics, world, pixels, threshold: float, rng: np.random.G
             if score < best_score:
                 best_score, best_inliers = score, errors < threshold
                 ratio = best_inliers.mean()
-                needed = math.ceil(math.log(1 - confidence) / math.log(max(1e-12, 1 - ratio**5))) if ratio < 1 else 1
+                needed = ransac_iterations(ratio, confidence)
     if best_inliers is None or best_inliers.sum() < 6:
         raise NoSolution('RANSAC found no consistent set of at least 6 landmarks')
     return best_inliers
@@ -270,6 +288,7 @@ def estimate_pose(
     rng: np.random.Generator | int | None = None,
     planar_height: float = 0.0,
     prior_sigma_px: float = 1.0,
+    min_inlier_ratio: float = 0.0,
 ) -> PoseEstimate:
     """Pose of a camera with unknown, per-frame intrinsics from n known landmarks.
 
@@ -283,6 +302,8 @@ def estimate_pose(
         ransac_threshold_px: if given, reject landmarks whose reprojection error
             exceeds it, using 5-point RANSAC.
         rng: seed or generator for RANSAC.
+        min_inlier_ratio: RANSAC stops looking once a consensus this large would have been found
+            (99.9 % confidence); the caller refuses a smaller one.
         prior_sigma_px: pixel noise assumed for the covariance when there are too few
             redundant measurements to estimate it (fewer than 3).
 
@@ -306,7 +327,8 @@ def estimate_pose(
         if not ransac_threshold_px > 0:
             raise InvalidInput(f'ransac_threshold_px must be positive, got {ransac_threshold_px}')
         generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-        inliers = _ransac(model, intrinsics, world, image, float(ransac_threshold_px), generator)
+        inliers = _ransac(model, intrinsics, world, image, float(ransac_threshold_px), generator,
+                          min_inlier_ratio=min_inlier_ratio)
     refined, solutions = _solve(model, intrinsics, world[inliers], image[inliers])
     # Local optimisation (LO-RANSAC): a 5-point hypothesis is noisy and can lock onto a wrong fit of
     # a subset, so re-classify with each refined camera, the threshold shrinking from 3x to 1x.

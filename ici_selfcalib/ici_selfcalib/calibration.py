@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ici_geometry.camera import implausibility
 from ici_geometry.errors import Degenerate, InvalidInput, NoSolution
 from ici_geometry.least_squares import levenberg_marquardt
 from ici_selfcalib.kruppa import (
@@ -172,24 +173,6 @@ def self_calibrate(
     if (reason := implausibility(calibration, image_size)) is not None:
         raise NoSolution(f'the Kruppa fit gave implausible intrinsics ({reason})')
     return calibration
-
-
-def implausibility(calibration, image_size: tuple[int, int]) -> str | None:
-    """Why these intrinsics (anything with fx, fy, u0, v0) cannot be a real camera's, or None.
-
-    Focal lengths from 0.2 to 20 image sizes (fields of view from ~3 to ~140
-    degrees), aspect ratio within 2, principal point at most half an image
-    outside it.
-    """
-    width, height = image_size
-    size = max(width, height)
-    if not (0.2 * size < calibration.fx < 20 * size and 0.2 * size < calibration.fy < 20 * size):
-        return f'focal lengths {calibration.fx:.0f}, {calibration.fy:.0f} px for a {width}x{height} image'
-    if not 0.5 < calibration.fy / calibration.fx < 2.0:
-        return f'aspect ratio {calibration.fy / calibration.fx:.2f}'
-    if not (-0.5 * width < calibration.u0 < 1.5 * width and -0.5 * height < calibration.v0 < 1.5 * height):
-        return f'principal point ({calibration.u0:.0f}, {calibration.v0:.0f}) far outside the image'
-    return None
 
 
 def _residual_scales(pairs: RatioConstraints, params, weighted: bool, defined) -> NDArray[np.float64]:

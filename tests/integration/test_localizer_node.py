@@ -210,8 +210,15 @@ def test_parameters_are_validated_on_change(rclpy_context) -> None:
     try:
         rejected = localizer.set_parameters([Parameter('motion', value='teleport')])[0]
         assert not rejected.successful and 'motion must be one of' in rejected.reason
-        rejected = localizer.set_parameters([Parameter('unknown_intrinsics', value='f')])[0]
-        assert not rejected.successful and 'principal_point' in rejected.reason
+        # one at a time, as ros2 param set does: 'f' first is accepted, and frames say what is missing
+        assert localizer.set_parameters([Parameter('unknown_intrinsics', value='f')])[0].successful
+        assert localizer.settings.incomplete() == "unknown_intrinsics 'f' needs principal_point [u0, v0]"
+        rejected = localizer.set_parameters([Parameter('principal_point', value=[float('nan'), 383.5])])[0]
+        assert not rejected.successful and 'principal_point must be two finite numbers' in rejected.reason
+        assert localizer.set_parameters([Parameter('principal_point', value=[511.5, 383.5])])[0].successful
+        assert localizer.settings.incomplete() is None
+        assert localizer.set_parameters([Parameter('unknown_intrinsics', value='fx fy u0 v0')])[0].successful
+        assert 'principal_point is ignored' in localizer.settings.ignored()
         rejected = localizer.set_parameters([Parameter('map_file', value='/no/such/map.yaml')])[0]
         assert not rejected.successful and 'cannot read landmark map' in rejected.reason
         accepted = localizer.set_parameters_atomically([

@@ -27,7 +27,8 @@ pytestmark = pytest.mark.ros
 
 LOCALIZER_DYNAMIC = {
     'map_file', 'map_frame', 'motion', 'unknown_intrinsics', 'principal_point', 'ransac_threshold_px', 'ransac_seed',
-    'min_landmarks', 'planar_height', 'image_width', 'image_height', 'diagnostics_period_s',
+    'min_landmarks', 'min_inlier_ratio', 'pixel_noise_px', 'planar_height', 'image_width', 'image_height',
+    'diagnostics_period_s',
 }
 LOCALIZER_READ_ONLY = {'landmarks_reliable': True, 'landmarks_queue_depth': 50}
 SELFCALIB_DYNAMIC = {'max_relative_std', 'output_yaml', 'camera_name', 'diagnostics_period_s'}
@@ -103,6 +104,15 @@ def test_every_parameter_is_covered_here(localizer_graph, rclpy_context) -> None
         selfcalib.destroy_node()
 
 
+def test_pixel_noise_sets_what_the_fit_must_explain(localizer_graph) -> None:
+    localizer, _, _ = localizer_graph
+    frame = wadham_frame()  # 0.19 px RMS against VGG's own cameras
+    assert localize(localizer, frame)[0] == 1
+    assert set_one(localizer, 'pixel_noise_px', 0.05).successful
+    assert localize(localizer, frame)[0] == 0 and 'more than pixel_noise_px 0.05 explains' in localizer.stats.last_reason
+    assert set_one(localizer, 'pixel_noise_px', 1.0).successful and localize(localizer, frame)[0] == 1
+
+
 def test_map_frame_and_image_size_reach_the_next_messages(localizer_graph) -> None:
     localizer, _, outputs = localizer_graph
     frame = wadham_frame()
@@ -124,10 +134,14 @@ def test_min_landmarks_motion_and_intrinsics_options_change_the_next_frame(local
 
     from rclpy.parameter import Parameter
 
+    # the data's own principal point: with the image centre (23 px off) the fit fails the noise test
+    from ici_msgs_shim import intrinsics_from_camera_info
+
+    truth = intrinsics_from_camera_info(next(m for _, _, m in read_messages(BAGS / 'wadham', ['/ground_truth/camera_info'])))[2]
     assert localizer.set_parameters_atomically([
-        Parameter('unknown_intrinsics', value='f'), Parameter('principal_point', value=[511.5, 383.5])]).successful
+        Parameter('unknown_intrinsics', value='f'), Parameter('principal_point', value=[truth.u0, truth.v0])]).successful
     published, estimate = localize(localizer, frame)
-    assert published == 1 and estimate.unknown_intrinsics == 'f' and (estimate.u0, estimate.v0) == (511.5, 383.5)
+    assert published == 1 and estimate.unknown_intrinsics == 'f' and (estimate.u0, estimate.v0) == (truth.u0, truth.v0)
 
     assert localizer.set_parameters_atomically([
         Parameter('unknown_intrinsics', value='fx fy u0 v0'), Parameter('principal_point', Parameter.Type.DOUBLE_ARRAY, [])]).successful
@@ -149,11 +163,14 @@ def test_ransac_threshold_and_seed_take_effect(localizer_graph) -> None:
     corrupted[outliers] += rng.uniform(30, 60, size=(len(outliers), 2))  # 10 % of tracks 30-60 px off
     noisy = Observations.create(frame.stamp_ns, frame.frame_id, frame.ids, corrupted)
 
-    _, estimate = localize(localizer, noisy)
-    assert estimate.inliers.all()  # no RANSAC: every landmark is used
+    assert localize(localizer, noisy)[0] == 0  # no RANSAC: the outliers stay in the fit, which fails the noise test
+    assert localizer.stats.rejected['poor_fit'] == 1
     assert set_one(localizer, 'ransac_threshold_px', 3.0).successful
     published, estimate = localize(localizer, noisy)
     assert published == 1 and not estimate.inliers[outliers].any() and estimate.inliers.sum() > 0.8 * len(corrupted)
+    assert set_one(localizer, 'min_inlier_ratio', 0.95).successful  # 90 % inliers are now too few
+    assert localize(localizer, noisy)[0] == 0 and localizer.stats.rejected['too_few_inliers'] == 1
+    assert set_one(localizer, 'min_inlier_ratio', 0.5).successful
 
     # a new seed restarts the sampler: its state is that of a fresh generator with this seed
     assert set_one(localizer, 'ransac_seed', 12345).successful

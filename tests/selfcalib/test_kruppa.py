@@ -171,7 +171,7 @@ def test_weighted_svd_beats_zf_on_the_principal_point_with_noise() -> None:
 def test_intrinsics_no_camera_has_are_named() -> None:
     from types import SimpleNamespace
 
-    from ici_selfcalib.calibration import implausibility
+    from ici_geometry import implausibility
 
     def camera(fx, fy, u0, v0):
         return SimpleNamespace(fx=fx, fy=fy, u0=u0, v0=v0)
