@@ -11,7 +11,7 @@ Failures raise the types of :mod:`ici_geometry.errors` (all ValueError).
 """
 
 from ici_geometry.camera import Intrinsics, decompose_projection, implausibility, project, projection_matrix
-from ici_geometry.errors import Degenerate, IciError, InvalidInput, NoSolution
+from ici_geometry.errors import Degenerate, IciError, InvalidInput, NoSolution, Refuted
 from ici_geometry.rotations import (
     look_at,
     quaternion_xyzw_from_rotation,
@@ -27,6 +27,7 @@ __all__ = [
     'Intrinsics',
     'InvalidInput',
     'NoSolution',
+    'Refuted',
     'decompose_projection',
     'implausibility',
     'look_at',

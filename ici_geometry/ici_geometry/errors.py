@@ -13,6 +13,8 @@ programming error and must surface as one, not be counted as "no solution".
 * :class:`NoSolution` - the problem is well posed but the solver found no
   acceptable answer: no start converged, no consensus set, or the fit gives a
   result no real camera has.
+* :class:`Refuted` - the data contradict an assumption of the model, e.g.
+  constant intrinsics when the camera zoomed: an answer under it would be wrong.
 """
 
 from __future__ import annotations
@@ -42,4 +44,10 @@ class NoSolution(IciError):
     kind = 'no_solution'
 
 
-__all__ = ['Degenerate', 'IciError', 'InvalidInput', 'NoSolution']
+class Refuted(IciError):
+    """The data contradict an assumption of the model (constant intrinsics, ...)."""
+
+    kind = 'refuted'
+
+
+__all__ = ['Degenerate', 'IciError', 'InvalidInput', 'NoSolution', 'Refuted']

@@ -81,3 +81,14 @@ def levenberg_marquardt(
 def parameter_covariance(fit: Fit, sigma: float) -> NDArray[np.float64]:
     """sigma^2 (J^T J)^-1 at the optimum (pseudo-inverse where a direction is unobservable)."""
     return sigma**2 * np.linalg.pinv(fit.jacobian.T @ fit.jacobian)
+
+
+def chi_square_quantile(probability: float, dof: int) -> float:
+    """The ``probability`` quantile of chi-square with ``dof`` degrees of freedom.
+
+    For the goodness-of-fit tests of the nodes; scipy.special's inverse incomplete gamma
+    (chi2.ppf without importing scipy.stats, which costs most of a second at start-up).
+    """
+    from scipy.special import gammaincinv
+
+    return float(2.0 * gammaincinv(dof / 2.0, probability))

@@ -2,12 +2,14 @@
 ici_localizer:
   ros__parameters:
     map_file: ""                 # landmark map YAML; empty: use the latched landmark_map topic
-    map_frame: map
+    map_frame: ""                 # frame_id of the poses; empty: the map's own frame_id
     motion: general              # general | planar | rotation_z | rotation_y
     unknown_intrinsics: "fx fy u0 v0"   # or "f u0 v0" (square pixels) or "f" (+ principal_point)
     ransac_threshold_px: 0.0     # > 0 enables 5-point RANSAC with this inlier threshold
     ransac_seed: 0               # RANSAC sampling is seeded, so a replayed bag gives the same poses
-    min_landmarks: 6
+    min_landmarks: 6             # known landmarks (and inliers) a frame needs
+    min_inlier_ratio: 0.5        # inliers / known landmarks below this: no pose
+    pixel_noise_px: 1.0          # tracker noise; a fit it cannot explain (chi-square, p < 0.001) gives no pose
     planar_height: 0.0
     image_width: 0
     image_height: 0

@@ -21,14 +21,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from scipy.stats import chi2
-
 from ici_geometry import implausibility
 from ici_geometry.errors import IciError, InvalidInput
+from ici_geometry.least_squares import chi_square_quantile
 from ici_localizer.intrinsics import OPTIONS
 from ici_localizer.motion import MOTION_DOF
 from ici_localizer.pose import PoseEstimate, estimate_pose, required_landmarks
-
 
 FIT_TEST_SIGNIFICANCE = 1e-3  # a frame the noise explains fails the chi-square test one time in a thousand
 # A RANSAC consensus must be at least twice the 5-point sample: random pixels give a 5-point sample
@@ -222,7 +220,7 @@ def evidence_against(estimate: PoseEstimate, n_known: int, settings: LocalizerSe
     dof = 2 * inliers - unknowns
     if dof > 0:
         statistic = inliers * estimate.rms_px**2 / settings.pixel_noise_px**2
-        limit = float(chi2.ppf(1.0 - FIT_TEST_SIGNIFICANCE, dof))
+        limit = chi_square_quantile(1.0 - FIT_TEST_SIGNIFICANCE, dof)
         if not statistic <= limit:
             return 'poor_fit', (f'the fit leaves {estimate.rms_px:.2f} px RMS on {inliers} inliers, more than '
                                 f'pixel_noise_px {settings.pixel_noise_px:g} explains (chi-square {statistic:.0f} > '

@@ -18,6 +18,7 @@ from ici_localizer.intrinsics import IntrinsicsModel
 from ici_localizer.invariants import InvariantSystem
 from ici_localizer.motion import CameraState, MotionModel
 
+
 def invariant_residuals(
     model: MotionModel,
     state: CameraState,

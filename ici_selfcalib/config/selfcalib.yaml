@@ -10,6 +10,7 @@ ici_selfcalib:
     keyframe_parallax_px: 20.0    # median motion of those since the last keyframe
     window_keyframes: 12
     max_relative_std: 0.05        # withhold estimates less certain than 5 %
+    max_focal_variation: 0.02     # refuse when per-keyframe focal lengths differ more (a zoom): use ici_localizer
     refine: true                  # bundle adjustment after the Kruppa stage
     features: sift                # image source: sift or orb
     max_features: 4000

@@ -25,7 +25,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ici_geometry import rotation_from_rotvec
-from ici_geometry.errors import NoSolution
+from ici_geometry.errors import NoSolution, Refuted
+from ici_geometry.least_squares import chi_square_quantile
 from ici_selfcalib.calibration import Calibration
 from ici_selfcalib.essential import motion_from_fundamental, triangulate_views
 from ici_selfcalib.kruppa import ImageFrame
@@ -42,6 +43,9 @@ class Reconstruction:
     """Cameras (R, t) by frame index and points by track id, with the observations that tie them.
 
     ``skew``: whether K[0, 1] is a free parameter of the adjustment (else it is held at its value, 0).
+    ``focal_scales``: None for constant intrinsics; else a focal-length factor per camera (frame),
+    K_f = diag(s_f, s_f, 1) K about the principal point, the first camera's held at 1 - the
+    varying-focal model against which constant intrinsics are tested.
     """
 
     def __init__(self, K: NDArray[np.float64], skew: bool = False) -> None:  # noqa: N803
@@ -49,6 +53,14 @@ class Reconstruction:
         self.skew = skew
         self.cameras: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
         self.points: dict[int, NDArray[np.float64]] = {}
+        self.focal_scales: dict[int, float] | None = None
+
+    def copy(self) -> Reconstruction:
+        other = Reconstruction(self.K.copy(), self.skew)
+        other.cameras = {f: (R.copy(), t.copy()) for f, (R, t) in self.cameras.items()}
+        other.points = {k: X.copy() for k, X in self.points.items()}
+        other.focal_scales = None if self.focal_scales is None else dict(self.focal_scales)
+        return other
 
     def projection(self, frame: int) -> NDArray[np.float64]:
         R, t = self.cameras[frame]
@@ -125,10 +137,11 @@ def _observations(reconstruction: Reconstruction, tracks):
 
 
 def _unpack(reconstruction: Reconstruction, tracks):
-    """Observations, the state as arrays, and the free camera parameters.
+    """Observations, the state as arrays, the free camera parameters, and the focal scales (or None).
 
-    The gauge (a similarity) is fixed by holding the first camera and the
-    largest translation component of the second.
+    Per camera the parameters are (w, t) and, in the varying-focal model, its focal scale. The
+    gauge (a similarity) is fixed by holding the first camera and the largest translation
+    component of the second; the first camera's scale is held at 1 (K is its intrinsics).
     """
     frames, point_ids, cam, pt, uv = _observations(reconstruction, tracks)
     K = reconstruction.K
@@ -136,10 +149,11 @@ def _unpack(reconstruction: Reconstruction, tracks):
     Rs = np.array([reconstruction.cameras[f][0] for f in frames])
     ts = np.array([reconstruction.cameras[f][1] for f in frames])
     X = np.array([reconstruction.points[p] for p in point_ids])
-    q = len(intr)
-    gauge = {*range(q, q + 6), q + 6 + 3 + int(np.argmax(np.abs(ts[1])))}
-    keep = np.array([k for k in range(q + 6 * len(frames)) if k not in gauge])
-    return frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep
+    scales = None if reconstruction.focal_scales is None else np.array([reconstruction.focal_scales.get(f, 1.0) for f in frames])
+    q, c = len(intr), 6 if scales is None else 7
+    gauge = {*range(q, q + c), q + c + 3 + int(np.argmax(np.abs(ts[1])))}
+    keep = np.array([k for k in range(q + c * len(frames)) if k not in gauge])
+    return frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep, scales
 
 
 def intrinsic_matrix(intr: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -156,40 +170,53 @@ class BundleFit:
     inlier_fraction: float
     median_px: float  # median reprojection error over all observations: comparable between starts
     iterations: int  # Levenberg-Marquardt iterations (over every round, from adjust_from)
+    focal_scales: NDArray[np.float64] | None = None  # varying-focal model: each camera's focal factor (first: 1)
+    focal_scale_std: NDArray[np.float64] | None = None
 
 
-def _project(intr, Rs, ts, X, cam, pt, uv):
+def _observation_intrinsics(intr, cam, scales):
+    """fx, fy and skew of each observation's camera: the shared ones, times its focal scale if any."""
+    s = 1.0 if scales is None else scales[cam]
+    skew = intr[4] if len(intr) == 5 else 0.0
+    return intr[0] * s, intr[1] * s, skew * s
+
+
+def _project(intr, Rs, ts, X, cam, pt, uv, scales=None):
     """Reprojection residuals (m, 2), camera-frame points and which observations are behind."""
     xc = (Rs[cam] @ X[pt][:, :, None])[:, :, 0] + ts[cam]
     # an observation whose point is (nearly) behind its camera cannot veto a step: it gets a
     # fixed residual far out in the Cauchy tail and no gradient
     behind = xc[:, 2] <= 1e-6 * np.maximum(np.linalg.norm(xc, axis=1), 1e-12)
     z = np.where(behind, 1.0, xc[:, 2])
-    skew = intr[4] if len(intr) == 5 else 0.0
+    fx, fy, skew = _observation_intrinsics(intr, cam, scales)
     a, b = xc[:, 0] / z, xc[:, 1] / z
-    r = np.column_stack([intr[0] * a + skew * b + intr[2] - uv[:, 0], intr[1] * b + intr[3] - uv[:, 1]])
+    r = np.column_stack([fx * a + skew * b + intr[2] - uv[:, 0], fy * b + intr[3] - uv[:, 1]])
     r[behind] = BEHIND_RESIDUAL_PX
     return r, xc, z, behind
 
 
-def _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind):
-    """Per observation: d r / d(fx, fy, u0, v0[, s], w, t) (m, 2, q + 6) and d r / d X (m, 2, 3)."""
-    m, q = len(cam), len(intr)
-    skew = intr[4] if q == 5 else 0.0
+def _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales=None):
+    """Per observation: d r / d(fx, fy, u0, v0[, s], w, t[, focal scale]) (m, 2, q + c) and d r / d X (m, 2, 3)."""
+    m, q, c = len(cam), len(intr), 6 if scales is None else 7
+    s = np.ones(m) if scales is None else scales[cam]
+    fx, fy, skew = _observation_intrinsics(intr, cam, scales)
     a, b = xc[:, 0] / z, xc[:, 1] / z
     d_proj = np.zeros((m, 2, 3))  # d(u, v)/d(x_c)
-    d_proj[:, 0, 0], d_proj[:, 0, 1], d_proj[:, 0, 2] = intr[0] / z, skew / z, -(intr[0] * a + skew * b) / z
-    d_proj[:, 1, 1], d_proj[:, 1, 2] = intr[1] / z, -intr[1] * b / z
+    d_proj[:, 0, 0], d_proj[:, 0, 1], d_proj[:, 0, 2] = fx / z, skew / z, -(fx * a + skew * b) / z
+    d_proj[:, 1, 1], d_proj[:, 1, 2] = fy / z, -fy * b / z
     RX = xc - ts[cam]
     rotation_part = np.zeros((m, 3, 3))  # -[R X]x: d x_c / d w for R <- exp([w]x) R
     rotation_part[:, 0, 1], rotation_part[:, 0, 2], rotation_part[:, 1, 2] = RX[:, 2], -RX[:, 1], RX[:, 0]
     rotation_part[:, 1, 0], rotation_part[:, 2, 0], rotation_part[:, 2, 1] = -RX[:, 2], RX[:, 1], -RX[:, 0]
-    J_cam = np.zeros((m, 2, q + 6))
-    J_cam[:, 0, 0], J_cam[:, 0, 2], J_cam[:, 1, 1], J_cam[:, 1, 3] = a, 1.0, b, 1.0
+    J_cam = np.zeros((m, 2, q + c))
+    J_cam[:, 0, 0], J_cam[:, 0, 2], J_cam[:, 1, 1], J_cam[:, 1, 3] = a * s, 1.0, b * s, 1.0
     if q == 5:
-        J_cam[:, 0, 4] = b
+        J_cam[:, 0, 4] = b * s
     J_cam[:, :, q:q + 3] = d_proj @ rotation_part
     J_cam[:, :, q + 3:q + 6] = d_proj
+    if c == 7:  # d r / d s of this camera's focal scale
+        J_cam[:, 0, q + 6] = intr[0] * a + (intr[4] if q == 5 else 0.0) * b
+        J_cam[:, 1, q + 6] = intr[1] * b
     J_point = d_proj @ Rs[cam]
     J_cam[behind], J_point[behind] = 0.0, 0.0
     return J_cam, J_point
@@ -198,25 +225,26 @@ def _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind):
 class _NormalEquations:
     """The Gauss-Newton system of one IRLS step, points eliminated by the Schur complement.
 
-    Camera parameters: the q intrinsics then (w, t) of every camera; ``keep``
+    Camera parameters: the q shared intrinsics then the c of every camera ((w, t), and its focal
+    scale in the varying-focal model); ``keep``
     drops the gauge columns. U = Jc^T Jc, W = Jc^T Jp held per point (n_pts,
     n_cam_params, 3), V block-diagonal 3x3 per point: dense per point, which
     suits the keyframe windows self-calibration works on (tens of views).
     """
 
-    def __init__(self, r, J_cam, J_point, weights, cam, pt, n_cams, n_pts, keep):
-        m, q = len(cam), J_cam.shape[2] - 6
-        n_cp = q + 6 * n_cams
+    def __init__(self, r, J_cam, J_point, weights, cam, pt, n_cams, n_pts, keep, q):
+        m, c = len(cam), J_cam.shape[2] - q
+        n_cp = q + c * n_cams
         sw = np.sqrt(weights)
         r_w = r * sw[:, None]
         Jc_w, Jp_w = J_cam * sw[:, None, None], J_point * sw[:, None, None]
-        cols = np.concatenate([np.tile(np.arange(q), (m, 1)), q + 6 * cam[:, None] + np.arange(6)], axis=1)  # (m, q + 6)
+        cols = np.concatenate([np.tile(np.arange(q), (m, 1)), q + c * cam[:, None] + np.arange(c)], axis=1)  # (m, q + c)
         Jc = np.zeros((m, 2, n_cp))
         Jc[np.arange(m)[:, None], :, cols] = Jc_w.transpose(0, 2, 1)
         Jc = Jc.reshape(2 * m, n_cp)
         self.U = Jc.T @ Jc
         self.g_c = Jc.T @ r_w.ravel()
-        W_obs = Jc_w.transpose(0, 2, 1) @ Jp_w  # (m, q + 6, 3): this observation's share of W
+        W_obs = Jc_w.transpose(0, 2, 1) @ Jp_w  # (m, q + c, 3): this observation's share of W
         W = np.zeros((n_pts, n_cp, 3))
         np.add.at(W, (pt, slice(0, q)), W_obs[:, :q])  # the intrinsics: summed over a point's views
         W[pt[:, None], cols[:, q:]] = W_obs[:, q:]  # a pose: one observation per (point, camera)
@@ -267,10 +295,11 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     if len(reconstruction.cameras) < 2 or len(reconstruction.points) < MIN_POINTS:
         raise NoSolution(f'bundle adjustment needs 2 cameras and {MIN_POINTS} points, got '
                          f'{len(reconstruction.cameras)} and {len(reconstruction.points)}')
-    frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep = _unpack(reconstruction, tracks)
+    frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep, scales = _unpack(reconstruction, tracks)
     n_cams, n_pts, q = len(frames), len(point_ids), len(intr)
+    c = 6 if scales is None else 7
 
-    r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv)
+    r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv, scales)
     sigma = 1.4826 * float(np.median(np.linalg.norm(r, axis=1))) / math.sqrt(2) + 1e-6
     c_scale = 3.0 * sigma  # Cauchy scale from the robust spread of the starting residuals
 
@@ -285,8 +314,8 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     cost, damping, growth, iteration = robust_cost(r), 1e-4, 2.0, 0
     while iteration < max_iterations:
         iteration += 1
-        J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind)
-        normal = _NormalEquations(r, J_cam, J_point, cauchy(r), cam, pt, n_cams, n_pts, keep)
+        J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales)
+        normal = _NormalEquations(r, J_cam, J_point, cauchy(r), cam, pt, n_cams, n_pts, keep, q)
         improved = converged = False
         while damping < 1e10:
             try:
@@ -295,15 +324,16 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
                 damping, growth = damping * growth, 2 * growth
                 continue
             intr_new = intr + d_c[:q]
-            d_pose = d_c[q:].reshape(n_cams, 6)
+            d_pose = d_c[q:].reshape(n_cams, c)
             Rs_new = np.array([rotation_from_rotvec(w) @ R for w, R in zip(d_pose[:, :3], Rs)])
-            ts_new, X_new = ts + d_pose[:, 3:], X + d_p
-            r_new, xc_new, z_new, behind_new = _project(intr_new, Rs_new, ts_new, X_new, cam, pt, uv)
+            ts_new, X_new = ts + d_pose[:, 3:6], X + d_p
+            scales_new = None if scales is None else scales + d_pose[:, 6]
+            r_new, xc_new, z_new, behind_new = _project(intr_new, Rs_new, ts_new, X_new, cam, pt, uv, scales_new)
             if (new_cost := robust_cost(r_new)) < cost:
                 gain = (cost - new_cost) / max(normal.predicted_reduction(damping, d_c, d_p), 1e-300)
                 # (or noise-free data fitted to 1e-9 px RMS)
                 converged = cost - new_cost < RELATIVE_COST_TOLERANCE * cost or new_cost < 1e-18 * len(cam)
-                intr, Rs, ts, X, cost = intr_new, Rs_new, ts_new, X_new, new_cost
+                intr, Rs, ts, X, scales, cost = intr_new, Rs_new, ts_new, X_new, scales_new, new_cost
                 r, xc, z, behind = r_new, xc_new, z_new, behind_new
                 damping = max(damping * max(1 / 3, 1 - (2 * min(gain, 1.0) - 1) ** 3), 1e-12)
                 growth = 2.0
@@ -316,18 +346,26 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     # covariance of the intrinsics: sigma^2 (S^-1)[:4, :4] of the undamped reduced system of the
     # inliers, unweighted: the Cauchy weights (< 1 even on clean residuals) would inflate it ~10 %
     inliers = np.linalg.norm(r, axis=1) < 3 * c_scale
-    J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind)
-    S, _, _ = _NormalEquations(r, J_cam, J_point, inliers.astype(float), cam, pt, n_cams, n_pts, keep).reduced(0.0)
+    J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales)
+    S, _, _ = _NormalEquations(r, J_cam, J_point, inliers.astype(float), cam, pt, n_cams, n_pts, keep, q).reduced(0.0)
     dof = max(2 * int(inliers.sum()) - (len(keep) + 3 * n_pts), 1)
     sigma_px = math.sqrt(float(np.sum(r[inliers] ** 2)) / dof)
-    covariance = sigma_px**2 * np.linalg.pinv(S)[:q, :q]  # the gauge columns come after the intrinsics
+    full_covariance = sigma_px**2 * np.linalg.pinv(S)
+    covariance = full_covariance[:q, :q]  # the gauge columns come after the intrinsics
+    scale_std = None
+    if scales is not None:
+        position = {int(k): i for i, k in enumerate(keep)}
+        variances = [full_covariance[position[q + c * k + 6], position[q + c * k + 6]] if q + c * k + 6 in position else 0.0
+                     for k in range(n_cams)]
+        scale_std = np.sqrt(np.maximum(variances, 0.0))
+        reconstruction.focal_scales = {f: float(s) for f, s in zip(frames, scales)}
     for k, f in enumerate(frames):
         reconstruction.cameras[f] = (Rs[k], ts[k])
     for k, p in enumerate(point_ids):
         reconstruction.points[p] = X[k]
     reconstruction.K = intrinsic_matrix(intr)
     median_px = float(np.median(np.linalg.norm(r, axis=1)))
-    return BundleFit(intr, covariance, sigma_px, float(inliers.mean()), median_px, iteration)
+    return BundleFit(intr, covariance, sigma_px, float(inliers.mean()), median_px, iteration, scales, scale_std)
 
 
 def intrinsics_covariance(reconstruction: Reconstruction, tracks, sigma_px: float) -> NDArray[np.float64]:
@@ -336,10 +374,11 @@ def intrinsics_covariance(reconstruction: Reconstruction, tracks, sigma_px: floa
     At the true cameras and points this is the Cramer-Rao bound of the bundle
     adjustment: no unbiased self-calibration from these tracks does better.
     """
-    frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep = _unpack(reconstruction, tracks)
-    r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv)
-    J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind)
-    S, _, _ = _NormalEquations(r, J_cam, J_point, np.ones(len(cam)), cam, pt, len(frames), len(point_ids), keep).reduced(0.0)
+    frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep, scales = _unpack(reconstruction, tracks)
+    r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv, scales)
+    J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales)
+    S, _, _ = _NormalEquations(r, J_cam, J_point, np.ones(len(cam)), cam, pt, len(frames), len(point_ids), keep,
+                               len(intr)).reduced(0.0)
     return sigma_px**2 * np.linalg.pinv(S)[:len(intr), :len(intr)]
 
 
@@ -372,14 +411,58 @@ def adjust_from(result, tracks, K: NDArray[np.float64], skew: bool = False) -> t
     return reconstruction, replace(fit, iterations=iterations)
 
 
+@dataclass(frozen=True)
+class FocalVariation:
+    """The varying-focal model fitted from the constant-K solution: does the focal length change?"""
+
+    focal_lengths: NDArray[np.float64]  # per registered keyframe, px (fx of each)
+    std: NDArray[np.float64]  # their standard deviations (the first keyframe's is 0: the reference)
+    chi_square: float  # sum over the other keyframes of ((f_k / f_0 - 1) / std_k)^2
+    limit: float  # its 1 - 1e-3 quantile for constant intrinsics
+    sigma_px: float  # the varying model's reprojection RMS
+
+    @property
+    def spread(self) -> float:
+        """Largest over smallest focal length, minus one."""
+        return float(self.focal_lengths.max() / self.focal_lengths.min() - 1.0)
+
+
+CONSTANCY_SIGNIFICANCE = 1e-3
+MAX_FOCAL_VARIATION = 0.02  # per-keyframe focal lengths of a free fit further apart than this refute constancy
+
+
+def focal_variation(reconstruction: Reconstruction, tracks) -> FocalVariation:
+    """Free each keyframe's focal length (a common factor on fx, fy) and bundle-adjust a copy again.
+
+    If the intrinsics are constant, the factors differ from one only by their noise:
+    the chi-square of their deviations (from the first keyframe's, the reference)
+    stays below its quantile. A zoom shows as a trend far beyond it (the synthetic
+    zoom bag: chi-square 27000 for a limit of 31).
+    """
+    trial = reconstruction.copy()
+    trial.focal_scales = {f: 1.0 for f in trial.cameras}
+    fit = bundle_adjust(trial, tracks)
+    scales, std = fit.focal_scales, fit.focal_scale_std
+    chi_square = float(np.sum(((scales[1:] - 1.0) / np.maximum(std[1:], 1e-12)) ** 2))
+    return FocalVariation(fit.intrinsics[0] * scales, fit.intrinsics[0] * std, chi_square,
+                          chi_square_quantile(1.0 - CONSTANCY_SIGNIFICANCE, len(scales) - 1), fit.sigma_px)
+
+
 def refine_calibration(
     result, tracks: Sequence[Mapping[int, tuple[float, float]]], image_size: tuple[int, int], *, skew: bool = False,
+    max_focal_variation: float | None = MAX_FOCAL_VARIATION,
 ) -> Calibration:
     """The Kruppa calibration refined by bundle adjustment over the tracks (with the skew if ``skew``).
 
     The result describes itself: its K, standard deviations, residual (px)
     and iterations are the bundle adjustment's; ``initial`` is the Kruppa
     calibration it started from (with that stage's pair weights).
+
+    Constant intrinsics are then tested (:func:`focal_variation`): if freeing
+    each keyframe's focal length changes them by more than ``max_focal_variation``
+    and beyond their noise, the calibration is refused (:class:`Refuted`) - a
+    zooming camera's "constant K" is some average with a small, wrong std.
+    ``None`` skips the test.
 
     Near critical motions the Kruppa principal point is poorly determined
     (fountain_p11: v0 off by a quarter of the image height) and the bundle
@@ -416,6 +499,16 @@ def refine_calibration(
     if best is None:
         raise NoSolution('bundle adjustment: too little of the scene could be reconstructed')
     reconstruction, fit = best
+    if max_focal_variation is not None and len(reconstruction.cameras) >= 3:
+        variation = focal_variation(reconstruction, tracks)
+        if variation.chi_square > variation.limit and variation.spread > max_focal_variation:
+            low, high = variation.focal_lengths.min(), variation.focal_lengths.max()
+            raise Refuted(
+                f'intrinsics not constant: with a focal length of its own per keyframe the bundle adjustment finds '
+                f'{low:.0f}-{high:.0f} px ({100 * variation.spread:.0f}% apart; chi-square {variation.chi_square:.0f} > '
+                f'{variation.limit:.0f}) and {variation.sigma_px:.2f} px RMS instead of {fit.sigma_px:.2f}; for a zooming '
+                "camera use ici_localizer's per-frame intrinsics",
+            )
     fx, fy, u0, v0 = (float(v) for v in fit.intrinsics[:4])
     std = np.sqrt(np.maximum(np.diag(fit.covariance), 0.0))
     stds = {'fx': float(std[0]), 'fy': float(std[1]), 'u0': float(std[2]), 'v0': float(std[3])}

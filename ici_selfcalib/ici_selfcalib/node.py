@@ -47,8 +47,8 @@ BACKEND = RclpyBackend()
 
 class SelfCalibrationNode(Node):
     """Parameters that shape the session (source, image size, keyframe selection, features, QoS) are
-    read-only: a change is refused. ``max_relative_std``, ``output_yaml``, ``camera_name`` and
-    ``diagnostics_period_s`` apply from the next calibration or diagnostics message.
+    read-only: a change is refused. ``max_relative_std``, ``max_focal_variation``, ``output_yaml``,
+    ``camera_name`` and ``diagnostics_period_s`` apply from the next calibration or diagnostics message.
     """
 
     def __init__(self, **node_options: Any) -> None:
@@ -77,6 +77,10 @@ class SelfCalibrationNode(Node):
         self.declare_parameter('max_relative_std', 0.05, descriptor(
             'withhold estimates whose focal std / focal or principal-point std / image size exceeds this',
             P.PARAMETER_DOUBLE, floating=(0.0, 1.0)))
+        self.declare_parameter('max_focal_variation', 0.02, descriptor(
+            'refuse a calibration when per-keyframe focal lengths of a free fit differ by more than this fraction '
+            '(and beyond their noise): the camera zooms; 0 refuses any significant change', P.PARAMETER_DOUBLE,
+            floating=(0.0, 1.0)))
         self.source = self.get_parameter('source').value
         if self.source not in ('landmarks', 'image'):
             raise InvalidInput(f"source must be 'landmarks' or 'image', got {self.source!r}")
@@ -110,10 +114,10 @@ class SelfCalibrationNode(Node):
         """rclpy has checked types, ranges and read-only flags; camera_name and output_yaml are read when used."""
         self.diagnostics.apply(parameters)
         for p in parameters:
-            if p.name == 'max_relative_std':
+            if p.name in ('max_relative_std', 'max_focal_variation'):
                 with self.lock:
                     if self.session is not None:  # the next assessment judges by the new limit
-                        self.session.settings = replace(self.session.settings, max_relative_std=p.value)
+                        self.session.settings = replace(self.session.settings, **{p.name: p.value})
 
     def _new_session(self, image_size: tuple[int, int]) -> TrackSession:
         settings = SessionSettings(
@@ -123,6 +127,7 @@ class SelfCalibrationNode(Node):
             window=self.get_parameter('window_keyframes').value,
             max_relative_std=self.get_parameter('max_relative_std').value,
             refine=self.get_parameter('refine').value,
+            max_focal_variation=self.get_parameter('max_focal_variation').value,
         )
         if self.source == 'landmarks':
             return TrackSession(settings)

@@ -36,6 +36,7 @@ class SessionSettings:
     max_relative_std: float = 0.05
     refine: bool = True
     skew: bool = False
+    max_focal_variation: float | None = 0.02  # constant intrinsics refuted beyond this (see bundle.focal_variation)
 
 
 @dataclass
@@ -89,6 +90,7 @@ class TrackSession:
         try:
             calibration = calibrate_from_tracks(
                 frames, self.settings.image_size, refine=self.settings.refine, skew=self.settings.skew,
+                max_focal_variation=self.settings.max_focal_variation,
             )
         except IciError as exc:  # refused with a reason (degenerate, too little data, ...)
             return None, str(exc)

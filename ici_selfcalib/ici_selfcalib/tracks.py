@@ -134,20 +134,24 @@ def calibrate_from_tracks(
     *,
     refine: bool = True,
     skew: bool = False,
+    max_focal_variation: float | None = 0.02,
 ) -> Calibration:
     """Constant intrinsics from point tracks (a list of frames, each a dict id -> (u, v)).
 
     ``refine`` adds a bundle adjustment over the tracks after the Kruppa stage
     (see :mod:`ici_selfcalib.bundle`); ``skew`` estimates the angle between the
-    image axes in both stages. Raises InvalidInput, Degenerate or NoSolution
-    (all ValueError) for malformed, critical or unsolvable data, with the reason.
+    image axes in both stages. With ``refine``, constant intrinsics are tested
+    too: per-keyframe focal lengths further apart than ``max_focal_variation``
+    (and beyond their noise) raise :class:`Refuted` (None: no test). Raises
+    InvalidInput, Degenerate, NoSolution or Refuted (all ValueError) for
+    malformed, critical, unsolvable or zooming data, with the reason.
     """
     result = calibrate_tracks(tracks, image_size, skew=skew)
     if not refine:
         return result.calibration
     from ici_selfcalib.bundle import refine_calibration
 
-    return refine_calibration(result, tracks, image_size, skew=skew)
+    return refine_calibration(result, tracks, image_size, skew=skew, max_focal_variation=max_focal_variation)
 
 
 __all__ = ['calibrate_from_tracks', 'calibrate_tracks', 'critical_motion']

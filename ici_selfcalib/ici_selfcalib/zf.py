@@ -14,7 +14,6 @@ import numpy as np
 from ici_geometry.rotations import hat
 from ici_selfcalib.kruppa import RatioConstraints, bilinear_form
 
-
 ZF_ENTRIES = ((0, 0), (0, 1), (1, 1))  # X11 / Y11 = X12 / Y12 = X22 / Y22
 ZF_DIFFERENCES = np.array([[1.0, -1.0, 0.0], [1.0, 0.0, -1.0]])
 

@@ -180,3 +180,31 @@ def test_bad_images_are_counted_and_the_node_keeps_going(rclpy_context) -> None:
         node.destroy_node()
     with pytest.raises(ValueError, match="source must be 'landmarks' or 'image'"):
         start_selfcalib(rclpy_context, source='video')
+
+
+def test_a_zooming_camera_is_refused_with_the_reason_not_calibrated(rclpy_context) -> None:
+    """synthetic_zoom: the focal length goes 600 -> 1100 px. A constant K from it (it used to publish
+    fx 1288 px with 0.7 % std) is refused; diagnostics name the zoom and the localizer's per-frame answer."""
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+
+    from ici_msgs_shim import RclpyBackend, observations_from_cloud, observations_to_cloud
+    from ici_msgs_shim.bagio import read_messages
+
+    node = start_selfcalib(rclpy_context, image_width=640, image_height=480)
+    try:
+        for _, _, msg in read_messages(BAGS / 'synthetic_zoom', ['/landmarks']):  # requests coalesce meanwhile
+            node._on_landmarks(serialize_message(observations_to_cloud(RclpyBackend(), observations_from_cloud(msg))))
+        assert node.worker.wait_idle(120.0)
+        node.worker.request()  # the last run sees every keyframe
+        assert node.worker.wait_idle(60.0)
+        session = node.session
+        assert len(session.keyframes) >= 8 and session.calibrations >= 2
+        assert session.last is None and session.last_reason.startswith('intrinsics not constant')
+        assert "ici_localizer's per-frame intrinsics" in session.last_reason
+        # the tolerance is a parameter: allowing 100 % variation accepts the (meaningless) average K
+        assert node.set_parameters([Parameter('max_focal_variation', value=1.0)])[0].successful
+        node.worker.request()
+        assert node.worker.wait_idle(60.0) and session.last is not None
+    finally:
+        node.destroy_node()

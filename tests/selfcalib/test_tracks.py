@@ -134,9 +134,12 @@ def test_a_session_reports_refusals_and_lets_bugs_through(monkeypatch) -> None:
         session.assess(frames)
 
 
-@pytest.mark.parametrize('skew', [False, True])
-def test_bundle_jacobians_match_finite_differences(skew) -> None:
-    """d r / d(intrinsics, w, t) and d r / d X against central differences, with and without the skew."""
+@pytest.mark.parametrize(('skew', 'varying'), [(False, False), (True, False), (False, True), (True, True)])
+def test_bundle_jacobians_match_finite_differences(skew, varying) -> None:
+    """d r / d(intrinsics, w, t[, focal scale]) and d r / d X against central differences.
+
+    With and without the skew, for constant intrinsics and for the varying-focal model.
+    """
     from ici_geometry import Intrinsics, rotation_from_rotvec
     from ici_geometry.scene import kruppa_sequence
     from ici_selfcalib import bundle
@@ -146,18 +149,21 @@ def test_bundle_jacobians_match_finite_differences(skew) -> None:
     reconstruction = bundle.Reconstruction(K, skew)
     reconstruction.cameras = {k: (f.R, f.t) for k, f in enumerate(sequence.frames)}
     reconstruction.points = dict(enumerate(sequence.landmarks))
+    if varying:
+        reconstruction.focal_scales = {k: 1.0 + 0.05 * k for k in reconstruction.cameras}
     tracks = [dict(zip(f.ids.tolist(), map(tuple, f.pixels))) for f in sequence.frames]
-    _, _, cam, pt, uv, intr, Rs, ts, X, _ = bundle._unpack(reconstruction, tracks)
-    r, xc, z, behind = bundle._project(intr, Rs, ts, X, cam, pt, uv)
-    J_cam, J_point = bundle._jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind)
-    q = len(intr)
-    assert J_cam.shape == (len(cam), 2, q + 6) and not behind.any()
+    _, _, cam, pt, uv, intr, Rs, ts, X, _, scales = bundle._unpack(reconstruction, tracks)
+    r, xc, z, behind = bundle._project(intr, Rs, ts, X, cam, pt, uv, scales)
+    J_cam, J_point = bundle._jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales)
+    q, c = len(intr), 7 if varying else 6
+    assert J_cam.shape == (len(cam), 2, q + c) and not behind.any()
 
-    def residuals(d_intr=None, d_pose=None, d_point=None):
+    def residuals(d_intr=None, d_pose=None, d_point=None, d_scale=0.0):
         Rs2 = Rs if d_pose is None else np.array([rotation_from_rotvec(d_pose[:3]) @ R for R in Rs])
         ts2 = ts if d_pose is None else ts + d_pose[3:]
         return bundle._project(intr if d_intr is None else intr + d_intr, Rs2, ts2,
-                               X if d_point is None else X + d_point, cam, pt, uv)[0]
+                               X if d_point is None else X + d_point, cam, pt, uv,
+                               None if scales is None else scales + d_scale)[0]
 
     # steps ~1e-6 of each quantity's scale: central differences good to ~1e-8 relative here
     for k, h in enumerate([1e-3] * q):
@@ -175,6 +181,9 @@ def test_bundle_jacobians_match_finite_differences(skew) -> None:
         e[:, k] = 1e-4
         numeric = (residuals(d_point=e) - residuals(d_point=-e)) / 2e-4
         assert np.allclose(numeric, J_point[:, :, k], rtol=1e-5, atol=1e-6)
+    if varying:  # every camera's scale moved at once: each observation sees its own camera's
+        numeric = (residuals(d_scale=1e-6) - residuals(d_scale=-1e-6)) / 2e-6
+        assert np.allclose(numeric, J_cam[:, :, q + 6], rtol=1e-6, atol=1e-6)
 
 
 def skewed_tracks(noise_px: float, theta_deg: float = 85.0):
@@ -217,3 +226,39 @@ def test_a_zero_skew_refinement_reports_zero_skew() -> None:
     assert c.K[0, 1] == 0.0 and c.skew_angle == math.pi / 2 and 'skew_angle' not in c.std
     assert c.residual == pytest.approx(1.0, rel=0.1)  # the bundle adjustment's reprojection RMS, px (sigma = 1)
     assert c.initial.residual != c.residual and c.iterations >= 1
+
+
+def test_a_zooming_camera_refutes_constant_intrinsics() -> None:
+    """Six views of a general motion while the focal length goes 600 -> 1100 px.
+
+    Without the test the bundle adjustment returns one K with a ~1 % std (fx 946 +- 8 px here):
+    confidently wrong for every view. Freeing each view's focal length recovers the zoom, so the
+    calibration is refused with the per-view range.
+    """
+    from ici_geometry import Refuted
+    from ici_geometry.scene import zoom_sequence
+
+    sequence = zoom_sequence(seed=0, n_frames=6, noise_px=0.5, focal_range=(600.0, 1100.0))
+    tracks = [dict(zip(f.ids.tolist(), map(tuple, f.pixels))) for f in sequence.frames]
+    average = calibrate_from_tracks(tracks, sequence.image_size, max_focal_variation=None)
+    assert average.std['fx'] < 0.02 * average.fx  # what would have been published
+    with pytest.raises(Refuted, match=r'intrinsics not constant: .* finds (\d+)-(\d+) px') as refusal:
+        calibrate_from_tracks(tracks, sequence.image_size)
+    import re
+
+    low, high = map(float, re.search(r'finds (\d+)-(\d+) px', str(refusal.value)).groups())
+    assert 550 < low < 700 and 900 < high < 1200  # the per-view focal lengths follow the true 600-1100
+
+
+@pytest.mark.parametrize('seed', range(4))
+def test_constant_intrinsics_are_not_refuted(seed) -> None:
+    """The Sec. 7.1 scenario at sigma = 1 px: the free per-view focal lengths agree within their noise."""
+    from ici_selfcalib import bundle
+
+    _, _, pixels = section_7_1_tracks(np.random.default_rng(100 + seed), sigma=1.0)
+    tracks = as_tracks(pixels)
+    result = calibrate_tracks(tracks, IMAGE_SIZE)
+    reconstruction, _ = bundle.adjust_from(result, tracks, result.calibration.K * np.array([[1, 0, 1], [0, 1, 1], [0, 0, 1]]))
+    variation = bundle.focal_variation(reconstruction, tracks)
+    assert variation.chi_square < variation.limit and variation.spread < 0.02
+    calibrate_from_tracks(tracks, IMAGE_SIZE)  # and the full path accepts it
