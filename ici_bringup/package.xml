@@ -11,7 +11,6 @@
   <exec_depend>ici_msgs_shim</exec_depend>
   <exec_depend>ici_localizer</exec_depend>
   <exec_depend>ici_selfcalib</exec_depend>
-  <exec_depend>rclpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>

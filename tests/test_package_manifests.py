@@ -7,7 +7,8 @@ read from the source with ``ast`` (module level and inside functions, the
 launch files included), mapped to rosdep keys, and compared with the
 ``depend`` / ``exec_depend`` entries. The shim builds messages from type names
 (``'sensor_msgs/msg/PointCloud2'``) and imports their package at run time, so
-every such name written in the source counts as an import of its package.
+every such name written in the source counts as an import of its package,
+and so does a module of the project run by name (``python -m ici_localizer.node``).
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ ROS_PACKAGES = {
 
 
 MESSAGE_TYPE = re.compile(r'^([a-z][a-z0-9_]*)/(?:msg|srv|action)/[A-Z][A-Za-z0-9]*$')
+# a module run by name ('python -m ici_localizer.node' from ici-bringup)
+OWN_MODULE = re.compile(r'^(' + '|'.join(PACKAGES) + r')\.[a-z_.]+$')
 
 
 def imported_modules(package: str) -> set[str]:
@@ -52,7 +55,9 @@ def imported_modules(package: str) -> set[str]:
                 modules.update(alias.name.split('.')[0] for alias in node.names)
             elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
                 modules.add(node.module.split('.')[0])
-            elif isinstance(node, ast.Constant) and isinstance(node.value, str) and (match := MESSAGE_TYPE.match(node.value)):
+            elif isinstance(node, ast.Constant) and isinstance(node.value, str) and (
+                match := MESSAGE_TYPE.match(node.value) or OWN_MODULE.match(node.value)
+            ):
                 modules.add(match.group(1))
     return modules - set(sys.stdlib_module_names) - {'__future__', package}
 

@@ -1,67 +1,135 @@
-"""``ici-bringup PARAMS.yaml``: run ici_localizer and ici_selfcalib in one process.
+"""``ici-bringup [PARAMS.yaml] [--ros-args ...]``: run ici_localizer and ici_selfcalib, each in its own process.
 
-PARAMS.yaml is an ordinary ROS 2 parameters file; a node runs when its name
-(``ici_localizer``, ``ici_selfcalib``) is a top-level key, with that key's
-``ros__parameters``. Both share one multi-threaded executor, so a slow
-self-calibration does not hold up localization. This stands in for
-``ros2 launch ici_bringup ici.launch.py`` where launch is not installed.
+What ``ros2 launch ici_bringup ici.launch.py`` does, where launch is not
+installed. PARAMS.yaml is an ordinary ROS 2 parameters file, handed to each
+node as ``--params-file`` so rcl reads it as for any node: ``/**:`` wildcards,
+namespaced keys (``/robot1/ici_localizer:`` or nested) and ``ros__parameters``.
+The nodes the file names run (both if it has only wildcard sections, or
+with no file, each with its defaults). ROS arguments after ``--ros-args`` reach both
+nodes after the file, so they override it (``-p use_sim_time:=true`` for
+both, ``-p ici_localizer:map_file:=M`` for one - rcl matches that rule only
+without a namespace - and ``-r __ns:=/robot1``).
+
+Separate processes, not one executor: a self-calibration keeps its process's
+GIL for seconds, which in one process left localization 34-41 % of frames at
+30 Hz (p99 1.2 s). Ctrl-C or SIGTERM stops both; when either node exits the
+other is stopped too, and the exit status is the first failure's (2 for a bad
+parameter, whose one-line reason the node prints).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
+import subprocess
 import sys
+import time
 from pathlib import Path
+from typing import Any
 
 import yaml
 
 from ici_geometry.errors import InvalidInput
 
-NODES = ('ici_localizer', 'ici_selfcalib')
+NODES = {'ici_localizer': 'ici_localizer.node', 'ici_selfcalib': 'ici_selfcalib.node'}
+WILDCARDS = {'*', '**'}
 
 
-def load_parameters(path: Path) -> dict[str, dict]:
+def node_paths(document: Any, prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
+    """The key paths that hold ``ros__parameters`` ('/a/b' keys split, nested mappings followed)."""
+    if not isinstance(document, dict):
+        return []
+    paths = []
+    for key, value in document.items():
+        path = prefix + tuple(part for part in str(key).split('/') if part)
+        if key == 'ros__parameters':
+            paths.append(prefix)
+        elif isinstance(value, dict):
+            paths.extend(node_paths(value, path))
+    return paths
+
+
+def nodes_to_run(path: Path | None) -> list[str]:
+    """The ici nodes a parameters file names (all of them for no file); InvalidInput if it names none."""
+    if path is None:
+        return list(NODES)
     try:
         document = yaml.safe_load(path.read_text())
     except (OSError, yaml.YAMLError) as exc:
         raise InvalidInput(f'{path}: cannot read parameters: {exc}') from None
-    if not isinstance(document, dict):
-        raise InvalidInput(f'{path}: expected a mapping of node names')
-    unknown = sorted(set(document) - set(NODES))
+    paths = node_paths(document)
+    if not paths:
+        raise InvalidInput(f'{path}: no "ros__parameters" section; not a ROS 2 parameters file')
+    names = {p[-1] if p else '**' for p in paths}
+    unknown = sorted(names - set(NODES) - WILDCARDS)
     if unknown:
-        raise InvalidInput(f'{path}: unknown nodes {unknown} (expected some of {list(NODES)})')
-    parameters = {}
-    for name, section in document.items():
-        values = (section or {}).get('ros__parameters', {})
-        if not isinstance(values, dict):
-            raise InvalidInput(f'{path}: {name}.ros__parameters must be a mapping')
-        parameters[name] = values
-    return parameters
+        raise InvalidInput(f'{path}: unknown nodes {unknown} (ici-bringup runs {sorted(NODES)})')
+    named = [name for name in NODES if name in names]
+    return named or list(NODES)  # only wildcard sections: both nodes, as the launch file runs them
+
+
+def _child_setup() -> None:
+    """In each node's process: its own process group (Ctrl-C reaches bringup, which stops the nodes in
+    order), and on Linux death with bringup (no orphaned node if bringup is killed with -9)."""
+    import ctypes
+    import os
+
+    os.setpgrp()
+    try:
+        ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def ros_arguments(argv: list[str]) -> tuple[list[str], list[str]]:
+    """(bringup's own arguments, everything from the first --ros-args on, verbatim for the nodes)."""
+    if '--ros-args' in argv:
+        split = argv.index('--ros-args')
+        return argv[:split], argv[split:]
+    return argv, []
 
 
 def main(argv: list[str] | None = None) -> int:
-    from ici_msgs_shim.runner import parse_command_line, report_failure, run_nodes
+    from ici_msgs_shim.runner import report_failure
 
+    own, ros_args = ros_arguments(list(sys.argv[1:] if argv is None else argv))
     parser = argparse.ArgumentParser(prog='ici-bringup', description=__doc__.splitlines()[0])
-    parser.add_argument('params', type=Path, help='ROS 2 parameters YAML naming the nodes to run')
+    parser.add_argument('params', type=Path, nargs='?', help='ROS 2 parameters YAML (default: each node its defaults)')
+    args = parser.parse_args(own)
     try:
-        args, ros_argv = parse_command_line(parser, argv)
-        parameters = load_parameters(args.params)
+        names = nodes_to_run(args.params)
     except InvalidInput as exc:
         return report_failure('ici-bringup', exc)
+    file_args = ['--params-file', str(args.params)] if args.params else []
+    children = [
+        subprocess.Popen([sys.executable, '-m', NODES[name], '--ros-args', *file_args, *ros_args],  # noqa: S603
+                         preexec_fn=_child_setup)  # noqa: PLW1509 - async-signal-safe: setpgrp and prctl only
+        for name in names
+    ]
+    stop = []
 
-    from rclpy.parameter import Parameter
+    def on_signal(signum, _frame):
+        stop.append(signum)
 
-    from ici_localizer.node import LocalizerNode
-    from ici_selfcalib.node import SelfCalibrationNode
-
-    classes = {'ici_localizer': LocalizerNode, 'ici_selfcalib': SelfCalibrationNode}
-
-    def factory(name: str, values: dict):
-        return lambda: classes[name](parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
-
-    # one multi-threaded executor: a slow self-calibration callback must not hold up localization
-    return run_nodes('ici-bringup', [factory(n, v) for n, v in parameters.items()], ros_argv=ros_argv, threads=4)
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while not stop and all(child.poll() is None for child in children):
+            time.sleep(0.1)
+    finally:
+        for child in children:
+            if child.poll() is None:
+                child.send_signal(signal.SIGINT)  # the nodes shut down as on Ctrl-C
+        deadline = time.monotonic() + 10.0
+        for child in children:
+            try:
+                child.wait(timeout=max(deadline - time.monotonic(), 0.1))
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    failures = [child.returncode for child in children if child.returncode not in (0, -signal.SIGINT)]
+    return failures[0] if failures else 0
 
 
 if __name__ == '__main__':

@@ -56,7 +56,11 @@ def test_bringup_refuses_a_bad_parameter_of_either_node_in_one_line(tmp_path: Pa
     params.write_text('ici_localizer:\n  ros__parameters:\n    diagnostics_period_s: 0.0\n')
     result = subprocess.run([str(BIN / 'ici-bringup'), str(params)], capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and 'Traceback' not in result.stderr
-    assert [line for line in result.stderr.splitlines() if line.startswith('ici-bringup: error: ')][0].count('diagnostics_period_s')
+    errors = [line for line in result.stderr.splitlines() if line.startswith('ici_localizer: error: ')]
+    assert len(errors) == 1 and 'diagnostics_period_s' in errors[0], result.stderr
+    params.write_text('ici_camera:\n  ros__parameters:\n    x: 1\n')
+    result = subprocess.run([str(BIN / 'ici-bringup'), str(params)], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "ici-bringup: error: " in result.stderr and "unknown nodes ['ici_camera']" in result.stderr
 
 
 def test_arguments_that_are_not_ros_arguments_are_refused() -> None:
