@@ -277,7 +277,7 @@ class LocalizerNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_node(LocalizerNode, 'ici_localizer', argv)
+    return run_node(LocalizerNode, 'ici_localizer', argv, description=__doc__)
 
 
 if __name__ == '__main__':

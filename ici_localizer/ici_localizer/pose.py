@@ -28,6 +28,7 @@ from ici_localizer.motion import MOTION_DOF, CameraState, MotionModel, motion_mo
 from ici_localizer.residuals import invariant_residuals, reprojection_residuals
 
 PLANARITY_TOLERANCE = 1e-6  # smallest / largest singular value of the centred landmarks
+MAX_PIXEL = 1e6  # |u|, |v| beyond this are corrupt, not a huge image: they would read as degenerate geometry
 
 
 @dataclass(frozen=True)
@@ -88,6 +89,9 @@ def _validated(world_points: ArrayLike, pixels: ArrayLike) -> tuple[NDArray[np.f
     if not (np.all(np.isfinite(world)) and np.all(np.isfinite(image))):
         bad = np.flatnonzero(~(np.isfinite(world).all(axis=1) & np.isfinite(image).all(axis=1)))
         raise InvalidInput(f'non-finite coordinates at landmarks {bad.tolist()}')
+    if np.any(np.abs(image) > MAX_PIXEL):
+        bad = np.flatnonzero(np.any(np.abs(image) > MAX_PIXEL, axis=1))
+        raise InvalidInput(f'pixel coordinates beyond {MAX_PIXEL:g} px (no image is that large) at landmarks {bad[:10].tolist()}')
     for name, points in (('world points', world), ('pixels', image)):
         order = np.lexsort(points.T)
         repeated = np.flatnonzero(np.all(points[order[1:]] == points[order[:-1]], axis=1))

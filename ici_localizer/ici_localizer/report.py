@@ -82,7 +82,7 @@ class PoseComparison:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='ici-pose-report', description=__doc__.splitlines()[0])
-    parser.add_argument('--map-file', type=Path, help='landmark map YAML: centre errors as % of distance')
+    parser.add_argument('--map-file', type=Path, help='landmark map YAML: centre errors as %% of distance')
     parser.add_argument('--idle-timeout', type=float, default=2.0)
     parser.add_argument('--timeout', type=float, default=120.0)
     parser.add_argument('--calibration-only', action='store_true',

@@ -197,8 +197,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--topics', nargs='+', metavar='TOPIC', help='only these topics')
     parser.add_argument('--clock', action='store_true', help='publish bag time on /clock')
     parser.add_argument(
-        '--wait-for-subscribers', type=float, default=0.0, metavar='SECONDS',
-        help='before playing, wait up to SECONDS for every topic to have --min-subscribers subscribers',
+        '--wait-for-subscribers', type=float, default=5.0, metavar='SECONDS',
+        help='before playing, wait up to SECONDS (default 5) for every topic to have --min-subscribers subscribers, '
+        'so that the first messages reach them; 0: play at once',
     )
     parser.add_argument('--min-subscribers', type=int, default=1, metavar='N', help='(default 1)')
     parser.add_argument('--delay', type=float, default=0.0, metavar='SECONDS', help='sleep before playing')

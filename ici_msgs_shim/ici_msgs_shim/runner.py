@@ -98,15 +98,20 @@ def run_nodes(
     *,
     threads: int = 1,
     ros_argv: Sequence[str] | None = None,
+    description: str = '',
 ) -> int:
     """Start the nodes ``factories`` build and spin them; any start-up failure is one line and exit 2.
 
     ``ros_argv`` (the whole command line) is given by programs that parsed
-    their own options first; otherwise ``argv`` must hold ROS arguments only.
+    their own options first; otherwise ``argv`` must hold ROS arguments only,
+    or ``-h`` / ``--help``, which prints ``description`` and exits.
     """
     try:
         if ros_argv is None:
             own, ros_argv = split_command_line(argv)
+            if own and set(own) <= {'-h', '--help'}:
+                print(f'usage: {program} [--ros-args -p NAME:=VALUE --params-file FILE -r FROM:=TO ...]\n\n{description}')
+                return 0
             if own:
                 return report_failure(program, f'unexpected arguments {own}; set parameters with --ros-args -p NAME:=VALUE')
         with ros_graph(ros_argv):
@@ -126,6 +131,6 @@ def run_nodes(
     return 0
 
 
-def run_node(factory: Callable[[], Any], program: str, argv: Sequence[str] | None = None) -> int:
-    """One node as a program: ``PROGRAM --ros-args ...``."""
-    return run_nodes(program, [factory], argv)
+def run_node(factory: Callable[[], Any], program: str, argv: Sequence[str] | None = None, description: str = '') -> int:
+    """One node as a program: ``PROGRAM --ros-args ...`` (``--help`` prints ``description``)."""
+    return run_nodes(program, [factory], argv, description=description)

@@ -105,7 +105,7 @@ class SelfCalibrationNode(Node):
         else:
             qos = QosSpec(self.get_parameter('image_reliable').value, False, self.get_parameter('image_queue_depth').value)
             self.create_subscription(Image, 'image', self._on_image, to_rclpy(qos), raw=True)
-        self.create_service(Trigger, 'reset', self._on_reset)
+        self.create_service(Trigger, '~/reset', self._on_reset)  # private: /ici_selfcalib/reset, one per node
         self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics)
         self.worker = CalibrationWorker(self._calibrate_once)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -287,7 +287,7 @@ class CalibrationWorker:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_node(SelfCalibrationNode, 'ici_selfcalib', argv)
+    return run_node(SelfCalibrationNode, 'ici_selfcalib', argv, description=__doc__)
 
 
 if __name__ == '__main__':

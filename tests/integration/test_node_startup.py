@@ -88,3 +88,10 @@ def test_a_good_start_runs_until_interrupted() -> None:
     _, err = node.communicate(timeout=30)
     assert node.returncode == 0, started + err
     assert 'Traceback' not in err
+
+
+@pytest.mark.parametrize('program', ['ici_localizer', 'ici_selfcalib', 'ici-pose-report', 'ici-replay', 'ici-listen', 'ici-bringup'])
+def test_help_prints_usage_and_exits_without_starting_anything(program: str) -> None:
+    result = subprocess.run([str(BIN / program), '--help'], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0 and 'usage:' in result.stdout and 'Traceback' not in result.stderr, result.stderr
+    assert '[INFO]' not in result.stderr  # no node was created

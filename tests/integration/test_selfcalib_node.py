@@ -121,6 +121,7 @@ def test_reset_starts_over_and_missing_image_size_is_an_error(rclpy_context) -> 
     node = start_selfcalib(rclpy_context, image_width=640, image_height=480)
     try:
         node.session.keyframes.append({1: (0.0, 0.0)})
+        assert '/ici_selfcalib/reset' in dict(node.get_service_names_and_types())  # private to the node
         response = node._on_reset(Trigger.Request(), Trigger.Response())
         assert response.success and node.session.keyframes == []
     finally:

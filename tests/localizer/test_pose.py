@@ -249,3 +249,11 @@ def test_a_bug_inside_the_fit_is_not_reported_as_no_solution(rng, monkeypatch) -
     monkeypatch.setattr(pose, 'solve_p5_zero_skew', broken)  # inside RANSAC
     with pytest.raises(ValueError, match='operands could not be broadcast'):
         estimate_pose(p.world, p.pixels, ransac_threshold_px=2.0, rng=0)
+
+
+def test_absurd_pixel_values_are_invalid_input_not_degenerate_geometry(rng) -> None:
+    p = random_problem(rng, 8)
+    corrupt = p.pixels.copy()
+    corrupt[2, 0] = 1e30  # a corrupt float, which the DLT used to call coplanar
+    with pytest.raises(InvalidInput, match=r'beyond 1e\+06 px .* at landmarks \[2\]'):
+        estimate_pose(p.world, corrupt)
