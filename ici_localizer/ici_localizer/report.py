@@ -95,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     from sensor_msgs.msg import CameraInfo
 
     from ici_msgs_shim import intrinsics_from_camera_info, load_landmark_map, pose_from_pose_stamped
+    from ici_msgs_shim.poses import is_uncalibrated
     from ici_msgs_shim.qos import LATCHED, RELIABLE, to_rclpy
 
     comparison = PoseComparison()
@@ -121,8 +122,8 @@ def main(argv: list[str] | None = None) -> int:
             last[0] = time.monotonic()
         return callback
 
-    def on_calibration(msg):
-        comparison.calibrated = intrinsics_from_camera_info(msg)[2]
+    def on_calibration(msg):  # an uncalibrated CameraInfo (K = 0, after a reset) withdraws the last one
+        comparison.calibrated = None if is_uncalibrated(msg) else intrinsics_from_camera_info(msg)[2]
 
     def on_diagnostics(msg):
         for status in msg.status:

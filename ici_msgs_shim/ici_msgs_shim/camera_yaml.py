@@ -5,8 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from ici_geometry import Intrinsics
+from ici_geometry.errors import InvalidInput
 
 
 def _matrix(rows: int, cols: int, values) -> str:
@@ -32,3 +34,15 @@ def write_camera_yaml(path: str | Path, camera_name: str, intrinsics: Intrinsics
     temporary = path.with_name(path.name + '.tmp')
     temporary.write_text(camera_yaml(camera_name, intrinsics, image_size))
     temporary.replace(path)
+
+
+def read_camera_yaml(path: str | Path) -> tuple[str, Intrinsics, tuple[int, int]]:
+    """(camera_name, intrinsics, (width, height)) of a calibration YAML; InvalidInput if it is not one."""
+    path = Path(path)
+    try:
+        document = yaml.safe_load(path.read_text())
+        K = np.asarray(document['camera_matrix']['data'], dtype=np.float64).reshape(3, 3)
+        size = (int(document['image_width']), int(document['image_height']))
+        return str(document.get('camera_name', '')), Intrinsics.from_matrix(K), size
+    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:  # ValueError: shapes, InvalidInput
+        raise InvalidInput(f'{path}: not a camera calibration YAML: {exc}') from None

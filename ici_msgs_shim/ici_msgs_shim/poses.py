@@ -50,11 +50,14 @@ def camera_info(
     backend: MessageBackend,
     stamp_ns: int,
     frame_id: str,
-    intrinsics: Intrinsics,
+    intrinsics: Intrinsics | None,
     image_size: tuple[int, int],
 ) -> Any:
-    """CameraInfo of an undistorted pinhole camera: D = 0 (plumb_bob), R = I, P = [K | 0]."""
-    K = intrinsics.K
+    """CameraInfo of an undistorted pinhole camera: D = 0 (plumb_bob), R = I, P = [K | 0].
+
+    ``intrinsics`` None: an uncalibrated camera, as sensor_msgs/CameraInfo defines it (K, R, P zero).
+    """
+    K = intrinsics.K if intrinsics is not None else np.zeros((3, 3))
     width, height = image_size
     return backend.new(
         'sensor_msgs/msg/CameraInfo',
@@ -64,7 +67,7 @@ def camera_info(
         distortion_model='plumb_bob',
         d=backend.float64_array(np.zeros(5)),
         k=backend.float64_array(K.ravel()),
-        r=backend.float64_array(np.eye(3).ravel()),
+        r=backend.float64_array((np.eye(3) if intrinsics is not None else np.zeros((3, 3))).ravel()),
         p=backend.float64_array(np.hstack([K, np.zeros((3, 1))]).ravel()),
         binning_x=0,
         binning_y=0,
@@ -74,8 +77,13 @@ def camera_info(
     )
 
 
+def is_uncalibrated(msg: Any) -> bool:
+    """A CameraInfo whose K is all zero: the camera is not (or no longer) calibrated."""
+    return not np.any(np.asarray(msg.k, dtype=np.float64))
+
+
 def intrinsics_from_camera_info(msg: Any) -> tuple[int, str, Intrinsics, tuple[int, int]]:
-    """(stamp_ns, frame_id, intrinsics from K, (width, height))."""
+    """(stamp_ns, frame_id, intrinsics from K, (width, height)); InvalidInput for an uncalibrated one."""
     K = np.asarray(msg.k, dtype=np.float64).reshape(3, 3)
     return stamp_ns_of(msg.header), str(msg.header.frame_id), Intrinsics.from_matrix(K), (int(msg.width), int(msg.height))
 

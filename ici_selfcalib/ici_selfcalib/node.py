@@ -8,13 +8,17 @@ A thin adapter around :mod:`ici_selfcalib.session`:
   SIFT or ORB features matched with a ratio test between keyframes);
 * picks keyframes, recalibrates after each one on a worker thread (so the
   subscription keeps up; keyframes that arrive meanwhile are folded into the
-  next run), and publishes ``camera_info`` (K, P = [K | 0], zero plumb_bob
-  distortion, width and height, the input's frame id; transient-local so late
-  subscribers get the latest) only when the estimate is well conditioned;
-  writes it to ``output_yaml`` (camera_calibration_parsers format);
+  next run; images are tracked on another, the newest waiting one wins), and
+  publishes ``camera_info`` (K, P = [K | 0], zero plumb_bob distortion, width
+  and height, the input's frame id; transient-local so late subscribers get the
+  latest) only when the estimate is well conditioned and constant intrinsics
+  hold; writes it to ``output_yaml`` (camera_calibration_parsers format), and at
+  start-up serves the calibration saved there if it matches the image size;
 * publishes ``/diagnostics`` (standard deviations, residual, keyframes, why an
-  update was withheld, rejected messages) and serves ``reset`` (std_srvs/Trigger:
-  the lens changed).
+  update was withheld, rejected and dropped messages, a failing ``output_yaml``
+  as ERROR) and serves ``~/reset`` (std_srvs/Trigger: the lens changed), which
+  forgets the keyframes and the image size and publishes an uncalibrated
+  CameraInfo (K, R, P all zero, as sensor_msgs defines it) in place of the old one.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from __future__ import annotations
 import sys
 import threading
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -34,13 +39,14 @@ from std_srvs.srv import Trigger
 from ici_geometry import Intrinsics
 from ici_geometry.errors import InvalidInput
 from ici_msgs_shim import RclpyBackend, camera_info, observations_from_cloud
-from ici_msgs_shim.camera_yaml import write_camera_yaml
+from ici_msgs_shim.camera_yaml import read_camera_yaml, write_camera_yaml
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN, diagnostic_array
 from ici_msgs_shim.images import image_from_msg
 from ici_msgs_shim.node_parameters import DiagnosticsTimer, descriptor
 from ici_msgs_shim.qos import LATCHED, QosSpec, to_rclpy
 from ici_msgs_shim.runner import run_node
 from ici_selfcalib.session import ImageSession, SessionSettings, TrackSession
+from ici_selfcalib.worker import LatestWorker
 
 BACKEND = RclpyBackend()
 
@@ -96,7 +102,9 @@ class SelfCalibrationNode(Node):
             self.session = self._new_session(self.image_size)
         self.rejected_messages = 0
         self.frame_id = ''
-        self.lock = threading.Lock()  # the session is shared with the calibration worker
+        self.output_error = ''  # why output_yaml could not be written, until it can
+        self.served: tuple[str, Intrinsics] | None = None  # (where from, intrinsics) of the latched camera_info
+        self.lock = threading.Lock()  # the session is shared with the workers
         self.camera_info_publisher = self.create_publisher(CameraInfo, 'camera_info', to_rclpy(LATCHED))
         self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         if self.source == 'landmarks':
@@ -107,8 +115,12 @@ class SelfCalibrationNode(Node):
             self.create_subscription(Image, 'image', self._on_image, to_rclpy(qos), raw=True)
         self.create_service(Trigger, '~/reset', self._on_reset)  # private: /ici_selfcalib/reset, one per node
         self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics)
-        self.worker = CalibrationWorker(self._calibrate_once)
+        self.worker = LatestWorker(self._calibrate_once, 'ici_selfcalib_calibration')
+        # SIFT on 12 MP takes seconds: images wait here, image_queue_depth of them, the oldest dropped first
+        self.tracker = LatestWorker(self._track_image, 'ici_selfcalib_features', self.get_parameter('image_queue_depth').value)
         self.add_post_set_parameters_callback(self._apply_parameters)
+        if self.image_size is not None:
+            self._serve_saved_calibration(self.image_size)
 
     def _apply_parameters(self, parameters: list[Any]) -> None:
         """rclpy has checked types, ranges and read-only flags; camera_name and output_yaml are read when used."""
@@ -135,6 +147,25 @@ class SelfCalibrationNode(Node):
                             max_features=self.get_parameter('max_features').value,
                             ratio=self.get_parameter('match_ratio').value)
 
+    def _serve_saved_calibration(self, image_size: tuple[int, int]) -> None:
+        """At start-up (or the first image): republish the calibration output_yaml holds, if it fits."""
+        output = self.get_parameter('output_yaml').value
+        if not output or not Path(output).exists():
+            return
+        try:
+            _, intrinsics, size = read_camera_yaml(output)
+        except InvalidInput as exc:
+            self.get_logger().warning(f'not serving the saved calibration: {exc}')
+            return
+        if size != tuple(image_size):
+            self.get_logger().warning(f'not serving {output}: it is for {size[0]}x{size[1]}, the images are '
+                                      f'{image_size[0]}x{image_size[1]}')
+            return
+        self.camera_info_publisher.publish(camera_info(BACKEND, self.get_clock().now().nanoseconds, self.frame_id,
+                                                       intrinsics, image_size))
+        self.served = (f'saved in {output}', intrinsics)
+        self.get_logger().info(f'serving the calibration saved in {output} until a new one is made')
+
     def _reject(self, reason: str) -> None:
         self.rejected_messages += 1
         self.get_logger().warn(f'rejected message: {reason}', throttle_duration_sec=5.0)
@@ -154,30 +185,45 @@ class SelfCalibrationNode(Node):
             self.worker.request()
 
     def _on_image(self, data: bytes) -> None:
+        """Decode and check on the executor; features are tracked on the tracker thread (newest image wins)."""
         try:
             image = image_from_msg(deserialize_message(data, Image))
         except Exception as exc:  # noqa: BLE001 - bad layouts (ImageLayoutError) and undecodable bytes alike
             self._reject(str(exc))
             return
-        reason, keyframe = '', False
         with self.lock:
-            if self.session is None:
+            first = self.session is None
+            if first:
                 self.image_size = image.size
                 self.session = self._new_session(image.size)
+            session = self.session
             if image.size != self.image_size:
                 reason = f'image is {image.size[0]}x{image.size[1]}, expected {self.image_size[0]}x{self.image_size[1]}'
             else:
+                reason = ''
                 self.frame_id = image.frame_id
-                try:  # feature detection and matching run here: a slow consumer drops images at the queue
-                    keyframe = self.session.add_image(image.stamp_ns, image.pixels)
-                except Exception as exc:  # noqa: BLE001 - e.g. an OpenCV error on a pathological image
-                    reason = f'feature tracking failed: {exc}'
+        if first:
+            self._serve_saved_calibration(image.size)
         if reason:
             self._reject(reason)
-        elif keyframe:
+        else:
+            self.tracker.submit((image, session, session.generation))
+
+    def _track_image(self, payload) -> None:
+        image, session, generation = payload
+        try:
+            points, descriptors = session.detect_features(image.pixels)  # no lock: seconds on a large image
+        except Exception as exc:  # noqa: BLE001 - e.g. an OpenCV error on a pathological image
+            self._reject(f'feature tracking failed: {exc}')
+            return
+        with self.lock:
+            if session is not self.session or generation != session.generation:
+                return  # reset meanwhile: an image of the old lens
+            keyframe = session.add_features(image.stamp_ns, points, descriptors)
+        if keyframe:
             self.worker.request()
 
-    def _calibrate_once(self) -> None:
+    def _calibrate_once(self, _payload: object = None) -> None:
         """One calibration from a snapshot of the keyframes (worker thread); publish if trustworthy."""
         with self.lock:
             session = self.session
@@ -194,41 +240,64 @@ class SelfCalibrationNode(Node):
             self.get_logger().info(f'calibration withheld: {reason}')
             return
         intrinsics = Intrinsics(calibration.fx, calibration.fy, calibration.u0, calibration.v0)
-        self.camera_info_publisher.publish(camera_info(BACKEND, stamp_ns, frame_id, intrinsics, self.image_size))
+        self.camera_info_publisher.publish(camera_info(BACKEND, stamp_ns, frame_id, intrinsics, session.settings.image_size))
+        self.served = (f'calibrated from {len(frames)} keyframes', intrinsics)
         output = self.get_parameter('output_yaml').value
         if output:
-            write_camera_yaml(output, self.get_parameter('camera_name').value, intrinsics, self.image_size)
+            try:
+                write_camera_yaml(output, self.get_parameter('camera_name').value, intrinsics, session.settings.image_size)
+                self.output_error = ''
+            except OSError as exc:
+                self.output_error = f'cannot write output_yaml {output}: {exc.strerror or exc}'
+                self.get_logger().error(self.output_error)
 
     def destroy_node(self) -> None:
+        self.tracker.stop()
         self.worker.stop()
         super().destroy_node()
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """The lens changed: forget the keyframes (and for images, their size); serve 'uncalibrated'."""
         with self.lock:
             if self.session is not None:
                 self.session.reset()
-        response.success, response.message = True, 'self-calibration restarted'
+                if self.source == 'image':  # the next image sets the size: a new lens may come with a new one
+                    self.session, self.image_size = None, None
+            size = self.image_size or (0, 0)
+            self.served = None
+        self.camera_info_publisher.publish(camera_info(BACKEND, self.get_clock().now().nanoseconds, self.frame_id, None, size))
+        response.success, response.message = True, 'self-calibration restarted; camera_info is uncalibrated until a new one'
         return response
 
     def _publish_diagnostics(self) -> None:
         session = self.session
+        served = self.served
+        values: dict[str, object] = {
+            'rejected_messages': self.rejected_messages, 'dropped_images': self.tracker.dropped, 'source': self.source,
+            'internal_errors': self.worker.failures + self.tracker.failures,
+            'serving': served[0] if served else 'uncalibrated',
+        }
         if session is None:
             self.diagnostics_publisher.publish(diagnostic_array(
-                BACKEND, self.get_clock().now().nanoseconds, 'ici_selfcalib: intrinsics', WARN, 'no image yet',
-                {'rejected_messages': self.rejected_messages}))
+                BACKEND, self.get_clock().now().nanoseconds, 'ici_selfcalib: intrinsics', WARN, 'no image yet', values))
             return
         calibration = session.last
-        if calibration is None:
+        if self.output_error:
+            level, message = ERROR, self.output_error
+        elif values['internal_errors']:
+            level, message = ERROR, f'{values["internal_errors"]} internal errors (see the log)'
+        elif calibration is None and served is not None:
+            level, message = OK, f'serving the calibration {served[0]}; recalibrating: {session.last_reason}'
+        elif calibration is None:
             level, message = (ERROR if session.frames_seen else WARN), f'no calibration: {session.last_reason}'
         elif session.last_reason:
             level, message = WARN, f'holding the last calibration; latest update withheld: {session.last_reason}'
         else:
-            level, message = OK, f'calibrated from {len(session.keyframes)} keyframes'
-        values: dict[str, object] = {
+            level, message = OK, f'calibrated from {session.calibrated_keyframes} keyframes'
+        values.update({
             'frames': session.frames_seen, 'keyframes': len(session.keyframes), 'calibrations': session.calibrations,
             'calibrated_keyframes': session.calibrated_keyframes, 'calibrating': self.worker.busy,
-            'rejected_messages': self.rejected_messages, 'source': self.source,
-        }
+        })
         if calibration is not None:
             values.update({f'{k}': f'{getattr(calibration, k):.2f}' for k in ('fx', 'fy', 'u0', 'v0')})
             values.update({f'std_{k}': f'{v:.3f}' for k, v in calibration.std.items()})
@@ -237,53 +306,6 @@ class SelfCalibrationNode(Node):
         self.diagnostics_publisher.publish(
             diagnostic_array(BACKEND, self.get_clock().now().nanoseconds, 'ici_selfcalib: intrinsics', level, message, values),
         )
-
-
-class CalibrationWorker:
-    """Runs ``calibrate`` on its own thread whenever requested; requests while busy coalesce into one rerun."""
-
-    def __init__(self, calibrate) -> None:
-        self._calibrate = calibrate
-        self._condition = threading.Condition()
-        self._pending = self._running = self._stopped = False
-        self._thread = threading.Thread(target=self._loop, name='ici_selfcalib_calibration', daemon=True)
-        self._thread.start()
-
-    @property
-    def busy(self) -> bool:
-        with self._condition:
-            return self._pending or self._running
-
-    def request(self) -> None:
-        with self._condition:
-            self._pending = True
-            self._condition.notify()
-
-    def wait_idle(self, timeout_s: float) -> bool:
-        with self._condition:
-            return self._condition.wait_for(lambda: not (self._pending or self._running), timeout_s)
-
-    def stop(self) -> None:
-        with self._condition:
-            self._stopped = True
-            self._condition.notify_all()
-        self._thread.join(timeout=60.0)
-
-    def _loop(self) -> None:
-        while True:
-            with self._condition:
-                self._condition.wait_for(lambda: self._pending or self._stopped)
-                if self._stopped:
-                    return
-                self._pending, self._running = False, True
-            try:
-                self._calibrate()
-            except Exception as exc:  # noqa: BLE001 - a bug must not kill the worker silently
-                print(f'ici_selfcalib: calibration failed: {exc!r}', file=sys.stderr)
-            finally:
-                with self._condition:
-                    self._running = False
-                    self._condition.notify_all()
 
 
 def main(argv: list[str] | None = None) -> int:

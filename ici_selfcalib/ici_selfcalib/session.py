@@ -136,12 +136,19 @@ class ImageSession(TrackSession):
 
     def add_image(self, stamp_ns: int, pixels: np.ndarray) -> bool:
         """True if the image became a keyframe. ``pixels``: (H, W) grey or (H, W, 3) BGR uint8."""
-        self.frames_seen += 1
+        return self.add_features(stamp_ns, *self.detect_features(pixels))
+
+    def detect_features(self, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Features of one image (the slow part: reads only settings, so it can run off any lock)."""
         gray = gray_image(pixels)
         if gray.shape[::-1] != tuple(self.settings.image_size):
             raise InvalidInput(f'image is {gray.shape[1]}x{gray.shape[0]}, the session is for '
-                             f'{self.settings.image_size[0]}x{self.settings.image_size[1]}')
-        points, descriptors = detect(gray, self.features, self.max_features)
+                               f'{self.settings.image_size[0]}x{self.settings.image_size[1]}')
+        return detect(gray, self.features, self.max_features)
+
+    def add_features(self, stamp_ns: int, points: np.ndarray, descriptors: np.ndarray) -> bool:
+        """True if the image with these features became a keyframe (matched to the window)."""
+        self.frames_seen += 1
         if len(points) < self.settings.min_common_tracks:
             self.last_reason = f'{len(points)} features in the latest image (< {self.settings.min_common_tracks})'
             return False

@@ -168,6 +168,7 @@ def test_bad_images_are_counted_and_the_node_keeps_going(rclpy_context) -> None:
     try:
         blank = image_to_msg(RclpyBackend(), 5, 'cam', np.zeros((48, 64), np.uint8), 'mono8')
         node._on_image(serialize_message(blank))  # the first image fixes the size; no features, no keyframe
+        assert node.tracker.wait_idle(10.0)  # features are tracked off the executor
         assert node.image_size == (64, 48) and node.session.frames_seen == 1 and node.rejected_messages == 0
         wrong_size = image_to_msg(RclpyBackend(), 6, 'cam', np.zeros((10, 10), np.uint8), 'mono8')
         node._on_image(serialize_message(wrong_size))
@@ -175,6 +176,7 @@ def test_bad_images_are_counted_and_the_node_keeps_going(rclpy_context) -> None:
         wrong_encoding.encoding = '16UC1'
         node._on_image(serialize_message(wrong_encoding))
         node._on_image(b'\x00\x01garbage')
+        assert node.tracker.wait_idle(10.0)
         assert node.rejected_messages == 3 and node.session.frames_seen == 1
         assert 'rejected message' in node.session.last_reason
     finally:
@@ -209,3 +211,122 @@ def test_a_zooming_camera_is_refused_with_the_reason_not_calibrated(rclpy_contex
         assert node.worker.wait_idle(60.0) and session.last is not None
     finally:
         node.destroy_node()
+
+
+def test_a_slow_image_does_not_block_reset_or_diagnostics(rclpy_context, monkeypatch) -> None:
+    """Feature extraction runs on the tracker thread: while it works, reset answers at once; images
+    arriving meanwhile wait, image_queue_depth of them (here 1), the older ones dropped and counted."""
+    import threading
+
+    from rclpy.serialization import serialize_message
+    from std_srvs.srv import Trigger
+
+    from ici_msgs_shim import RclpyBackend
+    from ici_msgs_shim.images import image_to_msg
+    from ici_selfcalib.session import ImageSession
+
+    release = threading.Event()
+    original = ImageSession.detect_features
+
+    def slow(self, pixels):
+        release.wait(30)  # a 12 MP SIFT
+        return original(self, pixels)
+
+    monkeypatch.setattr(ImageSession, 'detect_features', slow)
+    node = start_selfcalib(rclpy_context, source='image', image_queue_depth=1)
+    try:
+        image = serialize_message(image_to_msg(RclpyBackend(), 5, 'cam', np.zeros((48, 64), np.uint8), 'mono8'))
+        node._on_image(image)
+        time.sleep(0.2)  # the tracker took the first; the next three queue and replace each other
+        for _ in range(3):
+            node._on_image(image)
+        started = time.monotonic()
+        response = node._on_reset(Trigger.Request(), Trigger.Response())
+        node._publish_diagnostics()
+        assert response.success and time.monotonic() - started < 1.0 and node.tracker.busy
+        assert node.tracker.dropped == 2
+        release.set()
+        assert node.tracker.wait_idle(30.0)
+        assert node.session is None or node.session.frames_seen <= 1  # what the reset left behind is discarded
+    finally:
+        release.set()
+        node.destroy_node()
+
+
+def _kruppa_calibrated(node) -> None:
+    from rclpy.serialization import serialize_message
+
+    from ici_msgs_shim import RclpyBackend, observations_from_cloud, observations_to_cloud
+    from ici_msgs_shim.bagio import read_messages
+
+    for _, _, msg in read_messages(BAGS / 'kruppa_tracks', ['/landmarks']):
+        node._on_landmarks(serialize_message(observations_to_cloud(RclpyBackend(), observations_from_cloud(msg))))
+    assert node.worker.wait_idle(60.0)
+    node.worker.request()
+    assert node.worker.wait_idle(60.0) and node.session.last is not None
+
+
+def test_reset_replaces_the_latched_calibration_with_an_uncalibrated_camera_info(make_node, rclpy_context) -> None:
+    """Late joiners must not get the old lens's K after a reset: the latched message becomes K = 0."""
+    from sensor_msgs.msg import CameraInfo
+    from std_srvs.srv import Trigger
+
+    from ici_msgs_shim.poses import is_uncalibrated
+    from ici_msgs_shim.qos import LATCHED, to_rclpy
+
+    node = start_selfcalib(rclpy_context, image_width=640, image_height=480)
+    try:
+        _kruppa_calibrated(node)
+        node._on_reset(Trigger.Request(), Trigger.Response())
+        late = make_node('late_joiner')
+        infos = Collector(late, {'/camera_info': CameraInfo}, qos=to_rclpy(LATCHED))
+        with spinning(rclpy_context, node, late):
+            received = infos.wait_for('/camera_info', 1, timeout_s=20)
+        assert len(received) == 1 and is_uncalibrated(received[0]) and (received[0].width, received[0].height) == (640, 480)
+        assert node.session.last is None and node.served is None
+    finally:
+        node.destroy_node()
+
+
+def test_an_unwritable_output_yaml_is_an_error_in_diagnostics(rclpy_context, tmp_path: Path) -> None:
+    from ici_msgs_shim.diagnostics import ERROR
+
+    node = start_selfcalib(rclpy_context, image_width=640, image_height=480, output_yaml=str(tmp_path / 'no' / 'dir' / 'c.yaml'))
+    published = []
+    node.diagnostics_publisher.publish = published.append  # what the timer would send
+    try:
+        _kruppa_calibrated(node)
+        node._publish_diagnostics()
+        status = published[-1].status[0]
+        assert status.level == bytes([ERROR]) and 'cannot write output_yaml' in status.message
+    finally:
+        node.destroy_node()
+
+
+def test_the_saved_calibration_is_served_again_after_a_restart(make_node, rclpy_context, tmp_path: Path) -> None:
+    from sensor_msgs.msg import CameraInfo
+
+    from ici_msgs_shim.qos import LATCHED, to_rclpy
+
+    output = tmp_path / 'camera.yaml'
+    node = start_selfcalib(rclpy_context, image_width=640, image_height=480, output_yaml=str(output))
+    try:
+        _kruppa_calibrated(node)
+        saved = node.session.last
+    finally:
+        node.destroy_node()
+    restarted = start_selfcalib(rclpy_context, image_width=640, image_height=480, output_yaml=str(output))
+    other_size = start_selfcalib(rclpy_context, image_width=800, image_height=600, output_yaml=str(output))
+    try:
+        late = make_node('restart_listener')
+        infos = Collector(late, {'/camera_info': CameraInfo}, qos=to_rclpy(LATCHED))
+        with spinning(rclpy_context, restarted, other_size, late):
+            received = infos.wait_for('/camera_info', 1, timeout_s=20)
+            time.sleep(0.5)
+        assert len(infos.messages['/camera_info']) == 1  # the 800x600 node did not serve a 640x480 calibration
+        _, _, intrinsics, size = intrinsics_from_camera_info(received[0])
+        assert size == (640, 480) and abs(intrinsics.fx - saved.fx) < 1e-6 * saved.fx
+        assert restarted.served[0].startswith('saved in') and other_size.served is None
+    finally:
+        restarted.destroy_node()
+        other_size.destroy_node()
