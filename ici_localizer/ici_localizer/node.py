@@ -50,7 +50,7 @@ from ici_msgs_shim import (
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN, diagnostic_array
 from ici_msgs_shim.node_parameters import DiagnosticsTimer, descriptor
 from ici_msgs_shim.poses import pose_with_covariance_stamped
-from ici_msgs_shim.qos import LATCHED, RELIABLE, QosSpec, to_rclpy
+from ici_msgs_shim.qos import LATCHED, RELIABLE, QosSpec, SubscriptionHealth, to_rclpy
 from ici_msgs_shim.runner import run_node
 
 BACKEND = RclpyBackend()
@@ -116,7 +116,9 @@ class LocalizerNode(Node):
             reliable=self.get_parameter('landmarks_reliable').value, transient_local=False,
             depth=self.get_parameter('landmarks_queue_depth').value,
         )
-        self.create_subscription(PointCloud2, 'landmarks', self._on_landmarks, to_rclpy(landmarks_qos), raw=True)
+        self.landmarks_health = SubscriptionHealth()  # lost (fragmented best-effort) frames, QoS mismatches
+        self.create_subscription(PointCloud2, 'landmarks', self._on_landmarks, to_rclpy(landmarks_qos), raw=True,
+                                 event_callbacks=self.landmarks_health.event_callbacks())
         self.create_subscription(PointCloud2, 'landmark_map', self._on_map, to_rclpy(LATCHED), raw=True)
         self._last_estimate = None
         self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics)
@@ -245,6 +247,8 @@ class LocalizerNode(Node):
         rejected = sum(recent.rejected.values())
         if self.landmark_map is None:
             level, message = ERROR, 'no landmark map'
+        elif (problem := self.landmarks_health.problem('landmarks')) is not None:
+            level, message = ERROR, problem
         elif (problem := self.settings.incomplete()) is not None:
             level, message = ERROR, f'settings: {problem}'
         elif recent.rejected['internal_error']:
@@ -261,6 +265,7 @@ class LocalizerNode(Node):
             'recent_frames': recent.frames, 'recent_poses': recent.poses, 'recent_rate_hz': f'{recent.rate_hz:.1f}',
             'frames': stats.frames, 'poses': stats.poses, 'unknown_ids': stats.unknown_ids,
             'non_finite_pixels': stats.non_finite_pixels, 'map_landmarks': len(self.landmark_map or ()),
+            'lost_messages': self.landmarks_health.lost,
             'map_frame': self.get_parameter('map_frame').value or (self.landmark_map.frame_id if self.landmark_map else ''),
         }
         if (note := self.settings.ignored()) is not None:

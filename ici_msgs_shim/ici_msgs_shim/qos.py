@@ -70,3 +70,40 @@ def to_rclpy(spec: QosSpec) -> Any:
         reliability=ReliabilityPolicy.RELIABLE if spec.reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local else DurabilityPolicy.VOLATILE,
     )
+
+
+class SubscriptionHealth:
+    """What DDS says about a subscription: samples lost on the way, publishers whose QoS cannot match.
+
+    A best-effort sample larger than about 0.5 MB travels in fragments, and one
+    lost fragment loses the sample (VGA rgb8 between processes: 1 of 10 arrive);
+    Fast DDS reports the gap as a lost message. A reliable subscription does not
+    match a best-effort publisher at all; that is reported as incompatible QoS.
+    Both would otherwise be silent: the nodes put these counts in diagnostics.
+    """
+
+    def __init__(self) -> None:
+        self.lost = 0
+        self.incompatible = 0
+        self.incompatible_policy = ''
+
+    def event_callbacks(self) -> Any:
+        from rclpy.event_handler import SubscriptionEventCallbacks
+
+        return SubscriptionEventCallbacks(message_lost=self._on_lost, incompatible_qos=self._on_incompatible)
+
+    def _on_lost(self, info: Any) -> None:
+        self.lost = int(info.total_count)
+
+    def _on_incompatible(self, info: Any) -> None:
+        from rclpy.qos import qos_policy_name_from_kind
+
+        self.incompatible = int(info.total_count)
+        self.incompatible_policy = qos_policy_name_from_kind(info.last_policy_kind)
+
+    def problem(self, topic: str) -> str | None:
+        """A diagnostics message for an incompatible publisher, or None."""
+        if self.incompatible:
+            return (f'{self.incompatible} publisher(s) on {topic} offer QoS this subscription cannot match '
+                    f'({self.incompatible_policy}): no message of theirs arrives')
+        return None

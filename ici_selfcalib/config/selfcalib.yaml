@@ -17,6 +17,6 @@ ici_selfcalib:
     match_ratio: 0.8              # Lowe's ratio test
     landmarks_reliable: false
     landmarks_queue_depth: 10
-    image_reliable: false         # sensor-data QoS: a busy node drops images, not the camera driver
+    image_reliable: true          # big images need it (best effort loses most above ~0.5 MB); false for a best-effort driver
     image_queue_depth: 5
     diagnostics_period_s: 1.0

@@ -43,7 +43,7 @@ from ici_msgs_shim.camera_yaml import read_camera_yaml, write_camera_yaml
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN, diagnostic_array
 from ici_msgs_shim.images import image_from_msg
 from ici_msgs_shim.node_parameters import DiagnosticsTimer, descriptor
-from ici_msgs_shim.qos import LATCHED, QosSpec, to_rclpy
+from ici_msgs_shim.qos import LATCHED, QosSpec, SubscriptionHealth, to_rclpy
 from ici_msgs_shim.runner import run_node
 from ici_selfcalib.session import ImageSession, SessionSettings, TrackSession
 from ici_selfcalib.worker import LatestWorker
@@ -76,7 +76,8 @@ class SelfCalibrationNode(Node):
         fixed('match_ratio', 0.8, "image source: Lowe's ratio test", P.PARAMETER_DOUBLE, floating=(0.1, 1.0))
         fixed('landmarks_reliable', False, 'reliable landmarks subscription', P.PARAMETER_BOOL)
         fixed('landmarks_queue_depth', 10, 'landmarks queue depth', P.PARAMETER_INTEGER, integer=(1, 10000))
-        fixed('image_reliable', False, 'reliable image subscription (default: sensor data)', P.PARAMETER_BOOL)
+        fixed('image_reliable', True, 'reliable image subscription: a best-effort image above ~0.5 MB is fragmented '
+              'and mostly lost between processes (false: sensor-data QoS, for a best-effort camera driver)', P.PARAMETER_BOOL)
         fixed('image_queue_depth', 5, 'image queue depth', P.PARAMETER_INTEGER, integer=(1, 10000))
         self.declare_parameter('camera_name', 'camera', descriptor('camera_name in the YAML', P.PARAMETER_STRING))
         self.declare_parameter('output_yaml', '', descriptor('write each published calibration here', P.PARAMETER_STRING))
@@ -107,12 +108,15 @@ class SelfCalibrationNode(Node):
         self.lock = threading.Lock()  # the session is shared with the workers
         self.camera_info_publisher = self.create_publisher(CameraInfo, 'camera_info', to_rclpy(LATCHED))
         self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.input_health = SubscriptionHealth()  # lost (fragmented best-effort) messages, QoS mismatches
         if self.source == 'landmarks':
             qos = QosSpec(self.get_parameter('landmarks_reliable').value, False, self.get_parameter('landmarks_queue_depth').value)
-            self.create_subscription(PointCloud2, 'landmarks', self._on_landmarks, to_rclpy(qos), raw=True)
+            self.create_subscription(PointCloud2, 'landmarks', self._on_landmarks, to_rclpy(qos), raw=True,
+                                     event_callbacks=self.input_health.event_callbacks())
         else:
             qos = QosSpec(self.get_parameter('image_reliable').value, False, self.get_parameter('image_queue_depth').value)
-            self.create_subscription(Image, 'image', self._on_image, to_rclpy(qos), raw=True)
+            self.create_subscription(Image, 'image', self._on_image, to_rclpy(qos), raw=True,
+                                     event_callbacks=self.input_health.event_callbacks())
         self.create_service(Trigger, '~/reset', self._on_reset)  # private: /ici_selfcalib/reset, one per node
         self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics)
         self.worker = LatestWorker(self._calibrate_once, 'ici_selfcalib_calibration')
@@ -274,15 +278,20 @@ class SelfCalibrationNode(Node):
         served = self.served
         values: dict[str, object] = {
             'rejected_messages': self.rejected_messages, 'dropped_images': self.tracker.dropped, 'source': self.source,
+            'lost_messages': self.input_health.lost,
             'internal_errors': self.worker.failures + self.tracker.failures,
             'serving': served[0] if served else 'uncalibrated',
         }
         if session is None:
+            problem = self.input_health.problem(self.source)
+            level, message = (ERROR, problem) if problem else (WARN, 'no image yet')
             self.diagnostics_publisher.publish(diagnostic_array(
-                BACKEND, self.get_clock().now().nanoseconds, 'ici_selfcalib: intrinsics', WARN, 'no image yet', values))
+                BACKEND, self.get_clock().now().nanoseconds, 'ici_selfcalib: intrinsics', level, message, values))
             return
         calibration = session.last
-        if self.output_error:
+        if (problem := self.input_health.problem(self.source)) is not None:
+            level, message = ERROR, problem
+        elif self.output_error:
             level, message = ERROR, self.output_error
         elif values['internal_errors']:
             level, message = ERROR, f'{values["internal_errors"]} internal errors (see the log)'

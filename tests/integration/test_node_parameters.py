@@ -296,3 +296,19 @@ def test_read_only_selfcalib_parameters_refuse_changes(rclpy_context) -> None:
             assert not result.successful and 'read-only' in result.reason, name
     finally:
         node.destroy_node()
+
+
+def test_big_best_effort_frames_that_are_lost_are_counted(localizer_graph) -> None:
+    """60000-landmark frames (720 kB) from another process, best effort: Fast DDS fragments them and
+    loses most; every frame is either processed or counted lost (but the last ones: a loss shows only
+    as a gap before a later frame)."""
+    import subprocess
+    import sys
+
+    localizer, _, _ = localizer_graph
+    helper = Path(__file__).resolve().parents[1] / 'helpers' / 'publish_big_frames.py'
+    subprocess.run([sys.executable, str(helper), '/landmarks', '20', '60000', '20'], check=True, timeout=90)
+    time.sleep(1.0)
+    processed, lost = localizer.stats.frames, localizer.landmarks_health.lost
+    assert processed + lost >= 15, (processed, lost)
+    assert processed <= 20

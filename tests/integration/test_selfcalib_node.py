@@ -330,3 +330,28 @@ def test_the_saved_calibration_is_served_again_after_a_restart(make_node, rclpy_
     finally:
         restarted.destroy_node()
         other_size.destroy_node()
+
+
+def test_a_publisher_whose_qos_cannot_match_is_reported_not_silent(make_node, rclpy_context) -> None:
+    """Images are subscribed reliably by default (big ones are lost best effort); a best-effort camera
+    driver then never reaches the node, and diagnostics must say why."""
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+
+    from ici_msgs_shim.diagnostics import ERROR
+
+    node = start_selfcalib(rclpy_context, source='image', image_reliable=True)
+    camera = make_node('best_effort_camera')
+    camera.create_publisher(Image, '/image', qos_profile_sensor_data)
+    published = []
+    node.diagnostics_publisher.publish = published.append
+    try:
+        with spinning(rclpy_context, node, camera):
+            deadline = time.monotonic() + 20
+            while node.input_health.incompatible == 0 and time.monotonic() < deadline:
+                time.sleep(0.05)
+        node._publish_diagnostics()
+        status = published[-1].status[0]
+        assert status.level == bytes([ERROR]) and 'cannot match (RELIABILITY)' in status.message
+    finally:
+        node.destroy_node()
