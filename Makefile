@@ -12,7 +12,7 @@ STAMP := $(VENV)/.ici-installed
 PACKAGES := ici_geometry ici_msgs_shim ici_localizer ici_selfcalib ici_bringup
 SHARED_DATA ?= ../shared/data
 
-.PHONY: setup demo test bags bench bench-selfcalib colcon clean
+.PHONY: setup demo test bags bench bench-selfcalib bench-memory bench-load fuzz colcon clean
 
 setup: $(STAMP)
 
@@ -37,6 +37,9 @@ bench: $(STAMP)
 bench-selfcalib: $(STAMP)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements/bench.txt
 	$(BIN)/python bench/selfcalib.py
+
+bench-memory: $(STAMP)
+	$(BIN)/python bench/memory.py
 
 # Regenerate every committed bag (see bags/README.md).
 bags: $(STAMP)

@@ -9,6 +9,7 @@ ici_selfcalib:
     min_common_tracks: 30         # tracks (or matches) a keyframe shares with the last
     keyframe_parallax_px: 20.0    # median motion of those since the last keyframe
     window_keyframes: 12
+    max_tracks_per_frame: 2000    # a fixed subsample beyond: memory and time stay bounded
     max_relative_std: 0.05        # withhold estimates less certain than 5 %
     max_focal_variation: 0.02     # refuse when per-keyframe focal lengths differ more (a zoom): use ici_localizer
     refine: true                  # bundle adjustment after the Kruppa stage

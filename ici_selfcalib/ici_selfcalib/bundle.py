@@ -239,11 +239,16 @@ class _NormalEquations:
         r_w = r * sw[:, None]
         Jc_w, Jp_w = J_cam * sw[:, None, None], J_point * sw[:, None, None]
         cols = np.concatenate([np.tile(np.arange(q), (m, 1)), q + c * cam[:, None] + np.arange(c)], axis=1)  # (m, q + c)
-        Jc = np.zeros((m, 2, n_cp))
-        Jc[np.arange(m)[:, None], :, cols] = Jc_w.transpose(0, 2, 1)
-        Jc = Jc.reshape(2 * m, n_cp)
-        self.U = Jc.T @ Jc
-        self.g_c = Jc.T @ r_w.ravel()
+        # U = Jc^T Jc and Jc^T r camera by camera: each observation touches the intrinsics and one camera,
+        # so no (2m x n_cp) Jacobian is formed (it was 290 MB at 20000 tracks in 12 keyframes)
+        self.U = np.zeros((n_cp, n_cp))
+        self.g_c = np.zeros(n_cp)
+        for k in range(n_cams):
+            mine = cam == k
+            J_k, r_k = Jc_w[mine].reshape(-1, q + c), r_w[mine].ravel()
+            block = np.r_[0:q, q + c * k:q + c * (k + 1)]
+            self.U[np.ix_(block, block)] += J_k.T @ J_k
+            self.g_c[block] += J_k.T @ r_k
         W_obs = Jc_w.transpose(0, 2, 1) @ Jp_w  # (m, q + c, 3): this observation's share of W
         W = np.zeros((n_pts, n_cp, 3))
         np.add.at(W, (pt, slice(0, q)), W_obs[:, :q])  # the intrinsics: summed over a point's views

@@ -70,6 +70,8 @@ class SelfCalibrationNode(Node):
         fixed('min_common_tracks', 30, 'tracks a keyframe shares with the last', P.PARAMETER_INTEGER, integer=(8, 100000))
         fixed('keyframe_parallax_px', 20.0, 'median track motion for a new keyframe', P.PARAMETER_DOUBLE, floating=(0.0, 10000.0))
         fixed('window_keyframes', 12, 'keyframes kept', P.PARAMETER_INTEGER, integer=(3, 1000))
+        fixed('max_tracks_per_frame', 2000, 'landmarks source: tracks kept per frame (a fixed subsample beyond): '
+              'memory and time stay bounded', P.PARAMETER_INTEGER, integer=(8, 1000000))
         fixed('refine', True, 'bundle-adjust after the Kruppa stage', P.PARAMETER_BOOL)
         fixed('features', 'sift', "image source: 'sift' or 'orb'", P.PARAMETER_STRING)
         fixed('max_features', 4000, 'image source: features per image', P.PARAMETER_INTEGER, integer=(50, 100000))
@@ -144,6 +146,7 @@ class SelfCalibrationNode(Node):
             max_relative_std=self.get_parameter('max_relative_std').value,
             refine=self.get_parameter('refine').value,
             max_focal_variation=self.get_parameter('max_focal_variation').value,
+            max_tracks_per_frame=self.get_parameter('max_tracks_per_frame').value,
         )
         if self.source == 'landmarks':
             return TrackSession(settings)

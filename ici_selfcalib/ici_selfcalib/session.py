@@ -37,6 +37,17 @@ class SessionSettings:
     refine: bool = True
     skew: bool = False
     max_focal_variation: float | None = 0.02  # constant intrinsics refuted beyond this (see bundle.focal_variation)
+    max_tracks_per_frame: int = 2000  # more are subsampled (the same tracks in every frame): memory stays bounded
+
+
+def track_hash(ids: np.ndarray) -> np.ndarray:
+    """A fixed pseudo-random rank of track ids (Knuth's multiplicative hash, 32 bits).
+
+    Keeping the tracks of smallest hash keeps the same tracks in every frame
+    that has them, so a subsample still links the keyframes, and spreads the
+    kept ones over the image however a tracker numbers its tracks.
+    """
+    return (np.asarray(ids, dtype=np.uint64) * np.uint64(2654435761)) & np.uint64(0xFFFFFFFF)
 
 
 @dataclass
@@ -61,7 +72,11 @@ class TrackSession:
         """True if the frame became a keyframe."""
         self.frames_seen += 1
         finite = np.all(np.isfinite(pixels), axis=1)
-        frame = {int(i): (float(u), float(v)) for i, (u, v) in zip(ids[finite], pixels[finite])}
+        ids, pixels = np.asarray(ids)[finite], np.asarray(pixels)[finite]
+        if len(ids) > self.settings.max_tracks_per_frame:
+            keep = np.argsort(track_hash(ids), kind='stable')[: self.settings.max_tracks_per_frame]
+            ids, pixels = ids[keep], pixels[keep]
+        frame = {int(i): (float(u), float(v)) for i, (u, v) in zip(ids, pixels)}
         if len(frame) < self.settings.min_common_tracks:
             return False
         if self.keyframes:

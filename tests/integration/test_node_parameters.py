@@ -34,7 +34,7 @@ LOCALIZER_READ_ONLY = {'landmarks_reliable': True, 'landmarks_queue_depth': 50}
 SELFCALIB_DYNAMIC = {'max_relative_std', 'max_focal_variation', 'output_yaml', 'camera_name', 'diagnostics_period_s'}
 SELFCALIB_READ_ONLY = {
     'source': 'image', 'image_width': 320, 'image_height': 240, 'min_common_tracks': 10, 'keyframe_parallax_px': 5.0,
-    'window_keyframes': 4, 'refine': False, 'features': 'orb', 'max_features': 100, 'match_ratio': 0.7,
+    'window_keyframes': 4, 'max_tracks_per_frame': 100, 'refine': False, 'features': 'orb', 'max_features': 100, 'match_ratio': 0.7,
     'landmarks_reliable': False, 'landmarks_queue_depth': 3, 'image_reliable': True, 'image_queue_depth': 3,
 }
 ROS_OWN = {'use_sim_time', 'start_type_description_service'}  # declared by rclpy for every node

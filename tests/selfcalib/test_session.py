@@ -43,3 +43,16 @@ def test_assess_is_pure_and_record_keeps_the_outcome() -> None:
     assert calibration is None and '2 keyframes' in reason and session.last_reason == 'no keyframes yet'
     session.record(frames, calibration, reason)
     assert session.last_reason == reason and session.calibrations == 0
+
+
+def test_tracks_beyond_the_cap_are_subsampled_consistently_across_frames() -> None:
+    """20000 tracks per frame, cap 500: the same 500 ids in every frame (they still link the keyframes)."""
+    rng = np.random.default_rng(5)
+    session = TrackSession(SessionSettings(image_size=(640, 480), max_tracks_per_frame=500, keyframe_parallax_px=1.0))
+    ids = np.arange(20000)
+    for k in range(3):
+        order = rng.permutation(len(ids))  # a tracker may list its tracks in any order
+        pixels = rng.uniform(0, 480, size=(len(ids), 2)) + 10 * k
+        assert session.add_frame(k, ids[order], pixels[order])
+    kept = [set(frame) for frame in session.keyframes]
+    assert all(len(k) == 500 for k in kept) and kept[0] == kept[1] == kept[2]
