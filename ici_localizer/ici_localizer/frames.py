@@ -114,9 +114,10 @@ class LocalizerStats:
     rejected: Counter[str] = field(default_factory=Counter)
     last_reason: str = ''
     window_s: float = 5.0
-    recent: deque[tuple[float, str, str]] = field(default_factory=deque)  # (monotonic s, category, reason)
+    recent: deque[tuple[float, str, str, float]] = field(default_factory=deque)  # (monotonic s, category, reason, latency s)
 
-    def record(self, outcome: FrameOutcome, now_s: float | None = None) -> None:
+    def record(self, outcome: FrameOutcome, now_s: float | None = None, latency_s: float = float('nan')) -> None:
+        """Count one frame; ``latency_s``: from its publication to the end of its processing, if known."""
         self.frames += 1
         self.unknown_ids += outcome.unknown
         self.non_finite_pixels += outcome.dropped_non_finite
@@ -125,7 +126,7 @@ class LocalizerStats:
         else:
             self.rejected[outcome.category] += 1
             self.last_reason = outcome.reason
-        self.recent.append((time.monotonic() if now_s is None else now_s, outcome.category, outcome.reason))
+        self.recent.append((time.monotonic() if now_s is None else now_s, outcome.category, outcome.reason, latency_s))
         self._prune(self.recent[-1][0])
 
     def _prune(self, now_s: float) -> None:
@@ -135,9 +136,11 @@ class LocalizerStats:
     def window(self, now_s: float | None = None) -> RecentFrames:
         """The frames of the last ``window_s`` seconds."""
         self._prune(time.monotonic() if now_s is None else now_s)
-        rejected = Counter(category for _, category, _ in self.recent if category != 'pose')
-        last = next((reason for _, category, reason in reversed(self.recent) if category != 'pose'), '')
-        return RecentFrames(len(self.recent), len(self.recent) - sum(rejected.values()), rejected, last, self.window_s)
+        rejected = Counter(category for _, category, _, _ in self.recent if category != 'pose')
+        last = next((reason for _, category, reason, _ in reversed(self.recent) if category != 'pose'), '')
+        latencies = np.array([latency for *_, latency in self.recent if np.isfinite(latency)])
+        return RecentFrames(len(self.recent), len(self.recent) - sum(rejected.values()), rejected, last, self.window_s,
+                            latencies)
 
 
 @dataclass(frozen=True)
@@ -147,10 +150,14 @@ class RecentFrames:
     rejected: Counter[str]
     last_reason: str  # of the latest rejection in the window
     seconds: float
+    latencies_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
     @property
     def rate_hz(self) -> float:
         return self.frames / self.seconds
+
+    def latency_ms(self, percentile: float) -> float:
+        return float(np.percentile(self.latencies_s, percentile) * 1e3) if self.latencies_s.size else float('nan')
 
 
 def rejected(category: str, reason: str, **counts: int) -> FrameOutcome:

@@ -20,6 +20,7 @@ reported in diagnostics, and that frame publishes no pose.
 from __future__ import annotations
 
 import sys
+import time
 import traceback
 from typing import Any
 
@@ -117,8 +118,8 @@ class LocalizerNode(Node):
             depth=self.get_parameter('landmarks_queue_depth').value,
         )
         self.landmarks_health = SubscriptionHealth()  # lost (fragmented best-effort) frames, QoS mismatches
-        self.create_subscription(PointCloud2, 'landmarks', self._on_landmarks, to_rclpy(landmarks_qos), raw=True,
-                                 event_callbacks=self.landmarks_health.event_callbacks())
+        self.create_subscription(PointCloud2, 'landmarks', self._on_landmarks_with_info, to_rclpy(landmarks_qos),
+                                 raw=True, event_callbacks=self.landmarks_health.event_callbacks())
         self.create_subscription(PointCloud2, 'landmark_map', self._on_map, to_rclpy(LATCHED), raw=True)
         self._last_estimate = None
         self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics)
@@ -207,7 +208,12 @@ class LocalizerNode(Node):
         except Exception as exc:  # noqa: BLE001 - any bad map message is reported, never fatal
             self.get_logger().warning(f'ignoring landmark_map: {exc}')
 
-    def _on_landmarks(self, data: bytes) -> None:
+    def _on_landmarks_with_info(self, data: bytes, info: dict) -> None:
+        """The subscription's callback: sequence gaps count skipped frames, the source time gives latency."""
+        self.landmarks_health.saw(info)
+        self._on_landmarks(data, info.get('source_timestamp'))
+
+    def _on_landmarks(self, data: bytes, source_ns: int | None = None) -> None:
         try:
             msg = deserialize_message(data, PointCloud2)
         except Exception as exc:  # noqa: BLE001 - a corrupt payload must not stop the node
@@ -224,11 +230,13 @@ class LocalizerNode(Node):
         except Exception as exc:  # noqa: BLE001 - a bug: logged with its traceback and counted, never a pose
             self.get_logger().error(f'internal error on the frame at {observations.stamp_ns} ns:\n{traceback.format_exc()}')
             outcome = rejected('internal_error', f'internal error: {type(exc).__name__}: {exc}')
-        self.stats.record(outcome)
-        if outcome.estimate is None:
+        if outcome.estimate is not None:
+            self._publish(observations, outcome.estimate, landmark_map)
+        else:
             self.get_logger().debug(f'frame at {observations.stamp_ns} ns rejected: {outcome.reason}')
-            return
-        self._publish(observations, outcome.estimate, landmark_map)
+        # from the tracker's publish to our outputs: transport, queueing and solving (one machine's clock)
+        latency = (time.time_ns() - source_ns) / 1e9 if source_ns else float('nan')
+        self.stats.record(outcome, latency_s=latency)
 
     def _publish(self, observations, estimate, landmark_map: LandmarkMap) -> None:
         # the pose is in the map's coordinates: its frame, unless map_frame names another on purpose
@@ -265,7 +273,8 @@ class LocalizerNode(Node):
             'recent_frames': recent.frames, 'recent_poses': recent.poses, 'recent_rate_hz': f'{recent.rate_hz:.1f}',
             'frames': stats.frames, 'poses': stats.poses, 'unknown_ids': stats.unknown_ids,
             'non_finite_pixels': stats.non_finite_pixels, 'map_landmarks': len(self.landmark_map or ()),
-            'lost_messages': self.landmarks_health.lost,
+            'lost_messages': self.landmarks_health.lost, 'skipped_frames': self.landmarks_health.skipped,
+            'recent_latency_p50_ms': f'{recent.latency_ms(50):.1f}', 'recent_latency_p99_ms': f'{recent.latency_ms(99):.1f}',
             'map_frame': self.get_parameter('map_frame').value or (self.landmark_map.frame_id if self.landmark_map else ''),
         }
         if (note := self.settings.ignored()) is not None:

@@ -86,6 +86,22 @@ class SubscriptionHealth:
         self.lost = 0
         self.incompatible = 0
         self.incompatible_policy = ''
+        self.skipped = 0  # published but never taken: gaps in the publisher's sequence numbers
+        self.first_sequence: int | None = None  # of the first message taken (earlier ones: before we joined, or lost)
+        self._last_sequence: int | None = None
+
+    def saw(self, info: Any) -> None:
+        """Account for one taken message (rclpy's MessageInfo): a sequence gap is messages dropped on
+        the way or by the subscription queue under load (newest win). One publisher is assumed; a
+        sequence number going back (a restart, another publisher) starts the count afresh."""
+        sequence = info.get('publication_sequence_number') if info else None
+        if not sequence:
+            return
+        if self._last_sequence is not None and sequence > self._last_sequence + 1:
+            self.skipped += sequence - self._last_sequence - 1
+        if self.first_sequence is None:
+            self.first_sequence = sequence
+        self._last_sequence = sequence
 
     def event_callbacks(self) -> Any:
         from rclpy.event_handler import SubscriptionEventCallbacks

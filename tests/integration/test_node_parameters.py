@@ -312,3 +312,29 @@ def test_big_best_effort_frames_that_are_lost_are_counted(localizer_graph) -> No
     processed, lost = localizer.stats.frames, localizer.landmarks_health.lost
     assert processed + lost >= 15, (processed, lost)
     assert processed <= 20
+
+
+def test_frames_dropped_under_load_are_counted_and_latency_is_reported(localizer_graph, make_node) -> None:
+    """A burst of 30 frames into a 5-deep sensor-data queue: the newest win, and every frame the node did
+    not take shows as a gap in the publisher's sequence numbers."""
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import PointCloud2
+
+    from ici_msgs_shim import observations_to_cloud
+
+    localizer, probe, outputs = localizer_graph
+    publisher = probe.create_publisher(PointCloud2, '/landmarks', qos_profile_sensor_data)
+    deadline = time.monotonic() + 10
+    while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    cloud = observations_to_cloud(RclpyBackend(), wadham_frame())
+    for _ in range(30):
+        publisher.publish(cloud)
+    deadline = time.monotonic() + 20
+    health = localizer.landmarks_health
+    while health.first_sequence is None or (localizer.stats.frames + health.skipped < 31 - health.first_sequence
+                                            and time.monotonic() < deadline):
+        time.sleep(0.05)
+    assert localizer.stats.frames + health.skipped == 31 - health.first_sequence
+    recent = localizer.stats.window()
+    assert recent.latencies_s.size == localizer.stats.frames and 0 < recent.latency_ms(99) < 5000
