@@ -48,8 +48,32 @@ def rotvec_from_rotation(R: ArrayLike) -> NDArray[np.float64]:  # noqa: N803
 
 
 def quaternion_xyzw_from_rotation(R: ArrayLike) -> NDArray[np.float64]:  # noqa: N803
-    """Unit quaternion in ROS order (x, y, z, w), with w >= 0 so that it is unique."""
-    q = Rotation.from_matrix(np.asarray(R, float)).as_quat()
+    """Unit quaternion in ROS order (x, y, z, w), with w >= 0 so that it is unique.
+
+    Shepperd's method: the component largest in magnitude comes from the diagonal (no
+    cancellation), the others from the off-diagonal sums and differences. A tenth of the time of
+    scipy's Rotation, which the localizer paid twice per published pose.
+    """
+    R = np.asarray(R, float)
+    trace = R[0, 0] + R[1, 1] + R[2, 2]
+    k = int(np.argmax([trace, R[0, 0], R[1, 1], R[2, 2]]))
+    if k == 0:
+        w = 0.5 * math.sqrt(max(1.0 + trace, 0.0))
+        s = 0.25 / w
+        q = np.array([(R[2, 1] - R[1, 2]) * s, (R[0, 2] - R[2, 0]) * s, (R[1, 0] - R[0, 1]) * s, w])
+    elif k == 1:
+        x = 0.5 * math.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 0.0))
+        s = 0.25 / x
+        q = np.array([x, (R[0, 1] + R[1, 0]) * s, (R[0, 2] + R[2, 0]) * s, (R[2, 1] - R[1, 2]) * s])
+    elif k == 2:
+        y = 0.5 * math.sqrt(max(1.0 - R[0, 0] + R[1, 1] - R[2, 2], 0.0))
+        s = 0.25 / y
+        q = np.array([(R[0, 1] + R[1, 0]) * s, y, (R[1, 2] + R[2, 1]) * s, (R[0, 2] - R[2, 0]) * s])
+    else:
+        z = 0.5 * math.sqrt(max(1.0 - R[0, 0] - R[1, 1] + R[2, 2], 0.0))
+        s = 0.25 / z
+        q = np.array([(R[0, 2] + R[2, 0]) * s, (R[1, 2] + R[2, 1]) * s, z, (R[1, 0] - R[0, 1]) * s])
+    q /= np.linalg.norm(q)
     return -q if q[3] < 0 else q
 
 

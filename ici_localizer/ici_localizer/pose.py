@@ -336,13 +336,18 @@ def estimate_pose(
     refined, solutions = _solve(model, intrinsics, world[inliers], image[inliers])
     # Local optimisation (LO-RANSAC): a 5-point hypothesis is noisy and can lock onto a wrong fit of
     # a subset, so re-classify with each refined camera, the threshold shrinking from 3x to 1x.
+    # A refit is needed only when the set changes: on clean data one fit does (100 Hz with RANSAC).
     schedule = (3.0, 2.0, 1.0, 1.0, 1.0) if ransac_threshold_px is not None else ()
-    for step, factor in enumerate(schedule):
+    for factor in schedule:
         k = intrinsics.intrinsics(refined.k)
         errors = reprojection_errors(refined.camera.R, refined.camera.t, k, world, image)
         new_inliers = errors < factor * ransac_threshold_px
-        if new_inliers.sum() < needed or (factor == 1.0 and step > 2 and np.array_equal(new_inliers, inliers)):
+        if new_inliers.sum() < needed:
             break
+        if np.array_equal(new_inliers, inliers):
+            if factor == 1.0:
+                break  # the final threshold keeps the set the last fit was made from
+            continue
         inliers = new_inliers
         refined = _refine(model, intrinsics, refined.camera, refined.k, world[inliers], image[inliers])
     return _result(model, intrinsics, refined, world, image, inliers, solutions, prior_sigma_px)

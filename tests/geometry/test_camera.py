@@ -97,3 +97,21 @@ def test_rotation_from_quaternion_rejects_garbage() -> None:
         rotation_from_quaternion_xyzw([0, 0, 0, 0])
     with pytest.raises(ValueError, match='quaternion'):
         rotation_from_quaternion_xyzw([np.nan, 0, 0, 1])
+
+
+def test_quaternion_from_rotation_agrees_with_scipy_in_every_branch() -> None:
+    """Shepperd's four branches (trace, or the largest diagonal entry, dominates) against scipy."""
+    from scipy.spatial.transform import Rotation
+
+    from ici_geometry import quaternion_xyzw_from_rotation, rotation_from_quaternion_xyzw
+
+    rng = np.random.default_rng(12)
+    rotations = [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])]
+    rotations += list(Rotation.random(200, random_state=rng).as_matrix())
+    for R in rotations:
+        q = quaternion_xyzw_from_rotation(R)
+        expected = Rotation.from_matrix(R).as_quat()
+        expected = -expected if expected[3] < 0 else expected
+        # w = 0 (a half turn) leaves the sign free: compare the rotations there
+        assert np.allclose(q, expected, atol=1e-12) or (abs(q[3]) < 1e-12 and np.allclose(rotation_from_quaternion_xyzw(q), R, atol=1e-12))
+        assert q[3] >= 0 and abs(np.linalg.norm(q) - 1.0) < 1e-15

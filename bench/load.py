@@ -1,0 +1,265 @@
+"""Localization under load: landmark frames at 30-300 Hz into ici_localizer, alone and beside ici_selfcalib.
+
+For each rate x landmarks x RANSAC setting, a generator publishes frames of a
+synthetic scene (constant K, 0.5 px noise) on ``/landmarks`` with sensor-data
+QoS, stamped with the wall-clock publish time; the nodes run as
+``ici-bringup`` runs them, each in its own process (the localizer alone, or
+with ``ici_selfcalib`` on the same frames, recalibrating on nearly every
+frame). A listener takes ``/pose``: the fraction of frames posed and the
+latency from publication to pose (p50, p99, max) on one clock. The
+localizer's CPU (of one core) and RSS come from /proc, and its skipped-frame
+count (sequence gaps: frames the 5-deep queue dropped, newest win) from its
+diagnostics. Then a soak at 100 Hz, 50 landmarks, RANSAC and self-calibration
+running, reports RSS over time. Prints the tables and writes bench/load.md.
+
+    python bench/load.py [--seconds 10] [--soak-minutes 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+HERE = Path(__file__).resolve().parent
+RATES = (30, 100, 300)
+SIZES = (20, 50, 200)
+
+
+def scene(n_landmarks: int, n_frames: int = 120):
+    """Frames of exactly ``n_landmarks`` observations of a map, constant intrinsics."""
+    from ici_geometry.scene import zoom_sequence
+
+    sequence = zoom_sequence(seed=7, n_frames=n_frames, n_landmarks=max(4 * n_landmarks, 400), noise_px=0.5,
+                             focal_range=(800.0, 800.0), focus_jitter=0.0, principal_drift_px=0.0)
+    rng = np.random.default_rng(0)
+    frames = []
+    for frame in sequence.frames:
+        pick = rng.choice(len(frame.ids), size=min(n_landmarks, len(frame.ids)), replace=False)
+        frames.append((frame.ids[pick], frame.pixels[pick]))
+    return sequence, frames
+
+
+def proc_stats(pid: int) -> tuple[float, float]:
+    """(CPU seconds used, RSS MB) of a process."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    cpu = (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+    rss = next(int(line.split()[1]) for line in Path(f'/proc/{pid}/status').read_text().splitlines() if line.startswith('VmRSS:'))
+    return cpu, rss / 1024
+
+
+def generate(size: int, rate_hz: float, seconds: float, subscribers: int) -> None:
+    """The frame generator, in a process of its own (so the listener's GIL does not delay it).
+
+    Messages are built once; each publish only restamps the header with the wall clock.
+    """
+    import rclpy
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import PointCloud2
+
+    from ici_msgs_shim import Observations, RclpyBackend, observations_to_cloud
+
+    _, frames = scene(size)
+    rclpy.init()
+    node = rclpy.create_node('ici_load_generator')
+    publisher = node.create_publisher(PointCloud2, '/landmarks', qos_profile_sensor_data)
+    clouds = [observations_to_cloud(RclpyBackend(), Observations.create(0, 'camera_optical_frame', i, p)) for i, p in frames]
+    deadline = time.monotonic() + 30
+    while publisher.get_subscription_count() < subscribers and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.0)
+    sent, period, start = 0, 1.0 / rate_hz, time.monotonic()
+    while time.monotonic() - start < seconds:
+        cloud = clouds[sent % len(clouds)]
+        cloud.header.stamp.sec, cloud.header.stamp.nanosec = divmod(time.time_ns(), 10**9)
+        publisher.publish(cloud)
+        sent += 1
+        time.sleep(max(start + sent * period - time.monotonic(), 0.0))
+    print(sent, flush=True)
+    rclpy.try_shutdown()
+
+
+class Graph:
+    """The bench's own node: a pose / diagnostics listener; frames come from a generator process."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseStamped
+        from rclpy.executors import SingleThreadedExecutor
+
+        rclpy.init()
+        self.node = rclpy.create_node('ici_load_bench')
+        self.latencies: list[float] = []
+        self.diagnostics: dict[str, str] = {}
+        self.node.create_subscription(PoseStamped, '/pose', self._on_pose, 1000)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 100)
+        self.executor = SingleThreadedExecutor()  # one thread: the listener should cost the machine little
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def _on_pose(self, msg) -> None:
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        self.latencies.append((time.time_ns() - stamp) / 1e6)
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            if status.name.startswith('ici_localizer'):
+                self.diagnostics = {v.key: v.value for v in status.values}
+
+    def wait_for_localizer(self, timeout_s: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while self.node.count_publishers('/pose') == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(1.0)
+
+    @staticmethod
+    def play(size: int, rate_hz: float, seconds: float, subscribers: int) -> int:
+        """Run the generator process; returns how many frames it sent."""
+        result = subprocess.run([sys.executable, str(Path(__file__)), '--generate', str(size), str(rate_hz), str(seconds),
+                                 str(subscribers)], capture_output=True, text=True, check=True)
+        return int(result.stdout.split()[-1])
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown()
+        rclpy.try_shutdown()
+
+
+def start_nodes(map_file: Path, ransac: bool, selfcalib: bool, workdir: Path) -> list[subprocess.Popen]:
+    params = workdir / 'load.yaml'
+    lines = ['ici_localizer:', '  ros__parameters:', f'    map_file: {map_file}', '    diagnostics_period_s: 0.5',
+             f'    ransac_threshold_px: {3.0 if ransac else 0.0}', '    image_width: 640', '    image_height: 480']
+    if selfcalib:
+        lines += ['ici_selfcalib:', '  ros__parameters:', '    image_width: 640', '    image_height: 480',
+                  '    keyframe_parallax_px: 2.0']  # a keyframe on nearly every frame: the worker never rests
+    params.write_text('\n'.join(lines) + '\n')
+    names = ['ici_localizer'] + (['ici_selfcalib'] if selfcalib else [])
+    return [subprocess.Popen([sys.executable, '-m', f'{name}.node', '--ros-args', '--params-file', str(params),
+                              '--log-level', 'warn'], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            for name in names]
+
+
+def stop(nodes) -> None:
+    for node in nodes:
+        node.terminate()
+    for node in nodes:
+        node.wait(timeout=30)
+
+
+def run_case(graph: Graph, workdir: Path, rate: int, size: int, ransac: bool, selfcalib: bool, seconds: float) -> dict:
+    from ici_msgs_shim import LandmarkMap, save_landmark_map
+
+    sequence, _ = scene(size)
+    map_file = workdir / f'map_{size}.yaml'
+    save_landmark_map(LandmarkMap.create('map', sequence.landmark_ids, sequence.landmarks), map_file)
+    nodes = start_nodes(map_file, ransac, selfcalib, workdir)
+    try:
+        graph.wait_for_localizer()
+        graph.play(size, rate, 2.0, len(nodes))  # warm-up: imports, caches, a first calibration
+        time.sleep(1.0)
+        graph.latencies.clear()
+        skipped_before = int(graph.diagnostics.get('skipped_frames', 0))
+        cpu0, _ = proc_stats(nodes[0].pid)
+        t0 = time.monotonic()
+        sent = graph.play(size, rate, seconds, len(nodes))
+        elapsed = time.monotonic() - t0
+        cpu1, rss = proc_stats(nodes[0].pid)
+        time.sleep(1.5)  # the last poses and a diagnostics message
+        latencies = np.array(graph.latencies)
+        return {
+            'rate': rate, 'size': size, 'ransac': ransac, 'selfcalib': selfcalib, 'sent': sent,
+            'posed': len(latencies) / sent, 'p50': np.percentile(latencies, 50) if len(latencies) else np.nan,
+            'p99': np.percentile(latencies, 99) if len(latencies) else np.nan,
+            'max': latencies.max() if len(latencies) else np.nan, 'cpu': 100 * (cpu1 - cpu0) / elapsed, 'rss': rss,
+            'skipped': int(graph.diagnostics.get('skipped_frames', 0)) - skipped_before,
+        }
+    finally:
+        stop(nodes)
+
+
+def soak(graph: Graph, workdir: Path, minutes: float) -> list[str]:
+    from ici_msgs_shim import LandmarkMap, save_landmark_map
+
+    sequence, _ = scene(50)
+    map_file = workdir / 'map_soak.yaml'
+    save_landmark_map(LandmarkMap.create('map', sequence.landmark_ids, sequence.landmarks), map_file)
+    nodes = start_nodes(map_file, ransac=True, selfcalib=True, workdir=workdir)
+    rows = []
+    try:
+        graph.wait_for_localizer()
+        start = time.monotonic()
+        while (elapsed := time.monotonic() - start) < 60 * minutes:
+            graph.latencies.clear()
+            cpu0 = [proc_stats(n.pid)[0] for n in nodes]
+            t0 = time.monotonic()
+            sent = graph.play(50, 100, min(30.0, 60 * minutes - elapsed), len(nodes))
+            time.sleep(0.5)
+            usage = [proc_stats(n.pid) for n in nodes]
+            latencies = np.array(graph.latencies)
+            cpu = [100 * (u[0] - c) / (time.monotonic() - t0) for u, c in zip(usage, cpu0)]
+            rows.append(f'| {elapsed / 60:4.1f} | {100 * len(latencies) / sent:5.1f}% | {np.percentile(latencies, 99):5.1f} ms '
+                        f'| {usage[0][1]:.0f} MB | {cpu[0]:.0f}% | {usage[1][1]:.0f} MB | {cpu[1]:.0f}% |')
+            print(rows[-1], flush=True)
+    finally:
+        stop(nodes)
+    return rows
+
+
+def main() -> int:
+    if sys.argv[1:2] == ['--generate']:
+        size, rate, seconds, subscribers = sys.argv[2:6]
+        generate(int(size), float(rate), float(seconds), int(subscribers))
+        return 0
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--seconds', type=float, default=10.0, help='measured seconds per case (default 10)')
+    parser.add_argument('--soak-minutes', type=float, default=10.0, help='soak length (default 10; 0: none)')
+    args = parser.parse_args()
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    graph = Graph()
+    header = ['| self-calibration | RANSAC | rate | landmarks | frames | posed | latency p50 | p99 | max | skipped (queue) '
+              '| localizer CPU | RSS |', '|---|---|---|---|---|---|---|---|---|---|---|---|']
+    rows = []
+    print('\n'.join(header), flush=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        for selfcalib in (False, True):
+            for ransac in (False, True):
+                for rate in RATES:
+                    for size in SIZES:
+                        r = run_case(graph, Path(tmp), rate, size, ransac, selfcalib, args.seconds)
+                        rows.append(f'| {"running" if selfcalib else "off"} | {"3 px" if ransac else "off"} | {rate} Hz '
+                                    f'| {size} | {r["sent"]} | {100 * r["posed"]:.1f}% | {r["p50"]:.1f} ms '
+                                    f'| {r["p99"]:.1f} ms | {r["max"]:.1f} ms | {r["skipped"]} | {r["cpu"]:.0f}% '
+                                    f'| {r["rss"]:.0f} MB |')
+                        print(rows[-1], flush=True)
+        soak_rows = soak(graph, Path(tmp), args.soak_minutes) if args.soak_minutes > 0 else []
+    graph.close()
+    lines = [
+        '# Localization under load',
+        '',
+        f'`python bench/load.py --seconds {args.seconds:g} --soak-minutes {args.soak_minutes:g}` on {time.strftime("%Y-%m-%d")}, '
+        f'{os.cpu_count()} cores. {__doc__.split(chr(10), 2)[2].split("Prints")[0].strip()}',
+        '',
+        *header, *rows, '',
+    ]
+    if soak_rows:
+        lines += ['## Soak: 100 Hz, 50 landmarks, RANSAC, self-calibration running', '',
+                  '| minutes | posed | latency p99 | localizer RSS | localizer CPU | selfcalib RSS | selfcalib CPU |',
+                  '|---|---|---|---|---|---|---|', *soak_rows, '']
+    (HERE / 'load.md').write_text('\n'.join(lines))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
