@@ -41,6 +41,14 @@ bench-selfcalib: $(STAMP)
 bench-memory: $(STAMP)
 	$(BIN)/python bench/memory.py
 
+# Localization under load (about 20 minutes: the grid, then a 10-minute soak); tables in bench/load.md.
+bench-load: $(STAMP)
+	$(BIN)/python bench/load.py
+
+# The fuzz harness of tests/fuzz with 10000 inputs of each kind (the test suite runs 300).
+fuzz: $(STAMP)
+	ICI_FUZZ_CASES=10000 $(BIN)/python -m pytest tests/fuzz -q
+
 # Regenerate every committed bag (see bags/README.md).
 bags: $(STAMP)
 	$(BIN)/ici-make-bag bags/synthetic_zoom --seed 0 --frames 60 --landmarks 300 --noise-px 0.5 --force

@@ -155,7 +155,12 @@ def stop(nodes) -> None:
     for node in nodes:
         node.terminate()
     for node in nodes:
-        node.wait(timeout=30)
+        try:
+            node.wait(timeout=30)
+        except subprocess.TimeoutExpired:  # measured, but a hung node must not end the benchmark
+            print(f'bench/load: {node.args[2]} did not stop within 30 s of SIGTERM; killed', file=sys.stderr)
+            node.kill()
+            node.wait()
 
 
 def run_case(graph: Graph, workdir: Path, rate: int, size: int, ransac: bool, selfcalib: bool, seconds: float) -> dict:

@@ -210,10 +210,13 @@ def evidence_against(estimate: PoseEstimate, n_known: int, settings: LocalizerSe
 
     * inliers: at least ``min_landmarks`` (with RANSAC at least MIN_RANSAC_CONSENSUS) and at least
       ``min_inlier_ratio`` of the known landmarks;
-    * fit: the inliers' reprojection errors e_i (pixels, 2-D) against the pixel noise sigma:
-      T = sum |e_i|^2 / sigma^2 is chi-square with 2 n - p degrees of freedom (p: pose and
-      intrinsic unknowns) if the model and the noise level hold; T beyond its 1 - 1e-3 quantile
-      means the fit does not explain the data (outliers left in, a wrong solution);
+    * fit: the fit's own cost against the pixel noise sigma. Its residuals are whitened for unit
+      pixel noise (the invariants by their first-order covariance, Eqs. 38-39; reprojection errors
+      as they are), so with the noise sigma_hat it estimates, T = dof sigma_hat^2 / sigma^2 is
+      chi-square with the fit's dof if the model and the noise level hold; T beyond its 1 - 1e-3
+      quantile means the fit does not explain the data (outliers left in, a wrong solution). The
+      reprojection errors of the invariant fit are not used: that fit is not their minimum, and at
+      500 dof their few-percent excess alone would fail good frames one time in ten;
     * intrinsics: positive focal lengths, aspect within 2, and with the image size a focal length
       and principal point a real camera can have (:func:`ici_geometry.implausibility`).
     """
@@ -223,15 +226,13 @@ def evidence_against(estimate: PoseEstimate, n_known: int, settings: LocalizerSe
     if inliers < needed or ratio < settings.min_inlier_ratio:
         return 'too_few_inliers', (f'{inliers} of {n_known} landmarks are inliers ({100 * ratio:.0f}%; need '
                                    f'{needed} and {100 * settings.min_inlier_ratio:.0f}%)')
-    unknowns = MOTION_DOF[estimate.motion] + {'fx fy u0 v0': 4, 'f u0 v0': 3, 'f': 1}[estimate.unknown_intrinsics]
-    dof = 2 * inliers - unknowns
-    if dof > 0:
-        statistic = inliers * estimate.rms_px**2 / settings.pixel_noise_px**2
-        limit = chi_square_quantile(1.0 - FIT_TEST_SIGNIFICANCE, dof)
+    if estimate.dof >= 3:  # fewer: sigma_px is the prior, not an estimate
+        statistic = estimate.dof * estimate.sigma_px**2 / settings.pixel_noise_px**2
+        limit = chi_square_quantile(1.0 - FIT_TEST_SIGNIFICANCE, estimate.dof)
         if not statistic <= limit:
-            return 'poor_fit', (f'the fit leaves {estimate.rms_px:.2f} px RMS on {inliers} inliers, more than '
-                                f'pixel_noise_px {settings.pixel_noise_px:g} explains (chi-square {statistic:.0f} > '
-                                f'{limit:.0f}, {dof} dof)')
+            return 'poor_fit', (f'the fit leaves {estimate.sigma_px:.2f} px noise ({estimate.rms_px:.2f} px RMS) on '
+                                f'{inliers} inliers, more than pixel_noise_px {settings.pixel_noise_px:g} explains '
+                                f'(chi-square {statistic:.0f} > {limit:.0f}, {estimate.dof} dof)')
     if (reason := implausibility(estimate.intrinsics, settings.image_size)) is not None:
         return 'implausible_intrinsics', f'the pose implies intrinsics no camera has: {reason}'
     return None

@@ -57,7 +57,8 @@ class PoseEstimate:
     unknown_intrinsics: str
     iterations: int
     solutions: int = 0
-    sigma_px: float = field(default=float('nan'))  # pixel noise the covariance assumes
+    sigma_px: float = field(default=float('nan'))  # pixel noise the covariance assumes (estimated if dof >= 3)
+    dof: int = 0  # redundancy of the fit: its cost / sigma_px^2 is chi-square with dof degrees if the model holds
 
     @property
     def camera_center(self) -> NDArray[np.float64]:
@@ -248,20 +249,27 @@ MAX_RANSAC_ITERATIONS = 5000
 
 
 def _ransac(model, intrinsics, world, pixels, threshold: float, rng: np.random.Generator,
-            confidence: float = 0.999, min_inlier_ratio: float = 0.0) -> NDArray[np.bool_]:
-    """Inlier mask of the best 5-point hypothesis (MSAC score).
+            confidence: float = 0.999, min_inlier_ratio: float = 0.0):
+    """(inlier mask of the best hypothesis (MSAC score), its refinement or None, the mask that was fitted on).
 
     A consensus of ``min_inlier_ratio`` or more is found within ``ransac_iterations(min_inlier_ratio)``
     samples with ``confidence``: searching longer only finds consensus sets that would be refused
-    (random pixels cost 5000 samples otherwise).
+    (random pixels cost 5000 samples otherwise). A new best 5-point hypothesis with such a
+    consensus is refined on its inliers at once (local optimisation, as in LO-RANSAC): the refined
+    camera explains more of the true inliers than a noisy minimal sample, so the stopping count it
+    gives is reached after a sample or two instead of about seven (0.5 px noise, 3 px threshold).
     """
     n = len(world)
     if n < 6:
         raise InvalidInput(f'RANSAC needs more landmarks than the 5 of a minimal sample, got {n}')
     max_iterations = min(MAX_RANSAC_ITERATIONS, ransac_iterations(min_inlier_ratio, confidence)) if min_inlier_ratio > 0 \
         else MAX_RANSAC_ITERATIONS
-    best_score, best_inliers = math.inf, None
+    best_score, best_inliers, best_refined, fitted_on = math.inf, None, None, None
     needed, iteration = max_iterations, 0
+
+    def msac(errors):
+        return float(np.sum(np.minimum(errors, threshold) ** 2))
+
     while iteration < min(needed, max_iterations):
         iteration += 1
         sample = rng.choice(n, size=5, replace=False)
@@ -271,14 +279,24 @@ def _ransac(model, intrinsics, world, pixels, threshold: float, rng: np.random.G
             continue
         for h in hypotheses:
             errors = reprojection_errors(h.R, h.t, h.intrinsics, world, pixels)
-            score = float(np.sum(np.minimum(errors, threshold) ** 2))
-            if score < best_score:
-                best_score, best_inliers = score, errors < threshold
-                ratio = best_inliers.mean()
-                needed = ransac_iterations(ratio, confidence)
+            if (score := msac(errors)) >= best_score:
+                continue
+            best_score, best_inliers, best_refined = score, errors < threshold, None
+            if best_inliers.sum() >= 6 and best_inliers.mean() >= max(min_inlier_ratio, 0.1):
+                try:
+                    refined = _refine(model, intrinsics, model.state_from_pose(h.R, h.t), intrinsics.initial(h.intrinsics),
+                                      world[best_inliers], pixels[best_inliers])
+                    errors = reprojection_errors(refined.camera.R, refined.camera.t, intrinsics.intrinsics(refined.k),
+                                                 world, pixels)
+                    if (score := msac(errors)) < best_score:
+                        fitted_on = best_inliers
+                        best_score, best_inliers, best_refined = score, errors < threshold, refined
+                except (Degenerate, NoSolution):  # the hypothesis stays as it was
+                    pass
+            needed = ransac_iterations(best_inliers.mean(), confidence)
     if best_inliers is None or best_inliers.sum() < 6:
         raise NoSolution('RANSAC found no consistent set of at least 6 landmarks')
-    return best_inliers
+    return best_inliers, best_refined, fitted_on
 
 
 def estimate_pose(
@@ -331,9 +349,16 @@ def estimate_pose(
         if not ransac_threshold_px > 0:
             raise InvalidInput(f'ransac_threshold_px must be positive, got {ransac_threshold_px}')
         generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-        inliers = _ransac(model, intrinsics, world, image, float(ransac_threshold_px), generator,
-                          min_inlier_ratio=min_inlier_ratio)
-    refined, solutions = _solve(model, intrinsics, world[inliers], image[inliers])
+        inliers, refined, fitted = _ransac(model, intrinsics, world, image, float(ransac_threshold_px), generator,
+                                           min_inlier_ratio=min_inlier_ratio)
+        if refined is None:
+            refined, solutions = _solve(model, intrinsics, world[inliers], image[inliers])
+            fitted = inliers
+        else:
+            solutions = 0
+    else:
+        refined, solutions = _solve(model, intrinsics, world[inliers], image[inliers])
+        fitted = inliers
     # Local optimisation (LO-RANSAC): a 5-point hypothesis is noisy and can lock onto a wrong fit of
     # a subset, so re-classify with each refined camera, the threshold shrinking from 3x to 1x.
     # A refit is needed only when the set changes: on clean data one fit does (100 Hz with RANSAC).
@@ -344,12 +369,13 @@ def estimate_pose(
         new_inliers = errors < factor * ransac_threshold_px
         if new_inliers.sum() < needed:
             break
-        if np.array_equal(new_inliers, inliers):
+        if np.array_equal(new_inliers, fitted):
             if factor == 1.0:
                 break  # the final threshold keeps the set the last fit was made from
             continue
-        inliers = new_inliers
-        refined = _refine(model, intrinsics, refined.camera, refined.k, world[inliers], image[inliers])
+        fitted = new_inliers
+        refined = _refine(model, intrinsics, refined.camera, refined.k, world[fitted], image[fitted])
+    inliers = fitted  # the landmarks the returned fit was made from
     return _result(model, intrinsics, refined, world, image, inliers, solutions, prior_sigma_px)
 
 
@@ -365,5 +391,5 @@ def _result(model, intrinsics, refined: _Refined, world, pixels, inliers, soluti
         R=camera.R, t=camera.t, fx=k.fx, fy=k.fy, u0=k.u0, v0=k.v0,
         covariance=covariance, inliers=inliers, rms_px=rms, motion=model.name,
         unknown_intrinsics=intrinsics.name, iterations=refined.fit.iterations,
-        solutions=solutions, sigma_px=sigma,
+        solutions=solutions, sigma_px=sigma, dof=max(redundancy, 0),
     )

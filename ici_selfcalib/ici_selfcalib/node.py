@@ -108,6 +108,7 @@ class SelfCalibrationNode(Node):
         self.output_error = ''  # why output_yaml could not be written, until it can
         self.served: tuple[str, Intrinsics] | None = None  # (where from, intrinsics) of the latched camera_info
         self.lock = threading.Lock()  # the session is shared with the workers
+        self.closing = False
         self.camera_info_publisher = self.create_publisher(CameraInfo, 'camera_info', to_rclpy(LATCHED))
         self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.input_health = SubscriptionHealth()  # lost (fragmented best-effort) messages, QoS mismatches
@@ -240,8 +241,8 @@ class SelfCalibrationNode(Node):
             frame_id = self.frame_id
         calibration, reason = session.assess(frames)
         with self.lock:
-            if session is not self.session or generation != session.generation:
-                return  # reset meanwhile: this calibration belongs to the old lens
+            if session is not self.session or generation != session.generation or self.closing:
+                return  # reset meanwhile: this calibration belongs to the old lens (or the node is going)
             session.record(frames, calibration, reason)
         if calibration is None:
             self.get_logger().info(f'calibration withheld: {reason}')
@@ -259,6 +260,7 @@ class SelfCalibrationNode(Node):
                 self.get_logger().error(self.output_error)
 
     def destroy_node(self) -> None:
+        self.closing = True  # a calibration finishing after this publishes nothing
         self.tracker.stop()
         self.worker.stop()
         super().destroy_node()

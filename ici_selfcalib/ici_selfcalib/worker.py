@@ -58,11 +58,14 @@ class LatestWorker:
         with self._condition:
             return self._condition.wait_for(lambda: not self._queue and not self._running, timeout_s)
 
-    def stop(self) -> None:
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """No new jobs; wait up to ``timeout_s`` for the running one (a daemon thread: a calibration
+        still running after that ends with the process instead of holding up its shutdown)."""
         with self._condition:
             self._stopped = True
+            self._queue.clear()
             self._condition.notify_all()
-        self._thread.join(timeout=60.0)
+        self._thread.join(timeout=timeout_s)
 
     def _loop(self) -> None:
         while True:

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from ici_geometry.scene import KRUPPA_IMAGE_SIZE as IMAGE_SIZE
 from ici_geometry.scene import (
-    KRUPPA_IMAGE_SIZE as IMAGE_SIZE,
     KRUPPA_INTRINSICS,
-    KRUPPA_TABLE_1 as TABLE_1,
-    KRUPPA_TABLE_2 as TABLE_2,
-    displacement_sequence as camera_sequence,
     kruppa_sequence,
 )
+from ici_geometry.scene import KRUPPA_TABLE_1 as TABLE_1
+from ici_geometry.scene import KRUPPA_TABLE_2 as TABLE_2
+from ici_geometry.scene import displacement_sequence as camera_sequence
 
 A_TRUE = KRUPPA_INTRINSICS.K
 

@@ -12,6 +12,7 @@ from ici_localizer.invariants import invariant_covariance, invariant_set
 from ici_localizer.minimal import solve_p5_zero_skew
 from ici_localizer.special_cases import rotation_y_pose, rotation_z_pose
 
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
