@@ -25,8 +25,9 @@ from ici_msgs_shim.recording import map_yaml_path
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
-# model_house has a handful of tracks 5-12 px off (see bags/README.md): localize it with RANSAC
-LOCALIZER_PARAMETERS = {'model_house': {'ransac_threshold_px': 3.0}}
+# model_house has a handful of tracks 5-12 px off (see bags/README.md) and its last views' corners fit to
+# 1.2 px: localize it with RANSAC and a tracker noise of 1.5 px
+LOCALIZER_PARAMETERS = {'model_house': {'ransac_threshold_px': 3.0, 'pixel_noise_px': 1.5}}
 # the zoom bags change their intrinsics every frame: self-calibration (constant K) does not apply
 VARYING_INTRINSICS = {'synthetic_zoom', 'synthetic_zoom_sqlite3'}
 

@@ -10,8 +10,9 @@ Tolerances:
   estimate are good to ~0.01 deg, so we require 0.05 deg and 0.05% of distance.
 * model_house: its ground-truth K has skew (up to 2 px) that a zero-skew model
   cannot represent and a handful of tracks are off by 5-12 px (data README);
-  with RANSAC at 3 px we require the median view within 0.3 deg and 2% of
-  distance, and every view within 5 deg.
+  with RANSAC at 3 px (and pixel_noise_px 1.5: the last views' corners fit to
+  1.2 px) we require the median view within 0.3 deg and 2% of distance, and
+  every view within 5 deg.
 """
 
 from __future__ import annotations
@@ -137,7 +138,8 @@ def test_real_vgg_bags_give_the_ground_truth_pose(make_node, rclpy_context, name
 def test_model_house_bag_with_ransac(make_node, rclpy_context) -> None:
     bag = BAGS / 'model_house'
     poses, _ = ground_truth(bag)
-    outputs, stats = run_bag(make_node, rclpy_context, bag, rate=5.0, ransac_threshold_px=3.0)
+    # its hand-matched corners are noisier than 1 px in the last views (the fit estimates 1.2 px there)
+    outputs, stats = run_bag(make_node, rclpy_context, bag, rate=5.0, ransac_threshold_px=3.0, pixel_noise_px=1.5)
     assert stats.poses == len(poses) == 10
     rotation, center = pose_errors(outputs, poses, bag)
     assert np.median(rotation) < 0.3 and np.median(center) < 0.02 and rotation.max() < 5.0
