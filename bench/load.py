@@ -6,7 +6,9 @@ QoS, stamped with the wall-clock publish time; the nodes run as
 ``ici-bringup`` runs them, each in its own process (the localizer alone, or
 with ``ici_selfcalib`` on the same frames, recalibrating on nearly every
 frame). A listener takes ``/pose``: the fraction of frames posed and the
-latency from publication to pose (p50, p99, max) on one clock. The
+latency from publication to the pose's arrival back at the listener (p50,
+p99, max) on one clock, and the localizer's own p99 (from its diagnostics:
+publication to the end of its processing, without the pose's trip back). The
 localizer's CPU (of one core) and RSS come from /proc, and its skipped-frame
 count (sequence gaps: frames the 5-deep queue dropped, newest win) from its
 diagnostics. Then a soak at 100 Hz, 50 landmarks, RANSAC and self-calibration
@@ -189,6 +191,9 @@ def run_case(graph: Graph, workdir: Path, rate: int, size: int, ransac: bool, se
             'p99': np.percentile(latencies, 99) if len(latencies) else np.nan,
             'max': latencies.max() if len(latencies) else np.nan, 'cpu': 100 * (cpu1 - cpu0) / elapsed, 'rss': rss,
             'skipped': int(graph.diagnostics.get('skipped_frames', 0)) - skipped_before,
+            # the node's own view (its last 5 s): from the generator's publish to the end of processing,
+            # without the pose's trip back to this listener
+            'node_p99': float(graph.diagnostics.get('recent_latency_p99_ms', 'nan')),
         }
     finally:
         stop(nodes)
@@ -233,8 +238,8 @@ def main() -> int:
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     graph = Graph()
-    header = ['| self-calibration | RANSAC | rate | landmarks | frames | posed | latency p50 | p99 | max | skipped (queue) '
-              '| localizer CPU | RSS |', '|---|---|---|---|---|---|---|---|---|---|---|---|']
+    header = ['| self-calibration | RANSAC | rate | landmarks | frames | posed | latency p50 | p99 | max | node p99 '
+              '| skipped (queue) | localizer CPU | RSS |', '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     rows = []
     print('\n'.join(header), flush=True)
     with tempfile.TemporaryDirectory() as tmp:
@@ -245,7 +250,8 @@ def main() -> int:
                         r = run_case(graph, Path(tmp), rate, size, ransac, selfcalib, args.seconds)
                         rows.append(f'| {"running" if selfcalib else "off"} | {"3 px" if ransac else "off"} | {rate} Hz '
                                     f'| {size} | {r["sent"]} | {100 * r["posed"]:.1f}% | {r["p50"]:.1f} ms '
-                                    f'| {r["p99"]:.1f} ms | {r["max"]:.1f} ms | {r["skipped"]} | {r["cpu"]:.0f}% '
+                                    f'| {r["p99"]:.1f} ms | {r["max"]:.1f} ms | {r["node_p99"]:.1f} ms | {r["skipped"]} '
+                                    f'| {r["cpu"]:.0f}% '
                                     f'| {r["rss"]:.0f} MB |')
                         print(rows[-1], flush=True)
         soak_rows = soak(graph, Path(tmp), args.soak_minutes) if args.soak_minutes > 0 else []
