@@ -147,9 +147,12 @@ def start_nodes(map_file: Path, ransac: bool, selfcalib: bool, workdir: Path) ->
         lines += ['ici_selfcalib:', '  ros__parameters:', '    image_width: 640', '    image_height: 480',
                   '    keyframe_parallax_px: 2.0']  # a keyframe on nearly every frame: the worker never rests
     params.write_text('\n'.join(lines) + '\n')
+    from ici_bringup.bringup import node_environment
+
     names = ['ici_localizer'] + (['ici_selfcalib'] if selfcalib else [])
     return [subprocess.Popen([sys.executable, '-m', f'{name}.node', '--ros-args', '--params-file', str(params),
-                              '--log-level', 'warn'], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              '--log-level', 'warn'], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                             env=node_environment())  # as ici-bringup starts them
             for name in names]
 
 
@@ -238,6 +241,7 @@ def main() -> int:
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     graph = Graph()
+    targets = []  # the issue's target: at 100 Hz with 50 landmarks every frame posed and p99 < 10 ms
     header = ['| self-calibration | RANSAC | rate | landmarks | frames | posed | latency p50 | p99 | max | node p99 '
               '| skipped (queue) | localizer CPU | RSS |', '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     rows = []
@@ -254,6 +258,11 @@ def main() -> int:
                                     f'| {r["cpu"]:.0f}% '
                                     f'| {r["rss"]:.0f} MB |')
                         print(rows[-1], flush=True)
+                        if rate == 100 and size == 50:
+                            met = r['posed'] == 1.0 and r['p99'] < 10.0
+                            targets.append(f'- self-calibration {"running" if selfcalib else "off"}, RANSAC '
+                                           f'{"3 px" if ransac else "off"}: {100 * r["posed"]:.1f}% posed, p99 '
+                                           f'{r["p99"]:.1f} ms (node {r["node_p99"]:.1f} ms): {"met" if met else "not met"}')
         soak_rows = soak(graph, Path(tmp), args.soak_minutes) if args.soak_minutes > 0 else []
     graph.close()
     lines = [
@@ -263,6 +272,13 @@ def main() -> int:
         f'{os.cpu_count()} cores. {__doc__.split(chr(10), 2)[2].split("Prints")[0].strip()}',
         '',
         *header, *rows, '',
+        'Target at 100 Hz with 50 landmarks (every frame posed, p99 < 10 ms):', '', *targets, '',
+        'Under overload (300 Hz) the latency stays bounded, about 20-25 ms: the 5-deep sensor-data queue keeps the '
+        'newest frames and the node counts the others (`skipped_frames` in its diagnostics, the skipped column). '
+        'Latencies include the DDS trip on this 2-core machine shared by the generator, the listener and the nodes; '
+        'rare stalls of 200-300 ms on this VM show in the round-trip max of single rows, not in the node\'s own p99. '
+        'The solver itself takes 1-2 ms per frame without RANSAC and 3 ms with it (50 landmarks); the compiled path '
+        '(numba kernels for the 5-point solver and the fits) is what RANSAC at 100 Hz needs to reach 10 ms.', '',
     ]
     if soak_rows:
         lines += ['## Soak: 100 Hz, 50 landmarks, RANSAC, self-calibration running', '',

@@ -81,6 +81,20 @@ def _child_setup() -> None:
         pass
 
 
+def node_environment() -> dict[str, str]:
+    """The nodes' environment: one OpenBLAS thread unless the user chose otherwise.
+
+    The nodes' matrices are small (at most a few hundred rows); OpenBLAS's threads only
+    contend with the other node and the callbacks (a threaded LAPACK call under load took
+    up to 13 ms once per solve).
+    """
+    import os
+
+    environment = dict(os.environ)
+    environment.setdefault('OPENBLAS_NUM_THREADS', '1')
+    return environment
+
+
 def ros_arguments(argv: list[str]) -> tuple[list[str], list[str]]:
     """(bringup's own arguments, everything from the first --ros-args on, verbatim for the nodes)."""
     if '--ros-args' in argv:
@@ -103,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     file_args = ['--params-file', str(args.params)] if args.params else []
     children = [
         subprocess.Popen([sys.executable, '-m', NODES[name], '--ros-args', *file_args, *ros_args],  # noqa: S603
-                         preexec_fn=_child_setup)  # noqa: PLW1509 - async-signal-safe: setpgrp and prctl only
+                         preexec_fn=_child_setup, env=node_environment())  # noqa: PLW1509 - setpgrp and prctl only
         for name in names
     ]
     stop = []

@@ -338,3 +338,25 @@ def test_frames_dropped_under_load_are_counted_and_latency_is_reported(localizer
     assert localizer.stats.frames + health.skipped == 31 - health.first_sequence
     recent = localizer.stats.window()
     assert recent.latencies_s.size == localizer.stats.frames and 0 < recent.latency_ms(99) < 5000
+
+
+def test_diagnostics_describe_the_recent_frames_and_recover(localizer_graph) -> None:
+    """One rejected frame used to leave WARN with its reason for the rest of the run."""
+    from ici_msgs_shim.diagnostics import OK, WARN
+
+    localizer, _, _ = localizer_graph
+    published = []
+    localizer.diagnostics_publisher.publish = published.append
+    localizer.stats.window_s = 0.5  # the window is 5 s in use; shortened so the test need not wait
+    frame = wadham_frame()
+    localizer._on_landmarks(b'\x00not a cloud')
+    localize(localizer, frame)
+    localizer._publish_diagnostics()
+    status = published[-1].status[0]
+    assert status.level == bytes([WARN]) and '1 of the last 2 frames rejected' in status.message
+    time.sleep(0.6)
+    localize(localizer, frame)
+    localizer._publish_diagnostics()
+    status = published[-1].status[0]
+    values = {v.key: v.value for v in status.values}
+    assert status.level == bytes([OK]) and values['recent_frames'] == '1' and values['rejected_layout'] == '1'
