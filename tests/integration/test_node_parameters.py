@@ -300,18 +300,19 @@ def test_read_only_selfcalib_parameters_refuse_changes(rclpy_context) -> None:
 
 def test_big_best_effort_frames_that_are_lost_are_counted(localizer_graph) -> None:
     """60000-landmark frames (720 kB) from another process, best effort: Fast DDS fragments them and
-    loses most; every frame is either processed or counted lost (but the last ones: a loss shows only
-    as a gap before a later frame)."""
+    loses many; every frame is either processed or counted (a loss shows as a gap before a later
+    frame, so five small frames follow; only the very last one could go unnoticed)."""
     import subprocess
     import sys
 
     localizer, _, _ = localizer_graph
     helper = Path(__file__).resolve().parents[1] / 'helpers' / 'publish_big_frames.py'
-    subprocess.run([sys.executable, str(helper), '/landmarks', '20', '60000', '20'], check=True, timeout=90)
+    subprocess.run([sys.executable, str(helper), '/landmarks', '20', '60000', '20', '5'], check=True, timeout=90)
     time.sleep(1.0)
-    processed, lost = localizer.stats.frames, localizer.landmarks_health.lost
-    assert processed + lost >= 15, (processed, lost)
-    assert processed <= 20
+    health = localizer.landmarks_health
+    processed, skipped, first = localizer.stats.frames, health.skipped, health.first_sequence
+    assert first is not None and processed + skipped >= 25 - (first - 1) - 1, (processed, skipped, first, health.lost)
+    assert processed <= 25 and health.lost <= skipped + (first - 1)  # DDS counts lost samples among the gaps
 
 
 def test_frames_dropped_under_load_are_counted_and_latency_is_reported(localizer_graph, make_node) -> None:
