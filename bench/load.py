@@ -4,8 +4,9 @@ For each rate x landmarks x RANSAC setting, a generator publishes frames of a
 synthetic scene (constant K, 0.5 px noise) on ``/landmarks`` with sensor-data
 QoS, stamped with the wall-clock publish time; the nodes run as
 ``ici-bringup`` runs them, each in its own process (the localizer alone, or
-with ``ici_selfcalib`` on the same frames, recalibrating on nearly every
-frame). A listener takes ``/pose``: the fraction of frames posed and the
+with ``ici_selfcalib`` on the same frames, a keyframe on nearly every
+frame; on this orbit most of its calibrations are refused early, so it used
+about 10 % of a core in the soak). A listener takes ``/pose``: the fraction of frames posed and the
 latency from publication to the pose's arrival back at the listener (p50,
 p99, max) on one clock, and the localizer's own p99 (from its diagnostics:
 publication to the end of its processing, without the pose's trip back). The
@@ -276,7 +277,7 @@ def main() -> int:
         'Under overload (300 Hz) the latency stays bounded, about 20-25 ms: the 5-deep sensor-data queue keeps the '
         'newest frames and the node counts the others (`skipped_frames` in its diagnostics, the skipped column). '
         'Latencies include the DDS trip on this 2-core machine shared by the generator, the listener and the nodes; '
-        'rare stalls of 200-300 ms on this VM show in the round-trip max of single rows, not in the node\'s own p99. '
+        'rare stalls of this VM (up to 200-300 ms in other runs) show in the round-trip max of single rows, not in the node\'s own p99. '
         'The solver itself takes 1-2 ms per frame without RANSAC and 3 ms with it (50 landmarks); the compiled path '
         '(numba kernels for the 5-point solver and the fits) is what RANSAC at 100 Hz needs to reach 10 ms.', '',
     ]
