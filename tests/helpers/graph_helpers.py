@@ -18,14 +18,26 @@ def spinning(context, *nodes) -> Iterator[None]:
     """Spin ``nodes`` in a background executor until the block ends."""
     from rclpy.executors import MultiThreadedExecutor
 
+    from rclpy._rclpy_pybind11 import InvalidHandle
+
     executor = MultiThreadedExecutor(num_threads=2, context=context)
     for node in nodes:
         executor.add_node(node)
-    thread = threading.Thread(target=executor.spin, daemon=True)
+    stopping = threading.Event()
+
+    def spin() -> None:
+        try:
+            executor.spin()
+        except InvalidHandle:  # rclpy: shutdown destroys the guard condition a last spin_once may still trigger
+            if not stopping.is_set():
+                raise
+
+    thread = threading.Thread(target=spin, daemon=True)
     thread.start()
     try:
         yield
     finally:
+        stopping.set()
         executor.shutdown()
         thread.join(timeout=5)
 
