@@ -28,8 +28,6 @@ BIN = Path(sys.executable).parent
 # model_house has a handful of tracks 5-12 px off (see bags/README.md) and its last views' corners fit to
 # 1.2 px: localize it with RANSAC and a tracker noise of 1.5 px
 LOCALIZER_PARAMETERS = {'model_house': {'ransac_threshold_px': 3.0, 'pixel_noise_px': 1.5}}
-# the zoom bags change their intrinsics every frame: self-calibration (constant K) does not apply
-VARYING_INTRINSICS = {'synthetic_zoom', 'synthetic_zoom_sqlite3'}
 
 
 def bringup_parameters(bag: Path, width: int, height: int, images: bool) -> dict:
@@ -43,10 +41,10 @@ def bringup_parameters(bag: Path, width: int, height: int, images: bool) -> dict
         'map_file': str(map_yaml_path(bag)), 'image_width': width, 'image_height': height,
         **common, **LOCALIZER_PARAMETERS.get(bag.name, {}),
     }}}
-    if bag.name not in VARYING_INTRINSICS:
-        parameters['ici_selfcalib'] = {'ros__parameters': {
-            'image_width': width, 'image_height': height, 'keyframe_parallax_px': 5.0, **common,
-        }}
+    # on the zoom bags too: self-calibration must refuse them (the intrinsics are not constant)
+    parameters['ici_selfcalib'] = {'ros__parameters': {
+        'image_width': width, 'image_height': height, 'keyframe_parallax_px': 5.0, **common,
+    }}
     return parameters
 
 
