@@ -20,6 +20,8 @@ from numpy.typing import ArrayLike, NDArray
 from ici_geometry import Intrinsics, project
 from ici_geometry.errors import Degenerate, InvalidInput, NoSolution
 from ici_geometry.least_squares import Fit, levenberg_marquardt, parameter_covariance
+from ici_geometry.ransac import RansacOptions, RansacStats
+from ici_geometry.ransac import ransac as run_ransac
 from ici_localizer.dlt import dlt_pose
 from ici_localizer.intrinsics import IntrinsicsModel, intrinsics_model
 from ici_localizer.invariants import InvariantSystem
@@ -59,6 +61,7 @@ class PoseEstimate:
     solutions: int = 0
     sigma_px: float = field(default=float('nan'))  # pixel noise the covariance assumes (estimated if dof >= 3)
     dof: int = 0  # redundancy of the fit: its cost / sigma_px^2 is chi-square with dof degrees if the model holds
+    ransac: RansacStats | None = None  # how the RANSAC search went (None without RANSAC; iterations 0: the prior held)
 
     @property
     def camera_center(self) -> NDArray[np.float64]:
@@ -237,66 +240,76 @@ def _aspect_gap(refined: _Refined, intrinsics: IntrinsicsModel) -> float:
     return abs(math.log(abs(k.fy / k.fx))) if k.fx and k.fy else math.inf
 
 
-def ransac_iterations(inlier_ratio: float, confidence: float = 0.999, sample: int = 5) -> int:
-    """Samples needed to draw one all-inlier 5-point sample with ``confidence`` at this inlier ratio."""
-    if inlier_ratio >= 1.0:
-        return 1
-    miss = 1.0 - max(inlier_ratio, 1e-12) ** sample
-    return math.ceil(math.log(1.0 - confidence) / math.log(miss)) if miss < 1.0 else MAX_RANSAC_ITERATIONS
+@dataclass(frozen=True)
+class _Hypothesis:
+    camera: CameraState
+    k: NDArray[np.float64]
+    refined: _Refined | None = None  # set when the hypothesis is a fit to an inlier set
 
 
-MAX_RANSAC_ITERATIONS = 5000
+class PoseRansacEstimator:
+    """The pose problem as a RANSAC estimator (:mod:`ici_geometry.ransac`).
 
-
-def _ransac(model, intrinsics, world, pixels, threshold: float, rng: np.random.Generator,
-            confidence: float = 0.999, min_inlier_ratio: float = 0.0):
-    """(inlier mask of the best hypothesis (MSAC score), its refinement or None, the mask that was fitted on).
-
-    A consensus of ``min_inlier_ratio`` or more is found within ``ransac_iterations(min_inlier_ratio)``
-    samples with ``confidence``: searching longer only finds consensus sets that would be refused
-    (random pixels cost 5000 samples otherwise). A new best 5-point hypothesis with such a
-    consensus is refined on its inliers at once (local optimisation, as in LO-RANSAC): the refined
-    camera explains more of the true inliers than a noisy minimal sample, so the stopping count it
-    gives is reached after a sample or two instead of about seven (0.5 px noise, 3 px threshold).
+    Hypotheses come from the 5-point zero-skew solver and are put into the
+    caller's model before they are scored: the motion model's nearest state
+    (``state_from_pose``) and, for the reduced intrinsics options, the
+    intrinsics of that model fitted linearly to the sample (Sec. 4.1), so a
+    hypothesis is classified as the model it will be refined in. Five points
+    are minimal for four unknown intrinsics and for 'f u0 v0'; 'f' (4 would do,
+    P4Pf) and the constrained motions (whose closed forms need landmarks at
+    special places) draw five as well.
     """
-    n = len(world)
-    if n < 6:
-        raise InvalidInput(f'RANSAC needs more landmarks than the 5 of a minimal sample, got {n}')
-    max_iterations = min(MAX_RANSAC_ITERATIONS, ransac_iterations(min_inlier_ratio, confidence)) if min_inlier_ratio > 0 \
-        else MAX_RANSAC_ITERATIONS
-    best_score, best_inliers, best_refined, fitted_on = math.inf, None, None, None
-    needed, iteration = max_iterations, 0
 
-    def msac(errors):
-        return float(np.sum(np.minimum(errors, threshold) ** 2))
+    sample_size = 5
 
-    while iteration < min(needed, max_iterations):
-        iteration += 1
-        sample = rng.choice(n, size=5, replace=False)
+    def __init__(self, model: MotionModel, intrinsics: IntrinsicsModel, world, pixels) -> None:
+        self.model, self.intrinsics, self.world, self.pixels = model, intrinsics, world, pixels
+        self.data = len(world)
+
+    def generate(self, sample) -> list[_Hypothesis]:
+        hypotheses = []
+        for solution in solve_p5_zero_skew(self.world[sample], self.pixels[sample]):
+            camera = self.model.state_from_pose(solution.R, solution.t)
+            if self.intrinsics.name == 'fx fy u0 v0' and self.model.name == 'general':
+                k = np.array([solution.intrinsics.fx, solution.intrinsics.fy, solution.intrinsics.u0, solution.intrinsics.v0])
+            else:
+                coordinates = self.model.normalized_coordinates(camera, self.world[sample])
+                if coordinates is None:
+                    continue
+                n = len(sample)
+                k = self.intrinsics.fit(coordinates[0][:n], coordinates[0][n:], self.pixels[sample])
+            hypotheses.append(_Hypothesis(camera, k))
+        return hypotheses
+
+    def errors(self, hypothesis: _Hypothesis) -> NDArray[np.float64]:
+        camera = hypothesis.camera
+        return reprojection_errors(camera.R, camera.t, self.intrinsics.intrinsics(hypothesis.k), self.world, self.pixels)
+
+    def refine(self, hypothesis: _Hypothesis, inliers) -> _Hypothesis | None:
         try:
-            hypotheses = solve_p5_zero_skew(world[sample], pixels[sample])
-        except Degenerate:  # a coplanar or collinear sample: draw another
-            continue
-        for h in hypotheses:
-            errors = reprojection_errors(h.R, h.t, h.intrinsics, world, pixels)
-            if (score := msac(errors)) >= best_score:
-                continue
-            best_score, best_inliers, best_refined = score, errors < threshold, None
-            if best_inliers.sum() >= 6 and best_inliers.mean() >= max(min_inlier_ratio, 0.1):
-                try:
-                    refined = _refine(model, intrinsics, model.state_from_pose(h.R, h.t), intrinsics.initial(h.intrinsics),
-                                      world[best_inliers], pixels[best_inliers])
-                    errors = reprojection_errors(refined.camera.R, refined.camera.t, intrinsics.intrinsics(refined.k),
-                                                 world, pixels)
-                    if (score := msac(errors)) < best_score:
-                        fitted_on = best_inliers
-                        best_score, best_inliers, best_refined = score, errors < threshold, refined
-                except (Degenerate, NoSolution):  # the hypothesis stays as it was
-                    pass
-            needed = ransac_iterations(best_inliers.mean(), confidence)
-    if best_inliers is None or best_inliers.sum() < 6:
-        raise NoSolution('RANSAC found no consistent set of at least 6 landmarks')
-    return best_inliers, best_refined, fitted_on
+            refined = _refine(self.model, self.intrinsics, hypothesis.camera, hypothesis.k,
+                              self.world[inliers], self.pixels[inliers])
+        except (Degenerate, NoSolution):  # the hypothesis stays as it was
+            return None
+        return _Hypothesis(refined.camera, refined.k, refined)
+
+
+def _prior_hypothesis(estimator: PoseRansacEstimator, prior: PoseEstimate, options: RansacOptions):
+    """(fit, the landmarks it was fitted on): the previous pose refined on the landmarks it explains,
+    if it explains enough of them (tracking); else None."""
+    model, intrinsics = estimator.model, estimator.intrinsics
+    if prior.motion != model.name or prior.unknown_intrinsics != intrinsics.name:
+        return None
+    k = intrinsics.initial(prior.intrinsics)
+    hypothesis = _Hypothesis(model.state_from_pose(prior.R, prior.t), k)
+    inliers = estimator.errors(hypothesis) < options.threshold
+    if inliers.sum() <= estimator.sample_size or inliers.mean() < max(options.min_inlier_ratio, PRIOR_MIN_INLIER_RATIO):
+        return None
+    refined = estimator.refine(hypothesis, inliers)
+    return None if refined is None else (refined.refined, inliers)
+
+
+PRIOR_MIN_INLIER_RATIO = 0.5  # a prior explaining fewer landmarks than this does not hold: sample instead
 
 
 def estimate_pose(
@@ -306,11 +319,13 @@ def estimate_pose(
     motion: str = 'general',
     unknown_intrinsics: str = 'fx fy u0 v0',
     principal_point: tuple[float, float] | None = None,
+    ransac: RansacOptions | None = None,
     ransac_threshold_px: float | None = None,
     rng: np.random.Generator | int | None = None,
     planar_height: float = 0.0,
     prior_sigma_px: float = 1.0,
     min_inlier_ratio: float = 0.0,
+    prior: PoseEstimate | None = None,
 ) -> PoseEstimate:
     """Pose of a camera with unknown, per-frame intrinsics from n known landmarks.
 
@@ -321,17 +336,24 @@ def estimate_pose(
             (Sec. 4.3), or ``planar`` (rotation about Y, centre at Y = ``planar_height``).
         unknown_intrinsics: ``fx fy u0 v0`` (the paper's case), ``f u0 v0`` (square
             pixels) or ``f`` (square pixels, ``principal_point`` given).
-        ransac_threshold_px: if given, reject landmarks whose reprojection error
-            exceeds it, using 5-point RANSAC.
+        ransac: if given, reject landmarks whose reprojection error exceeds its threshold
+            (pixels) by RANSAC (:mod:`ici_geometry.ransac`); the statistics are in the
+            result's ``ransac``.
+        ransac_threshold_px, min_inlier_ratio: shortcuts for
+            ``ransac=RansacOptions(threshold=..., min_inlier_ratio=...)``. RANSAC stops
+            looking once a consensus of ``min_inlier_ratio`` would have been found; the
+            caller refuses a smaller one.
         rng: seed or generator for RANSAC.
-        min_inlier_ratio: RANSAC stops looking once a consensus this large would have been found
-            (99.9 % confidence); the caller refuses a smaller one.
+        prior: a recent pose of this camera (tracking). With RANSAC, if it explains at least
+            half of the landmarks (and ``min_inlier_ratio``), it is refined on them and no
+            sample is drawn; otherwise RANSAC samples as usual.
         prior_sigma_px: pixel noise assumed for the covariance when there are too few
             redundant measurements to estimate it (fewer than 3).
 
     Raises:
-        ValueError: malformed input (shapes, NaN, duplicates), too few landmarks for
-            the unknowns, degenerate geometry, or no valid solution.
+        InvalidInput, Degenerate, NoSolution (all ValueError): malformed input (shapes, NaN,
+            duplicates), too few landmarks for the unknowns, degenerate geometry, or no
+            valid solution.
     """
     world, image = _validated(world_points, pixels)
     model = motion_model(motion, planar_height)
@@ -343,30 +365,35 @@ def estimate_pose(
             f'unknowns; {n} landmarks give {2 * n} measurements, at least {needed} landmarks are needed',
         )
     _check_geometry(world, model, unknown_intrinsics)
+    if ransac is None and ransac_threshold_px is not None:
+        ransac = RansacOptions(threshold=float(ransac_threshold_px), min_inlier_ratio=min_inlier_ratio)
+    if ransac is None:
+        refined, solutions = _solve(model, intrinsics, world, image)
+        return _result(model, intrinsics, refined, world, image, np.ones(n, dtype=bool), solutions, prior_sigma_px)
 
-    inliers = np.ones(n, dtype=bool)
-    if ransac_threshold_px is not None:
-        if not ransac_threshold_px > 0:
-            raise InvalidInput(f'ransac_threshold_px must be positive, got {ransac_threshold_px}')
-        generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-        inliers, refined, fitted = _ransac(model, intrinsics, world, image, float(ransac_threshold_px), generator,
-                                           min_inlier_ratio=min_inlier_ratio)
-        if refined is None:
-            refined, solutions = _solve(model, intrinsics, world[inliers], image[inliers])
-            fitted = inliers
-        else:
-            solutions = 0
+    estimator = PoseRansacEstimator(model, intrinsics, world, image)
+    if n <= estimator.sample_size:
+        raise InvalidInput(f'RANSAC needs more landmarks than the {estimator.sample_size} of a minimal sample, got {n}')
+    tracked = _prior_hypothesis(estimator, prior, ransac) if prior is not None else None
+    if tracked is not None:
+        (refined, fitted), solutions = tracked, 0
+        stats = RansacStats(0, int(fitted.sum()), float(fitted.mean()), 1, 0, 1, float('nan'))
     else:
-        refined, solutions = _solve(model, intrinsics, world[inliers], image[inliers])
-        fitted = inliers
+        generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        found = run_ransac(estimator, ransac, generator)
+        stats = found.stats
+        if found.model.refined is None or found.refined_on is None:
+            refined, solutions = _solve(model, intrinsics, world[found.inliers], image[found.inliers])
+            fitted = found.inliers
+        else:
+            refined, solutions, fitted = found.model.refined, 0, found.refined_on
     # Local optimisation (LO-RANSAC): a 5-point hypothesis is noisy and can lock onto a wrong fit of
     # a subset, so re-classify with each refined camera, the threshold shrinking from 3x to 1x.
     # A refit is needed only when the set changes: on clean data one fit does (100 Hz with RANSAC).
-    schedule = (3.0, 2.0, 1.0, 1.0, 1.0) if ransac_threshold_px is not None else ()
-    for factor in schedule:
+    for factor in (3.0, 2.0, 1.0, 1.0, 1.0):
         k = intrinsics.intrinsics(refined.k)
         errors = reprojection_errors(refined.camera.R, refined.camera.t, k, world, image)
-        new_inliers = errors < factor * ransac_threshold_px
+        new_inliers = errors < factor * ransac.threshold
         if new_inliers.sum() < needed:
             break
         if np.array_equal(new_inliers, fitted):
@@ -375,11 +402,12 @@ def estimate_pose(
             continue
         fitted = new_inliers
         refined = _refine(model, intrinsics, refined.camera, refined.k, world[fitted], image[fitted])
-    inliers = fitted  # the landmarks the returned fit was made from
-    return _result(model, intrinsics, refined, world, image, inliers, solutions, prior_sigma_px)
+    # the landmarks the returned fit was made from
+    return _result(model, intrinsics, refined, world, image, fitted, solutions, prior_sigma_px, stats)
 
 
-def _result(model, intrinsics, refined: _Refined, world, pixels, inliers, solutions, prior_sigma_px) -> PoseEstimate:
+def _result(model, intrinsics, refined: _Refined, world, pixels, inliers, solutions, prior_sigma_px,
+            stats: RansacStats | None = None) -> PoseEstimate:
     camera, k = refined.camera, intrinsics.intrinsics(refined.k)
     errors = reprojection_errors(camera.R, camera.t, k, world[inliers], pixels[inliers])
     rms = float(np.sqrt(np.mean(errors**2)))
@@ -391,5 +419,5 @@ def _result(model, intrinsics, refined: _Refined, world, pixels, inliers, soluti
         R=camera.R, t=camera.t, fx=k.fx, fy=k.fy, u0=k.u0, v0=k.v0,
         covariance=covariance, inliers=inliers, rms_px=rms, motion=model.name,
         unknown_intrinsics=intrinsics.name, iterations=refined.fit.iterations,
-        solutions=solutions, sigma_px=sigma, dof=max(redundancy, 0),
+        solutions=solutions, sigma_px=sigma, dof=max(redundancy, 0), ransac=stats,
     )
