@@ -21,6 +21,8 @@ $(STAMP): requirements/runtime.txt requirements/test.txt $(foreach p,$(PACKAGES)
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV) || { echo "'$(PYTHON) -m venv' failed: on Debian/Ubuntu, apt-get install python3-venv"; exit 1; }
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements/runtime.txt -r requirements/test.txt
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --config-settings editable_mode=compat $(foreach p,$(PACKAGES),-e ./$(p))
+	@# compile the numba kernels once into their on-disk cache (about 30 s), so no node or test waits for it
+	$(BIN)/python -c 'from ici_localizer.compiled import warm_up; print("compiled kernels ready:", warm_up())'
 	@touch $@
 
 demo: $(STAMP)

@@ -1,6 +1,7 @@
 """Benchmark: camera pose with unknown intrinsics, side by side with established tools.
 
     make bench            # or: .venv/bin/python bench/pose.py [--trials N] [--out bench/pose.md]
+    .venv/bin/python bench/pose.py --speed    # only the speed table (bench/pose_speed.md), ~1 minute
 
 Same data for every method in one run. Synthetic cells: n landmarks in a 4 m
 box 6-10 m ahead, sigma px Gaussian noise, intrinsics drawn per trial (fx
@@ -34,6 +35,7 @@ microseconds per solve. Medians are over every answer, however far off.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -273,11 +275,137 @@ def real_data(out: list[str]) -> dict:
     return results
 
 
+# ---------------------------------------------------------------- speed (issue 10's targets)
+
+
+def _machine() -> str:
+    model = next((line.split(':', 1)[1].strip() for line in Path('/proc/cpuinfo').read_text().splitlines()
+                  if line.startswith('model name')), 'unknown CPU') if Path('/proc/cpuinfo').exists() else 'unknown CPU'
+    return f'{model}, {os.cpu_count()} cores, load average {" / ".join(f"{x:.2f}" for x in os.getloadavg())}'
+
+
+def _timed(function, *args, **kwargs):
+    start = time.perf_counter()
+    result = function(*args, **kwargs)
+    return result, (time.perf_counter() - start) * 1e6
+
+
+def _kernel_times() -> tuple[float, float, float]:
+    """(import numba s, compile s with an empty cache, load s from that cache), each in a fresh process."""
+    import subprocess
+    import tempfile
+
+    probe = ('import time; t = time.perf_counter(); import numba; i = time.perf_counter() - t; '
+             'from ici_localizer.compiled import warm_up; w = warm_up(); print(i, sum(w.values()))')
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, 'NUMBA_CACHE_DIR': cache}
+        first = subprocess.run([sys.executable, '-c', probe], env=env, capture_output=True, text=True, check=True).stdout.split()
+        second = subprocess.run([sys.executable, '-c', probe], env=env, capture_output=True, text=True, check=True).stdout.split()
+    return float(second[0]), float(first[1]), float(second[1])
+
+
+def speed(trials: int, out: list[str]) -> list[str]:
+    """Per scene, alternating: ici compiled, ici Python path, OpenCV with the true K. Returns summary rows."""
+    from ici_localizer.compiled import compiled_path_available, warm_up
+
+    if not compiled_path_available():
+        sys.exit('bench/pose.py --speed needs numba (requirements/runtime.txt)')
+    warm_up()
+    summary = []
+    out.append(f'\n## Speed (issue 10), {trials} scenes per row, methods alternating per scene\n\nMachine: {_machine()}.\n')
+    out.append('| problem | ici compiled (us, median) | ici Python path (us) | OpenCV (us) | ratio compiled / OpenCV | '
+               'ici rot med (deg) | ML rot med (deg) | ici / ML |\n|---|---|---|---|---|---|---|---|')
+    for n, limit in ((10, 1.5), (50, 2.0)):
+        rng = np.random.default_rng(77 + n)
+        fast, slow, cv, ici_err, ml_err, agree = [], [], [], [], [], []
+        for trial in range(trials):
+            p = random_problem(rng, n, sigma=1.0)
+            e, t_fast = _timed(estimate_pose, p.world, p.pixels, compiled=True)
+            _, t_cv = _timed(cv2.solvePnP, p.world, p.pixels, p.intrinsics.K, None, flags=cv2.SOLVEPNP_SQPNP)
+            fast.append(t_fast)
+            cv.append(t_cv)
+            if trial % 4 == 0:  # the Python path is slow: every fourth scene
+                e_slow, t_slow = _timed(estimate_pose, p.world, p.pixels, compiled=False)
+                slow.append(t_slow)
+                agree.append(max(np.abs(e.R - e_slow.R).max(), abs(e.fx - e_slow.fx) / e_slow.fx))
+            ici_err.append(rotation_angle_deg(e.R, p.R))
+            ml_err.append(rotation_angle_deg(ml_resection(Case(p, 1.0))[0], p.R))
+        ratio = np.median(fast) / np.median(cv)
+        accuracy = np.median(ici_err) / np.median(ml_err)
+        out.append(f'| general solve, n = {n}, sigma 1 px (OpenCV: SQPNP, true K) | {np.median(fast):.0f} | {np.median(slow):.0f} '
+                   f'| {np.median(cv):.0f} | {ratio:.2f}x | {np.median(ici_err):.3f} | {np.median(ml_err):.3f} | {accuracy:.3f}x |')
+        summary.append(f'| general solve n = {n}: at most {limit}x SQPNP (true K) | {ratio:.2f}x ({np.median(fast):.0f} vs '
+                       f'{np.median(cv):.0f} us; Python path {np.median(slow):.0f} us); compiled = Python to {max(agree):.0e} |')
+        summary.append(f'| general solve n = {n}: accuracy within 1.05x of ML | {accuracy:.3f}x |')
+
+    rng = np.random.default_rng(5)
+    fast, slow, cv, same, samples = [], [], [], [], []
+    for trial in range(trials):
+        p = random_problem(rng, 50, sigma=1.0)
+        pixels = p.pixels.copy()
+        bad = rng.choice(50, 15, replace=False)
+        pixels[bad] = rng.uniform([0, 0], [640, 480], (15, 2))
+        e, t_fast = _timed(estimate_pose, p.world, pixels, ransac_threshold_px=3.0, rng=trial, compiled=True)
+        _, t_cv = _timed(cv2.solvePnPRansac, p.world, pixels, p.intrinsics.K, None, reprojectionError=3.0)
+        fast.append(t_fast)
+        cv.append(t_cv)
+        samples.append(e.ransac.iterations)
+        if trial % 4 == 0:
+            e_slow, t_slow = _timed(estimate_pose, p.world, pixels, ransac_threshold_px=3.0, rng=trial, compiled=False)
+            slow.append(t_slow)
+            same.append(bool(np.array_equal(e.inliers, e_slow.inliers)))
+    ratio = np.median(fast) / np.median(cv)
+    out.append(f'| RANSAC, n = 50, 30% outliers, 3 px (OpenCV: solvePnPRansac, true K) | {np.median(fast):.0f} | '
+               f'{np.median(slow):.0f} | {np.median(cv):.0f} | {ratio:.2f}x | | | |')
+    summary.append(f'| RANSAC n = 50, 30% outliers: at most 1x solvePnPRansac (true K), same inlier sets as the Python '
+                   f'path | {ratio:.2f}x ({np.median(fast):.0f} vs {np.median(cv):.0f} us, median {np.median(samples):.0f} '
+                   f'samples); same inliers in {100 * np.mean(same):.0f}% of {len(same)} scenes |')
+
+    # tracking: a smooth sequence (the camera drifts 1 cm and 0.1 deg per frame), the previous pose as the prior
+    rng = np.random.default_rng(6)
+    p = random_problem(rng, 50, sigma=0.0)
+    tracked, sampled, prior, held = [], [], None, 0
+    from ici_geometry import rotation_from_rotvec
+
+    R, t = p.R, p.t
+    for frame in range(trials):
+        R = rotation_from_rotvec(rng.normal(0, 0.001, 3)) @ R
+        t = t + rng.normal(0, 0.01, 3)
+        pixels, _ = project(p.intrinsics.K, R, t, p.world)
+        pixels = pixels + rng.normal(0, 1.0, pixels.shape)
+        pixels[rng.choice(50, 10, replace=False)] = rng.uniform([0, 0], [640, 480], (10, 2))
+        e, t_tracked = _timed(estimate_pose, p.world, pixels, ransac_threshold_px=3.0, rng=frame, prior=prior)
+        _, t_sampled = _timed(estimate_pose, p.world, pixels, ransac_threshold_px=3.0, rng=frame)
+        held += e.ransac.iterations == 0
+        prior = e
+        tracked.append(t_tracked)
+        sampled.append(t_sampled)
+    out.append(f'| tracking: smooth sequence, n = 50, 20% outliers, previous pose as prior | {np.median(tracked):.0f} | | | '
+               f'without the prior {np.median(sampled):.0f} us; the prior held in {held} of {trials} frames | | | |')
+    summary.append(f'| tracking (node): a smooth sequence costs little more than one refinement | {np.median(tracked):.0f} us '
+                   f'with the prior vs {np.median(sampled):.0f} us sampling (prior held {held}/{trials}) |')
+
+    imported, compiled, loaded = _kernel_times()
+    out.append(f'\nKernels: importing numba {imported:.2f} s; compiling every kernel into an empty cache {compiled:.1f} s '
+               f'(once, at `make` set-up); loading them from the cache {loaded:.2f} s (each node start, before it subscribes).')
+    return summary
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--trials', type=int, default=200)
     parser.add_argument('--out', type=Path, default=REPO / 'bench' / 'pose.md')
+    parser.add_argument('--speed', action='store_true', help='only the speed table, written to bench/pose_speed.md')
+    parser.add_argument('--speed-trials', type=int, default=300)
     args = parser.parse_args()
+    speed_out = [f'# Pose speed\n\nMade by `bench/pose.py --speed` (also part of `make bench`), {args.speed_trials} scenes per row.\n']
+    speed_summary = ['## Summary against the targets\n', '| target | measured |\n|---|---|']
+    speed_summary += speed(args.speed_trials, speed_out)
+    speed_text = '\n'.join(speed_out[:1] + speed_summary + speed_out[1:]) + '\n'
+    (REPO / 'bench' / 'pose_speed.md').write_text(speed_text)
+    print(speed_text)
+    if args.speed:
+        return 0
     out = [f'# Pose benchmark\n\nMade by `make bench` (`bench/pose.py --trials {args.trials}`); see the docstring for the methods.\n'
            f'Machine: {np.__version__=}, opencv {cv2.__version__}, poselib {poselib.__version__}, pycolmap {pycolmap.__version__}.\n']
     start = time.time()

@@ -31,6 +31,7 @@ ROSDEP_KEYS = {
     'cv2': 'python3-opencv',
     'yaml': 'python3-yaml',
     'rosbags': 'python3-rosbags',
+    'numba': 'python3-numba',
 }
 # ROS packages whose Python module has the package's name
 ROS_PACKAGES = {

@@ -14,7 +14,7 @@ from typing import Generic, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg.lapack import dposv
+from scipy.linalg.lapack import dposv, dpotrf, dpotri
 
 from ici_geometry.errors import NoSolution
 
@@ -72,6 +72,8 @@ def levenberg_marquardt(
                 damping = max(damping / 10.0, 1e-12)
                 improved = True
                 break
+            if trial is not None and trial_cost - cost <= relative_tolerance * cost:
+                break  # no better, but no worse than the tolerance either: at the minimum to rounding
             damping *= 10.0
         if not improved or converged:
             break
@@ -79,8 +81,16 @@ def levenberg_marquardt(
 
 
 def parameter_covariance(fit: Fit, sigma: float) -> NDArray[np.float64]:
-    """sigma^2 (J^T J)^-1 at the optimum (pseudo-inverse where a direction is unobservable)."""
-    return sigma**2 * np.linalg.pinv(fit.jacobian.T @ fit.jacobian)
+    """sigma^2 (J^T J)^-1 at the optimum, by Cholesky (LAPACK potrf/potri: a tenth of a pinv's time);
+    the pseudo-inverse only where J^T J is not positive definite (a direction is unobservable)."""
+    normal = fit.jacobian.T @ fit.jacobian
+    factor, info = dpotrf(normal, lower=False, clean=True)
+    if info == 0:
+        inverse, info = dpotri(factor, lower=False)
+        if info == 0:
+            upper = np.triu(inverse)
+            return sigma**2 * (upper + np.triu(inverse, 1).T)
+    return sigma**2 * np.linalg.pinv(normal)
 
 
 def chi_square_quantile(probability: float, dof: int) -> float:

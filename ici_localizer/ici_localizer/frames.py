@@ -45,6 +45,7 @@ class LocalizerSettings:
     min_inlier_ratio: float = 0.5  # inliers / known landmarks below this: no pose
     pixel_noise_px: float = 1.0  # the tracker's noise (std per coordinate) the fit must be explained by
     image_size: tuple[int, int] | None = None  # for the plausibility of the intrinsics, if known
+    tracking: bool = True  # with RANSAC, try the previous frame's pose before sampling
 
     def validate(self, *, complete: bool = True) -> LocalizerSettings:
         """Raise InvalidInput naming the first invalid setting.
@@ -170,8 +171,13 @@ def localize_frame(
     landmark_map,
     settings: LocalizerSettings,
     rng: np.random.Generator | None = None,
+    prior: PoseEstimate | None = None,
 ) -> FrameOutcome:
-    """Pose of one frame of observations against a :class:`~ici_msgs_shim.LandmarkMap`."""
+    """Pose of one frame of observations against a :class:`~ici_msgs_shim.LandmarkMap`.
+
+    ``prior``: the previous frame's pose, if it was published; with RANSAC and ``settings.tracking``
+    it is refined on the landmarks it explains and sampling happens only if it does not hold.
+    """
     if landmark_map is None:
         return rejected('no_map', 'no landmark map yet')
     if (problem := settings.incomplete()) is not None:
@@ -196,7 +202,7 @@ def localize_frame(
             motion=settings.motion, unknown_intrinsics=settings.unknown_intrinsics,
             principal_point=settings.principal_point if settings.unknown_intrinsics == 'f' else None,
             ransac_threshold_px=settings.ransac_threshold_px, rng=rng, planar_height=settings.planar_height,
-            min_inlier_ratio=settings.min_inlier_ratio,
+            min_inlier_ratio=settings.min_inlier_ratio, prior=prior if settings.tracking else None,
         )
     except IciError as exc:  # only the solver's own verdicts; any other exception is a bug and propagates
         return rejected(exc.kind, str(exc), **counts)

@@ -59,7 +59,7 @@ def solve_p5_zero_skew(world: NDArray[np.float64], pixels: NDArray[np.float64]) 
     """All cameras (K zero-skew, R, t) that project the 5 world points exactly onto the pixels.
 
     Only solutions with positive focal lengths and every point in front of the
-    camera are returned. Raises ValueError for degenerate input (the DLT
+    camera are returned, in increasing fx. Raises ValueError for degenerate input (the DLT
     system has a null space larger than 2, e.g. coplanar landmarks).
     """
     world = np.asarray(world, float)
@@ -96,4 +96,6 @@ def solve_p5_zero_skew(world: NDArray[np.float64], pixels: NDArray[np.float64]) 
         depth = world @ R[2] + t[2]
         if np.all(depth > 0) and K[0, 0] > 0 and K[1, 1] > 0:
             solutions.append(CameraSolution(R, t, Intrinsics(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))))
-    return solutions
+    # a canonical order (by fx): the order of the roots depends on the null-space basis, and RANSAC's
+    # local optimisation on the first of several better hypotheses depends on the order
+    return sorted(solutions, key=lambda solution: solution.intrinsics.fx)

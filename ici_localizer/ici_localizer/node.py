@@ -35,6 +35,7 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, PointCloud2
 
 from ici_geometry.errors import InvalidInput
+from ici_localizer.compiled import warm_up
 from ici_localizer.frames import LocalizerSettings, LocalizerStats, localize_frame, rejected
 from ici_localizer.intrinsics import OPTIONS
 from ici_localizer.motion import MOTION_DOF
@@ -86,6 +87,8 @@ class LocalizerNode(Node):
                                                                  'rejected', P.PARAMETER_DOUBLE, floating=(0.01, 100.0)))
         self.declare_parameter('ransac_seed', 0, descriptor('seed of the RANSAC sampler (replays are reproducible); '
                                                             'setting it reseeds', P.PARAMETER_INTEGER, integer=(0, 2**63 - 1)))
+        self.declare_parameter('tracking', True, descriptor("with RANSAC, start from the previous frame's pose and sample "
+                                                            'only if it does not explain the frame', P.PARAMETER_BOOL))
         self.declare_parameter('planar_height', 0.0, descriptor("camera centre Y for motion 'planar'", P.PARAMETER_DOUBLE))
         self.declare_parameter('image_width', 0, descriptor('for estimated_camera_info (0: unknown)', P.PARAMETER_INTEGER,
                                                             integer=(0, 100000)))
@@ -107,6 +110,8 @@ class LocalizerNode(Node):
         self._file_map: LandmarkMap | None = None
         self._topic_map: LandmarkMap | None = None  # kept even while a file is used: clearing map_file falls back to it
         self._load_map_file(self.get_parameter('map_file').value)
+        self._prior = None  # the previous frame's pose while frames keep being posed (tracking)
+        self._compile_kernels()
 
         self.pose_publisher = self.create_publisher(PoseStamped, 'pose', to_rclpy(RELIABLE))
         self.covariance_publisher = self.create_publisher(PoseWithCovarianceStamped, 'pose_with_covariance', to_rclpy(RELIABLE))
@@ -125,6 +130,14 @@ class LocalizerNode(Node):
         self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
+
+    def _compile_kernels(self) -> None:
+        """Compile or load the numba kernels before subscribing, so the first frame is not seconds late."""
+        times = warm_up()
+        if times is None:
+            self.get_logger().info('numba not available: poses are solved by the Python path')
+        else:
+            self.get_logger().info(f'compiled kernels ready in {sum(times.values()):.2f} s')
 
     @property
     def landmark_map(self) -> LandmarkMap | None:
@@ -162,6 +175,7 @@ class LocalizerNode(Node):
             min_inlier_ratio=float(self._value('min_inlier_ratio', overrides)),
             pixel_noise_px=float(self._value('pixel_noise_px', overrides)),
             image_size=(width, height) if width > 0 and height > 0 else None,
+            tracking=bool(self._value('tracking', overrides)),
         ).validate(complete=complete)
 
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
@@ -189,6 +203,7 @@ class LocalizerNode(Node):
                 self._load_map_file(p.value)
             elif p.name == 'ransac_seed':  # the sampler restarts: frames after this replay like a fresh start
                 self._rng = np.random.default_rng(p.value)
+                self._prior = None
 
     def _load_map_file(self, path: str) -> None:
         if not path:
@@ -226,10 +241,12 @@ class LocalizerNode(Node):
             return
         landmark_map = self.landmark_map  # one map for the whole frame, whatever a parameter change does meanwhile
         try:
-            outcome = localize_frame(observations.ids, observations.pixels, landmark_map, self.settings, self._rng)
+            outcome = localize_frame(observations.ids, observations.pixels, landmark_map, self.settings, self._rng,
+                                     prior=self._prior)
         except Exception as exc:  # noqa: BLE001 - a bug: logged with its traceback and counted, never a pose
             self.get_logger().error(f'internal error on the frame at {observations.stamp_ns} ns:\n{traceback.format_exc()}')
             outcome = rejected('internal_error', f'internal error: {type(exc).__name__}: {exc}')
+        self._prior = outcome.estimate  # None after a rejected frame: the next one samples afresh
         if outcome.estimate is not None:
             self._publish(observations, outcome.estimate, landmark_map)
         else:
@@ -284,6 +301,8 @@ class LocalizerNode(Node):
             values.update({
                 'last_inliers': int(estimate.inliers.sum()), 'last_rms_px': f'{estimate.rms_px:.3f}',
                 'last_fx': f'{estimate.fx:.2f}', 'last_fy': f'{estimate.fy:.2f}',
+                # RANSAC samples the last pose took (0: the previous pose held)
+                'last_ransac_samples': estimate.ransac.iterations if estimate.ransac is not None else 'no RANSAC',
             })
         self.diagnostics_publisher.publish(
             diagnostic_array(BACKEND, self.get_clock().now().nanoseconds, 'ici_localizer: pose', level, message, values),

@@ -22,6 +22,7 @@ from ici_geometry.errors import Degenerate, InvalidInput, NoSolution
 from ici_geometry.least_squares import Fit, levenberg_marquardt, parameter_covariance
 from ici_geometry.ransac import RansacOptions, RansacStats
 from ici_geometry.ransac import ransac as run_ransac
+from ici_localizer.compiled import compiled_path_enabled
 from ici_localizer.dlt import dlt_pose
 from ici_localizer.intrinsics import IntrinsicsModel, intrinsics_model
 from ici_localizer.invariants import InvariantSystem
@@ -326,6 +327,7 @@ def estimate_pose(
     prior_sigma_px: float = 1.0,
     min_inlier_ratio: float = 0.0,
     prior: PoseEstimate | None = None,
+    compiled: bool | None = None,
 ) -> PoseEstimate:
     """Pose of a camera with unknown, per-frame intrinsics from n known landmarks.
 
@@ -349,12 +351,23 @@ def estimate_pose(
             sample is drawn; otherwise RANSAC samples as usual.
         prior_sigma_px: pixel noise assumed for the covariance when there are too few
             redundant measurements to estimate it (fewer than 3).
+        compiled: use the compiled kernels (:mod:`ici_localizer.kernels`) for general motion with
+            unknown fx, fy, u0, v0: True, False, or None for the default (on when numba imports,
+            unless the environment sets ICI_COMPILED=0). The result is the same to rounding.
 
     Raises:
         InvalidInput, Degenerate, NoSolution (all ValueError): malformed input (shapes, NaN,
             duplicates), too few landmarks for the unknowns, degenerate geometry, or no
             valid solution.
     """
+    if ransac is None and ransac_threshold_px is not None:
+        ransac = RansacOptions(threshold=float(ransac_threshold_px), min_inlier_ratio=min_inlier_ratio)
+    if motion == 'general' and unknown_intrinsics == 'fx fy u0 v0' and principal_point is None and compiled_path_enabled(compiled):
+        from ici_localizer.compiled import estimate_pose_compiled
+
+        estimate = estimate_pose_compiled(world_points, pixels, ransac, rng, prior, prior_sigma_px)
+        if estimate is not None:
+            return estimate
     world, image = _validated(world_points, pixels)
     model = motion_model(motion, planar_height)
     intrinsics = intrinsics_model(unknown_intrinsics, principal_point)
@@ -365,8 +378,6 @@ def estimate_pose(
             f'unknowns; {n} landmarks give {2 * n} measurements, at least {needed} landmarks are needed',
         )
     _check_geometry(world, model, unknown_intrinsics)
-    if ransac is None and ransac_threshold_px is not None:
-        ransac = RansacOptions(threshold=float(ransac_threshold_px), min_inlier_ratio=min_inlier_ratio)
     if ransac is None:
         refined, solutions = _solve(model, intrinsics, world, image)
         return _result(model, intrinsics, refined, world, image, np.ones(n, dtype=bool), solutions, prior_sigma_px)

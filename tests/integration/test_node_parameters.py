@@ -28,7 +28,7 @@ pytestmark = pytest.mark.ros
 LOCALIZER_DYNAMIC = {
     'map_file', 'map_frame', 'motion', 'unknown_intrinsics', 'principal_point', 'ransac_threshold_px', 'ransac_seed',
     'min_landmarks', 'min_inlier_ratio', 'pixel_noise_px', 'planar_height', 'image_width', 'image_height',
-    'diagnostics_period_s',
+    'diagnostics_period_s', 'tracking',
 }
 LOCALIZER_READ_ONLY = {'landmarks_reliable': True, 'landmarks_queue_depth': 50}
 SELFCALIB_DYNAMIC = {'max_relative_std', 'max_focal_variation', 'output_yaml', 'camera_name', 'diagnostics_period_s'}
@@ -179,6 +179,21 @@ def test_ransac_threshold_and_seed_take_effect(localizer_graph) -> None:
     assert localizer._rng.bit_generator.state != np.random.default_rng(12345).bit_generator.state
     assert set_one(localizer, 'ransac_seed', 12345).successful
     assert localizer._rng.bit_generator.state == np.random.default_rng(12345).bit_generator.state
+
+
+def test_tracking_starts_from_the_previous_pose_and_can_be_turned_off(localizer_graph) -> None:
+    localizer, _, _ = localizer_graph
+    frame = wadham_frame()
+    assert set_one(localizer, 'ransac_threshold_px', 3.0).successful
+    assert set_one(localizer, 'ransac_seed', 7).successful  # also forgets the previous pose
+    first = localize(localizer, frame)[1]
+    assert first.ransac.iterations > 0  # no previous pose: RANSAC samples
+    second = localize(localizer, frame)[1]
+    assert second.ransac.iterations == 0 and second.inliers.sum() == first.inliers.sum()  # the previous pose held
+    assert set_one(localizer, 'tracking', False).successful
+    assert localize(localizer, frame)[1].ransac.iterations > 0
+    assert set_one(localizer, 'tracking', True).successful
+    assert set_one(localizer, 'ransac_threshold_px', 0.0).successful
 
 
 def test_map_file_switches_maps_and_clearing_it_falls_back_to_the_topic(localizer_graph) -> None:

@@ -236,7 +236,10 @@ def test_option_errors_are_clear(rng) -> None:
 
 
 def test_a_bug_inside_the_fit_is_not_reported_as_no_solution(rng, monkeypatch) -> None:
-    """Only the solver's own verdicts mean "this start failed"; any other ValueError is a bug and surfaces."""
+    """Only the solver's own verdicts mean "this start failed"; any other ValueError is a bug and surfaces.
+
+    The Python path (the compiled kernels return statuses, not exceptions).
+    """
     import ici_localizer.pose as pose
 
     def broken(*_args, **_kwargs):
@@ -245,11 +248,11 @@ def test_a_bug_inside_the_fit_is_not_reported_as_no_solution(rng, monkeypatch) -
     p = random_problem(rng, 12, sigma=0.5)
     monkeypatch.setattr(pose, '_refine', broken)
     with pytest.raises(ValueError, match='operands could not be broadcast'):
-        estimate_pose(p.world, p.pixels)
+        estimate_pose(p.world, p.pixels, compiled=False)
     monkeypatch.undo()
     monkeypatch.setattr(pose, 'solve_p5_zero_skew', broken)  # inside RANSAC
     with pytest.raises(ValueError, match='operands could not be broadcast'):
-        estimate_pose(p.world, p.pixels, ransac_threshold_px=2.0, rng=0)
+        estimate_pose(p.world, p.pixels, ransac_threshold_px=2.0, rng=0, compiled=False)
 
 
 def test_absurd_pixel_values_are_invalid_input_not_degenerate_geometry(rng) -> None:

@@ -1,0 +1,135 @@
+"""The switch and the adapter between :func:`ici_localizer.pose.estimate_pose` and the compiled kernels.
+
+The kernels (:mod:`ici_localizer.kernels`, numba) are used when numba imports
+and the caller has not turned them off (``compiled=False``, or the
+environment variable ``ICI_COMPILED=0``). They cover general motion with
+unknown fx, fy, u0, v0, with or without RANSAC and a tracking prior; on
+anything else, and whenever a kernel reports a case it does not decide, the
+Python path runs and its result (or its error) is the answer.
+
+RANSAC draws its uniforms from the caller's generator in the order the
+Python loop does (:func:`ici_geometry.ransac.draw_uniforms`), so both paths
+see the same samples and, from one seed, return the same pose to rounding.
+"""
+
+from __future__ import annotations
+
+import os
+from functools import cache
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ici_geometry.ransac import RansacOptions, RansacStats, draw_uniforms
+
+if TYPE_CHECKING:
+    from ici_localizer.pose import PoseEstimate
+
+
+@cache
+def _kernels():
+    """The kernel module, or None if numba is not installed or does not import."""
+    try:
+        from ici_localizer import kernels
+    except ImportError:
+        return None
+    return kernels
+
+
+def compiled_path_available() -> bool:
+    return _kernels() is not None
+
+
+def compiled_path_enabled(requested: bool | None = None) -> bool:
+    """Whether a solve uses the kernels: ``requested`` if given, else the default (ICI_COMPILED, numba present)."""
+    if requested is None:
+        requested = os.environ.get('ICI_COMPILED', '1') != '0'
+    return requested and compiled_path_available()
+
+
+def warm_up() -> dict[str, float] | None:
+    """Compile or load every kernel now (seconds per stage), so that the first frame is not late; None without numba."""
+    kernels = _kernels()
+    return None if kernels is None else kernels.warm_up()
+
+
+def _as_arrays(world_points, pixels):
+    world = np.ascontiguousarray(world_points, dtype=np.float64)
+    image = np.ascontiguousarray(pixels, dtype=np.float64)
+    if world.ndim != 2 or world.shape[1] != 3 or image.shape != (len(world), 2):
+        return None
+    return world, image
+
+
+def estimate_pose_compiled(world_points, pixels, ransac: RansacOptions | None, rng, prior: PoseEstimate | None,
+                           prior_sigma_px: float) -> PoseEstimate | None:
+    """The pose for general motion and unknown fx, fy, u0, v0 from the kernels, or None (use the Python path)."""
+    kernels = _kernels()
+    try:
+        arrays = _as_arrays(world_points, pixels)
+    except (TypeError, ValueError):  # not numbers: the Python path says what is wrong
+        return None
+    if arrays is None:
+        return None
+    world, image = arrays
+    n = len(world)
+    if ransac is None:
+        status, R, t, k, covariance, cost, rows, iterations, solutions = kernels.solve_general(world, image)
+        if status != kernels.OK:
+            return None
+        return _estimate(kernels, R, t, k, covariance, cost, rows, iterations, solutions, world, image,
+                         np.ones(n, dtype=bool), prior_sigma_px, None)
+    return _estimate_ransac(kernels, world, image, ransac, rng, prior, prior_sigma_px)
+
+
+def _estimate_ransac(kernels, world, image, options: RansacOptions, rng, prior, prior_sigma_px):
+    from ici_localizer.pose import PRIOR_MIN_INLIER_RATIO
+
+    n, sample_size = len(world), 5
+    if n <= sample_size:
+        return None
+    cap = options.iteration_cap(n, sample_size)
+    use_prior = prior is not None and prior.motion == 'general' and prior.unknown_intrinsics == 'fx fy u0 v0'
+    if use_prior:
+        prior_R = np.ascontiguousarray(prior.R, dtype=np.float64)
+        prior_t = np.ascontiguousarray(prior.t, dtype=np.float64)
+        prior_k = np.array([prior.fx, prior.fy, prior.u0, prior.v0])
+    else:
+        prior_R, prior_t, prior_k = np.eye(3), np.zeros(3), np.zeros(4)
+    generator = None
+
+    def run(uniforms):
+        return kernels.ransac_general(
+            world, image, uniforms, cap, options.threshold, options.confidence, options.min_iterations,
+            options.min_inlier_ratio, options.local_optimization, use_prior, prior_R, prior_t, prior_k,
+            PRIOR_MIN_INLIER_RATIO)
+
+    # The Python path draws nothing when the prior holds: try it before drawing, to keep the streams equal.
+    result = run(np.empty((0, sample_size))) if use_prior else None
+    if result is None or result[0] == kernels.NEED_MORE_SAMPLES:
+        generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        uniforms = draw_uniforms(generator, cap, sample_size, first=True)
+        result = run(uniforms)
+        if result[0] == kernels.NEED_MORE_SAMPLES:  # the rest, as the Python loop draws it; the loop reruns
+            result = run(np.vstack([uniforms, draw_uniforms(generator, cap, sample_size, first=False)]))
+    status, R, t, k, covariance, cost, rows, iterations, fitted, counts, score = result
+    if status != kernels.OK:
+        return None
+    samples, inliers, refinements, degenerate, hypotheses = (int(c) for c in counts)
+    stats = RansacStats(samples, inliers, inliers / n, refinements, degenerate, hypotheses, float(score))
+    return _estimate(kernels, R, t, k, covariance, cost, rows, iterations, 0, world, image, fitted, prior_sigma_px, stats)
+
+
+def _estimate(kernels, R, t, k, covariance, cost, rows, iterations, solutions, world, image, inliers, prior_sigma_px,
+              stats) -> PoseEstimate:
+    """pose._result for the kernels' output (general motion: the pose covariance needs no Jacobian)."""
+    from ici_localizer.pose import PoseEstimate
+
+    redundancy = rows - 6
+    sigma = float(np.sqrt(cost / redundancy)) if redundancy >= 3 else prior_sigma_px
+    return PoseEstimate(
+        R=R, t=t, fx=float(k[0]), fy=float(k[1]), u0=float(k[2]), v0=float(k[3]),
+        covariance=sigma**2 * covariance, inliers=inliers, rms_px=float(kernels.inlier_rms(R, t, k, world, image, inliers)),
+        motion='general', unknown_intrinsics='fx fy u0 v0', iterations=int(iterations), solutions=int(solutions),
+        sigma_px=sigma, dof=max(redundancy, 0), ransac=stats,
+    )
