@@ -318,12 +318,15 @@ def speed(trials: int, out: list[str]) -> list[str]:
     for n, limit in ((10, 1.5), (50, 2.0)):
         rng = np.random.default_rng(77 + n)
         fast, slow, cv, ici_err, ml_err, agree = [], [], [], [], [], []
-        for trial in range(trials):
-            p = random_problem(rng, n, sigma=1.0)
+        problems = [random_problem(rng, n, sigma=1.0) for _ in range(trials)]
+        estimates = []
+        for p in problems:  # timing: ici and OpenCV alternate, nothing else in between
             e, t_fast = _timed(estimate_pose, p.world, p.pixels, compiled=True)
             _, t_cv = _timed(cv2.solvePnP, p.world, p.pixels, p.intrinsics.K, None, flags=cv2.SOLVEPNP_SQPNP)
             fast.append(t_fast)
             cv.append(t_cv)
+            estimates.append(e)
+        for trial, (p, e) in enumerate(zip(problems, estimates)):  # then the Python path and the accuracy
             if trial % 4 == 0:  # the Python path is slow: every fourth scene
                 e_slow, t_slow = _timed(estimate_pose, p.world, p.pixels, compiled=False)
                 slow.append(t_slow)

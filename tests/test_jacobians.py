@@ -71,7 +71,8 @@ def test_whitened_invariant_residuals(motion: str) -> None:
 def test_reprojection_residuals_over_pose_and_each_intrinsics_option(option: str) -> None:
     model, state, problem = state_for('general', np.random.default_rng(4))
     k_true = problem.intrinsics
-    intrinsics = intrinsics_model(option, (k_true.u0, k_true.v0) if option == 'f' else None)
+    intrinsics = intrinsics_model(option, (k_true.u0, k_true.v0) if option == 'f' else None,
+                                  k_true if option == 'none' else None)
     k = intrinsics.initial(k_true) * 1.01  # off the optimum: every term of the Jacobian matters
 
     def residuals(d):

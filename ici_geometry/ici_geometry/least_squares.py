@@ -22,16 +22,27 @@ State = TypeVar('State')
 Evaluation = tuple[NDArray[np.float64], NDArray[np.float64]]  # residuals, Jacobian
 
 
+CONVERGED = 'converged'  # the last step changed the cost by less than the relative tolerance
+NO_DESCENT = 'no_descent'  # no damping gave a step that lowers the cost (a minimum to rounding, or a kink)
+MAX_ITERATIONS = 'max_iterations'  # stopped by the iteration cap while still descending: not a minimum yet
+
+
 @dataclass(frozen=True)
 class Fit(Generic[State]):
     state: State
     residuals: NDArray[np.float64]
     jacobian: NDArray[np.float64]
     iterations: int
+    status: str = CONVERGED  # how the fit ended: CONVERGED, NO_DESCENT or MAX_ITERATIONS
+    initial_cost: float = float('nan')
 
     @property
     def cost(self) -> float:
         return float(self.residuals @ self.residuals)
+
+    @property
+    def converged(self) -> bool:
+        return self.status != MAX_ITERATIONS
 
 
 def levenberg_marquardt(
@@ -43,19 +54,25 @@ def levenberg_marquardt(
     relative_tolerance: float = 1e-6,  # chi^2 ~ m at the optimum: smaller changes are statistically irrelevant
     invalid_start: str = 'the initial pose puts landmarks behind the camera',
 ) -> Fit[State]:
-    """Minimise |r(state)|^2. ``evaluate`` returns None for an invalid state (e.g. points behind)."""
+    """Minimise |r(state)|^2. ``evaluate`` returns None for an invalid state (e.g. points behind).
+
+    The result's ``status`` says how it ended (CONVERGED, NO_DESCENT, MAX_ITERATIONS); a fit
+    stopped by the cap is not at a minimum, and its covariance describes nothing.
+    """
     evaluation = evaluate(state)
     if evaluation is None:
         raise NoSolution(invalid_start)
     residuals, jacobian = evaluation
     cost = residuals @ residuals
+    initial_cost = float(cost)
     damping = 1e-4
     iteration = 0
+    status = MAX_ITERATIONS
     for iteration in range(1, max_iterations + 1):  # noqa: B007 - reported
         normal = jacobian.T @ jacobian
         gradient = -(jacobian.T @ residuals)
         diagonal = np.maximum(normal.diagonal(), 1e-12)
-        improved = False
+        improved = converged = False
         while damping < 1e12:
             # (J^T J + damping diag(J^T J)) step = -J^T r is positive definite: Cholesky (LAPACK posv)
             damped = normal.copy()
@@ -73,11 +90,16 @@ def levenberg_marquardt(
                 improved = True
                 break
             if trial is not None and trial_cost - cost <= relative_tolerance * cost:
-                break  # no better, but no worse than the tolerance either: at the minimum to rounding
+                converged = True  # no better, but no worse than the tolerance either: at the minimum to rounding
+                break
             damping *= 10.0
-        if not improved or converged:
+        if converged:
+            status = CONVERGED
             break
-    return Fit(state, residuals, jacobian, iteration)
+        if not improved:
+            status = NO_DESCENT
+            break
+    return Fit(state, residuals, jacobian, iteration, status, initial_cost)
 
 
 def parameter_covariance(fit: Fit, sigma: float) -> NDArray[np.float64]:

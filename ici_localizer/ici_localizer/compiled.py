@@ -83,7 +83,7 @@ def estimate_pose_compiled(world_points, pixels, ransac: RansacOptions | None, r
 
 
 def _estimate_ransac(kernels, world, image, options: RansacOptions, rng, prior, prior_sigma_px):
-    from ici_localizer.pose import PRIOR_MIN_INLIER_RATIO
+    from ici_localizer.pose import PRIOR_MIN_INLIER_RATIO, PRIOR_THRESHOLD_FACTOR
 
     n, sample_size = len(world), 5
     if n <= sample_size:
@@ -102,7 +102,7 @@ def _estimate_ransac(kernels, world, image, options: RansacOptions, rng, prior, 
         return kernels.ransac_general(
             world, image, uniforms, cap, options.threshold, options.confidence, options.min_iterations,
             options.min_inlier_ratio, options.local_optimization, use_prior, prior_R, prior_t, prior_k,
-            PRIOR_MIN_INLIER_RATIO)
+            PRIOR_MIN_INLIER_RATIO, PRIOR_THRESHOLD_FACTOR)
 
     # The Python path draws nothing when the prior holds: try it before drawing, to keep the streams equal.
     result = run(np.empty((0, sample_size))) if use_prior else None
@@ -130,6 +130,6 @@ def _estimate(kernels, R, t, k, covariance, cost, rows, iterations, solutions, w
     return PoseEstimate(
         R=R, t=t, fx=float(k[0]), fy=float(k[1]), u0=float(k[2]), v0=float(k[3]),
         covariance=sigma**2 * covariance, inliers=inliers, rms_px=float(kernels.inlier_rms(R, t, k, world, image, inliers)),
-        motion='general', unknown_intrinsics='fx fy u0 v0', iterations=int(iterations), solutions=int(solutions),
-        sigma_px=sigma, dof=max(redundancy, 0), ransac=stats,
+        motion='general', unknown_intrinsics='fx fy u0 v0', iterations=abs(int(iterations)), solutions=int(solutions),
+        sigma_px=sigma, dof=max(redundancy, 0), ransac=stats, converged=int(iterations) > 0,  # negative: capped
     )

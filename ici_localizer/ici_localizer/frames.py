@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from ici_geometry import implausibility
+from ici_geometry import Intrinsics, implausibility
 from ici_geometry.errors import IciError, InvalidInput
 from ici_geometry.least_squares import chi_square_quantile
 from ici_localizer.intrinsics import OPTIONS
@@ -39,6 +39,7 @@ class LocalizerSettings:
     motion: str = 'general'
     unknown_intrinsics: str = 'fx fy u0 v0'
     principal_point: tuple[float, float] | None = None  # used with unknown_intrinsics 'f' only
+    known_intrinsics: tuple[float, float, float, float] | None = None  # (fx, fy, u0, v0), used with 'none' only
     ransac_threshold_px: float | None = None
     min_landmarks: int = 6
     planar_height: float = 0.0
@@ -62,6 +63,12 @@ class LocalizerSettings:
             len(self.principal_point) == 2 and all(np.isfinite(c) for c in self.principal_point)
         ):
             raise InvalidInput(f'principal_point must be two finite numbers [u0, v0], got {list(self.principal_point)}')
+        if self.known_intrinsics is not None and not (
+            len(self.known_intrinsics) == 4 and all(np.isfinite(c) for c in self.known_intrinsics)
+            and self.known_intrinsics[0] > 0 and self.known_intrinsics[1] > 0
+        ):
+            raise InvalidInput(f'camera intrinsics must be [fx, fy, u0, v0] with positive focal lengths, got '
+                               f'{list(self.known_intrinsics)}')
         if self.ransac_threshold_px is not None and not self.ransac_threshold_px > 0:
             raise InvalidInput('ransac_threshold_px must be positive (or unset)')
         if not 0.0 <= self.min_inlier_ratio <= 1.0:
@@ -82,6 +89,9 @@ class LocalizerSettings:
         """Why a frame cannot be solved with these settings yet, or None."""
         if self.unknown_intrinsics == 'f' and self.principal_point is None:
             return "unknown_intrinsics 'f' needs principal_point [u0, v0]"
+        if self.unknown_intrinsics == 'none' and self.known_intrinsics is None:
+            return ("unknown_intrinsics 'none' needs the camera's intrinsics: parameter camera_intrinsics "
+                    '[fx, fy, u0, v0] or a calibrated CameraInfo on camera_info')
         return None
 
     def ignored(self) -> str | None:
@@ -96,7 +106,7 @@ class FrameOutcome:
     estimate: PoseEstimate | None
     # 'pose' or why not: 'layout', 'no_map', 'settings', 'duplicate_ids', 'too_few_landmarks', the
     # solver's verdict by exception type ('invalid_input', 'degenerate', 'no_solution'), or the
-    # evidence against a solution ('too_few_inliers', 'poor_fit', 'implausible_intrinsics')
+    # evidence against a solution ('not_converged', 'too_few_inliers', 'poor_fit', 'implausible_intrinsics')
     category: str
     reason: str
     known: int = 0
@@ -201,6 +211,7 @@ def localize_frame(
             points, pixels[known],
             motion=settings.motion, unknown_intrinsics=settings.unknown_intrinsics,
             principal_point=settings.principal_point if settings.unknown_intrinsics == 'f' else None,
+            known_intrinsics=Intrinsics(*settings.known_intrinsics) if settings.unknown_intrinsics == 'none' else None,
             ransac_threshold_px=settings.ransac_threshold_px, rng=rng, planar_height=settings.planar_height,
             min_inlier_ratio=settings.min_inlier_ratio, prior=prior if settings.tracking else None,
         )
@@ -214,6 +225,7 @@ def localize_frame(
 def evidence_against(estimate: PoseEstimate, n_known: int, settings: LocalizerSettings) -> tuple[str, str] | None:
     """(category, reason) if the data do not support ``estimate``, else None.
 
+    * convergence: a fit its iteration cap stopped is not at a minimum;
     * inliers: at least ``min_landmarks`` (with RANSAC at least MIN_RANSAC_CONSENSUS) and at least
       ``min_inlier_ratio`` of the known landmarks;
     * fit: the fit's own cost against the pixel noise sigma. Its residuals are whitened for unit
@@ -226,6 +238,9 @@ def evidence_against(estimate: PoseEstimate, n_known: int, settings: LocalizerSe
     * intrinsics: positive focal lengths, aspect within 2, and with the image size a focal length
       and principal point a real camera can have (:func:`ici_geometry.implausibility`).
     """
+    if not estimate.converged:
+        return 'not_converged', (f'the fit stopped at its iteration cap ({estimate.iterations}) before reaching a minimum: '
+                                 'its pose and covariance are not an estimate')
     inliers = int(estimate.inliers.sum())
     ratio = inliers / max(n_known, 1)
     needed = max(settings.min_landmarks, MIN_RANSAC_CONSENSUS if settings.ransac_threshold_px else 0)

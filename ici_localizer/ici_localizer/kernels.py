@@ -462,7 +462,10 @@ def _smallest_eigenvector(M):
         u = _cholesky_apply_inverse(L, u)
         u -= np.dot(u, v) * v
         u /= math.sqrt(np.dot(u, u))
-    rayleigh = np.dot(u, _mm(M, u.reshape(p, 1))[:, 0])
+    rayleigh = 0.0
+    for i in range(p):
+        for j in range(p):
+            rayleigh += u[i] * M[i, j] * u[j]
     return rayleigh > 1e-12 * trace, v
 
 
@@ -613,7 +616,8 @@ def _whitened_residuals(R, centre, world, base_i, base_k, others, observed, scal
 def _fit(R, t, world, pixels):
     """LM on the whitened invariants from (R, t), then the linear intrinsics.
 
-    Returns (status, R, t, k (4), unit covariance (6x6), cost, residual count, iterations).
+    Returns (status, R, t, k (4), unit covariance (6x6), cost, residual count, iterations), the
+    iterations negative when the iteration cap stopped the fit (least_squares.MAX_ITERATIONS).
     """
     n = world.shape[0]
     k = np.zeros(4)
@@ -628,6 +632,7 @@ def _fit(R, t, world, pixels):
     cost = residuals @ residuals
     damping = 1e-4
     iteration = 0
+    capped = True  # least_squares.MAX_ITERATIONS unless a break below
     for iteration in range(1, 51):  # least_squares.levenberg_marquardt, max_iterations 50
         normal = _gram(jacobian)
         gradient = -_tmv(jacobian, residuals)
@@ -656,9 +661,11 @@ def _fit(R, t, world, pixels):
                     improved = True
                     break
                 if trial_cost - cost <= 1e-6 * cost:
-                    break  # at the minimum to rounding (least_squares.levenberg_marquardt)
+                    converged = True  # at the minimum to rounding (least_squares.levenberg_marquardt)
+                    break
             damping *= 10.0
         if not improved or converged:
+            capped = False
             break
     t = -_mm(R, centre.reshape(3, 1))[:, 0]
     # intrinsics: u = fx a + u0, v = fy b + v0 by least squares (Sec. 4.1; intrinsics.IntrinsicsModel.fit)
@@ -680,7 +687,7 @@ def _fit(R, t, world, pixels):
     ok, covariance = _inverse_spd(_gram(jacobian))
     if not ok:
         return FALLBACK, R, t, k, covariance, 0.0, 0, 0
-    return OK, R, t, k, covariance, cost, residuals.shape[0], iteration
+    return OK, R, t, k, covariance, cost, residuals.shape[0], -iteration if capped else iteration
 
 
 @njit(cache=True)
@@ -793,7 +800,7 @@ def _subset(world, pixels, mask):
 
 @njit(cache=True)
 def ransac_general(world, pixels, uniforms, cap, threshold, confidence, min_iterations, min_inlier_ratio,
-                   local_optimization, has_prior, prior_R, prior_t, prior_k, prior_min_inlier_ratio):
+                   local_optimization, has_prior, prior_R, prior_t, prior_k, prior_min_inlier_ratio, prior_threshold_factor):
     """estimate_pose with RANSAC (and optionally a tracking prior) for general motion, fx fy u0 v0.
 
     Returns (status, R, t, k, unit covariance, cost, residual count, iterations, fitted mask,
@@ -814,16 +821,20 @@ def ransac_general(world, pixels, uniforms, cap, threshold, confidence, min_iter
     cost, rows, iterations = 0.0, 0, 0
     score = np.nan
     if has_prior:  # pose._prior_hypothesis
+        needed_ratio = max(min_inlier_ratio, prior_min_inlier_ratio)
         _reprojection_errors(prior_R, prior_t, prior_k, world, pixels, errors)
-        inliers = errors < threshold
-        count = inliers.sum()
-        if count > s and count / n >= max(min_inlier_ratio, prior_min_inlier_ratio):
-            w, p = _subset(world, pixels, inliers)
+        near = errors < prior_threshold_factor * threshold
+        count = near.sum()
+        if count > s and count / n >= needed_ratio:
+            w, p = _subset(world, pixels, near)
             status, R, t, k, covariance, cost, rows, iterations = _fit(prior_R.copy(), prior_t.copy(), w, p)
             if status == OK:
-                have_fit = True
-                fitted = inliers
-                stats[1], stats[2], stats[4] = count, 1, 1
+                _reprojection_errors(R, t, k, world, pixels, errors)
+                held = (errors < threshold).sum()
+                if held > s and held / n >= needed_ratio:
+                    have_fit = True
+                    fitted = near
+                    stats[1], stats[2], stats[4] = held, 1, 1
     if not have_fit:
         Rs = np.empty((4, 3, 3))
         ts = np.empty((4, 3))
@@ -923,7 +934,7 @@ def warm_up() -> dict[str, float]:
     solve_general(world[:5].copy(), pixels[:5].copy())
     solved = time.perf_counter()
     ransac_general(world, pixels, rng.random((8, 5)), 8, 2.0, 0.999, 0, 0.0, True, False,
-                   np.eye(3), np.zeros(3), np.zeros(4), 0.5)
+                   np.eye(3), np.zeros(3), np.zeros(4), 0.5, 3.0)
     return {'solve_s': solved - started, 'ransac_s': time.perf_counter() - solved}
 
 

@@ -5,8 +5,10 @@ through :mod:`ici_msgs_shim`, calls :func:`ici_localizer.frames.localize_frame`
 and publishes. Topics (relative, so they remap and namespace as usual):
 
 * subscribes ``landmarks`` (sensor_msgs/PointCloud2 id,u,v; sensor-data QoS, or reliable with
-  ``landmarks_reliable`` to process every frame of a replay) and,
-  when no ``map_file`` is set, ``landmark_map`` (PointCloud2 id,x,y,z; latched);
+  ``landmarks_reliable`` to process every frame of a replay),
+  when no ``map_file`` is set, ``landmark_map`` (PointCloud2 id,x,y,z; latched), and, for
+  ``unknown_intrinsics`` 'none' without ``camera_intrinsics``, ``camera_info`` (a calibrated
+  CameraInfo; its K is used, the pixels are taken as undistorted);
 * publishes ``pose`` (PoseStamped, the camera in ``map_frame``, stamped with the
   image time), ``pose_with_covariance`` (PoseWithCovarianceStamped, REP 103
   order), ``estimated_camera_info`` (CameraInfo of the per-frame intrinsics)
@@ -44,6 +46,7 @@ from ici_msgs_shim import (
     LayoutError,
     RclpyBackend,
     camera_info,
+    intrinsics_from_camera_info,
     landmark_map_from_cloud,
     load_landmark_map,
     observations_from_cloud,
@@ -52,7 +55,7 @@ from ici_msgs_shim import (
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN, diagnostic_array
 from ici_msgs_shim.node_parameters import DiagnosticsTimer, descriptor
 from ici_msgs_shim.poses import pose_with_covariance_stamped
-from ici_msgs_shim.qos import LATCHED, RELIABLE, QosSpec, SubscriptionHealth, to_rclpy
+from ici_msgs_shim.qos import LATCHED, RELIABLE, SENSOR_DATA, QosSpec, SubscriptionHealth, to_rclpy
 from ici_msgs_shim.runner import run_node
 
 BACKEND = RclpyBackend()
@@ -75,6 +78,9 @@ class LocalizerNode(Node):
         self.declare_parameter('unknown_intrinsics', 'fx fy u0 v0', descriptor(f'one of {list(OPTIONS)}', P.PARAMETER_STRING))
         self.declare_parameter('principal_point', Parameter.Type.DOUBLE_ARRAY,
                                descriptor("[u0, v0] in pixels; required with unknown_intrinsics 'f'", P.PARAMETER_DOUBLE_ARRAY))
+        self.declare_parameter('camera_intrinsics', Parameter.Type.DOUBLE_ARRAY,
+                               descriptor("[fx, fy, u0, v0] in pixels for unknown_intrinsics 'none'; unset: from the "
+                                          'camera_info topic', P.PARAMETER_DOUBLE_ARRAY))
         self.declare_parameter('ransac_threshold_px', 0.0, descriptor('RANSAC inlier threshold in pixels; 0 disables RANSAC',
                                                                       P.PARAMETER_DOUBLE, floating=(0.0, 1000.0)))
         self.declare_parameter('min_landmarks', 6, descriptor('frames with fewer known landmarks (or inliers) are rejected',
@@ -103,6 +109,7 @@ class LocalizerNode(Node):
                                                                       P.PARAMETER_INTEGER, read_only=True, integer=(1, 10000)))
 
         self.stats = LocalizerStats()
+        self._camera_info_intrinsics: tuple[float, float, float, float] | None = None  # latest calibrated camera_info
         self._rng = np.random.default_rng(self.get_parameter('ransac_seed').value)
         self.settings = self._settings_from({}, complete=True)  # a start-up combination must be usable
         if (note := self.settings.ignored()) is not None:
@@ -126,6 +133,8 @@ class LocalizerNode(Node):
         self.create_subscription(PointCloud2, 'landmarks', self._on_landmarks_with_info, to_rclpy(landmarks_qos),
                                  raw=True, event_callbacks=self.landmarks_health.event_callbacks())
         self.create_subscription(PointCloud2, 'landmark_map', self._on_map, to_rclpy(LATCHED), raw=True)
+        # best effort matches any camera driver's publisher; only used with unknown_intrinsics 'none'
+        self.create_subscription(CameraInfo, 'camera_info', self._on_camera_info, to_rclpy(SENSOR_DATA), raw=True)
         self._last_estimate = None
         self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._validate_parameters)
@@ -163,12 +172,15 @@ class LocalizerNode(Node):
         principal_point = self._value('principal_point', overrides)
         if principal_point is not None and len(principal_point) == 0:
             principal_point = None
+        known = self._value('camera_intrinsics', overrides)
+        known = tuple(float(c) for c in known) if known is not None and len(known) > 0 else self._camera_info_intrinsics
         threshold = float(self._value('ransac_threshold_px', overrides))
         width, height = int(self._value('image_width', overrides)), int(self._value('image_height', overrides))
         return LocalizerSettings(
             motion=self._value('motion', overrides),
             unknown_intrinsics=self._value('unknown_intrinsics', overrides),
             principal_point=tuple(float(c) for c in principal_point) if principal_point is not None else None,
+            known_intrinsics=known,
             ransac_threshold_px=threshold if threshold > 0 else None,
             min_landmarks=int(self._value('min_landmarks', overrides)),
             planar_height=float(self._value('planar_height', overrides)),
@@ -222,6 +234,21 @@ class LocalizerNode(Node):
                                                'landmark_map', self.settings)
         except Exception as exc:  # noqa: BLE001 - any bad map message is reported, never fatal
             self.get_logger().warning(f'ignoring landmark_map: {exc}')
+
+    def _on_camera_info(self, data: bytes) -> None:
+        """The camera's calibration for unknown_intrinsics 'none' (unless camera_intrinsics is set)."""
+        try:
+            _, _, intrinsics, _ = intrinsics_from_camera_info(deserialize_message(data, CameraInfo))
+            if abs(intrinsics.skew) > 1e-9 * intrinsics.fx:
+                raise InvalidInput(f'K has skew {intrinsics.skew:g}: this version models zero skew')
+        except Exception as exc:  # noqa: BLE001 - an uncalibrated or malformed CameraInfo is reported, never fatal
+            if self.settings.unknown_intrinsics == 'none':
+                self.get_logger().warning(f'ignoring camera_info: {exc}', throttle_duration_sec=10.0)
+            return
+        known = (intrinsics.fx, intrinsics.fy, intrinsics.u0, intrinsics.v0)
+        if known != self._camera_info_intrinsics:
+            self._camera_info_intrinsics = known
+            self.settings = self._settings_from({})
 
     def _on_landmarks_with_info(self, data: bytes, info: dict) -> None:
         """The subscription's callback: sequence gaps count skipped frames, the source time gives latency."""

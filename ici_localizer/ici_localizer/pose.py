@@ -28,6 +28,7 @@ from ici_localizer.intrinsics import IntrinsicsModel, intrinsics_model
 from ici_localizer.invariants import InvariantSystem
 from ici_localizer.minimal import CameraSolution, solve_p5_zero_skew
 from ici_localizer.motion import MOTION_DOF, CameraState, MotionModel, motion_model
+from ici_localizer.planar import planar_pose
 from ici_localizer.residuals import invariant_residuals, reprojection_residuals
 
 PLANARITY_TOLERANCE = 1e-6  # smallest / largest singular value of the centred landmarks
@@ -63,6 +64,7 @@ class PoseEstimate:
     sigma_px: float = field(default=float('nan'))  # pixel noise the covariance assumes (estimated if dof >= 3)
     dof: int = 0  # redundancy of the fit: its cost / sigma_px^2 is chi-square with dof degrees if the model holds
     ransac: RansacStats | None = None  # how the RANSAC search went (None without RANSAC; iterations 0: the prior held)
+    converged: bool = True  # False: the fit was stopped by its iteration cap, not at a minimum (covariance meaningless)
 
     @property
     def camera_center(self) -> NDArray[np.float64]:
@@ -80,7 +82,7 @@ def required_landmarks(motion: str, unknown_intrinsics: str) -> int:
     (2(n - 2) invariants remain for k = 4, Sec. 3.2), the rest must cover
     the motion's degrees of freedom.
     """
-    k = {'fx fy u0 v0': 4, 'f u0 v0': 3, 'f': 1}[unknown_intrinsics]
+    k = {'fx fy u0 v0': 4, 'f u0 v0': 3, 'f': 1, 'none': 0}[unknown_intrinsics]
     return math.ceil((MOTION_DOF[motion] + k) / 2)
 
 
@@ -106,21 +108,20 @@ def _validated(world_points: ArrayLike, pixels: ArrayLike) -> tuple[NDArray[np.f
     return world, image
 
 
-def _check_geometry(world: NDArray[np.float64], model: MotionModel, unknown: str) -> None:
+def _check_geometry(world: NDArray[np.float64], model: MotionModel, unknown: str) -> bool:
+    """Refuse configurations one view cannot solve; True if the landmarks are coplanar (and solvable)."""
     centred = world - world.mean(axis=0)
     singular = np.sqrt(np.maximum(np.linalg.eigvalsh(centred.T @ centred)[::-1], 0.0))
     if singular[1] < PLANARITY_TOLERANCE * singular[0]:
         raise Degenerate('degenerate geometry: the landmarks are collinear')
-    if model.name == 'general' and singular[2] < PLANARITY_TOLERANCE * singular[0]:
-        if unknown == 'fx fy u0 v0':
-            raise Degenerate(
-                'degenerate geometry: the landmarks are coplanar; one view of a plane cannot fix the pose '
-                'and four intrinsics (8 constraints for 10 unknowns)',
-            )
+    planar = bool(singular[2] < PLANARITY_TOLERANCE * singular[0])
+    if planar and model.name == 'general' and unknown in ('fx fy u0 v0', 'f u0 v0'):
+        count = 4 if unknown == 'fx fy u0 v0' else 3
         raise Degenerate(
-            'coplanar landmarks: solvable with these intrinsics in principle, but this version starts '
-            'from the DLT, which needs landmarks off a plane',
+            f'degenerate geometry: the landmarks are coplanar; one view of a plane (a homography, 8 constraints) '
+            f'cannot fix the pose and {count} intrinsics ({6 + count} unknowns): use unknown_intrinsics \'f\' or \'none\'',
         )
+    return planar
 
 
 def _fit_invariants(model: MotionModel, start: CameraState, world, pixels, literal: bool = False) -> Fit:
@@ -172,7 +173,8 @@ def reprojection_errors(R, t, intrinsics: Intrinsics, world, pixels) -> NDArray[
     return errors
 
 
-def _initial_cameras(model: MotionModel, world, pixels) -> tuple[list[CameraSolution | CameraState], int]:
+def _initial_cameras(model: MotionModel, intrinsics: IntrinsicsModel, world, pixels,
+                     planar: bool) -> tuple[list[CameraSolution | CameraState], int]:
     """Starting poses (with intrinsics where known) and the number of exact minimal solutions."""
     from ici_localizer.special_cases import closed_form_start
 
@@ -180,6 +182,15 @@ def _initial_cameras(model: MotionModel, world, pixels) -> tuple[list[CameraSolu
     if special is not None:
         return [special], 0
     n = len(world)
+    if model.name != 'general' and (planar or n < 6):
+        return heading_search_starts(model, world), 0
+    if intrinsics.name == 'none':
+        solutions = calibrated_poses(world, pixels, intrinsics.intrinsics(np.zeros(0)))
+        if not solutions:
+            raise NoSolution('no pose puts the landmarks in front of the calibrated camera')
+        return solutions, len(solutions) if n == 3 else 0
+    if planar:  # 'f' (the others are refused by _check_geometry)
+        return [planar_pose(world, pixels, principal_point=tuple(intrinsics.offset[2:]))], 0
     if n == 5:
         solutions = solve_p5_zero_skew(world, pixels)
         if not solutions:
@@ -188,9 +199,28 @@ def _initial_cameras(model: MotionModel, world, pixels) -> tuple[list[CameraSolu
     if n >= 6:
         K, R, t = dlt_pose(world, pixels)
         return [CameraSolution(R, t, Intrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2]))], 0
-    if model.name != 'general':
-        return heading_search_starts(model, world), 0
     raise InvalidInput(f'general motion needs at least 5 landmarks, got {n}')
+
+
+def calibrated_poses(world, pixels, intrinsics: Intrinsics) -> list[CameraSolution]:
+    """Poses of a calibrated camera: every P3P solution for 3 landmarks, OpenCV's SQPnP for more.
+
+    SQPnP (Terzakis and Lourakis 2020) is globally optimal for the algebraic cost, planar or not;
+    the reprojection fit that follows makes it maximum likelihood.
+    """
+    import cv2
+
+    K = intrinsics.K
+    try:
+        if len(world) == 3:
+            count, rvecs, tvecs = cv2.solveP3P(world, pixels, K, None, flags=cv2.SOLVEPNP_P3P)
+            candidates = [(cv2.Rodrigues(r)[0], np.asarray(t, float).ravel()) for r, t in zip(rvecs[:count], tvecs[:count])]
+        else:
+            ok, rvec, tvec = cv2.solvePnP(world, pixels, K, None, flags=cv2.SOLVEPNP_SQPNP)
+            candidates = [(cv2.Rodrigues(rvec)[0], tvec.ravel())] if ok else []
+    except cv2.error as exc:  # a degenerate sample (e.g. collinear points)
+        raise Degenerate(f'OpenCV could not solve the calibrated pose: {str(exc).strip().splitlines()[-1]}') from exc
+    return [CameraSolution(R, t, intrinsics) for R, t in candidates if np.all(world @ R[2] + t[2] > 0)]
 
 
 def heading_search_starts(model: MotionModel, world, headings: int = 16) -> list[CameraState]:
@@ -214,8 +244,8 @@ def heading_search_starts(model: MotionModel, world, headings: int = 16) -> list
     return starts
 
 
-def _solve(model, intrinsics, world, pixels) -> tuple[_Refined, int]:
-    starts, solutions = _initial_cameras(model, world, pixels)
+def _solve(model, intrinsics, world, pixels, planar: bool = False) -> tuple[_Refined, int]:
+    starts, solutions = _initial_cameras(model, intrinsics, world, pixels, planar)
     best = None
     for start in starts:
         if isinstance(start, CameraState):  # a search start: the intrinsics follow from the pose
@@ -238,7 +268,7 @@ def _solve(model, intrinsics, world, pixels) -> tuple[_Refined, int]:
 def _aspect_gap(refined: _Refined, intrinsics: IntrinsicsModel) -> float:
     """Tie-break between exact minimal solutions: prefer square-ish pixels."""
     k = intrinsics.intrinsics(refined.k)
-    return abs(math.log(abs(k.fy / k.fx))) if k.fx and k.fy else math.inf
+    return abs(math.log(abs(k.fy / k.fx))) if k.fx and k.fy else math.inf  # 0 for 'none' and 'f': no tie-break
 
 
 @dataclass(frozen=True)
@@ -249,27 +279,42 @@ class _Hypothesis:
 
 
 class PoseRansacEstimator:
-    """The pose problem as a RANSAC estimator (:mod:`ici_geometry.ransac`).
+    """The pose problem as a RANSAC estimator (:mod:`ici_geometry.ransac`), with each option's minimal solver.
 
-    Hypotheses come from the 5-point zero-skew solver and are put into the
-    caller's model before they are scored: the motion model's nearest state
-    (``state_from_pose``) and, for the reduced intrinsics options, the
-    intrinsics of that model fitted linearly to the sample (Sec. 4.1), so a
-    hypothesis is classified as the model it will be refined in. Five points
-    are minimal for four unknown intrinsics and for 'f u0 v0'; 'f' (4 would do,
-    P4Pf) and the constrained motions (whose closed forms need landmarks at
-    special places) draw five as well.
+    * four unknown intrinsics, 'f u0 v0', and 'f' off a plane: the 5-point zero-skew solver
+      (minimal for the first two; 'f' would need 4, P4Pf, which is not implemented);
+    * 'f' on a plane: the 4-point homography solver (:mod:`ici_localizer.planar`), minimal;
+    * 'none': P3P (3 points), minimal.
+
+    Hypotheses are put into the caller's model before they are scored: the motion model's
+    nearest state (``state_from_pose``) and, for the reduced intrinsics options, the intrinsics
+    of that model fitted linearly to the sample (Sec. 4.1), so a hypothesis is classified as the
+    model it will be refined in. The constrained motions draw the general solvers' samples (their
+    closed forms need landmarks at special places).
     """
 
-    sample_size = 5
-
-    def __init__(self, model: MotionModel, intrinsics: IntrinsicsModel, world, pixels) -> None:
+    def __init__(self, model: MotionModel, intrinsics: IntrinsicsModel, world, pixels, planar: bool = False) -> None:
         self.model, self.intrinsics, self.world, self.pixels = model, intrinsics, world, pixels
         self.data = len(world)
+        if intrinsics.name == 'none':
+            self.sample_size, self._solver = 3, self._calibrated
+        elif planar and intrinsics.name == 'f':
+            self.sample_size, self._solver = 4, self._planar_focal
+        else:
+            self.sample_size, self._solver = 5, solve_p5_zero_skew
+
+    def _calibrated(self, world, pixels) -> list[CameraSolution]:
+        return calibrated_poses(world, pixels, self.intrinsics.intrinsics(np.zeros(0)))
+
+    def _planar_focal(self, world, pixels) -> list[CameraSolution]:
+        try:
+            return [planar_pose(world, pixels, principal_point=tuple(self.intrinsics.offset[2:]))]
+        except NoSolution:  # no real focal length or points behind: no hypothesis from this sample
+            return []
 
     def generate(self, sample) -> list[_Hypothesis]:
         hypotheses = []
-        for solution in solve_p5_zero_skew(self.world[sample], self.pixels[sample]):
+        for solution in self._solver(self.world[sample], self.pixels[sample]):
             camera = self.model.state_from_pose(solution.R, solution.t)
             if self.intrinsics.name == 'fx fy u0 v0' and self.model.name == 'general':
                 k = np.array([solution.intrinsics.fx, solution.intrinsics.fy, solution.intrinsics.u0, solution.intrinsics.v0])
@@ -296,21 +341,33 @@ class PoseRansacEstimator:
 
 
 def _prior_hypothesis(estimator: PoseRansacEstimator, prior: PoseEstimate, options: RansacOptions):
-    """(fit, the landmarks it was fitted on): the previous pose refined on the landmarks it explains,
-    if it explains enough of them (tracking); else None."""
+    """(fit, the landmarks it was fitted on, its inliers) from the previous pose (tracking), or None.
+
+    The previous pose classifies with ``PRIOR_THRESHOLD_FACTOR`` times the threshold (the camera has
+    moved since; the first factor of the threshold schedule that follows), is refined on that set,
+    and holds if the refined pose explains ``PRIOR_MIN_INLIER_RATIO`` (and ``min_inlier_ratio``) of
+    the landmarks within the threshold itself.
+    """
     model, intrinsics = estimator.model, estimator.intrinsics
     if prior.motion != model.name or prior.unknown_intrinsics != intrinsics.name:
         return None
+    needed = max(options.min_inlier_ratio, PRIOR_MIN_INLIER_RATIO)
     k = intrinsics.initial(prior.intrinsics)
     hypothesis = _Hypothesis(model.state_from_pose(prior.R, prior.t), k)
-    inliers = estimator.errors(hypothesis) < options.threshold
-    if inliers.sum() <= estimator.sample_size or inliers.mean() < max(options.min_inlier_ratio, PRIOR_MIN_INLIER_RATIO):
+    near = estimator.errors(hypothesis) < PRIOR_THRESHOLD_FACTOR * options.threshold
+    if near.sum() <= estimator.sample_size or near.mean() < needed:
         return None
-    refined = estimator.refine(hypothesis, inliers)
-    return None if refined is None else (refined.refined, inliers)
+    refined = estimator.refine(hypothesis, near)
+    if refined is None:
+        return None
+    inliers = estimator.errors(refined) < options.threshold
+    if inliers.sum() <= estimator.sample_size or inliers.mean() < needed:
+        return None
+    return refined.refined, near, inliers
 
 
 PRIOR_MIN_INLIER_RATIO = 0.5  # a prior explaining fewer landmarks than this does not hold: sample instead
+PRIOR_THRESHOLD_FACTOR = 3.0
 
 
 def estimate_pose(
@@ -320,6 +377,7 @@ def estimate_pose(
     motion: str = 'general',
     unknown_intrinsics: str = 'fx fy u0 v0',
     principal_point: tuple[float, float] | None = None,
+    known_intrinsics: Intrinsics | None = None,
     ransac: RansacOptions | None = None,
     ransac_threshold_px: float | None = None,
     rng: np.random.Generator | int | None = None,
@@ -337,7 +395,11 @@ def estimate_pose(
         motion: ``general`` (6 DOF, n >= 5), ``rotation_z`` (Sec. 4.2), ``rotation_y``
             (Sec. 4.3), or ``planar`` (rotation about Y, centre at Y = ``planar_height``).
         unknown_intrinsics: ``fx fy u0 v0`` (the paper's case), ``f u0 v0`` (square
-            pixels) or ``f`` (square pixels, ``principal_point`` given).
+            pixels), ``f`` (square pixels, ``principal_point`` given) or ``none`` (a
+            calibrated camera, ``known_intrinsics`` given: a plain landmark localizer).
+            Coplanar landmarks (a wall, a board) are solved with ``f`` and ``none``, from
+            their homography; with more unknown intrinsics one view of a plane cannot
+            fix them, which is refused.
         ransac: if given, reject landmarks whose reprojection error exceeds its threshold
             (pixels) by RANSAC (:mod:`ici_geometry.ransac`); the statistics are in the
             result's ``ransac``.
@@ -362,7 +424,8 @@ def estimate_pose(
     """
     if ransac is None and ransac_threshold_px is not None:
         ransac = RansacOptions(threshold=float(ransac_threshold_px), min_inlier_ratio=min_inlier_ratio)
-    if motion == 'general' and unknown_intrinsics == 'fx fy u0 v0' and principal_point is None and compiled_path_enabled(compiled):
+    if (motion == 'general' and unknown_intrinsics == 'fx fy u0 v0' and principal_point is None and known_intrinsics is None
+            and compiled_path_enabled(compiled)):
         from ici_localizer.compiled import estimate_pose_compiled
 
         estimate = estimate_pose_compiled(world_points, pixels, ransac, rng, prior, prior_sigma_px)
@@ -370,31 +433,31 @@ def estimate_pose(
             return estimate
     world, image = _validated(world_points, pixels)
     model = motion_model(motion, planar_height)
-    intrinsics = intrinsics_model(unknown_intrinsics, principal_point)
+    intrinsics = intrinsics_model(unknown_intrinsics, principal_point, known_intrinsics)
     n, needed = len(world), required_landmarks(motion, unknown_intrinsics)
     if n < needed:
         raise InvalidInput(
             f'motion {motion!r} with unknown intrinsics {unknown_intrinsics!r} has {model.dof} + {intrinsics.count} '
             f'unknowns; {n} landmarks give {2 * n} measurements, at least {needed} landmarks are needed',
         )
-    _check_geometry(world, model, unknown_intrinsics)
+    planar = _check_geometry(world, model, unknown_intrinsics)
     if ransac is None:
-        refined, solutions = _solve(model, intrinsics, world, image)
+        refined, solutions = _solve(model, intrinsics, world, image, planar)
         return _result(model, intrinsics, refined, world, image, np.ones(n, dtype=bool), solutions, prior_sigma_px)
 
-    estimator = PoseRansacEstimator(model, intrinsics, world, image)
+    estimator = PoseRansacEstimator(model, intrinsics, world, image, planar)
     if n <= estimator.sample_size:
         raise InvalidInput(f'RANSAC needs more landmarks than the {estimator.sample_size} of a minimal sample, got {n}')
     tracked = _prior_hypothesis(estimator, prior, ransac) if prior is not None else None
     if tracked is not None:
-        (refined, fitted), solutions = tracked, 0
-        stats = RansacStats(0, int(fitted.sum()), float(fitted.mean()), 1, 0, 1, float('nan'))
+        (refined, fitted, held), solutions = tracked, 0
+        stats = RansacStats(0, int(held.sum()), float(held.mean()), 1, 0, 1, float('nan'))
     else:
         generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         found = run_ransac(estimator, ransac, generator)
         stats = found.stats
         if found.model.refined is None or found.refined_on is None:
-            refined, solutions = _solve(model, intrinsics, world[found.inliers], image[found.inliers])
+            refined, solutions = _solve(model, intrinsics, world[found.inliers], image[found.inliers], planar)
             fitted = found.inliers
         else:
             refined, solutions, fitted = found.model.refined, 0, found.refined_on
@@ -430,5 +493,5 @@ def _result(model, intrinsics, refined: _Refined, world, pixels, inliers, soluti
         R=camera.R, t=camera.t, fx=k.fx, fy=k.fy, u0=k.u0, v0=k.v0,
         covariance=covariance, inliers=inliers, rms_px=rms, motion=model.name,
         unknown_intrinsics=intrinsics.name, iterations=refined.fit.iterations,
-        solutions=solutions, sigma_px=sigma, dof=max(redundancy, 0), ransac=stats,
+        solutions=solutions, sigma_px=sigma, dof=max(redundancy, 0), ransac=stats, converged=refined.fit.converged,
     )

@@ -194,13 +194,16 @@ def random_parameter_value(rng, name: str):
     return choices[int(rng.integers(len(choices)))]()
 
 
+UNSET_ARRAYS = ('principal_point', 'camera_intrinsics')  # array parameters without a default
+
+
 def test_random_parameter_changes_never_break_the_localizer(localizer) -> None:
     from rclpy.parameter import Parameter
 
     rng = np.random.default_rng(11)
     good = good_frame()
     names = sorted(set(localizer._parameters) - {'use_sim_time', 'start_type_description_service'})
-    defaults = {name: localizer._parameters[name].value for name in names}  # principal_point: None (not set)
+    defaults = {name: localizer._parameters[name].value for name in names}  # UNSET_ARRAYS: None (not set)
     for k in range(CASES):
         picked = rng.choice(names, size=int(rng.integers(1, 4)), replace=False)
         parameters = [random_parameter_value(rng, str(name)) for name in picked]
@@ -210,7 +213,7 @@ def test_random_parameter_changes_never_break_the_localizer(localizer) -> None:
             localizer.set_parameters(parameters)
         localizer._on_landmarks(b'\x00garbage')  # still a counted rejection, whatever the settings
         assert localizer.stats.rejected['internal_error'] == 0
-    restore = [Parameter(n, Parameter.Type.DOUBLE_ARRAY, []) if n == 'principal_point' and v is None else Parameter(n, value=v)
+    restore = [Parameter(n, Parameter.Type.DOUBLE_ARRAY, []) if n in UNSET_ARRAYS and v is None else Parameter(n, value=v)
                for n, v in defaults.items() if n not in ('landmarks_reliable', 'landmarks_queue_depth')]
     assert localizer.set_parameters_atomically(restore).successful
     assert localizer.diagnostics.period_s > 0

@@ -28,7 +28,7 @@ pytestmark = pytest.mark.ros
 LOCALIZER_DYNAMIC = {
     'map_file', 'map_frame', 'motion', 'unknown_intrinsics', 'principal_point', 'ransac_threshold_px', 'ransac_seed',
     'min_landmarks', 'min_inlier_ratio', 'pixel_noise_px', 'planar_height', 'image_width', 'image_height',
-    'diagnostics_period_s', 'tracking',
+    'diagnostics_period_s', 'tracking', 'camera_intrinsics',
 }
 LOCALIZER_READ_ONLY = {'landmarks_reliable': True, 'landmarks_queue_depth': 50}
 SELFCALIB_DYNAMIC = {'max_relative_std', 'max_focal_variation', 'output_yaml', 'camera_name', 'diagnostics_period_s'}
@@ -194,6 +194,35 @@ def test_tracking_starts_from_the_previous_pose_and_can_be_turned_off(localizer_
     assert localize(localizer, frame)[1].ransac.iterations > 0
     assert set_one(localizer, 'tracking', True).successful
     assert set_one(localizer, 'ransac_threshold_px', 0.0).successful
+
+
+def test_a_calibrated_camera_from_parameters_or_from_camera_info(localizer_graph) -> None:
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+
+    from ici_geometry import Intrinsics
+    from ici_msgs_shim import camera_info
+
+    localizer, _, _ = localizer_graph
+    frame = wadham_frame()
+    estimated = localize(localizer, frame)[1]  # the four-unknown solve gives this view's intrinsics
+    assert set_one(localizer, 'unknown_intrinsics', 'none').successful
+    assert localize(localizer, frame)[0] == 0 and localizer.stats.rejected['settings'] == 1  # no intrinsics yet
+    assert 'camera_intrinsics' in localizer.stats.last_reason
+    known = [estimated.fx, estimated.fy, estimated.u0, estimated.v0]
+    assert set_one(localizer, 'camera_intrinsics', known).successful
+    published, calibrated = localize(localizer, frame)
+    assert published == 1 and calibrated.unknown_intrinsics == 'none' and calibrated.fx == estimated.fx
+    assert np.linalg.norm(calibrated.camera_center - estimated.camera_center) < 0.05 * np.linalg.norm(estimated.camera_center)
+    assert not set_one(localizer, 'camera_intrinsics', [1.0, 2.0, 3.0]).successful  # four numbers or none
+    # unset: the latest calibrated CameraInfo on camera_info is used
+    localizer.set_parameters([Parameter('camera_intrinsics', Parameter.Type.DOUBLE_ARRAY, [])])
+    assert localize(localizer, frame)[0] == 0
+    localizer._on_camera_info(serialize_message(camera_info(RclpyBackend(), 0, 'camera', Intrinsics(*known), (1024, 768))))
+    assert localize(localizer, frame)[0] == 1
+    localizer._on_camera_info(serialize_message(camera_info(RclpyBackend(), 0, 'camera', None, (1024, 768))))  # uncalibrated
+    assert localize(localizer, frame)[0] == 1  # ignored (logged); the last calibration stays
+    assert set_one(localizer, 'unknown_intrinsics', 'fx fy u0 v0').successful
 
 
 def test_map_file_switches_maps_and_clearing_it_falls_back_to_the_topic(localizer_graph) -> None:

@@ -40,8 +40,8 @@ def assert_same(fast: PoseEstimate, slow: PoseEstimate) -> None:
     assert abs(fast.rms_px - slow.rms_px) <= TOLERANCE * max(1.0, slow.rms_px)
     assert abs(fast.sigma_px - slow.sigma_px) <= TOLERANCE * max(1.0, slow.sigma_px)
     np.testing.assert_array_equal(fast.inliers, slow.inliers)
-    assert (fast.dof, fast.solutions, fast.motion, fast.unknown_intrinsics) == (
-        slow.dof, slow.solutions, slow.motion, slow.unknown_intrinsics)
+    assert (fast.dof, fast.solutions, fast.motion, fast.unknown_intrinsics, fast.converged) == (
+        slow.dof, slow.solutions, slow.motion, slow.unknown_intrinsics, slow.converged)
     if slow.ransac is None:
         assert fast.ransac is None
     else:

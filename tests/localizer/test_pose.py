@@ -219,7 +219,8 @@ def test_nan_duplicates_and_degenerate_geometry_are_rejected(rng) -> None:
     pixels, _ = project(p.intrinsics.K, p.R, p.t, flat)
     with pytest.raises(Degenerate, match='coplanar'):
         estimate_pose(flat, pixels)
-    with pytest.raises(Degenerate, match='coplanar landmarks: solvable'):  # not yet: says so plainly
+    # square pixels do not help: a plane's view fixes 2 of the intrinsics, not 3 (the planar tests)
+    with pytest.raises(Degenerate, match=r'coplanar; one view of a plane .* 3 intrinsics \(9 unknowns\)'):
         estimate_pose(flat, pixels, unknown_intrinsics='f u0 v0')
 
 
