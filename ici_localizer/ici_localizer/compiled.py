@@ -74,11 +74,10 @@ def estimate_pose_compiled(world_points, pixels, ransac: RansacOptions | None, r
     world, image = arrays
     n = len(world)
     if ransac is None:
-        status, R, t, k, covariance, cost, rows, iterations, solutions = kernels.solve_general(world, image)
+        status, R, t, covariance, values, solutions = kernels.solve_general(world, image, float(prior_sigma_px))
         if status != kernels.OK:
             return None
-        return _estimate(kernels, R, t, k, covariance, cost, rows, iterations, solutions, world, image,
-                         np.ones(n, dtype=bool), prior_sigma_px, None)
+        return _estimate(R, t, covariance, values, solutions, np.ones(n, dtype=bool), None)
     return _estimate_ransac(kernels, world, image, ransac, rng, prior, prior_sigma_px)
 
 
@@ -102,7 +101,7 @@ def _estimate_ransac(kernels, world, image, options: RansacOptions, rng, prior, 
         return kernels.ransac_general(
             world, image, uniforms, cap, options.threshold, options.confidence, options.min_iterations,
             options.min_inlier_ratio, options.local_optimization, use_prior, prior_R, prior_t, prior_k,
-            PRIOR_MIN_INLIER_RATIO, PRIOR_THRESHOLD_FACTOR)
+            PRIOR_MIN_INLIER_RATIO, PRIOR_THRESHOLD_FACTOR, float(prior_sigma_px))
 
     # The Python path draws nothing when the prior holds: try it before drawing, to keep the streams equal.
     result = run(np.empty((0, sample_size))) if use_prior else None
@@ -112,24 +111,26 @@ def _estimate_ransac(kernels, world, image, options: RansacOptions, rng, prior, 
         result = run(uniforms)
         if result[0] == kernels.NEED_MORE_SAMPLES:  # the rest, as the Python loop draws it; the loop reruns
             result = run(np.vstack([uniforms, draw_uniforms(generator, cap, sample_size, first=False)]))
-    status, R, t, k, covariance, cost, rows, iterations, fitted, counts, score = result
+    status, R, t, covariance, values, fitted, counts, score = result
     if status != kernels.OK:
         return None
-    samples, inliers, refinements, degenerate, hypotheses = (int(c) for c in counts)
+    samples, inliers, refinements, degenerate, hypotheses = counts.tolist()
     stats = RansacStats(samples, inliers, inliers / n, refinements, degenerate, hypotheses, float(score))
-    return _estimate(kernels, R, t, k, covariance, cost, rows, iterations, 0, world, image, fitted, prior_sigma_px, stats)
+    return _estimate(R, t, covariance, values, 0, fitted, stats)
 
 
-def _estimate(kernels, R, t, k, covariance, cost, rows, iterations, solutions, world, image, inliers, prior_sigma_px,
-              stats) -> PoseEstimate:
-    """pose._result for the kernels' output (general motion: the pose covariance needs no Jacobian)."""
-    from ici_localizer.pose import PoseEstimate
+@cache
+def _pose_estimate_type():
+    from ici_localizer.pose import PoseEstimate  # pose imports this module: resolved at first use
 
-    redundancy = rows - 6
-    sigma = float(np.sqrt(cost / redundancy)) if redundancy >= 3 else prior_sigma_px
-    return PoseEstimate(
-        R=R, t=t, fx=float(k[0]), fy=float(k[1]), u0=float(k[2]), v0=float(k[3]),
-        covariance=sigma**2 * covariance, inliers=inliers, rms_px=float(kernels.inlier_rms(R, t, k, world, image, inliers)),
-        motion='general', unknown_intrinsics='fx fy u0 v0', iterations=abs(int(iterations)), solutions=int(solutions),
-        sigma_px=sigma, dof=max(redundancy, 0), ransac=stats, converged=int(iterations) > 0,  # negative: capped
+    return PoseEstimate
+
+
+def _estimate(R, t, covariance, values, solutions, inliers, stats) -> PoseEstimate:  # noqa: N803
+    """The PoseEstimate of the kernels' output (their _summary: pose._result's numbers)."""
+    fx, fy, u0, v0, rms, sigma, dof, iterations, converged = values.tolist()
+    return _pose_estimate_type()(
+        R=R, t=t, fx=fx, fy=fy, u0=u0, v0=v0, covariance=covariance, inliers=inliers, rms_px=rms,
+        motion='general', unknown_intrinsics='fx fy u0 v0', iterations=int(iterations), solutions=int(solutions),
+        sigma_px=sigma, dof=int(dof), ransac=stats, converged=converged > 0.0,
     )

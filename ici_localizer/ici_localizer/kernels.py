@@ -35,7 +35,6 @@ NEED_MORE_SAMPLES = 2  # RANSAC used every uniform it was given before its stopp
 MIN_DEPTH = 1e-9  # as motion.MIN_DEPTH
 MAX_PIXEL = 1e6  # as pose.MAX_PIXEL
 PLANARITY_TOLERANCE = 1e-6  # as pose.PLANARITY_TOLERANCE
-MAX_DUPLICATE_SCAN = 400  # beyond this many landmarks the O(n^2) duplicate scan is left to the Python path
 
 
 # ---------------------------------------------------------------- small linear algebra
@@ -164,8 +163,6 @@ def _inverse_spd(A):
 @njit(cache=True)
 def _input_is_valid(world, pixels):
     n = world.shape[0]
-    if n > MAX_DUPLICATE_SCAN:
-        return False
     for i in range(n):
         for j in range(3):
             if not math.isfinite(world[i, j]):
@@ -173,12 +170,30 @@ def _input_is_valid(world, pixels):
         for j in range(2):
             if not math.isfinite(pixels[i, j]) or abs(pixels[i, j]) > MAX_PIXEL:
                 return False
-    for i in range(n):
-        for j in range(i + 1, n):
-            if world[i, 0] == world[j, 0] and world[i, 1] == world[j, 1] and world[i, 2] == world[j, 2]:
-                return False
-            if pixels[i, 0] == pixels[j, 0] and pixels[i, 1] == pixels[j, 1]:
-                return False
+    # duplicates (exact, as pose._validated): all pairs for small n, else sorted by one coordinate
+    if n <= 64:
+        for i in range(n):
+            for j in range(i + 1, n):
+                if world[i, 0] == world[j, 0] and world[i, 1] == world[j, 1] and world[i, 2] == world[j, 2]:
+                    return False
+                if pixels[i, 0] == pixels[j, 0] and pixels[i, 1] == pixels[j, 1]:
+                    return False
+    for points, width in ((world, 3), (pixels, 2)):
+        if n <= 64:
+            break
+        order = np.argsort(points[:, 0])
+        for a in range(n - 1):
+            i = order[a]
+            for b in range(a + 1, n):
+                j = order[b]
+                if points[j, 0] != points[i, 0]:
+                    break
+                same = True
+                for c in range(1, width):
+                    if points[i, c] != points[j, c]:
+                        same = False
+                if same:
+                    return False
     cx = cy = cz = 0.0
     for i in range(n):
         cx += world[i, 0]
@@ -470,14 +485,83 @@ def _smallest_eigenvector(M):
 
 
 @njit(cache=True)
+def _dlt_normal_matrix(world, pixels):
+    """(ok, A^T A (12x12), T^-1, U) of dlt.normalized_dlt without forming A.
+
+    A's rows are [X, 0, -u X] and [0, X, -v X] (X homogeneous and normalised), so
+    A^T A = [[S, 0, -S_u], [0, S, -S_v], [-S_u, -S_v, S_uv]] with S = sum X X^T,
+    S_u = sum u X X^T, S_v = sum v X X^T and S_uv = sum (u^2 + v^2) X X^T: a quarter of the work.
+    """
+    n = world.shape[0]
+    wc = np.zeros(3)
+    pc = np.zeros(2)
+    for i in range(n):
+        for j in range(3):
+            wc[j] += world[i, j]
+        pc[0] += pixels[i, 0]
+        pc[1] += pixels[i, 1]
+    wc /= n
+    pc /= n
+    ws = 0.0
+    ps = 0.0
+    for i in range(n):
+        for j in range(3):
+            ws += (world[i, j] - wc[j]) ** 2
+        ps += (pixels[i, 0] - pc[0]) ** 2 + (pixels[i, 1] - pc[1]) ** 2
+    world_scale, pixel_scale = math.sqrt(ws / n), math.sqrt(ps / n)
+    M = np.zeros((12, 12))
+    T_inv = np.zeros((3, 3))
+    U = np.zeros((4, 4))
+    if world_scale < 1e-12 or pixel_scale < 1e-12:
+        return False, M, T_inv, U
+    S = np.zeros((4, 4))
+    Su = np.zeros((4, 4))
+    Sv = np.zeros((4, 4))
+    Suv = np.zeros((4, 4))
+    X = np.ones(4)
+    for i in range(n):
+        for j in range(3):
+            X[j] = (world[i, j] - wc[j]) / world_scale
+        u = (pixels[i, 0] - pc[0]) / pixel_scale
+        v = (pixels[i, 1] - pc[1]) / pixel_scale
+        w = u * u + v * v
+        for a in range(4):
+            for b in range(a, 4):
+                product = X[a] * X[b]
+                S[a, b] += product
+                Su[a, b] += u * product
+                Sv[a, b] += v * product
+                Suv[a, b] += w * product
+    for a in range(4):
+        for b in range(a, 4):
+            for block in (S, Su, Sv, Suv):
+                block[b, a] = block[a, b]
+    for a in range(4):
+        for b in range(4):
+            M[a, b] = S[a, b]
+            M[4 + a, 4 + b] = S[a, b]
+            M[a, 8 + b] = M[8 + b, a] = -Su[a, b]
+            M[4 + a, 8 + b] = M[8 + b, 4 + a] = -Sv[a, b]
+            M[8 + a, 8 + b] = Suv[a, b]
+    T_inv[0, 0], T_inv[0, 2] = pixel_scale, pc[0]
+    T_inv[1, 1], T_inv[1, 2] = pixel_scale, pc[1]
+    T_inv[2, 2] = 1.0
+    for j in range(3):
+        U[j, j] = 1.0 / world_scale
+        U[j, 3] = -wc[j] / world_scale
+    U[3, 3] = 1.0
+    return True, M, T_inv, U
+
+
+@njit(cache=True)
 def _dlt_start(world, pixels):
     """(ok, R, t) of dlt.dlt_pose (the intrinsics of the DLT are not needed by the invariant fit)."""
-    ok, A, T_inv, U = _normalized_dlt(world, pixels)
+    ok, M, T_inv, U = _dlt_normal_matrix(world, pixels)
     R = np.empty((3, 3))
     t = np.empty(3)
     if not ok:
         return False, R, t
-    ok, vector = _smallest_eigenvector(_gram(A))
+    ok, vector = _smallest_eigenvector(M)
     if not ok:
         return False, R, t
     P = _mm(_mm(T_inv, vector.reshape(3, 4)), U)
@@ -747,14 +831,35 @@ def _solve(world, pixels):
 
 
 @njit(cache=True)
-def solve_general(world, pixels):
+def _summary(R, t, k, covariance, cost, rows, iterations, world, pixels, mask, prior_sigma):
+    """pose._result's numbers: (covariance for the estimated noise, [fx, fy, u0, v0, rms px, sigma px,
+    dof, iterations, converged]) - one array, so the caller unpacks Python floats in one call."""
+    redundancy = rows - 6
+    sigma = math.sqrt(cost / redundancy) if redundancy >= 3 else prior_sigma
+    values = np.empty(9)
+    values[0], values[1], values[2], values[3] = k[0], k[1], k[2], k[3]
+    values[4] = inlier_rms(R, t, k, world, pixels, mask)
+    values[5] = sigma
+    values[6] = max(redundancy, 0)
+    values[7] = abs(iterations)
+    values[8] = 1.0 if iterations > 0 else 0.0  # negative iterations: stopped by the cap
+    return sigma * sigma * covariance, values
+
+
+@njit(cache=True)
+def solve_general(world, pixels, prior_sigma):
     """estimate_pose without RANSAC for general motion and unknown fx, fy, u0, v0.
 
-    Returns (status, R, t, k, unit covariance, cost, residual count, iterations, exact solutions).
+    Returns (status, R, t, covariance, values (see _summary), exact solutions).
     """
     if world.shape[0] < 5 or not _input_is_valid(world, pixels):
-        return FALLBACK, np.eye(3), np.zeros(3), np.zeros(4), np.zeros((6, 6)), 0.0, 0, 0, 0
-    return _solve(world, pixels)
+        return FALLBACK, np.eye(3), np.zeros(3), np.zeros((6, 6)), np.zeros(9), 0
+    status, R, t, k, covariance, cost, rows, iterations, solutions = _solve(world, pixels)
+    if status != OK:
+        return FALLBACK, R, t, covariance, np.zeros(9), 0
+    mask = np.ones(world.shape[0], dtype=np.bool_)
+    scaled, values = _summary(R, t, k, covariance, cost, rows, iterations, world, pixels, mask, prior_sigma)
+    return OK, R, t, scaled, values, solutions
 
 
 # ---------------------------------------------------------------- RANSAC (ici_geometry.ransac with pose.PoseRansacEstimator)
@@ -800,10 +905,11 @@ def _subset(world, pixels, mask):
 
 @njit(cache=True)
 def ransac_general(world, pixels, uniforms, cap, threshold, confidence, min_iterations, min_inlier_ratio,
-                   local_optimization, has_prior, prior_R, prior_t, prior_k, prior_min_inlier_ratio, prior_threshold_factor):
+                   local_optimization, has_prior, prior_R, prior_t, prior_k, prior_min_inlier_ratio, prior_threshold_factor,
+                   prior_sigma):
     """estimate_pose with RANSAC (and optionally a tracking prior) for general motion, fx fy u0 v0.
 
-    Returns (status, R, t, k, unit covariance, cost, residual count, iterations, fitted mask,
+    Returns (status, R, t, covariance, values (see _summary), fitted mask,
     stats = [iterations, inliers, refinements, degenerate, hypotheses], score).
     """
     n, s = world.shape[0], 5
@@ -812,7 +918,7 @@ def ransac_general(world, pixels, uniforms, cap, threshold, confidence, min_iter
     errors = np.empty(n)
     empty = (np.eye(3), np.zeros(3), np.zeros(4), np.zeros((6, 6)))
     if n <= s or not _input_is_valid(world, pixels):
-        return FALLBACK, empty[0], empty[1], empty[2], empty[3], 0.0, 0, 0, fitted, stats, 0.0
+        return FALLBACK, empty[0], empty[1], empty[3], np.zeros(9), fitted, stats, 0.0
     have_fit = False
     R = np.eye(3)
     t = np.zeros(3)
@@ -852,7 +958,7 @@ def ransac_general(world, pixels, uniforms, cap, threshold, confidence, min_iter
         sample_pixels = np.empty((s, 2))
         while iteration < max(min(needed, cap), min_iterations):
             if iteration == uniforms.shape[0]:
-                return NEED_MORE_SAMPLES, empty[0], empty[1], empty[2], empty[3], 0.0, 0, 0, fitted, stats, 0.0
+                return NEED_MORE_SAMPLES, empty[0], empty[1], empty[3], np.zeros(9), fitted, stats, 0.0
             for i in range(n):
                 pool[i] = i
             for j in range(s):  # ransac.sample_indices
@@ -888,7 +994,7 @@ def ransac_general(world, pixels, uniforms, cap, threshold, confidence, min_iter
                             best_refined = True
                 needed = _required_iterations(best_inliers.sum(), n, s, confidence)
         if not have_best or best_inliers.sum() <= s:
-            return FALLBACK, empty[0], empty[1], empty[2], empty[3], 0.0, 0, 0, fitted, stats, 0.0
+            return FALLBACK, empty[0], empty[1], empty[3], np.zeros(9), fitted, stats, 0.0
         stats[0], stats[1], stats[2], stats[3], stats[4] = iteration, best_inliers.sum(), refinements, degenerate, hypotheses
         score = best_score
         if best_refined:
@@ -897,7 +1003,7 @@ def ransac_general(world, pixels, uniforms, cap, threshold, confidence, min_iter
             w, p = _subset(world, pixels, best_inliers)
             status, R, t, k, covariance, cost, rows, iterations, _ = _solve(w, p)
             if status != OK:
-                return FALLBACK, empty[0], empty[1], empty[2], empty[3], 0.0, 0, 0, fitted, stats, 0.0
+                return FALLBACK, empty[0], empty[1], empty[3], np.zeros(9), fitted, stats, 0.0
             fitted = best_inliers
     # the threshold schedule of estimate_pose (LO-RANSAC's re-classification)
     factors = (3.0, 2.0, 1.0, 1.0, 1.0)
@@ -920,8 +1026,9 @@ def ransac_general(world, pixels, uniforms, cap, threshold, confidence, min_iter
         w, p = _subset(world, pixels, fitted)
         status, R, t, k, covariance, cost, rows, iterations = _fit(R.copy(), t.copy(), w, p)
         if status != OK:
-            return FALLBACK, empty[0], empty[1], empty[2], empty[3], 0.0, 0, 0, fitted, stats, 0.0
-    return OK, R, t, k, covariance, cost, rows, iterations, fitted, stats, score
+            return FALLBACK, empty[0], empty[1], empty[3], np.zeros(9), fitted, stats, 0.0
+    scaled, values = _summary(R, t, k, covariance, cost, rows, iterations, world, pixels, fitted, prior_sigma)
+    return OK, R, t, scaled, values, fitted, stats, score
 
 
 def warm_up() -> dict[str, float]:
@@ -930,11 +1037,11 @@ def warm_up() -> dict[str, float]:
     rng = np.random.default_rng(0)
     world = rng.uniform(-1.0, 1.0, (12, 3)) + np.array([0.0, 0.0, 6.0])
     pixels = 500.0 * world[:, :2] / world[:, 2:] + 320.0
-    solve_general(world, pixels)
-    solve_general(world[:5].copy(), pixels[:5].copy())
+    solve_general(world, pixels, 1.0)
+    solve_general(world[:5].copy(), pixels[:5].copy(), 1.0)
     solved = time.perf_counter()
     ransac_general(world, pixels, rng.random((8, 5)), 8, 2.0, 0.999, 0, 0.0, True, False,
-                   np.eye(3), np.zeros(3), np.zeros(4), 0.5, 3.0)
+                   np.eye(3), np.zeros(3), np.zeros(4), 0.5, 3.0, 1.0)
     return {'solve_s': solved - started, 'ransac_s': time.perf_counter() - solved}
 
 
