@@ -30,6 +30,8 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
+	@# the localizer's tests once more on the Python path, the compiled kernels' oracle
+	ICI_COMPILED=0 $(BIN)/python -m pytest -q tests/localizer
 
 # Benchmarks: install the pinned benchmark-only extra, then print and record the tables in bench/.
 bench: $(STAMP)

@@ -242,7 +242,7 @@ def main() -> int:
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     graph = Graph()
-    targets = []  # the issue's target: at 100 Hz with 50 landmarks every frame posed and p99 < 10 ms
+    targets = []  # the target (issue 10): at 100 Hz with 50 landmarks every frame posed and p99 < 5 ms
     header = ['| self-calibration | RANSAC | rate | landmarks | frames | posed | latency p50 | p99 | max | node p99 '
               '| skipped (queue) | localizer CPU | RSS |', '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     rows = []
@@ -260,7 +260,7 @@ def main() -> int:
                                     f'| {r["rss"]:.0f} MB |')
                         print(rows[-1], flush=True)
                         if rate == 100 and size == 50:
-                            met = r['posed'] == 1.0 and r['p99'] < 10.0
+                            met = r['posed'] == 1.0 and r['p99'] < 5.0
                             targets.append(f'- self-calibration {"running" if selfcalib else "off"}, RANSAC '
                                            f'{"3 px" if ransac else "off"}: {100 * r["posed"]:.1f}% posed, p99 '
                                            f'{r["p99"]:.1f} ms (node {r["node_p99"]:.1f} ms): {"met" if met else "not met"}')
@@ -273,13 +273,15 @@ def main() -> int:
         f'{os.cpu_count()} cores. {__doc__.split(chr(10), 2)[2].split("Prints")[0].strip()}',
         '',
         *header, *rows, '',
-        'Target at 100 Hz with 50 landmarks (every frame posed, p99 < 10 ms):', '', *targets, '',
+        'Target at 100 Hz with 50 landmarks (every frame posed, publish-to-pose p99 < 5 ms):', '', *targets, '',
         'Under overload (300 Hz) the latency stays bounded, about 20-25 ms: the 5-deep sensor-data queue keeps the '
         'newest frames and the node counts the others (`skipped_frames` in its diagnostics, the skipped column). '
         'Latencies include the DDS trip on this 2-core machine shared by the generator, the listener and the nodes; '
         'rare stalls of this VM (up to 200-300 ms in other runs) show in the round-trip max of single rows, not in the node\'s own p99. '
-        'The solver itself takes 1-2 ms per frame without RANSAC and 3 ms with it (50 landmarks); the compiled path '
-        '(numba kernels for the 5-point solver and the fits) is what RANSAC at 100 Hz needs to reach 10 ms.', '',
+        'The solver runs on the compiled path (numba kernels, bench/pose_speed.md): about 0.05 ms per frame without '
+        'RANSAC and 0.06 ms with it once tracking holds (1 ms when it samples, 50 landmarks), so the latency is '
+        'mostly the DDS trip and the rclpy callback on this shared 2-core machine.' '
+        'The localizer's RSS is 227 MB, 123 MB more than before the compiled path: numba and its LLVM (llvmlite) are loaded with the cached kernels. Where memory matters more than speed, ICI_COMPILED=0 runs the Python path and numba is not imported.', '',
     ]
     if soak_rows:
         lines += ['## Soak: 100 Hz, 50 landmarks, RANSAC, self-calibration running', '',

@@ -215,43 +215,29 @@ def _input_is_valid(world, pixels):
 
 
 @njit(cache=True)
-def _normalized_dlt(world, pixels):
-    """(ok, A (2n, 12), T^-1 (3x3), U (4x4)) as dlt.normalized_dlt."""
+def _hartley(world, pixels):
+    """(ok, world centre, pixel centre, world scale, pixel scale, T^-1, U): dlt.normalized_dlt's similarities."""
     n = world.shape[0]
     wc = np.zeros(3)
     pc = np.zeros(2)
     for i in range(n):
-        wc += world[i]
-        pc += pixels[i]
+        for j in range(3):
+            wc[j] += world[i, j]
+        pc[0] += pixels[i, 0]
+        pc[1] += pixels[i, 1]
     wc /= n
     pc /= n
-    X = np.ones((n, 4))
-    x = np.empty((n, 2))
     ws = 0.0
     ps = 0.0
     for i in range(n):
         for j in range(3):
-            X[i, j] = world[i, j] - wc[j]
-            ws += X[i, j] * X[i, j]
-        for j in range(2):
-            x[i, j] = pixels[i, j] - pc[j]
-            ps += x[i, j] * x[i, j]
-    world_scale, pixel_scale = math.sqrt(ws / n), math.sqrt(ps / n)
-    A = np.zeros((2 * n, 12))
+            ws += (world[i, j] - wc[j]) ** 2
+        ps += (pixels[i, 0] - pc[0]) ** 2 + (pixels[i, 1] - pc[1]) ** 2
+    world_scale, pixel_scale = math.sqrt(ws / n), math.sqrt(ps / n)  # RMS distances to the centroids
     T_inv = np.zeros((3, 3))
     U = np.zeros((4, 4))
     if world_scale < 1e-12 or pixel_scale < 1e-12:
-        return False, A, T_inv, U
-    for i in range(n):
-        for j in range(3):
-            X[i, j] /= world_scale
-        x[i, 0] /= pixel_scale
-        x[i, 1] /= pixel_scale
-        for j in range(4):
-            A[2 * i, j] = X[i, j]
-            A[2 * i + 1, 4 + j] = X[i, j]
-            A[2 * i, 8 + j] = -x[i, 0] * X[i, j]
-            A[2 * i + 1, 8 + j] = -x[i, 1] * X[i, j]
+        return False, wc, pc, world_scale, pixel_scale, T_inv, U
     T_inv[0, 0], T_inv[0, 2] = pixel_scale, pc[0]
     T_inv[1, 1], T_inv[1, 2] = pixel_scale, pc[1]
     T_inv[2, 2] = 1.0
@@ -259,6 +245,33 @@ def _normalized_dlt(world, pixels):
         U[j, j] = 1.0 / world_scale
         U[j, 3] = -wc[j] / world_scale
     U[3, 3] = 1.0
+    return True, wc, pc, world_scale, pixel_scale, T_inv, U
+
+
+@njit(cache=True)
+def _normalized_point(world, pixels, i, wc, pc, world_scale, pixel_scale, X):
+    """Landmark i in the normalised frames: X[:3] in place (X[3] = 1), (u, v) returned."""
+    for j in range(3):
+        X[j] = (world[i, j] - wc[j]) / world_scale
+    return (pixels[i, 0] - pc[0]) / pixel_scale, (pixels[i, 1] - pc[1]) / pixel_scale
+
+
+@njit(cache=True)
+def _normalized_dlt(world, pixels):
+    """(ok, A (2n, 12), T^-1 (3x3), U (4x4)) as dlt.normalized_dlt."""
+    n = world.shape[0]
+    ok, wc, pc, world_scale, pixel_scale, T_inv, U = _hartley(world, pixels)
+    A = np.zeros((2 * n, 12))
+    if not ok:
+        return False, A, T_inv, U
+    X = np.ones(4)
+    for i in range(n):
+        u, v = _normalized_point(world, pixels, i, wc, pc, world_scale, pixel_scale, X)
+        for j in range(4):
+            A[2 * i, j] = X[j]
+            A[2 * i + 1, 4 + j] = X[j]
+            A[2 * i, 8 + j] = -u * X[j]
+            A[2 * i + 1, 8 + j] = -v * X[j]
     return True, A, T_inv, U
 
 
@@ -493,26 +506,9 @@ def _dlt_normal_matrix(world, pixels):
     S_u = sum u X X^T, S_v = sum v X X^T and S_uv = sum (u^2 + v^2) X X^T: a quarter of the work.
     """
     n = world.shape[0]
-    wc = np.zeros(3)
-    pc = np.zeros(2)
-    for i in range(n):
-        for j in range(3):
-            wc[j] += world[i, j]
-        pc[0] += pixels[i, 0]
-        pc[1] += pixels[i, 1]
-    wc /= n
-    pc /= n
-    ws = 0.0
-    ps = 0.0
-    for i in range(n):
-        for j in range(3):
-            ws += (world[i, j] - wc[j]) ** 2
-        ps += (pixels[i, 0] - pc[0]) ** 2 + (pixels[i, 1] - pc[1]) ** 2
-    world_scale, pixel_scale = math.sqrt(ws / n), math.sqrt(ps / n)
+    ok, wc, pc, world_scale, pixel_scale, T_inv, U = _hartley(world, pixels)
     M = np.zeros((12, 12))
-    T_inv = np.zeros((3, 3))
-    U = np.zeros((4, 4))
-    if world_scale < 1e-12 or pixel_scale < 1e-12:
+    if not ok:
         return False, M, T_inv, U
     S = np.zeros((4, 4))
     Su = np.zeros((4, 4))
@@ -520,10 +516,7 @@ def _dlt_normal_matrix(world, pixels):
     Suv = np.zeros((4, 4))
     X = np.ones(4)
     for i in range(n):
-        for j in range(3):
-            X[j] = (world[i, j] - wc[j]) / world_scale
-        u = (pixels[i, 0] - pc[0]) / pixel_scale
-        v = (pixels[i, 1] - pc[1]) / pixel_scale
+        u, v = _normalized_point(world, pixels, i, wc, pc, world_scale, pixel_scale, X)
         w = u * u + v * v
         for a in range(4):
             for b in range(a, 4):
@@ -543,13 +536,6 @@ def _dlt_normal_matrix(world, pixels):
             M[a, 8 + b] = M[8 + b, a] = -Su[a, b]
             M[4 + a, 8 + b] = M[8 + b, 4 + a] = -Sv[a, b]
             M[8 + a, 8 + b] = Suv[a, b]
-    T_inv[0, 0], T_inv[0, 2] = pixel_scale, pc[0]
-    T_inv[1, 1], T_inv[1, 2] = pixel_scale, pc[1]
-    T_inv[2, 2] = 1.0
-    for j in range(3):
-        U[j, j] = 1.0 / world_scale
-        U[j, 3] = -wc[j] / world_scale
-    U[3, 3] = 1.0
     return True, M, T_inv, U
 
 

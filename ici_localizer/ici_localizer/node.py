@@ -37,7 +37,7 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, PointCloud2
 
 from ici_geometry.errors import InvalidInput
-from ici_localizer.compiled import warm_up
+from ici_localizer.compiled import compiled_path_enabled, warm_up
 from ici_localizer.frames import LocalizerSettings, LocalizerStats, localize_frame, rejected
 from ici_localizer.intrinsics import OPTIONS
 from ici_localizer.motion import MOTION_DOF
@@ -142,11 +142,10 @@ class LocalizerNode(Node):
 
     def _compile_kernels(self) -> None:
         """Compile or load the numba kernels before subscribing, so the first frame is not seconds late."""
-        times = warm_up()
-        if times is None:
-            self.get_logger().info('numba not available: poses are solved by the Python path')
-        else:
-            self.get_logger().info(f'compiled kernels ready in {sum(times.values()):.2f} s')
+        if not compiled_path_enabled():
+            self.get_logger().info('poses are solved by the Python path (ICI_COMPILED=0, or numba is not installed)')
+            return
+        self.get_logger().info(f'compiled kernels ready in {sum(warm_up().values()):.2f} s')
 
     @property
     def landmark_map(self) -> LandmarkMap | None:

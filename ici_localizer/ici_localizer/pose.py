@@ -250,6 +250,8 @@ def _solve(model, intrinsics, world, pixels, planar: bool = False) -> tuple[_Ref
     for start in starts:
         if isinstance(start, CameraState):  # a search start: the intrinsics follow from the pose
             state, k0 = start, None
+        elif intrinsics.name == 'fx fy u0 v0':  # the invariant fit does not use them: the intrinsics follow from the pose
+            state, k0 = model.state_from_pose(start.R, start.t), None
         else:
             state, k0 = model.state_from_pose(start.R, start.t), intrinsics.initial(start.intrinsics)
         try:
