@@ -335,8 +335,9 @@ def speed(trials: int, out: list[str]) -> list[str]:
             ml_err.append(rotation_angle_deg(ml_resection(Case(p, 1.0))[0], p.R))
         ratio = np.median(fast) / np.median(cv)
         accuracy = np.median(ici_err) / np.median(ml_err)
-        out.append(f'| general solve, n = {n}, sigma 1 px (OpenCV: SQPNP, true K) | {np.median(fast):.0f} | {np.median(slow):.0f} '
-                   f'| {np.median(cv):.0f} | {ratio:.2f}x | {np.median(ici_err):.3f} | {np.median(ml_err):.3f} | {accuracy:.3f}x |')
+        out.append(f'| general solve, n = {n}, sigma 1 px (OpenCV: SQPNP, true K) | {np.median(fast):.0f} '
+                   f'| {np.median(slow):.0f} | {np.median(cv):.0f} | {ratio:.2f}x | {np.median(ici_err):.3f} '
+                   f'| {np.median(ml_err):.3f} | {accuracy:.3f}x |')
         summary.append(f'| general solve n = {n}: at most {limit}x SQPNP (true K) | {ratio:.2f}x ({np.median(fast):.0f} vs '
                        f'{np.median(cv):.0f} us; Python path {np.median(slow):.0f} us); compiled = Python to {max(agree):.0e} |')
         summary.append(f'| general solve n = {n}: accuracy within 1.05x of ML | {accuracy:.3f}x |')

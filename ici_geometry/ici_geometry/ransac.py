@@ -72,7 +72,8 @@ class RansacOptions:
         if self.min_inlier_ratio <= 0.0:
             return self.max_iterations
         inliers = math.ceil(self.min_inlier_ratio * data)
-        return max(self.min_iterations, min(self.max_iterations, required_iterations(inliers, data, sample_size, self.confidence)))
+        needed = required_iterations(inliers, data, sample_size, self.confidence)
+        return max(self.min_iterations, min(self.max_iterations, needed))
 
 
 @dataclass(frozen=True)

@@ -726,7 +726,8 @@ def _fit(R, t, world, pixels):
                 trial_cost = trial_residuals @ trial_residuals
                 if trial_cost < cost:
                     converged = cost - trial_cost <= 1e-6 * cost
-                    R, centre, residuals, jacobian, cost = candidate_R, candidate_centre, trial_residuals, trial_jacobian, trial_cost
+                    R, centre, cost = candidate_R, candidate_centre, trial_cost
+                    residuals, jacobian = trial_residuals, trial_jacobian
                     damping = max(damping / 10.0, 1e-12)
                     improved = True
                     break
@@ -808,7 +809,8 @@ def _solve(world, pixels):
         if status != OK:
             continue
         tolerance = 1e-12 * max(best_cost, 1.0)
-        if not found or cost < best_cost - tolerance or (abs(cost - best_cost) <= tolerance and _aspect_gap(k) < _aspect_gap(best_k)):
+        tie = abs(cost - best_cost) <= tolerance and _aspect_gap(k) < _aspect_gap(best_k)
+        if not found or cost < best_cost - tolerance or tie:
             found = True
             best_R, best_t, best_k, best_cov, best_cost, best_rows, best_iterations = R, t, k, cov, cost, rows, iterations
     if not found:

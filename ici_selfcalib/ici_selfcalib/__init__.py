@@ -13,9 +13,9 @@ keyframes from landmark tracks or images and publishes CameraInfo.
 from ici_selfcalib.calibration import Calibration, self_calibrate
 from ici_selfcalib.fundamental import FundamentalEstimate, estimate_fundamental
 from ici_selfcalib.images import calibrate_from_images
-from ici_selfcalib.tracks import calibrate_from_tracks
+from ici_selfcalib.tracks import SelfCalibrationOptions, calibrate_from_tracks
 
 __all__ = [
-    'Calibration', 'FundamentalEstimate', 'calibrate_from_images', 'calibrate_from_tracks', 'estimate_fundamental',
-    'self_calibrate',
+    'Calibration', 'FundamentalEstimate', 'SelfCalibrationOptions', 'calibrate_from_images', 'calibrate_from_tracks',
+    'estimate_fundamental', 'self_calibrate',
 ]

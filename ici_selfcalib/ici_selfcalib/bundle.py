@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 
 from ici_geometry import rotation_from_rotvec
 from ici_geometry.errors import NoSolution, Refuted
-from ici_geometry.least_squares import chi_square_quantile
+from ici_geometry.least_squares import CAUCHY_SCALE, LMOptions, Nielsen, chi_square_quantile, levenberg_marquardt, robust_sigma
 from ici_selfcalib.calibration import Calibration
 from ici_selfcalib.essential import motion_from_fundamental, triangulate_views
 from ici_selfcalib.kruppa import ImageFrame
@@ -290,12 +290,70 @@ class _NormalEquations:
         return d_c, d_p
 
 
+@dataclass(frozen=True)
+class _BundleProblem:
+    """What stays fixed while the bundle adjustment moves (intrinsics, poses, points, focal scales)."""
+
+    cam: NDArray[np.intp]
+    pt: NDArray[np.intp]
+    uv: NDArray[np.float64]
+    keep: NDArray[np.intp]
+    n_cams: int
+    n_pts: int
+    q: int  # shared intrinsics
+    c: int  # parameters per camera
+    c_scale: float  # Cauchy scale (px)
+
+    def linearize(self, state) -> _BundleLinearization:
+        return _BundleLinearization(self, state)
+
+    def retract(self, state, step):
+        intr, Rs, ts, X, scales = state
+        d_c, d_p = step
+        d_pose = d_c[self.q:].reshape(self.n_cams, self.c)
+        Rs_new = np.array([rotation_from_rotvec(w) @ R for w, R in zip(d_pose[:, :3], Rs)])
+        return intr + d_c[:self.q], Rs_new, ts + d_pose[:, 3:6], X + d_p, None if scales is None else scales + d_pose[:, 6]
+
+
+class _BundleLinearization:
+    """The bundle problem at one state: its robust (Cauchy) cost now; Jacobians and the Schur system
+    (:class:`_NormalEquations`, weighted by IRLS) only when the LM steps from it."""
+
+    def __init__(self, problem: _BundleProblem, state) -> None:
+        self.problem, self.state = problem, state
+        intr, Rs, ts, X, scales = state
+        self.r, self.xc, self.z, self.behind = _project(intr, Rs, ts, X, problem.cam, problem.pt, problem.uv, scales)
+        c2 = problem.c_scale**2
+        self.cost = float(np.sum(c2 * np.log1p(np.sum(self.r**2, axis=1) / c2)))
+        self._normal: _NormalEquations | None = None
+
+    def normal(self) -> _NormalEquations:
+        if self._normal is None:
+            p = self.problem
+            intr, Rs, ts, X, scales = self.state
+            J_cam, J_point = _jacobians(intr, Rs, ts, X, p.cam, p.pt, self.xc, self.z, self.behind, scales)
+            weights = 1.0 / (1.0 + np.sum(self.r**2, axis=1) / p.c_scale**2)  # Cauchy
+            self._normal = _NormalEquations(self.r, J_cam, J_point, weights, p.cam, p.pt, p.n_cams, p.n_pts, p.keep, p.q)
+        return self._normal
+
+    def step(self, damping: float):
+        try:
+            return self.normal().step(damping)
+        except np.linalg.LinAlgError:
+            return None
+
+    def predicted_reduction(self, damping: float, step) -> float:
+        return self.normal().predicted_reduction(damping, *step)
+
+
 def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int = 50) -> BundleFit:
     """Refine intrinsics, poses and points in place (Levenberg-Marquardt, Cauchy loss by IRLS).
 
-    The gauge (a similarity) is fixed by holding the first camera and the
-    largest translation component of the second. Stops when a step lowers the
-    robust cost by less than RELATIVE_COST_TOLERANCE or no damping makes it descend.
+    The shared :func:`~ici_geometry.least_squares.levenberg_marquardt` with the Schur complement
+    (:class:`_NormalEquations`) as its linear algebra and Nielsen's damping. The gauge (a
+    similarity) is fixed by holding the first camera and the largest translation component of
+    the second. Stops when a step changes the robust cost by less than RELATIVE_COST_TOLERANCE or
+    no damping makes it descend.
     """
     if len(reconstruction.cameras) < 2 or len(reconstruction.points) < MIN_POINTS:
         raise NoSolution(f'bundle adjustment needs 2 cameras and {MIN_POINTS} points, got '
@@ -305,48 +363,18 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     c = 6 if scales is None else 7
 
     r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv, scales)
-    sigma = 1.4826 * float(np.median(np.linalg.norm(r, axis=1))) / math.sqrt(2) + 1e-6
-    c_scale = 3.0 * sigma  # Cauchy scale from the robust spread of the starting residuals
+    # Cauchy scale from the robust spread of the starting residuals (2-D per observation)
+    c_scale = CAUCHY_SCALE * (robust_sigma(np.linalg.norm(r, axis=1), 2) + 1e-6)
 
-    def cauchy(r):
-        return 1.0 / (1.0 + np.sum(r**2, axis=1) / c_scale**2)
-
-    def robust_cost(r):
-        return float(np.sum(c_scale**2 * np.log1p(np.sum(r**2, axis=1) / c_scale**2)))
-
-    # Levenberg-Marquardt with Nielsen's damping update (gain ratio of actual to predicted decrease):
-    # on this ill-conditioned problem (depth and baseline trade off) the classic x10 / /10 rule zig-zags
-    cost, damping, growth, iteration = robust_cost(r), 1e-4, 2.0, 0
-    while iteration < max_iterations:
-        iteration += 1
-        J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales)
-        normal = _NormalEquations(r, J_cam, J_point, cauchy(r), cam, pt, n_cams, n_pts, keep, q)
-        improved = converged = False
-        while damping < 1e10:
-            try:
-                d_c, d_p = normal.step(damping)
-            except np.linalg.LinAlgError:
-                damping, growth = damping * growth, 2 * growth
-                continue
-            intr_new = intr + d_c[:q]
-            d_pose = d_c[q:].reshape(n_cams, c)
-            Rs_new = np.array([rotation_from_rotvec(w) @ R for w, R in zip(d_pose[:, :3], Rs)])
-            ts_new, X_new = ts + d_pose[:, 3:6], X + d_p
-            scales_new = None if scales is None else scales + d_pose[:, 6]
-            r_new, xc_new, z_new, behind_new = _project(intr_new, Rs_new, ts_new, X_new, cam, pt, uv, scales_new)
-            if (new_cost := robust_cost(r_new)) < cost:
-                gain = (cost - new_cost) / max(normal.predicted_reduction(damping, d_c, d_p), 1e-300)
-                # (or noise-free data fitted to 1e-9 px RMS)
-                converged = cost - new_cost < RELATIVE_COST_TOLERANCE * cost or new_cost < 1e-18 * len(cam)
-                intr, Rs, ts, X, scales, cost = intr_new, Rs_new, ts_new, X_new, scales_new, new_cost
-                r, xc, z, behind = r_new, xc_new, z_new, behind_new
-                damping = max(damping * max(1 / 3, 1 - (2 * min(gain, 1.0) - 1) ** 3), 1e-12)
-                growth = 2.0
-                improved = True
-                break
-            damping, growth = damping * growth, 2 * growth
-        if not improved or converged:
-            break
+    problem = _BundleProblem(cam, pt, uv, keep, n_cams, n_pts, q, c, c_scale)
+    # Nielsen's damping update: on this ill-conditioned problem (depth and baseline trade off) the
+    # classic x10 / /10 rule zig-zags. A cost ~0 is noise-free data fitted to 1e-9 px RMS.
+    options = LMOptions(max_iterations=max_iterations, relative_tolerance=RELATIVE_COST_TOLERANCE,
+                        absolute_cost=1e-18 * len(cam), damping=Nielsen(limit=1e10))
+    fit = levenberg_marquardt(problem.linearize, problem.retract, (intr, Rs, ts, X, scales), options=options)
+    intr, Rs, ts, X, scales = fit.state
+    r, xc, z, behind = fit.linearization.r, fit.linearization.xc, fit.linearization.z, fit.linearization.behind
+    iteration = fit.iterations
 
     # covariance of the intrinsics: sigma^2 (S^-1)[:4, :4] of the undamped reduced system of the
     # inliers, unweighted: the Cauchy weights (< 1 even on clean residuals) would inflate it ~10 %

@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ici_geometry.camera import implausibility
 from ici_geometry.errors import Degenerate, InvalidInput, NoSolution
-from ici_geometry.least_squares import levenberg_marquardt
+from ici_geometry.least_squares import CAUCHY_SCALE, levenberg_marquardt, robust_sigma
 from ici_selfcalib.kruppa import (
     ImageFrame,
     RatioConstraints,
@@ -131,9 +131,10 @@ def self_calibrate(
         total_iterations += iterations
         new_weights = weights
         if robust:
-            per_pair = np.sqrt(np.sum(residuals.reshape(len(pairs), -1) ** 2, axis=1) / np.maximum(weights, 1e-12))
-            # Cauchy scale from the median residual of the pairs that constrain anything
-            scale = 2.5 * max(float(np.median(per_pair[defined.any(axis=1)])), 1e-12)
+            blocks = residuals.reshape(len(pairs), -1)
+            per_pair = np.sqrt(np.sum(blocks**2, axis=1) / np.maximum(weights, 1e-12))
+            # Cauchy scale from the robust spread of the pairs that constrain anything
+            scale = CAUCHY_SCALE * max(robust_sigma(per_pair[defined.any(axis=1)], blocks.shape[1]), 1e-12)
             new_weights = 1.0 / (1.0 + (per_pair / scale) ** 2)
         settled = np.allclose(new_weights, weights, atol=1e-3)
         weights = new_weights

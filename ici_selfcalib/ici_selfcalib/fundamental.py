@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ici_geometry import rotation_from_rotvec
 from ici_geometry.errors import InvalidInput, NoSolution
+from ici_geometry.least_squares import LMOptions, Marquardt, levenberg_marquardt
 from ici_geometry.rotations import hat
 
 MIN_INLIERS = 15
@@ -93,35 +94,34 @@ def _rank2_jacobian(U: NDArray[np.float64], s: float, V: NDArray[np.float64]) ->
 
 
 def refine_fundamental(F0: NDArray[np.float64], x1: NDArray[np.float64], x2: NDArray[np.float64], iterations: int = 30):  # noqa: N803
-    """Sampson LM over the rank-2 parameterisation; returns F, (7, 7) (J^T J)^-1, dF/dtheta, residuals."""
+    """Sampson LM over the rank-2 parameterisation; returns F, (7, 7) (J^T J)^-1, dF/dtheta, residuals.
+
+    F = U diag(1, s, 0) V^T with U, V rotations updated multiplicatively and s additively (the
+    shared :func:`~ici_geometry.least_squares.levenberg_marquardt`, damping from 1e-3).
+    """
     U, d, Vt = np.linalg.svd(F0)
-    U, V, s = U * np.sign(np.linalg.det(U)), Vt.T * np.sign(np.linalg.det(Vt)), d[1] / d[0]
-    F = U @ np.diag([1.0, s, 0.0]) @ V.T
-    r, dr = sampson_residuals(F, x1, x2)
-    G = _rank2_jacobian(U, s, V)
-    J = dr @ G
-    cost, damping = r @ r, 1e-3
-    for _ in range(iterations):
-        normal = J.T @ J
-        step = np.linalg.solve(normal + damping * np.diag(np.maximum(np.diag(normal), 1e-12)), -J.T @ r)
-        U_new = rotation_from_rotvec(step[:3]) @ U
-        V_new = rotation_from_rotvec(step[3:6]) @ V
-        s_new = s + step[6]
-        F_new = U_new @ np.diag([1.0, s_new, 0.0]) @ V_new.T
-        r_new, dr_new = sampson_residuals(F_new, x1, x2)
-        if r_new @ r_new < cost:
-            done = cost - r_new @ r_new < 1e-12 * cost
-            U, V, s, F, r, cost = U_new, V_new, s_new, F_new, r_new, r_new @ r_new
-            G = _rank2_jacobian(U, s, V)
-            J = dr_new @ G
-            damping /= 10
-            if done:
-                break
-        else:
-            damping *= 10
-            if damping > 1e10:
-                break
-    return F, np.linalg.pinv(J.T @ J), G, r
+    start = (U * np.sign(np.linalg.det(U)), Vt.T * np.sign(np.linalg.det(Vt)), d[1] / d[0])
+
+    def matrix(state):
+        U, V, s = state
+        return U @ np.diag([1.0, s, 0.0]) @ V.T
+
+    def parameter_jacobian(state):  # dF/dtheta
+        U, V, s = state
+        return _rank2_jacobian(U, s, V)
+
+    def evaluate(state):
+        r, dr = sampson_residuals(matrix(state), x1, x2)
+        return r, dr @ parameter_jacobian(state)
+
+    def retract(state, step):
+        U, V, s = state
+        return rotation_from_rotvec(step[:3]) @ U, rotation_from_rotvec(step[3:6]) @ V, s + step[6]
+
+    options = LMOptions(max_iterations=iterations, relative_tolerance=1e-12, damping=Marquardt(initial=1e-3, limit=1e10))
+    fit = levenberg_marquardt(evaluate, retract, start, options=options,
+                              invalid_start='the Sampson residuals are undefined at the start')
+    return matrix(fit.state), np.linalg.pinv(fit.jacobian.T @ fit.jacobian), parameter_jacobian(fit.state), fit.residuals
 
 
 def estimate_fundamental(

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from ici_geometry.errors import InvalidInput
 from ici_selfcalib.calibration import Calibration
-from ici_selfcalib.tracks import calibrate_from_tracks
+from ici_selfcalib.tracks import UNSET, SelfCalibrationOptions, _Unset, calibrate_from_tracks
 
 
 def gray_image(image: NDArray) -> NDArray[np.uint8]:
@@ -106,12 +106,22 @@ def tracks_from_images(images: Sequence[NDArray], *, features: str = 'sift', max
 def calibrate_from_images(
     images: Sequence[NDArray],
     *,
-    refine: bool = True,
-    features: str = 'sift',
-    max_features: int = 4000,
+    options: SelfCalibrationOptions | None = None,
+    refine: bool | _Unset = UNSET,
+    features: str | _Unset = UNSET,
+    max_features: int | _Unset = UNSET,
+    ratio: float | _Unset = UNSET,
+    threshold_px: float | _Unset = UNSET,
 ) -> Calibration:
-    """Constant intrinsics of the camera that took ``images`` (grayscale or BGR uint8, one size)."""
+    """Constant intrinsics of the camera that took ``images`` (grayscale or BGR uint8, one size).
+
+    ``options`` (:class:`~ici_selfcalib.tracks.SelfCalibrationOptions`) holds every setting, from the
+    features to the bundle adjustment; the keywords are shortcuts for its fields.
+    """
+    options = (options or SelfCalibrationOptions()).updated(
+        refine=refine, features=features, max_features=max_features, ratio=ratio, threshold_px=threshold_px)
     if len(images) < 3:
         raise InvalidInput(f'self-calibration needs at least 3 images, got {len(images)}')
-    tracks, image_size = tracks_from_images(images, features=features, max_features=max_features)
-    return calibrate_from_tracks(tracks, image_size, refine=refine)
+    tracks, image_size = tracks_from_images(images, features=options.features, max_features=options.max_features,
+                                            ratio=options.ratio)
+    return calibrate_from_tracks(tracks, image_size, options=options)

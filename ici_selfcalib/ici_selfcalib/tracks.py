@@ -15,7 +15,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -28,6 +28,48 @@ from ici_selfcalib.kruppa import ImageFrame
 MIN_COMMON_TRACKS = 30
 PARALLEL_AXES_DEG = 10.0  # all rotation axes within this cone: planar / turntable motion
 MIN_ROTATION_DEG = 2.0  # every rotation smaller: near-pure translation
+
+
+class _Unset:
+    def __repr__(self) -> str:
+        return 'UNSET'
+
+
+UNSET = _Unset()  # a keyword shortcut that was not given (None is a value: max_focal_variation=None, no test)
+
+
+@dataclass(frozen=True)
+class SelfCalibrationOptions:
+    """Every setting of the pipeline tracks -> F per pair -> Kruppa -> bundle adjustment (and, from images, features)."""
+
+    threshold_px: float = 3.0  # RANSAC inlier threshold of each pair's F (Sampson distance, px)
+    min_common_tracks: int = MIN_COMMON_TRACKS  # a pair of frames sharing fewer tracks is left out
+    skew: bool = False  # estimate the angle between the image axes too
+    refine: bool = True  # bundle adjustment after the Kruppa stage
+    max_focal_variation: float | None = 0.02  # constancy test of the intrinsics (None: no test)
+    features: str = 'sift'  # from images: 'sift' or 'orb'
+    max_features: int = 4000
+    ratio: float = 0.8  # Lowe's ratio test of the matches
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.threshold_px) and self.threshold_px > 0):
+            raise InvalidInput(f'threshold_px must be positive, got {self.threshold_px}')
+        if self.min_common_tracks < 8:
+            raise InvalidInput(f'min_common_tracks must be at least 8 (the eight-point algorithm), got {self.min_common_tracks}')
+        if self.max_focal_variation is not None and not self.max_focal_variation > 0:
+            raise InvalidInput(f'max_focal_variation must be positive or None, got {self.max_focal_variation}')
+        if not 0.0 < self.ratio <= 1.0:
+            raise InvalidInput(f'ratio must be in (0, 1], got {self.ratio}')
+        if self.max_features < 8:
+            raise InvalidInput(f'max_features must be at least 8, got {self.max_features}')
+
+    def updated(self, **shortcuts) -> SelfCalibrationOptions:
+        """These options with the keyword shortcuts that were given (not UNSET)."""
+        given = {name: value for name, value in shortcuts.items() if value is not UNSET}
+        unknown = set(given) - {f.name for f in fields(self)}
+        if unknown:
+            raise InvalidInput(f'unknown self-calibration options {sorted(unknown)}')
+        return replace(self, **given) if given else self
 
 
 @dataclass(frozen=True)
@@ -88,13 +130,19 @@ def calibrate_tracks(
     tracks: Sequence[Mapping[int, tuple[float, float]]],
     image_size: tuple[int, int],
     *,
-    skew: bool = False,
-    threshold_px: float = 3.0,
+    options: SelfCalibrationOptions | None = None,
+    skew: bool | _Unset = UNSET,
+    threshold_px: float | _Unset = UNSET,
 ) -> TrackCalibration:
-    """The Kruppa stage with everything it used and why pairs were left out."""
+    """The Kruppa stage with everything it used and why pairs were left out.
+
+    ``skew``, ``threshold_px``: shortcuts for the fields of ``options``.
+    """
+    options = (options or SelfCalibrationOptions()).updated(skew=skew, threshold_px=threshold_px)
+    skew = options.skew
     if len(tracks) < 3:
         raise InvalidInput(f'self-calibration needs at least 3 frames, got {len(tracks)}')
-    pairs = estimate_pairs(tracks, threshold_px=threshold_px)
+    pairs = estimate_pairs(tracks, min_common=options.min_common_tracks, threshold_px=options.threshold_px)
     used = [p for p in pairs if p.estimate is not None and not p.reason]
     if 2 * len(used) < (5 if skew else 4):
         reasons = '; '.join(f'{p.frames}: {p.reason}' for p in pairs if p.reason)
@@ -132,26 +180,30 @@ def calibrate_from_tracks(
     tracks: Sequence[Mapping[int, tuple[float, float]]],
     image_size: tuple[int, int],
     *,
-    refine: bool = True,
-    skew: bool = False,
-    max_focal_variation: float | None = 0.02,
+    options: SelfCalibrationOptions | None = None,
+    refine: bool | _Unset = UNSET,
+    skew: bool | _Unset = UNSET,
+    max_focal_variation: float | None | _Unset = UNSET,
+    threshold_px: float | _Unset = UNSET,
 ) -> Calibration:
     """Constant intrinsics from point tracks (a list of frames, each a dict id -> (u, v)).
 
-    ``refine`` adds a bundle adjustment over the tracks after the Kruppa stage
-    (see :mod:`ici_selfcalib.bundle`); ``skew`` estimates the angle between the
-    image axes in both stages. With ``refine``, constant intrinsics are tested
-    too: per-keyframe focal lengths further apart than ``max_focal_variation``
-    (and beyond their noise) raise :class:`Refuted` (None: no test). Raises
-    InvalidInput, Degenerate, NoSolution or Refuted (all ValueError) for
-    malformed, critical, unsolvable or zooming data, with the reason.
+    ``options`` (:class:`SelfCalibrationOptions`) holds every setting; the keywords are shortcuts for
+    its fields. ``refine`` adds a bundle adjustment over the tracks after the Kruppa stage (see
+    :mod:`ici_selfcalib.bundle`); ``skew`` estimates the angle between the image axes in both
+    stages. With ``refine``, constant intrinsics are tested too: per-keyframe focal lengths further
+    apart than ``max_focal_variation`` (and beyond their noise) raise :class:`Refuted` (None: no
+    test). Raises InvalidInput, Degenerate, NoSolution or Refuted (all ValueError) for malformed,
+    critical, unsolvable or zooming data, with the reason.
     """
-    result = calibrate_tracks(tracks, image_size, skew=skew)
-    if not refine:
+    options = (options or SelfCalibrationOptions()).updated(
+        refine=refine, skew=skew, max_focal_variation=max_focal_variation, threshold_px=threshold_px)
+    result = calibrate_tracks(tracks, image_size, options=options)
+    if not options.refine:
         return result.calibration
     from ici_selfcalib.bundle import refine_calibration
 
-    return refine_calibration(result, tracks, image_size, skew=skew, max_focal_variation=max_focal_variation)
+    return refine_calibration(result, tracks, image_size, skew=options.skew, max_focal_variation=options.max_focal_variation)
 
 
-__all__ = ['calibrate_from_tracks', 'calibrate_tracks', 'critical_motion']
+__all__ = ['SelfCalibrationOptions', 'calibrate_from_tracks', 'calibrate_tracks', 'critical_motion']

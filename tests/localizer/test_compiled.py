@@ -164,6 +164,7 @@ def test_bad_input_gets_the_python_paths_error() -> None:
 
 
 def test_the_switch(monkeypatch) -> None:
+    monkeypatch.delenv('ICI_COMPILED', raising=False)  # make test also runs this file with ICI_COMPILED=0
     assert compiled.compiled_path_enabled(None) is True
     assert compiled.compiled_path_enabled(False) is False
     monkeypatch.setenv('ICI_COMPILED', '0')

@@ -262,3 +262,28 @@ def test_constant_intrinsics_are_not_refuted(seed) -> None:
     variation = bundle.focal_variation(reconstruction, tracks)
     assert variation.chi_square < variation.limit and variation.spread < 0.02
     calibrate_from_tracks(tracks, IMAGE_SIZE)  # and the full path accepts it
+
+
+def test_options_reach_every_stage_and_validate_themselves() -> None:
+    """threshold_px reaches each pair's F, min_common_tracks the pair selection; shortcuts override options."""
+    import pytest
+
+    from ici_geometry import InvalidInput
+    from ici_geometry.scene import KRUPPA_IMAGE_SIZE, kruppa_sequence
+    from ici_selfcalib import SelfCalibrationOptions
+    from ici_selfcalib.tracks import calibrate_tracks
+
+    sequence = kruppa_sequence(seed=3, noise_px=1.0, chained=True)
+    tracks = [dict(enumerate(map(tuple, f.pixels))) for f in sequence.frames]
+    loose = calibrate_tracks(tracks, KRUPPA_IMAGE_SIZE, options=SelfCalibrationOptions(threshold_px=3.0))
+    tight = calibrate_tracks(tracks, KRUPPA_IMAGE_SIZE, options=SelfCalibrationOptions(threshold_px=3.0), threshold_px=0.5)
+    inliers = [sum(int(p.estimate.inliers.sum()) for p in result.pairs if p.estimate is not None) for result in (loose, tight)]
+    assert inliers[1] < inliers[0]  # 1 px noise: a 0.5 px threshold drops a visible share of the true matches
+    with pytest.raises(ValueError, match='only 0 usable frame pairs'):
+        calibrate_tracks(tracks, KRUPPA_IMAGE_SIZE, options=SelfCalibrationOptions(min_common_tracks=100000))
+    with pytest.raises(InvalidInput, match='threshold_px must be positive'):
+        SelfCalibrationOptions(threshold_px=0.0)
+    with pytest.raises(InvalidInput, match='ratio'):
+        SelfCalibrationOptions(ratio=1.5)
+    with pytest.raises(InvalidInput, match='unknown self-calibration options'):
+        SelfCalibrationOptions().updated(threshold=1.0)
