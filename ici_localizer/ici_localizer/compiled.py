@@ -74,10 +74,10 @@ def estimate_pose_compiled(world_points, pixels, ransac: RansacOptions | None, r
     world, image = arrays
     n = len(world)
     if ransac is None:
-        status, R, t, covariance, values, solutions = kernels.solve_general(world, image, float(prior_sigma_px))
+        status, R, t, covariance, values, solutions, inliers = kernels.solve_general(world, image, float(prior_sigma_px))
         if status != kernels.OK:
             return None
-        return _estimate(R, t, covariance, values, solutions, np.ones(n, dtype=bool), None)
+        return _estimate(R, t, covariance, values, solutions, inliers, None)
     return _estimate_ransac(kernels, world, image, ransac, rng, prior, prior_sigma_px)
 
 

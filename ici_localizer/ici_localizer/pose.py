@@ -22,7 +22,7 @@ from ici_geometry.errors import Degenerate, InvalidInput, NoSolution
 from ici_geometry.least_squares import Fit, levenberg_marquardt, parameter_covariance
 from ici_geometry.ransac import RansacOptions, RansacStats
 from ici_geometry.ransac import ransac as run_ransac
-from ici_localizer.compiled import compiled_path_enabled
+from ici_localizer.compiled import compiled_path_enabled, estimate_pose_compiled
 from ici_localizer.dlt import dlt_pose
 from ici_localizer.intrinsics import IntrinsicsModel, intrinsics_model
 from ici_localizer.invariants import InvariantSystem
@@ -428,8 +428,6 @@ def estimate_pose(
         ransac = RansacOptions(threshold=float(ransac_threshold_px), min_inlier_ratio=min_inlier_ratio)
     if (motion == 'general' and unknown_intrinsics == 'fx fy u0 v0' and principal_point is None and known_intrinsics is None
             and compiled_path_enabled(compiled)):
-        from ici_localizer.compiled import estimate_pose_compiled
-
         estimate = estimate_pose_compiled(world_points, pixels, ransac, rng, prior, prior_sigma_px)
         if estimate is not None:
             return estimate
