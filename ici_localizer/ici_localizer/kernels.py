@@ -57,7 +57,7 @@ def _rotation_from_rotvec(x, y, z):
 
 @njit(cache=True)
 def _mm(A, B):
-    """A @ B as loops: for these sizes (3x3 to 20x12) a BLAS call costs more than the arithmetic."""
+    """A @ B as loops: for these sizes (3x3 to 3x4) a BLAS call costs more than the arithmetic."""
     rows, inner, cols = A.shape[0], A.shape[1], B.shape[1]
     C = np.zeros((rows, cols))
     for i in range(rows):
@@ -66,33 +66,6 @@ def _mm(A, B):
             for j in range(cols):
                 C[i, j] += a * B[k, j]
     return C
-
-
-@njit(cache=True)
-def _gram(J):
-    """J^T J."""
-    rows, cols = J.shape
-    G = np.zeros((cols, cols))
-    for r in range(rows):
-        for i in range(cols):
-            a = J[r, i]
-            for j in range(i, cols):
-                G[i, j] += a * J[r, j]
-    for i in range(cols):
-        for j in range(i):
-            G[i, j] = G[j, i]
-    return G
-
-
-@njit(cache=True)
-def _tmv(J, r):
-    """J^T r."""
-    rows, cols = J.shape
-    g = np.zeros(cols)
-    for k in range(rows):
-        for i in range(cols):
-            g[i] += J[k, i] * r[k]
-    return g
 
 
 @njit(cache=True)
@@ -644,11 +617,13 @@ def _invariant_system(pixels):
 
 
 @njit(cache=True)
-def _whitened_residuals(R, centre, world, base_i, base_k, others, observed, scale, basis, shrink):
-    """(ok, r, J): GeneralMotion.normalized_coordinates then InvariantSystem.whitened_residuals.
+def _whitened_normal_equations(R, centre, world, base_i, base_k, others, observed, scale, basis, shrink):
+    """(ok, |r|^2, J^T J, -J^T r) of GeneralMotion.normalized_coordinates then InvariantSystem.whitened_residuals.
 
     The rows are the n - 2 J invariants, then the n - 2 K invariants; the whitening basis has
     nonzero entries in columns 0-1 for the first and 2-3 for the second (InvariantSystem.from_pixels).
+    The LM needs only these sums, so the whitened rows are accumulated as they are made (in the
+    order least_squares sums J^T J and J^T r) and never stored.
     """
     n = world.shape[0]
     c = np.empty(2 * n)
@@ -660,7 +635,7 @@ def _whitened_residuals(R, centre, world, base_i, base_k, others, observed, scal
         y = R[1, 0] * dx + R[1, 1] * dy + R[1, 2] * dz
         z = R[2, 0] * dx + R[2, 1] * dy + R[2, 2] * dz
         if z <= MIN_DEPTH:
-            return False, np.empty(rows), np.empty((rows, 6))
+            return False, 0.0, np.empty((6, 6)), np.empty(6)
         inv_z = 1.0 / z
         a, b = x * inv_z, y * inv_z
         c[i], c[n + i] = a, b
@@ -690,18 +665,25 @@ def _whitened_residuals(R, centre, world, base_i, base_k, others, observed, scal
     for q in range(4):
         for p in range(7):
             projected[q, p] *= shrink[q]
-    residuals = np.empty(rows)
-    jacobian = np.empty((rows, 6))
+    cost = 0.0
+    normal = np.zeros((6, 6))
+    gradient = np.zeros(6)
+    row = np.empty(6)
     for r in range(rows):
         q0 = 0 if r < half else 2
         b0, b1 = basis[r, q0], basis[r, q0 + 1]
-        for p in range(7):
-            v = stacked[r, p] + b0 * projected[q0, p] + b1 * projected[q0 + 1, p]
-            if p == 0:
-                residuals[r] = scale[r] * v
-            else:
-                jacobian[r, p - 1] = scale[r] * v
-    return True, residuals, jacobian
+        residual = scale[r] * (stacked[r, 0] + b0 * projected[q0, 0] + b1 * projected[q0 + 1, 0])
+        for p in range(6):
+            row[p] = scale[r] * (stacked[r, 1 + p] + b0 * projected[q0, 1 + p] + b1 * projected[q0 + 1, 1 + p])
+        cost += residual * residual
+        for a in range(6):
+            gradient[a] -= row[a] * residual
+            for b in range(a, 6):
+                normal[a, b] += row[a] * row[b]
+    for a in range(6):
+        for b in range(a):
+            normal[a, b] = normal[b, a]
+    return True, cost, normal, gradient
 
 
 # ---------------------------------------------------------------- the fit (pose._refine for 'fx fy u0 v0', general motion)
@@ -721,16 +703,14 @@ def _fit(R, t, world, pixels):
     if not ok:
         return FALLBACK, R, t, k, covariance, 0.0, 0, 0
     centre = -_mm(R.T, t.reshape(3, 1))[:, 0]
-    ok, residuals, jacobian = _whitened_residuals(R, centre, world, base_i, base_k, others, observed, scale, basis, shrink)
+    ok, cost, normal, gradient = _whitened_normal_equations(R, centre, world, base_i, base_k, others, observed, scale,
+                                                            basis, shrink)
     if not ok:
         return FALLBACK, R, t, k, covariance, 0.0, 0, 0
-    cost = residuals @ residuals
     damping = 1e-4
     iteration = 0
     capped = True  # least_squares.MAX_ITERATIONS unless a break below
     for iteration in range(1, 51):  # least_squares.levenberg_marquardt, max_iterations 50
-        normal = _gram(jacobian)
-        gradient = -_tmv(jacobian, residuals)
         diagonal = np.maximum(np.diag(normal).copy(), 1e-12)
         improved = False
         converged = False
@@ -745,14 +725,13 @@ def _fit(R, t, world, pixels):
             R_wc = _mm(_rotation_from_rotvec(step[3], step[4], step[5]), R.T)
             candidate_centre = centre + step[:3]
             candidate_R = R_wc.T.copy()
-            valid, trial_residuals, trial_jacobian = _whitened_residuals(
+            valid, trial_cost, trial_normal, trial_gradient = _whitened_normal_equations(
                 candidate_R, candidate_centre, world, base_i, base_k, others, observed, scale, basis, shrink)
             if valid:
-                trial_cost = trial_residuals @ trial_residuals
                 if trial_cost < cost:
                     converged = cost - trial_cost <= 1e-6 * cost
                     R, centre, cost = candidate_R, candidate_centre, trial_cost
-                    residuals, jacobian = trial_residuals, trial_jacobian
+                    normal, gradient = trial_normal, trial_gradient
                     damping = max(damping / 10.0, 1e-12)
                     improved = True
                     break
@@ -780,10 +759,10 @@ def _fit(R, t, world, pixels):
             return FALLBACK, R, t, k, covariance, 0.0, 0, 0
         k[axis] = (n * sxy - s1 * sy) / determinant
         k[2 + axis] = (s2 * sy - s1 * sxy) / determinant
-    ok, covariance = _inverse_spd(_gram(jacobian))
+    ok, covariance = _inverse_spd(normal)
     if not ok:
         return FALLBACK, R, t, k, covariance, 0.0, 0, 0
-    return OK, R, t, k, covariance, cost, residuals.shape[0], -iteration if capped else iteration
+    return OK, R, t, k, covariance, cost, observed.shape[0], -iteration if capped else iteration
 
 
 @njit(cache=True)
