@@ -245,9 +245,15 @@ class LocalizerNode(Node):
                 self.get_logger().warning(f'ignoring camera_info: {exc}', throttle_duration_sec=10.0)
             return
         known = (intrinsics.fx, intrinsics.fy, intrinsics.u0, intrinsics.v0)
-        if known != self._camera_info_intrinsics:
-            self._camera_info_intrinsics = known
+        if known == self._camera_info_intrinsics:
+            return
+        previous, self._camera_info_intrinsics = self._camera_info_intrinsics, known
+        try:  # the settings' own check (finite, positive focal lengths) decides whether this K is usable
             self.settings = self._settings_from({})
+        except InvalidInput as exc:
+            self._camera_info_intrinsics = previous
+            if self.settings.unknown_intrinsics == 'none':
+                self.get_logger().warning(f'ignoring camera_info: {exc}', throttle_duration_sec=10.0)
 
     def _on_landmarks_with_info(self, data: bytes, info: dict) -> None:
         """The subscription's callback: sequence gaps count skipped frames, the source time gives latency."""

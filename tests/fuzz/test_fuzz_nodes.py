@@ -256,3 +256,49 @@ def test_invalid_images_never_give_a_calibration_and_the_node_keeps_going(rclpy_
         assert node.tracker.wait_idle(30.0) and node.session.frames_seen == before + 1
     finally:
         node.destroy_node()
+
+
+@pytest.mark.parametrize('option', ['fx fy u0 v0', 'none'])
+def test_garbage_after_good_frames_never_gives_a_pose_with_tracking(localizer, option) -> None:
+    """The tracking prior and the calibrated option are new ways to a pose: garbage must take neither.
+
+    Good frames (which set the prior) alternate with invalid ones; only the good stamps may be published.
+    With 'none' the intrinsics come from a calibrated CameraInfo, after garbage CameraInfo messages,
+    which must be ignored without stopping the node.
+    """
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import CameraInfo
+
+    rng = np.random.default_rng(99)
+    good = good_frame()
+    assert localizer.get_parameter('tracking').value
+    if option == 'none':
+        assert answers_a_good_frame(localizer, good, 2 * 10**12)
+        estimate = localizer._last_estimate
+        assert localizer.set_parameters([Parameter('unknown_intrinsics', value='none')])[0].successful
+        for k in range(CASES):  # garbage camera_info: bytes, and CameraInfo with random, NaN or negative K
+            if k % 2:
+                data = rng.integers(0, 256, size=int(rng.integers(0, 300)), dtype=np.uint8).tobytes()
+            else:
+                msg = CameraInfo()
+                msg.k = [float(v) for v in rng.choice([np.nan, -500.0, 0.0, 1e300, 320.0, 1.0], size=9)]
+                data = serialize_message(msg)
+            localizer._on_camera_info(data)  # must not raise
+        assert localizer.settings.incomplete() is not None  # none of it was a usable calibration
+        from ici_geometry import Intrinsics
+        from ici_msgs_shim import RclpyBackend, camera_info
+
+        calibrated = Intrinsics(estimate.fx, estimate.fy, estimate.u0, estimate.v0)
+        localizer._on_camera_info(serialize_message(camera_info(RclpyBackend(), 0, 'camera', calibrated, (1024, 768))))
+        assert localizer.settings.incomplete() is None
+    localizer.published_for_test.clear()
+    good_stamps = set()
+    for k, (_, data) in enumerate(invalid_landmark_frames(rng, localizer.landmark_map, good, CASES)):
+        if k % 3 == 0:
+            stamp = 10**12 + k
+            good_stamps.add(stamp)
+            assert answers_a_good_frame(localizer, good, stamp)  # sets the prior
+        localizer._on_landmarks(data)  # must not raise
+    assert stamps_of(localizer.published_for_test) == good_stamps
+    assert localizer.stats.rejected['internal_error'] == 0
