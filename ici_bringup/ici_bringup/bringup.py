@@ -142,7 +142,9 @@ def main(argv: list[str] | None = None) -> int:
                 child.wait()
         for s, handler in previous.items():
             signal.signal(s, handler)
-    failures = [child.returncode for child in children if child.returncode not in (0, -signal.SIGINT)]
+    # stopped as asked: a clean exit, killed by the SIGINT, or interrupted during its start-up (runner: 130)
+    stopped = (0, -signal.SIGINT, 128 + signal.SIGINT)
+    failures = [child.returncode for child in children if child.returncode not in stopped]
     return failures[0] if failures else 0
 
 
