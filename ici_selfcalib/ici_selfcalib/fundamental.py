@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ici_geometry import rotation_from_rotvec
 from ici_geometry.errors import InvalidInput, NoSolution
-from ici_geometry.least_squares import LMOptions, Marquardt, levenberg_marquardt
+from ici_geometry.least_squares import LMOptions, Marquardt, levenberg_marquardt, parameter_covariance
 from ici_geometry.rotations import hat
 
 MIN_INLIERS = 15
@@ -121,7 +121,7 @@ def refine_fundamental(F0: NDArray[np.float64], x1: NDArray[np.float64], x2: NDA
     options = LMOptions(max_iterations=iterations, relative_tolerance=1e-12, damping=Marquardt(initial=1e-3, limit=1e10))
     fit = levenberg_marquardt(evaluate, retract, start, options=options,
                               invalid_start='the Sampson residuals are undefined at the start')
-    return matrix(fit.state), np.linalg.pinv(fit.jacobian.T @ fit.jacobian), parameter_jacobian(fit.state), fit.residuals
+    return matrix(fit.state), parameter_covariance(fit, 1.0), parameter_jacobian(fit.state), fit.residuals
 
 
 def estimate_fundamental(

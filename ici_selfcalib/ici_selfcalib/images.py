@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from ici_geometry.errors import InvalidInput
 from ici_selfcalib.calibration import Calibration
-from ici_selfcalib.tracks import UNSET, SelfCalibrationOptions, _Unset, calibrate_from_tracks
+from ici_selfcalib.tracks import UNSET, SelfCalibrationOptions, Unset, calibrate_from_tracks
 
 
 def gray_image(image: NDArray) -> NDArray[np.uint8]:
@@ -107,11 +107,11 @@ def calibrate_from_images(
     images: Sequence[NDArray],
     *,
     options: SelfCalibrationOptions | None = None,
-    refine: bool | _Unset = UNSET,
-    features: str | _Unset = UNSET,
-    max_features: int | _Unset = UNSET,
-    ratio: float | _Unset = UNSET,
-    threshold_px: float | _Unset = UNSET,
+    refine: bool | Unset = UNSET,
+    features: str | Unset = UNSET,
+    max_features: int | Unset = UNSET,
+    ratio: float | Unset = UNSET,
+    threshold_px: float | Unset = UNSET,
 ) -> Calibration:
     """Constant intrinsics of the camera that took ``images`` (grayscale or BGR uint8, one size).
 

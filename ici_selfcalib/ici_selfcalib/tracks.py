@@ -30,12 +30,12 @@ PARALLEL_AXES_DEG = 10.0  # all rotation axes within this cone: planar / turntab
 MIN_ROTATION_DEG = 2.0  # every rotation smaller: near-pure translation
 
 
-class _Unset:
+class Unset:
     def __repr__(self) -> str:
         return 'UNSET'
 
 
-UNSET = _Unset()  # a keyword shortcut that was not given (None is a value: max_focal_variation=None, no test)
+UNSET = Unset()  # a keyword shortcut that was not given (None is a value: max_focal_variation=None, no test)
 
 
 @dataclass(frozen=True)
@@ -131,8 +131,8 @@ def calibrate_tracks(
     image_size: tuple[int, int],
     *,
     options: SelfCalibrationOptions | None = None,
-    skew: bool | _Unset = UNSET,
-    threshold_px: float | _Unset = UNSET,
+    skew: bool | Unset = UNSET,
+    threshold_px: float | Unset = UNSET,
 ) -> TrackCalibration:
     """The Kruppa stage with everything it used and why pairs were left out.
 
@@ -181,10 +181,10 @@ def calibrate_from_tracks(
     image_size: tuple[int, int],
     *,
     options: SelfCalibrationOptions | None = None,
-    refine: bool | _Unset = UNSET,
-    skew: bool | _Unset = UNSET,
-    max_focal_variation: float | None | _Unset = UNSET,
-    threshold_px: float | _Unset = UNSET,
+    refine: bool | Unset = UNSET,
+    skew: bool | Unset = UNSET,
+    max_focal_variation: float | None | Unset = UNSET,
+    threshold_px: float | Unset = UNSET,
 ) -> Calibration:
     """Constant intrinsics from point tracks (a list of frames, each a dict id -> (u, v)).
 
