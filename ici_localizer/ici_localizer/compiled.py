@@ -72,7 +72,6 @@ def estimate_pose_compiled(world_points, pixels, ransac: RansacOptions | None, r
     if arrays is None:
         return None
     world, image = arrays
-    n = len(world)
     if ransac is None:
         status, R, t, covariance, values, solutions, inliers = kernels.solve_general(world, image, float(prior_sigma_px))
         if status != kernels.OK:
