@@ -33,6 +33,7 @@ from ici_geometry import Intrinsics
 from ici_geometry.errors import Degenerate, NoSolution
 from ici_localizer.minimal import CameraSolution
 
+MAX_FOCAL_OVER_SPREAD = 100.0  # f at most 100x the landmarks' image spread (they would span 0.6 deg)
 MIN_TILT = math.radians(2.0)  # a plane closer to parallel to the image leaves f unobservable (error ~ noise / tilt)
 
 
@@ -72,22 +73,35 @@ def homography(plane_xy: NDArray[np.float64], image_xy: NDArray[np.float64]) -> 
 
 
 def focal_from_homography(H_centred: NDArray[np.float64]) -> float:  # noqa: N803
-    """f from a homography in pixels centred on the principal point (square pixels, zero skew)."""
+    """f from a homography in pixels centred on the principal point (square pixels, zero skew).
+
+    The pixels are expected scaled by their RMS radius about the principal point, so f comes out in
+    those units, and a real camera's f is below MAX_FOCAL_OVER_SPREAD.
+    """
     a, b = H_centred[:, 0], H_centred[:, 1]
     coefficients = np.array([a[2] * b[2], a[2] ** 2 - b[2] ** 2])
     constants = np.array([a[0] * b[0] + a[1] * b[1], a[0] ** 2 + a[1] ** 2 - b[0] ** 2 - b[1] ** 2])
+    def tilt(f2: float) -> float:
+        """sin of the angle between the plane and the image: |(r1_z, r2_z)| for the unit r1, r2 this f^2 gives."""
+        in_image = (a[0] ** 2 + a[1] ** 2 + b[0] ** 2 + b[1] ** 2) / f2
+        return math.sqrt(2.0 * (a[2] ** 2 + b[2] ** 2) / (in_image + a[2] ** 2 + b[2] ** 2))
+
+    def parallel(angle: float) -> Degenerate:
+        return Degenerate(f'the plane is {math.degrees(math.asin(min(angle, 1.0))):.1f} deg from parallel to the image '
+                          f'(need {math.degrees(MIN_TILT):.0f}): its view does not fix the focal length')
+
     squared = float(coefficients @ coefficients)
     if not (math.isfinite(squared) and squared > 0.0):
-        raise Degenerate('the plane is parallel to the image: its view does not fix the focal length')
+        raise parallel(0.0)
     f2 = -float(coefficients @ constants) / squared
     if not f2 > 0:
+        # near-parallel, the sign of f^2 is rounding noise: it is the parallel plane if even the largest
+        # focal length considered leaves it within MIN_TILT (the tilt grows with f)
+        if (largest := tilt(MAX_FOCAL_OVER_SPREAD**2)) < MIN_TILT:
+            raise parallel(largest)
         raise NoSolution('the homography implies no real focal length (f^2 <= 0)')
-    # sin^2 of the angle between the plane and the image: r1_z^2 + r2_z^2 for the unit r1, r2 this f gives
-    in_image = (a[0] ** 2 + a[1] ** 2 + b[0] ** 2 + b[1] ** 2) / f2
-    tilt = math.sqrt(2.0 * (a[2] ** 2 + b[2] ** 2) / (in_image + a[2] ** 2 + b[2] ** 2))
-    if tilt < MIN_TILT:
-        raise Degenerate(f'the plane is {math.degrees(math.asin(min(tilt, 1.0))):.1f} deg from parallel to the image '
-                         f'(need {math.degrees(MIN_TILT):.0f}): its view does not fix the focal length')
+    if (angle := tilt(f2)) < MIN_TILT:
+        raise parallel(angle)
     return math.sqrt(f2)
 
 
@@ -117,8 +131,9 @@ def planar_pose(world: NDArray[np.float64], pixels: NDArray[np.float64], intrins
     plane_xy = (world - centre) @ E[:, :2]
     if intrinsics is None:
         u0, v0 = principal_point
-        H_centred = homography(plane_xy, pixels - [u0, v0])
-        f = focal_from_homography(H_centred)
+        centred = pixels - [u0, v0]
+        spread = max(float(np.sqrt(np.mean(np.sum(centred**2, axis=1)))), 1e-300)  # RMS radius about the principal point
+        f = spread * focal_from_homography(homography(plane_xy, centred / spread))
         intrinsics = Intrinsics(f, f, u0, v0)
     K = intrinsics.K
     H = homography(plane_xy, pixels)

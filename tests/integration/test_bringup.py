@@ -55,7 +55,7 @@ def test_wildcards_namespaces_and_command_line_overrides_reach_the_node(make_nod
     assert bringup.returncode == 0 and 'Traceback' not in err, err
 
 
-def test_each_node_runs_in_its_own_process_and_stops_with_bringup(tmp_path: Path) -> None:
+def test_each_node_runs_in_its_own_process_and_stops_with_bringup(make_node, rclpy_context, tmp_path: Path) -> None:
     params = tmp_path / 'ici.yaml'
     params.write_text(f'ici_localizer:\n  ros__parameters:\n    map_file: {BAGS / "wadham_map.yaml"}\n'
                       'ici_selfcalib:\n  ros__parameters:\n    image_width: 640\n    image_height: 480\n')
@@ -68,6 +68,12 @@ def test_each_node_runs_in_its_own_process_and_stops_with_bringup(tmp_path: Path
             children = [line for line in listing.stdout.splitlines() if '.node' in line]
             time.sleep(0.2)
         assert sorted('ici_localizer' in c for c in children) == [False, True], children
+        # stop them once they are running (on the graph), not while they still import numpy and numba
+        probe = make_node('bringup_probe')
+        with spinning(rclpy_context, probe):
+            while time.monotonic() < deadline and not {'ici_localizer', 'ici_selfcalib'} <= set(probe.get_node_names()):
+                time.sleep(0.1)
+        assert {'ici_localizer', 'ici_selfcalib'} <= set(probe.get_node_names())
         assert bringup.poll() is None
     finally:
         bringup.send_signal(signal.SIGINT)

@@ -191,7 +191,8 @@ def test_node_survives_bad_input_and_says_why(make_node, rclpy_context) -> None:
                 while localizer.stats.frames < count and time.monotonic() < deadline:
                     time.sleep(0.01)
             outputs.wait_for('/pose', 1, timeout_s=10)
-            time.sleep(0.3)
+            # two diagnostics published after the last frame (every 0.1 s; discovery may lag under load)
+            outputs.wait_for('/diagnostics', len(outputs.messages['/diagnostics']) + 2, timeout_s=10)
     finally:
         stats = localizer.stats
         localizer.destroy_node()
