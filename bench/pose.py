@@ -238,7 +238,9 @@ def outliers(trials: int, out: list[str]) -> tuple[float, float]:
         corrupted[bad] = rng.uniform([0, 0], [640, 480], (15, 2))
         good = np.setdiff1d(np.arange(50), bad)
         clean.append(rotation_angle_deg(estimate_pose(p.world, p.pixels).R, p.R))
-        robust.append(rotation_angle_deg(estimate_pose(p.world, corrupted, ransac_threshold_px=4.0, rng=rng).R, p.R))
+        # RANSAC draws from its own seed: with the scenes' generator, how many numbers it consumed would
+        # change every later scene (and the medians) whenever the sampler changes
+        robust.append(rotation_angle_deg(estimate_pose(p.world, corrupted, ransac_threshold_px=4.0, rng=len(robust)).R, p.R))
         oracle.append(rotation_angle_deg(estimate_pose(p.world[good], p.pixels[good]).R, p.R))
     ratio = float(np.median(robust) / np.median(clean))
     out.append(f'\n## 30% gross outliers (n = 50, sigma = 1 px, {trials} trials)\n\n'
