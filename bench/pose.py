@@ -50,7 +50,7 @@ sys.path.insert(0, str(REPO / 'tests' / 'helpers'))
 
 from localizer_problems import Problem, random_problem  # noqa: E402
 
-from ici_geometry import Intrinsics, project, rotation_angle_deg  # noqa: E402
+from ici_geometry import Intrinsics, NoSolution, project, rotation_angle_deg  # noqa: E402
 from ici_localizer import estimate_pose  # noqa: E402
 from ici_localizer.dlt import dlt_pose  # noqa: E402
 from ici_localizer.intrinsics import intrinsics_model  # noqa: E402
@@ -391,10 +391,89 @@ def speed(trials: int, out: list[str]) -> list[str]:
     summary.append(f'| tracking (node): a smooth sequence costs little more than one refinement | {np.median(tracked):.0f} us '
                    f'with the prior vs {np.median(sampled):.0f} us sampling (prior held {held}/{trials}) |')
 
+    summary += _focal_ransac(trials, out)
     imported, compiled, loaded = _kernel_times()
     out.append(f'\nKernels: importing numba {imported:.2f} s; compiling every kernel into an empty cache {compiled:.1f} s '
                f'(once, at `make` set-up); loading them from the cache {loaded:.2f} s (each node start, before it subscribes).')
     return summary
+
+
+def _focal_ransac(trials: int, out: list[str]) -> list[str]:
+    """'f' with the true principal point inside one RANSAC loop (ici_geometry.ransac), three minimal solvers.
+
+    Same loop, same scoring and local optimisation, same generator seeds; only the
+    hypotheses differ: ici's P4Pf (Python), PoseLib's p4pf (C++, through its binding),
+    and the 5-point zero-skew solver that 'f' sampled before P4Pf existed.
+    """
+    from ici_geometry.ransac import RansacOptions, ransac
+    from ici_localizer.minimal import CameraSolution, solve_p5_zero_skew
+    from ici_localizer.p4pf import solve_p4pf
+    from ici_localizer.pose import PoseRansacEstimator
+
+    class PoseLibFocal(PoseRansacEstimator):
+        def _focal(self, world, pixels):
+            pp = self.intrinsics.offset[2:]
+            poses, focals = poselib.p4pf(pixels - pp, world, True)
+            return [CameraSolution(pose.R, np.asarray(pose.t), Intrinsics(f, f, pp[0], pp[1])) for pose, f in zip(poses, focals)]
+
+    class FivePoint(PoseRansacEstimator):
+        def __init__(self, *args):
+            super().__init__(*args)
+            self.sample_size, self._solver = 5, solve_p5_zero_skew
+
+    kinds = {'ici P4Pf (Python)': PoseRansacEstimator, 'PoseLib p4pf (C++)': PoseLibFocal, '5-point zero-skew': FivePoint}
+    times = {name: [] for name in kinds}
+    errors = {name: [] for name in kinds}
+    samples = {name: [] for name in kinds}
+    failures = {name: 0 for name in kinds}
+    solver_times = {'ici P4Pf (Python)': [], 'PoseLib p4pf (C++)': [], '5-point zero-skew': []}
+    rng = np.random.default_rng(8)
+    options = RansacOptions(threshold=3.0)
+    model = GeneralMotion()
+    for trial in range(trials):
+        p = random_problem(rng, 50, sigma=1.0, square=True)
+        pixels = p.pixels.copy()
+        pixels[rng.choice(50, 15, replace=False)] = rng.uniform([0, 0], [640, 480], (15, 2))
+        pp = (p.intrinsics.u0, p.intrinsics.v0)
+        intrinsics = intrinsics_model('f', pp)
+        for name, kind in kinds.items():
+            if kind is FivePoint and trial % 10:  # it often runs to the 5000-sample cap: every tenth scene
+                continue
+            estimator = kind(model, intrinsics, p.world, pixels)
+            start = time.perf_counter()
+            try:
+                found = ransac(estimator, options, np.random.default_rng(trial))
+            except NoSolution:  # no sample's hypothesis explained more than a sample
+                failures[name] += 1
+                times[name].append(time.perf_counter() - start)
+                continue
+            times[name].append(time.perf_counter() - start)
+            samples[name].append(found.stats.iterations)
+            errors[name].append(rotation_angle_deg(found.model.camera.R, p.R))
+        sample = rng.choice(50, 5, replace=False)
+        _, t_ici = _timed(solve_p4pf, p.world[sample[:4]], p.pixels[sample[:4]], pp)
+        _, t_poselib = _timed(poselib.p4pf, p.pixels[sample[:4]] - pp, p.world[sample[:4]], True)
+        _, t_five = _timed(solve_p5_zero_skew, p.world[sample], p.pixels[sample])
+        solver_times['ici P4Pf (Python)'].append(t_ici)
+        solver_times['PoseLib p4pf (C++)'].append(t_poselib)
+        solver_times['5-point zero-skew'].append(t_five)
+    out.append(f"\n## 'f' (true principal point) in a RANSAC loop, n = 50, 30% outliers, {trials} scenes\n\n"
+               'One loop (`ici_geometry.ransac`: MSAC, local optimisation, the same seeds), three minimal solvers; '
+               'the rotation error is that of the loop\'s best model after its local optimisation.\n')
+    out.append('| minimal solver | sample | solver alone (us) | RANSAC (us, median) | samples (median) | rot med (deg) | '
+               'no consensus |\n|---|---|---|---|---|---|---|')
+    for name in kinds:
+        size = 5 if name.startswith('5') else 4
+        found_any = bool(errors[name])
+        out.append(f'| {name} | {size} | {np.median(solver_times[name]):.0f} | {1e6 * np.median(times[name]):.0f} | '
+                   f'{np.median(samples[name]) if found_any else float("nan"):.0f} | '
+                   f'{np.median(errors[name]) if found_any else float("nan"):.3f} | {failures[name]} of {len(times[name])} |')
+    ours, theirs = 1e6 * np.median(times['ici P4Pf (Python)']), 1e6 * np.median(times['PoseLib p4pf (C++)'])
+    return [f"| 'f', true pp: faster than p4pf in a RANSAC loop | not met: {ours:.0f} vs {theirs:.0f} us in the same loop "
+            f"({np.median(solver_times['ici P4Pf (Python)']):.0f} vs {np.median(solver_times['PoseLib p4pf (C++)']):.0f} us "
+            f"per minimal solve); the 5-point sampler 'f' used before found no consensus in {failures['5-point zero-skew']} of {len(times['5-point zero-skew'])} |"
+            if ours > theirs else
+            f"| 'f', true pp: faster than p4pf in a RANSAC loop | {ours:.0f} vs {theirs:.0f} us in the same loop |"]
 
 
 def main() -> int:

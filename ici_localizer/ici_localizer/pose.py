@@ -28,6 +28,7 @@ from ici_localizer.intrinsics import IntrinsicsModel, intrinsics_model
 from ici_localizer.invariants import InvariantSystem
 from ici_localizer.minimal import CameraSolution, solve_p5_zero_skew
 from ici_localizer.motion import MOTION_DOF, CameraState, MotionModel, motion_model
+from ici_localizer.p4pf import solve_p4pf
 from ici_localizer.planar import planar_pose
 from ici_localizer.residuals import invariant_residuals, reprojection_residuals
 
@@ -191,6 +192,11 @@ def _initial_cameras(model: MotionModel, intrinsics: IntrinsicsModel, world, pix
         return solutions, len(solutions) if n == 3 else 0
     if planar:  # 'f' (the others are refused by _check_geometry)
         return [planar_pose(world, pixels, principal_point=tuple(intrinsics.offset[2:]))], 0
+    if n == 4 and intrinsics.name == 'f':
+        solutions = solve_p4pf(world, pixels, principal_point=tuple(intrinsics.offset[2:]))
+        if not solutions:
+            raise NoSolution('the 4-point focal-length problem has no physically valid solution')
+        return solutions, 0  # over-determined by one: the fit, not a count of exact roots, decides
     if n == 5:
         solutions = solve_p5_zero_skew(world, pixels)
         if not solutions:
@@ -283,8 +289,8 @@ class _Hypothesis:
 class PoseRansacEstimator:
     """The pose problem as a RANSAC estimator (:mod:`ici_geometry.ransac`), with each option's minimal solver.
 
-    * four unknown intrinsics, 'f u0 v0', and 'f' off a plane: the 5-point zero-skew solver
-      (minimal for the first two; 'f' would need 4, P4Pf, which is not implemented);
+    * four unknown intrinsics and 'f u0 v0': the 5-point zero-skew solver (minimal for both);
+    * 'f' off a plane: the 4-point P4Pf solver (:mod:`ici_localizer.p4pf`), minimal;
     * 'f' on a plane: the 4-point homography solver (:mod:`ici_localizer.planar`), minimal;
     * 'none': P3P (3 points), minimal.
 
@@ -302,6 +308,8 @@ class PoseRansacEstimator:
             self.sample_size, self._solver = 3, self._calibrated
         elif planar and intrinsics.name == 'f':
             self.sample_size, self._solver = 4, self._planar_focal
+        elif intrinsics.name == 'f':
+            self.sample_size, self._solver = 4, self._focal
         else:
             self.sample_size, self._solver = 5, solve_p5_zero_skew
 
@@ -312,6 +320,12 @@ class PoseRansacEstimator:
         try:
             return [planar_pose(world, pixels, principal_point=tuple(self.intrinsics.offset[2:]))]
         except NoSolution:  # no real focal length or points behind: no hypothesis from this sample
+            return []
+
+    def _focal(self, world, pixels) -> list[CameraSolution]:
+        try:
+            return solve_p4pf(world, pixels, principal_point=tuple(self.intrinsics.offset[2:]))
+        except Degenerate:  # a nearly coplanar sample, or a landmark at the principal point
             return []
 
     def generate(self, sample) -> list[_Hypothesis]:
@@ -426,6 +440,8 @@ def estimate_pose(
     """
     if ransac is None and ransac_threshold_px is not None:
         ransac = RansacOptions(threshold=float(ransac_threshold_px), min_inlier_ratio=min_inlier_ratio)
+    if ransac is not None and not isinstance(ransac, RansacOptions):
+        raise InvalidInput(f'ransac must be a RansacOptions (or None), got {type(ransac).__name__}')
     if (motion == 'general' and unknown_intrinsics == 'fx fy u0 v0' and principal_point is None and known_intrinsics is None
             and compiled_path_enabled(compiled)):
         estimate = estimate_pose_compiled(world_points, pixels, ransac, rng, prior, prior_sigma_px)
