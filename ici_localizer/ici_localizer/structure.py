@@ -1,0 +1,595 @@
+"""Euclidean structure from known camera poses with unknown, varying intrinsics (Werman et al., Sec. 5.1).
+
+With the poses (R_v, t_v) of N views known and the intrinsics unknown per view,
+n points have 3n unknowns and the inner camera invariants give 2N(n - 2)
+constraints (Sec. 5.1), so 2N(n - 2) >= 3n: three views of at least four
+points. The invariants are the pixel coordinates with each view's affine map
+u = fx a + u0, v = fy b + v0 (a = x/z, b = y/z) taken out; fitting them (whitened,
+Sec. 8) is first-order equivalent to the maximum-likelihood fit of the points
+and every view's (fx, fy, u0, v0) to the pixels, which is what is solved here:
+Levenberg-Marquardt (:mod:`ici_geometry.least_squares`) on the reprojection
+error over the points and the per-view intrinsics, the points eliminated by
+their 3 x 3 blocks (Schur complement), so a step costs one 4N x 4N solve.
+The intrinsics enter linearly, so the counting condition is the same:
+2 sum_v n_v >= 4N + 3n.
+
+With the intrinsics given (the node's case: each localized frame has its
+estimate), every point is an independent 3-unknown fit, from N >= 2 views.
+
+Start (intrinsics unknown): alternation between the linear triangulation of
+every point with the current intrinsics and the linear fit of each view's
+intrinsics to the current points, from a few guesses of the field of view;
+the best reprojection fit of those starts wins.
+
+Covariance: the point's 3 x 3 block of sigma^2 (J^T J)^-1 over all unknowns, so
+it includes what the unknown intrinsics leave undetermined (checked against
+Monte Carlo in the tests). Points seen from too few views, with too little
+parallax, behind a camera, or not fitting, are left out and reported.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Hashable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ici_geometry import Intrinsics
+from ici_geometry.errors import Degenerate, InvalidInput, NoSolution
+from ici_geometry.least_squares import LMOptions, Nielsen, chi_square_quantile, levenberg_marquardt, robust_sigma
+from ici_localizer.motion import CameraState, GeneralMotion
+
+FIELD_OF_VIEW_GUESSES = (0.25, 0.6, 1.2)  # rad spanned by the RMS pixel spread: the starts of the alternation
+ALTERNATION_STEPS = 30
+MAX_ITERATIONS = 300  # the valleys of three-view problems are long: 100 was not always enough at n = 4-6
+MAX_CONDITION = 1e12  # of the scaled reduced normal matrix: beyond it the camera unknowns are not determined
+MIN_PARALLAX_DEG = 2.0  # a point whose rays meet at a smaller angle has no depth worth reporting
+MAX_REMOVALS = 10  # rounds of removing points that do not fit; after them, the last fit stands
+FALSE_ALARM = 0.01  # chance that a round removes a point that fits (over all of them)
+NOISE_FLOOR_PX = 1e-6  # below this the residuals are rounding, not noise  # a point whose residual exceeds this chi-square quantile does not fit
+Pose = tuple[ArrayLike, ArrayLike]
+
+
+@dataclass(frozen=True)
+class Landmark:
+    """A triangulated point: ``position`` in the world frame, its 3 x 3 ``covariance`` (m^2), from ``views`` views."""
+
+    position: NDArray[np.float64]
+    covariance: NDArray[np.float64]
+    views: int
+    rms_px: float
+
+
+class Triangulation(dict):
+    """id -> :class:`Landmark` for the points that were triangulated, with what was left out and why.
+
+    ``rejected``: id -> reason; ``intrinsics``: each view's intrinsics (fitted, or as given);
+    ``sigma_px``: the pixel noise the covariances assume (estimated when the fit is redundant);
+    ``rms_px``: the fit's reprojection RMS.
+    """
+
+    def __init__(self, landmarks, rejected, intrinsics, sigma_px: float, rms_px: float) -> None:
+        super().__init__(landmarks)
+        self.rejected: dict[Hashable, str] = rejected
+        self.intrinsics: list[Intrinsics] = intrinsics
+        self.sigma_px = sigma_px
+        self.rms_px = rms_px
+
+
+@dataclass
+class _Observations:
+    """The measurements flattened: observation o is point ``point[o]`` in view ``view[o]`` at ``pixel[o]``."""
+
+    view: NDArray[np.intp]
+    point: NDArray[np.intp]
+    pixel: NDArray[np.float64]
+    n_views: int
+    n_points: int
+
+
+def triangulate_known_motion(
+    poses: Sequence[Pose],
+    observations: Sequence[Mapping[Hashable, ArrayLike]],
+    intrinsics: Sequence[ArrayLike | Intrinsics] | None = None,
+    *,
+    sigma_px: float = 1.0,
+    min_views: int | None = None,
+    min_parallax_deg: float = MIN_PARALLAX_DEG,
+) -> Triangulation:
+    """Landmarks from N views with known poses (x_cam = R @ X + t) and unknown or given intrinsics.
+
+    Args:
+        poses: one (R, t) per view, world to camera.
+        observations: one dict per view, landmark id -> (u, v) pixel.
+        intrinsics: None (unknown, zero skew, may differ per view: Sec. 5.1), or one 3 x 3
+            K (or :class:`~ici_geometry.Intrinsics`) per view.
+        sigma_px: pixel noise assumed for the covariance when the fit has fewer than 3
+            redundant measurements (else it is estimated from the residuals).
+        min_views: views a point needs (default 3 with unknown intrinsics, 2 with given ones).
+        min_parallax_deg: smallest angle between two of a point's rays.
+
+    Raises:
+        InvalidInput: malformed poses or observations, or fewer views or measurements than the
+            counting condition 2N(n - 2) >= 3n needs.
+        Degenerate: no baseline (every camera centre at one place) or views whose geometry cannot
+            fix their intrinsics (the normal equations are singular).
+        NoSolution: no start gave a fit with the points in front of the cameras.
+    """
+    known = intrinsics is not None
+    Rs, ts = _validated_poses(poses)
+    n_views = len(Rs)
+    if len(observations) != n_views:
+        raise InvalidInput(f'{n_views} poses but {len(observations)} observation sets: one dict per view')
+    Ks = _validated_intrinsics(intrinsics, n_views) if known else None
+    needed_views = min_views if min_views is not None else (2 if known else 3)
+    if n_views < needed_views:
+        raise InvalidInput(f'structure from known motion needs at least {needed_views} views, got {n_views}')
+    centres = np.array([-R.T @ t for R, t in zip(Rs, ts)])
+    if np.max(np.linalg.norm(centres - centres.mean(axis=0), axis=1)) < 1e-9 * max(1.0, np.abs(centres).max()):
+        raise Degenerate('every camera centre is at one place (pure rotation): there is no baseline to triangulate from')
+
+    rejected: dict[Hashable, str] = {}
+    ids, obs = _flatten(observations, needed_views, rejected)
+    if not ids:
+        raise InvalidInput(f'no landmark is seen in {needed_views} or more views')
+    views_used = np.unique(obs.view)
+    if not known:
+        # every view must see 3 points (2 fix its affine maps; more constrain the structure), and the count must close
+        counts = np.bincount(obs.view, minlength=n_views)
+        thin = [int(v) for v in range(n_views) if 0 < counts[v] < 3]
+        if thin:
+            raise InvalidInput(f'views {thin} see fewer than 3 triangulable landmarks: their intrinsics are not determined')
+        unknowns = 4 * len(views_used) + 3 * len(ids)
+        if 2 * len(obs.view) < unknowns:
+            raise InvalidInput(
+                f'{len(obs.view)} observations give {2 * len(obs.view)} measurements for {unknowns} unknowns '
+                f'({len(views_used)} views x 4 intrinsics + {len(ids)} points x 3): 2N(n - 2) >= 3n is not met')
+
+    removals, previous = 0, None
+    while True:  # fit, drop the points that do not fit or have no parallax, refit from the last fit
+        points, k, fit_sigma, rms, covariances = _solve(Rs, ts, Ks, obs, sigma_px, previous)
+        bad = _check_points(points, k, Rs, ts, obs, not known, min_parallax_deg, centres) if removals <= MAX_REMOVALS else {}
+        if not bad:
+            break
+        removals += 1
+        keep_points = np.array([i not in bad for i in range(obs.n_points)])
+        for i, reason in bad.items():
+            rejected[ids[i]] = reason
+        ids = [pid for i, pid in enumerate(ids) if keep_points[i]]
+        if not ids:
+            return Triangulation({}, rejected, [_intrinsics(k[v]) for v in range(n_views)], fit_sigma, rms)
+        previous = (points[keep_points], k)
+        remap = np.cumsum(keep_points) - 1
+        keep = keep_points[obs.point]
+        obs = _Observations(obs.view[keep], remap[obs.point[keep]], obs.pixel[keep], n_views, len(ids))
+        counts = np.bincount(obs.view, minlength=n_views)
+        if not known and np.any((counts < 3) & (counts > 0)):
+            raise Degenerate('after removing the points that do not fit, a view sees fewer than 3: its intrinsics are lost')
+
+    per_point_rms = _per_point_rms(points, k, Rs, ts, obs)
+    counts = np.bincount(obs.point, minlength=obs.n_points)
+    landmarks = {pid: Landmark(points[i], covariances[i], int(counts[i]), float(per_point_rms[i])) for i, pid in enumerate(ids)}
+    return Triangulation(landmarks, rejected, [_intrinsics(k[v]) for v in range(n_views)], fit_sigma, rms)
+
+
+def _validated_poses(poses) -> tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]:
+    Rs, ts = [], []
+    for index, pose in enumerate(poses):
+        try:
+            R, t = (np.asarray(p, dtype=float) for p in pose)
+        except (TypeError, ValueError):
+            raise InvalidInput(f'pose {index} is not an (R, t) pair') from None
+        if R.shape != (3, 3) or t.shape != (3,) or not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
+            raise InvalidInput(f'pose {index}: R must be a finite 3 x 3 and t a finite 3-vector')
+        if np.abs(R @ R.T - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+            raise InvalidInput(f'pose {index}: R is not a rotation')
+        Rs.append(R)
+        ts.append(t)
+    return Rs, ts
+
+
+def _validated_intrinsics(intrinsics, n_views: int) -> NDArray[np.float64]:
+    if len(intrinsics) != n_views:
+        raise InvalidInput(f'{n_views} poses but {len(intrinsics)} intrinsic matrices')
+    ks = []
+    for index, K in enumerate(intrinsics):
+        if isinstance(K, Intrinsics):
+            K = K.K  # noqa: N806
+        K = np.asarray(K, dtype=float)  # noqa: N806
+        if (K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0
+                or np.any(K[[1, 2, 2], [0, 0, 1]] != 0) or K[2, 2] != 1):
+            raise InvalidInput(f'intrinsics {index} must be a finite upper-triangular 3 x 3 K = [[fx, s, u0], [0, fy, v0], '
+                               f'[0, 0, 1]] with positive focal lengths')
+        ks.append([K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]])
+    return np.array(ks)
+
+
+def _flatten(observations, needed_views: int, rejected: dict) -> tuple[list[Hashable], _Observations]:
+    seen: dict[Hashable, int] = {}
+    for view in observations:
+        if not isinstance(view, Mapping):
+            raise InvalidInput('each view\'s observations must be a dict id -> (u, v)')
+        for pid in view:
+            seen[pid] = seen.get(pid, 0) + 1
+    ids = [pid for pid, count in seen.items() if count >= needed_views]
+    for pid, count in seen.items():
+        if count < needed_views:
+            rejected[pid] = f'seen in {count} view(s), {needed_views} needed'
+    index = {pid: i for i, pid in enumerate(ids)}
+    view_list, point_list, pixels = [], [], []
+    for v, view in enumerate(observations):
+        for pid, uv in view.items():
+            if pid not in index:
+                continue
+            uv = np.asarray(uv, dtype=float)
+            if uv.shape != (2,) or not np.all(np.isfinite(uv)):
+                raise InvalidInput(f'view {v}, landmark {pid!r}: a pixel must be two finite numbers')
+            view_list.append(v)
+            point_list.append(index[pid])
+            pixels.append(uv)
+    obs = _Observations(np.array(view_list, dtype=np.intp), np.array(point_list, dtype=np.intp),
+                        np.array(pixels, dtype=float).reshape(-1, 2), len(observations), len(ids))
+    return ids, obs
+
+
+def _intrinsics(k: NDArray[np.float64]) -> Intrinsics:
+    return Intrinsics(float(k[0]), float(k[1]), float(k[2]), float(k[3]), skew=float(k[4]))
+
+
+def _camera_points(points, Rs, ts, obs) -> NDArray[np.float64]:
+    R = np.array(Rs)[obs.view]  # noqa: N806
+    return np.einsum('oij,oj->oi', R, points[obs.point]) + np.array(ts)[obs.view]
+
+
+def _residuals(points, k, Rs, ts, obs) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    xc = _camera_points(points, Rs, ts, obs)
+    z = xc[:, 2]
+    a, b = xc[:, 0] / z, xc[:, 1] / z
+    kv = k[obs.view]
+    projected = np.column_stack([kv[:, 0] * a + kv[:, 4] * b + kv[:, 2], kv[:, 1] * b + kv[:, 3]])
+    return projected - obs.pixel, xc
+
+
+def linear_triangulation(k, Rs, ts, obs) -> NDArray[np.float64]:
+    """Each point by the homogeneous DLT over its views, pixels normalized by the views' intrinsics."""
+    kv = k[obs.view]
+    b = (obs.pixel[:, 1] - kv[:, 3]) / kv[:, 1]
+    a = (obs.pixel[:, 0] - kv[:, 2] - kv[:, 4] * b) / kv[:, 0]
+    P = np.concatenate([np.array(Rs), np.array(ts)[:, :, None]], axis=2)[obs.view]  # noqa: N806  (m, 3, 4)
+    rows = np.concatenate([a[:, None] * P[:, 2] - P[:, 0], b[:, None] * P[:, 2] - P[:, 1]])
+    owners = np.concatenate([obs.point, obs.point])
+    normal = np.zeros((obs.n_points, 4, 4))
+    np.add.at(normal, owners, rows[:, :, None] * rows[:, None, :])
+    _, vectors = np.linalg.eigh(normal)
+    homogeneous = vectors[:, :, 0]
+    w = homogeneous[:, 3]
+    w = np.where(np.abs(w) < 1e-12, 1e-12, w)
+    return homogeneous[:, :3] / w[:, None]
+
+
+def _fit_intrinsics(points, Rs, ts, obs) -> NDArray[np.float64]:
+    """Each view's (fx, fy, u0, v0) by linear least squares given the points (u = fx a + u0, v = fy b + v0)."""
+    xc = _camera_points(points, Rs, ts, obs)
+    a, b = xc[:, 0] / xc[:, 2], xc[:, 1] / xc[:, 2]
+    k = np.zeros((obs.n_views, 5))  # zero skew
+    for v in range(obs.n_views):
+        mine = obs.view == v
+        if not np.any(mine):
+            k[v, :2] = 1.0
+            continue
+        for coordinate, (values, pixel) in enumerate(((a[mine], obs.pixel[mine, 0]), (b[mine], obs.pixel[mine, 1]))):
+            design = np.column_stack([values, np.ones_like(values)])
+            (scale, offset), *_ = np.linalg.lstsq(design, pixel, rcond=None)
+            k[v, coordinate], k[v, 2 + coordinate] = scale, offset
+    return k
+
+
+def _guessed_intrinsics(obs: _Observations, field: float) -> NDArray[np.float64]:
+    """Square pixels, the principal point at the view's pixel centroid, the RMS spread spanning ``field`` rad."""
+    k = np.zeros((obs.n_views, 5))  # zero skew
+    for v in range(obs.n_views):
+        mine = obs.pixel[obs.view == v]
+        if len(mine):
+            centre = mine.mean(axis=0)
+            spread = max(float(np.sqrt(np.mean(np.sum((mine - centre) ** 2, axis=1)))), 1.0)
+            k[v, :4] = (spread / field, spread / field, centre[0], centre[1])
+        else:
+            k[v, :2] = 1.0
+    return k
+
+
+def _in_front(points, Rs, ts, obs) -> bool:
+    return bool(np.all(np.isfinite(points)) and np.all(_camera_points(points, Rs, ts, obs)[:, 2] > 0))
+
+
+def _repaired(points, k, Rs, ts, obs) -> NDArray[np.float64]:
+    """Points the linear triangulation put behind a camera, moved onto a ray of theirs at its view's median depth.
+
+    With guessed intrinsics a few ill-conditioned points land behind a camera; the fit (which keeps
+    every point in front) can start from anywhere in front and settle them itself.
+    """
+    xc = _camera_points(points, Rs, ts, obs)
+    behind = np.zeros(obs.n_points, dtype=bool)
+    np.logical_or.at(behind, obs.point, ~(xc[:, 2] > 0) | ~np.all(np.isfinite(xc), axis=1))
+    if not np.any(behind) or np.all(behind):
+        return points
+    points = points.copy()
+    front = ~behind[obs.point]
+    for i in np.flatnonzero(behind):
+        o = int(np.flatnonzero(obs.point == i)[0])  # the point's first observation
+        v = obs.view[o]
+        depths = xc[front & (obs.view == v), 2]
+        depth = float(np.median(depths)) if len(depths) else float(np.median(xc[front, 2]))
+        fx, fy, u0, v0, skew = k[v]
+        b = (obs.pixel[o, 1] - v0) / fy
+        a = (obs.pixel[o, 0] - u0 - skew * b) / fx
+        points[i] = Rs[v].T @ (depth * np.array([a, b, 1.0]) - ts[v])
+    return points
+
+
+def _starts(Rs, ts, obs) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """(points, intrinsics) from the alternation, one per field-of-view guess."""
+    starts = []
+    for field in FIELD_OF_VIEW_GUESSES:
+        k = _guessed_intrinsics(obs, field)
+        points = _repaired(linear_triangulation(k, Rs, ts, obs), k, Rs, ts, obs)
+        for _ in range(ALTERNATION_STEPS):
+            if not _in_front(points, Rs, ts, obs):
+                break
+            k_new = _fit_intrinsics(points, Rs, ts, obs)
+            if not np.all(np.isfinite(k_new)) or np.any(k_new[:, :2] <= 0):
+                break
+            settled = np.max(np.abs(k_new - k) / np.maximum(np.abs(k[:, :1]), 1.0)) < 1e-6
+            k = k_new
+            points = _repaired(linear_triangulation(k, Rs, ts, obs), k, Rs, ts, obs)
+            if settled:
+                break
+        if _in_front(points, Rs, ts, obs) and np.all(np.isfinite(k)):
+            starts.append((points, k))
+    return starts
+
+
+@dataclass
+class StructureState:
+    """The unknowns: the points, every view's (fx, fy, u0, v0), and the unknown station's pose if there is one."""
+
+    points: NDArray[np.float64]  # (n, 3)
+    k: NDArray[np.float64]  # (N, 5): fx, fy, u0, v0 (estimated or given) and the skew s (given, else 0)
+    station: CameraState | None = None  # GeneralMotion state of view ``station_view`` (Sec. 5.2), else None
+
+
+@dataclass(frozen=True)
+class StructureProblem:
+    """Known poses (the unknown station's entry is ignored), the observations, and which unknowns are free."""
+
+    Rs: list[NDArray[np.float64]]
+    ts: list[NDArray[np.float64]]
+    obs: _Observations
+    estimate_k: bool
+    station_view: int | None = None
+
+    @property
+    def camera_unknowns(self) -> int:
+        return (4 * self.obs.n_views if self.estimate_k else 0) + (6 if self.station_view is not None else 0)
+
+    def poses(self, state: StructureState) -> tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]:
+        Rs, ts = list(self.Rs), list(self.ts)
+        if self.station_view is not None:
+            Rs[self.station_view], ts[self.station_view] = state.station.R, state.station.t
+        return Rs, ts
+
+    def jacobians(self, state: StructureState):
+        """Residuals (m, 2), camera points (m, 3), d r / d camera unknowns (m, 2, Q) and d r / d point (m, 2, 3).
+
+        Camera unknowns: the views' (fx, fy, u0, v0) in view order (if estimated), then the station's
+        (C, w) of :class:`~ici_localizer.motion.GeneralMotion` (world frame: REP 103 order).
+        """
+        Rs, ts = self.poses(state)
+        obs, k = self.obs, state.k
+        residuals, xc = _residuals(state.points, k, Rs, ts, obs)
+        z = xc[:, 2]
+        a, b = xc[:, 0] / z, xc[:, 1] / z
+        m = len(z)
+        kv = k[obs.view]
+        d_cam = np.zeros((m, 2, 3))  # d(u, v) / d x_cam
+        d_cam[:, 0, 0], d_cam[:, 0, 2] = kv[:, 0] / z, -kv[:, 0] * a / z
+        d_cam[:, 1, 1], d_cam[:, 1, 2] = kv[:, 1] / z, -kv[:, 1] * b / z
+        d_cam[:, 0, 1] += kv[:, 4] / z  # a given skew s: u = fx a + s b + u0
+        d_cam[:, 0, 2] -= kv[:, 4] * b / z
+        j_x = np.einsum('oai,oij->oaj', d_cam, np.array(Rs)[obs.view])
+        j_c = np.zeros((m, 2, self.camera_unknowns))
+        if self.estimate_k:
+            rows = np.arange(m)
+            j_c[rows, 0, 4 * obs.view], j_c[rows, 0, 4 * obs.view + 2] = a, 1.0
+            j_c[rows, 1, 4 * obs.view + 1], j_c[rows, 1, 4 * obs.view + 3] = b, 1.0
+        if self.station_view is not None:
+            mine = np.flatnonzero(obs.view == self.station_view)
+            _, jac = GeneralMotion().camera_points(state.station, state.points[obs.point[mine]])  # (3, m_s, 6)
+            j_c[mine, :, -6:] = np.einsum('oai,ioj->oaj', d_cam[mine], jac)
+        return residuals, xc, j_c, j_x
+
+    def retract(self, state: StructureState, step) -> StructureState:
+        d_x, d_c = step
+        k, station = state.k, state.station
+        if self.estimate_k:
+            k = k.copy()
+            k[:, :4] += d_c[:4 * self.obs.n_views].reshape(-1, 4)
+        if self.station_view is not None:
+            station = GeneralMotion().retract(station, d_c[-6:])
+        return StructureState(state.points + d_x, k, station)
+
+
+class _StructureLinearization:
+    """The damped normal equations with the points eliminated by their 3 x 3 blocks (Schur complement)."""
+
+    def __init__(self, residuals, j_c, j_x, obs: _Observations) -> None:
+        self.cost = float(np.sum(residuals**2))
+        n = obs.n_points
+        self.V = np.zeros((n, 3, 3))
+        np.add.at(self.V, obs.point, np.einsum('oai,oaj->oij', j_x, j_x))
+        self.g_x = np.zeros((n, 3))
+        np.add.at(self.g_x, obs.point, -np.einsum('oai,oa->oi', j_x, residuals))
+        self.q = j_c.shape[2]
+        if self.q:
+            self.U = np.einsum('oai,oaj->ij', j_c, j_c)
+            self.g_c = -np.einsum('oai,oa->i', j_c, residuals)
+            self.W = np.zeros((n, self.q, 3))  # coupling of point i with the camera unknowns
+            np.add.at(self.W, obs.point, np.einsum('oai,oaj->oij', j_c, j_x))
+
+    def _diagonals(self):
+        return np.maximum(np.einsum('ijj->ij', self.V), 1e-12), (np.maximum(self.U.diagonal(), 1e-12) if self.q else None)
+
+    def _reduced(self, damping: float):
+        diag_v, diag_u = self._diagonals()
+        V = self.V.copy()  # noqa: N806
+        V[:, [0, 1, 2], [0, 1, 2]] += damping * diag_v
+        v_inv = np.linalg.inv(V)
+        if not self.q:
+            return v_inv, None, None
+        U = self.U.copy()  # noqa: N806
+        U.flat[:: self.q + 1] += damping * diag_u
+        wv = np.einsum('nai,nij->naj', self.W, v_inv)  # W_i V_i^-1
+        return v_inv, wv, U - np.einsum('naj,nbj->ab', wv, self.W)
+
+    def step(self, damping: float):
+        try:
+            v_inv, wv, reduced = self._reduced(damping)
+        except np.linalg.LinAlgError:
+            return None
+        if not self.q:
+            return np.einsum('nij,nj->ni', v_inv, self.g_x), None
+        rhs = self.g_c - np.einsum('naj,nj->a', wv, self.g_x)
+        try:
+            factor = np.linalg.cholesky(reduced)
+        except np.linalg.LinAlgError:
+            return None
+        d_c = np.linalg.solve(factor.T, np.linalg.solve(factor, rhs))
+        d_x = np.einsum('nij,nj->ni', v_inv, self.g_x - np.einsum('nai,a->ni', self.W, d_c))
+        return d_x, d_c
+
+    def predicted_reduction(self, damping: float, step) -> float:
+        d_x, d_c = step
+        diag_v, diag_u = self._diagonals()
+        value = float(np.sum(d_x * self.g_x) + damping * np.sum(diag_v * d_x * d_x))
+        if d_c is not None:
+            value += float(d_c @ self.g_c + damping * np.sum(diag_u * d_c * d_c))
+        return value
+
+    def covariances(self, sigma: float) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        """sigma^2 (J^T J)^-1: each point's 3 x 3 block (over all unknowns) and the camera unknowns' block.
+
+        Raises Degenerate when the camera unknowns are not determined (the reduced matrix is singular).
+        """
+        v_inv, wv, reduced = self._reduced(0.0)
+        if not self.q:
+            return sigma**2 * v_inv, None
+        scale = np.sqrt(np.maximum(reduced.diagonal(), 1e-300))
+        conditioned = reduced / np.outer(scale, scale)
+        if np.linalg.cond(conditioned) > MAX_CONDITION:
+            raise Degenerate('the views cannot fix their unknowns with these points (the reduced normal matrix is singular): '
+                             'e.g. collinear stations looking along their line, or too little relief')
+        s_inv = np.linalg.inv(conditioned) / np.outer(scale, scale)
+        coupled = np.einsum('naj,ab,nbk->njk', wv, s_inv, wv)
+        return sigma**2 * (v_inv + coupled), sigma**2 * s_inv
+
+
+def fit_structure(problem: StructureProblem, start: StructureState):
+    """Levenberg-Marquardt on the reprojection error over the problem's unknowns (a Fit of StructureState)."""
+
+    def evaluate(state: StructureState):
+        residuals, xc, j_c, j_x = problem.jacobians(state)
+        if np.any(xc[:, 2] <= 0):
+            return None
+        return _StructureLinearization(residuals, j_c, j_x, problem.obs)
+
+    return levenberg_marquardt(evaluate, problem.retract, start, options=LMOptions(max_iterations=MAX_ITERATIONS, relative_tolerance=1e-10, damping=Nielsen()),
+                               invalid_start='the start puts points behind a camera')
+
+
+def _solve(Rs, ts, Ks, obs, sigma_px, previous=None):
+    """The reprojection fit: (points, intrinsics, sigma, rms, point covariances), from ``previous`` if given."""
+    problem = StructureProblem(Rs, ts, obs, estimate_k=Ks is None)
+    if previous is not None:
+        starts = [previous]
+    elif Ks is not None:
+        starts = [(linear_triangulation(Ks, Rs, ts, obs), Ks)]
+    else:
+        starts = _starts(Rs, ts, obs)
+    best, stalled = None, None
+    for points, k in starts:
+        try:
+            fit = fit_structure(problem, StructureState(points, k))
+        except NoSolution:
+            continue
+        if not fit.converged:
+            stalled = fit
+        elif best is None or fit.cost < best.cost:
+            best = fit
+    if best is None:
+        # a fit that crawls along a flat valley, or no start at all: say so if it is a degeneracy (the
+        # rank of the problem, here that of its linearization at a guess, is the same at every state)
+        if stalled is not None:
+            stalled.linearization.covariances(sigma_px)
+        elif Ks is None:
+            k = _guessed_intrinsics(obs, FIELD_OF_VIEW_GUESSES[1])
+            guess = StructureState(linear_triangulation(k, Rs, ts, obs), k)
+            residuals, _, j_c, j_x = problem.jacobians(guess)
+            if np.all(np.isfinite(j_x)) and np.all(np.isfinite(j_c)):
+                _StructureLinearization(residuals, j_c, j_x, obs).covariances(sigma_px)
+        if previous is not None:  # the last fit's state did not lead anywhere: start afresh
+            return _solve(Rs, ts, Ks, obs, sigma_px)
+        raise NoSolution('no start converged to a fit with every point in front of the cameras')
+    m = 2 * len(obs.view)
+    dof = m - 3 * obs.n_points - problem.camera_unknowns
+    rms = math.sqrt(best.cost / m)
+    sigma = math.sqrt(best.cost / dof) if dof >= 3 else sigma_px
+    covariances, _ = best.linearization.covariances(sigma)
+    return best.state.points, best.state.k, sigma, rms, covariances
+
+
+def _per_point_rms(points, k, Rs, ts, obs) -> NDArray[np.float64]:
+    residuals, _ = _residuals(points, k, Rs, ts, obs)
+    squared = np.bincount(obs.point, weights=np.sum(residuals**2, axis=1), minlength=obs.n_points)
+    counts = np.bincount(obs.point, minlength=obs.n_points)
+    return np.sqrt(squared / (2 * counts))
+
+
+def _check_points(points, k, Rs, ts, obs, estimate_k: bool, min_parallax_deg, centres) -> dict[int, str]:
+    """Points to leave out, with the reason: behind a camera, too little parallax, or not fitting."""
+    bad: dict[int, str] = {}
+    xc = _camera_points(points, Rs, ts, obs)
+    for o in np.flatnonzero(xc[:, 2] <= 0):
+        bad[int(obs.point[o])] = f'behind camera {int(obs.view[o])}'
+    rays = points[obs.point] - centres[obs.view]
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    for i in range(obs.n_points):
+        if i in bad:
+            continue
+        mine = rays[obs.point == i]
+        cosines = np.clip(mine @ mine.T, -1.0, 1.0)
+        parallax = math.degrees(math.acos(float(cosines.min())))
+        if parallax < min_parallax_deg:
+            bad[i] = f'parallax {parallax:.2f} deg < {min_parallax_deg:g} deg: too little baseline for depth'
+    if bad:
+        return bad
+    # the worst point that does not fit, one per refit: an outlier bends the per-view intrinsics
+    # and so every residual of its views; the noise level is a median's (robust_sigma), not the fit's
+    m = 2 * len(obs.view)
+    dof = m - 3 * obs.n_points - (4 * len(np.unique(obs.view)) if estimate_k else 0)
+    if dof < 3:  # the fit absorbs the noise: nothing to test a point against
+        return bad
+    residuals, _ = _residuals(points, k, Rs, ts, obs)
+    # the median residual, scaled up for what the fit absorbed (on average m / dof of the variance)
+    noise = max(robust_sigma(np.linalg.norm(residuals, axis=1), 2) * math.sqrt(m / dof), NOISE_FLOOR_PX)
+    squared = np.bincount(obs.point, weights=np.sum(residuals**2, axis=1), minlength=obs.n_points)
+    counts = np.bincount(obs.point, minlength=obs.n_points)
+    # a family-wise false-alarm rate: with n points, each is tested at 1 - FALSE_ALARM / n
+    quantile = 1.0 - FALSE_ALARM / obs.n_points
+    excess = squared / (noise**2 * np.array([chi_square_quantile(quantile, int(2 * c)) for c in counts]))
+    worst = float(excess.max())
+    # the gross ones first (a quarter of the worst excess and up): they bend the fit for the others
+    for i in np.flatnonzero((excess > 1.0) & (excess >= 0.25 * worst)):
+        bad[int(i)] = f'reprojection error {math.sqrt(squared[i] / (2 * counts[i])):.2f} px RMS does not fit (noise {noise:.2f} px)'
+    return bad
