@@ -134,6 +134,10 @@ def triangulate_known_motion(
     ids, obs = _flatten(observations, needed_views, rejected)
     if not ids:
         raise InvalidInput(f'no landmark is seen in {needed_views} or more views')
+    if known:  # the rays are known before any fit: points without parallax would only stall it
+        ids, obs = _without_parallax(ids, obs, Ks, Rs, min_parallax_deg, rejected)
+        if not ids:
+            return Triangulation({}, rejected, [_intrinsics(k) for k in Ks], sigma_px, float('nan'))
     views_used = np.unique(obs.view)
     if not known:
         # every view must see 3 points (2 fix its affine maps; more constrain the structure), and the count must close
@@ -232,6 +236,36 @@ def _flatten(observations, needed_views: int, rejected: dict) -> tuple[list[Hash
     obs = _Observations(np.array(view_list, dtype=np.intp), np.array(point_list, dtype=np.intp),
                         np.array(pixels, dtype=float).reshape(-1, 2), len(observations), len(ids))
     return ids, obs
+
+
+def _ray_parallax_deg(rays: NDArray[np.float64], owners: NDArray[np.intp], n_points: int) -> NDArray[np.float64]:
+    """Per point, the largest angle between two of its unit rays (world frame)."""
+    parallax = np.zeros(n_points)
+    order = np.argsort(owners, kind='stable')
+    bounds = np.searchsorted(owners[order], np.arange(n_points + 1))
+    for i in range(n_points):
+        mine = rays[order[bounds[i]:bounds[i + 1]]]
+        parallax[i] = math.degrees(math.acos(float(np.clip(mine @ mine.T, -1.0, 1.0).min())))
+    return parallax
+
+
+def _without_parallax(ids, obs: _Observations, Ks, Rs, min_parallax_deg: float, rejected: dict):
+    """Drop the points whose rays (from the given intrinsics) meet at less than ``min_parallax_deg``."""
+    kv = Ks[obs.view]
+    b = (obs.pixel[:, 1] - kv[:, 3]) / kv[:, 1]
+    a = (obs.pixel[:, 0] - kv[:, 2] - kv[:, 4] * b) / kv[:, 0]
+    rays = np.einsum('oji,oj->oi', np.array(Rs)[obs.view], np.column_stack([a, b, np.ones_like(a)]))
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    parallax = _ray_parallax_deg(rays, obs.point, obs.n_points)
+    keep_points = parallax >= min_parallax_deg
+    if np.all(keep_points):
+        return ids, obs
+    for i in np.flatnonzero(~keep_points):
+        rejected[ids[i]] = f'parallax {parallax[i]:.2f} deg < {min_parallax_deg:g} deg: too little baseline for depth'
+    remap = np.cumsum(keep_points) - 1
+    keep = keep_points[obs.point]
+    kept = [pid for i, pid in enumerate(ids) if keep_points[i]]
+    return kept, _Observations(obs.view[keep], remap[obs.point[keep]], obs.pixel[keep], obs.n_views, len(kept))
 
 
 def _intrinsics(k: NDArray[np.float64]) -> Intrinsics:
@@ -564,14 +598,10 @@ def _check_points(points, k, Rs, ts, obs, estimate_k: bool, min_parallax_deg, ce
         bad[int(obs.point[o])] = f'behind camera {int(obs.view[o])}'
     rays = points[obs.point] - centres[obs.view]
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-    for i in range(obs.n_points):
-        if i in bad:
-            continue
-        mine = rays[obs.point == i]
-        cosines = np.clip(mine @ mine.T, -1.0, 1.0)
-        parallax = math.degrees(math.acos(float(cosines.min())))
-        if parallax < min_parallax_deg:
-            bad[i] = f'parallax {parallax:.2f} deg < {min_parallax_deg:g} deg: too little baseline for depth'
+    parallax = _ray_parallax_deg(rays, obs.point, obs.n_points)
+    for i in np.flatnonzero(parallax < min_parallax_deg):
+        if int(i) not in bad:
+            bad[int(i)] = f'parallax {parallax[i]:.2f} deg < {min_parallax_deg:g} deg: too little baseline for depth'
     if bad:
         return bad
     # the worst point that does not fit, one per refit: an outlier bends the per-view intrinsics
