@@ -107,8 +107,8 @@ def _joint(poses, observations, station: int, first: PoseEstimate, structure, us
     points = np.array([structure[pid].position for pid in ids])
     k = np.array([[K.fx, K.fy, K.u0, K.v0, K.skew] for K in structure.intrinsics])
     k = np.insert(k, station, [first.fx, first.fy, first.u0, first.v0, 0.0], axis=0)
-    problem = StructureProblem(Rs, ts, obs, estimate_k=True, station_view=station)
-    fit = fit_structure(problem, StructureState(points, k, GeneralMotion().state_from_pose(first.R, first.t)))
+    problem = StructureProblem(Rs, ts, obs, estimate_k=True, station_views=(station,))
+    fit = fit_structure(problem, StructureState(points, k, (GeneralMotion().state_from_pose(first.R, first.t),)))
     m = 2 * len(obs.view)
     dof = m - 3 * obs.n_points - problem.camera_unknowns
     sigma = math.sqrt(fit.cost / dof) if dof >= 3 else sigma_px
@@ -118,7 +118,7 @@ def _joint(poses, observations, station: int, first: PoseEstimate, structure, us
     residuals = problem.jacobians(state)[0][mine]
     fx, fy, u0, v0, _ = state.k[station]
     return PoseEstimate(
-        R=state.station.R, t=state.station.t, fx=float(fx), fy=float(fy), u0=float(u0), v0=float(v0),
+        R=state.stations[0].R, t=state.stations[0].t, fx=float(fx), fy=float(fy), u0=float(u0), v0=float(v0),
         covariance=camera_covariance[-6:, -6:], inliers=used, rms_px=float(np.sqrt(np.mean(residuals**2))),
         motion='general', unknown_intrinsics='fx fy u0 v0', iterations=fit.iterations, solutions=0,
         sigma_px=sigma, dof=max(dof, 0), converged=fit.converged,

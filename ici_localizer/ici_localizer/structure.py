@@ -387,38 +387,56 @@ def _starts(Rs, ts, obs) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]
 
 @dataclass
 class StructureState:
-    """The unknowns: the points, every view's (fx, fy, u0, v0), and the unknown station's pose if there is one."""
+    """The unknowns: the points, every view's (fx, fy, u0, v0), and the poses of the stations that are unknown."""
 
     points: NDArray[np.float64]  # (n, 3)
     k: NDArray[np.float64]  # (N, 5): fx, fy, u0, v0 (estimated or given) and the skew s (given, else 0)
-    station: CameraState | None = None  # GeneralMotion state of view ``station_view`` (Sec. 5.2), else None
+    stations: tuple[CameraState, ...] = ()  # GeneralMotion states of the problem's ``station_views``
 
 
 @dataclass(frozen=True)
 class StructureProblem:
-    """Known poses (the unknown station's entry is ignored), the observations, and which unknowns are free."""
+    """Known poses (the stations' entries are ignored), the observations, and which unknowns are free.
+
+    ``station_views``: views whose pose is unknown (Sec. 5.2: one; Sec. 6.2: all but the first).
+    ``held``: camera unknowns held at their start (a gauge: e.g. one coordinate of a centre fixes the scale).
+    """
 
     Rs: list[NDArray[np.float64]]
     ts: list[NDArray[np.float64]]
     obs: _Observations
     estimate_k: bool
-    station_view: int | None = None
+    station_views: tuple[int, ...] = ()
+    held: tuple[int, ...] = ()
+
+    @property
+    def _all_unknowns(self) -> int:
+        return (4 * self.obs.n_views if self.estimate_k else 0) + 6 * len(self.station_views)
+
+    @property
+    def _free(self) -> NDArray[np.intp]:
+        return np.setdiff1d(np.arange(self._all_unknowns), np.asarray(self.held, dtype=np.intp))
 
     @property
     def camera_unknowns(self) -> int:
-        return (4 * self.obs.n_views if self.estimate_k else 0) + (6 if self.station_view is not None else 0)
+        return len(self._free)
+
+    def station_columns(self, index: int) -> slice:
+        """Columns of station ``index`` (its (C, w)) among all camera unknowns, before ``held`` is taken out."""
+        first = (4 * self.obs.n_views if self.estimate_k else 0) + 6 * index
+        return slice(first, first + 6)
 
     def poses(self, state: StructureState) -> tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]:
         Rs, ts = list(self.Rs), list(self.ts)
-        if self.station_view is not None:
-            Rs[self.station_view], ts[self.station_view] = state.station.R, state.station.t
+        for view, station in zip(self.station_views, state.stations):
+            Rs[view], ts[view] = station.R, station.t
         return Rs, ts
 
     def jacobians(self, state: StructureState):
         """Residuals (m, 2), camera points (m, 3), d r / d camera unknowns (m, 2, Q) and d r / d point (m, 2, 3).
 
-        Camera unknowns: the views' (fx, fy, u0, v0) in view order (if estimated), then the station's
-        (C, w) of :class:`~ici_localizer.motion.GeneralMotion` (world frame: REP 103 order).
+        Camera unknowns: the views' (fx, fy, u0, v0) in view order (if estimated), then each station's
+        (C, w) of :class:`~ici_localizer.motion.GeneralMotion` (world frame: REP 103 order), less ``held``.
         """
         Rs, ts = self.poses(state)
         obs, k = self.obs, state.k
@@ -433,26 +451,28 @@ class StructureProblem:
         d_cam[:, 0, 1] += kv[:, 4] / z  # a given skew s: u = fx a + s b + u0
         d_cam[:, 0, 2] -= kv[:, 4] * b / z
         j_x = np.einsum('oai,oij->oaj', d_cam, np.array(Rs)[obs.view])
-        j_c = np.zeros((m, 2, self.camera_unknowns))
+        j_c = np.zeros((m, 2, self._all_unknowns))
         if self.estimate_k:
             rows = np.arange(m)
             j_c[rows, 0, 4 * obs.view], j_c[rows, 0, 4 * obs.view + 2] = a, 1.0
             j_c[rows, 1, 4 * obs.view + 1], j_c[rows, 1, 4 * obs.view + 3] = b, 1.0
-        if self.station_view is not None:
-            mine = np.flatnonzero(obs.view == self.station_view)
-            _, jac = GeneralMotion().camera_points(state.station, state.points[obs.point[mine]])  # (3, m_s, 6)
-            j_c[mine, :, -6:] = np.einsum('oai,ioj->oaj', d_cam[mine], jac)
-        return residuals, xc, j_c, j_x
+        for index, (view, station) in enumerate(zip(self.station_views, state.stations)):
+            mine = np.flatnonzero(obs.view == view)
+            _, jac = GeneralMotion().camera_points(station, state.points[obs.point[mine]])  # (3, m_s, 6)
+            j_c[mine, :, self.station_columns(index)] = np.einsum('oai,ioj->oaj', d_cam[mine], jac)
+        return residuals, xc, j_c[:, :, self._free] if self.held else j_c, j_x
 
     def retract(self, state: StructureState, step) -> StructureState:
         d_x, d_c = step
-        k, station = state.k, state.station
+        full = np.zeros(self._all_unknowns)
+        full[self._free] = d_c
+        k, stations = state.k, state.stations
         if self.estimate_k:
             k = k.copy()
-            k[:, :4] += d_c[:4 * self.obs.n_views].reshape(-1, 4)
-        if self.station_view is not None:
-            station = GeneralMotion().retract(station, d_c[-6:])
-        return StructureState(state.points + d_x, k, station)
+            k[:, :4] += full[:4 * self.obs.n_views].reshape(-1, 4)
+        stations = tuple(GeneralMotion().retract(station, full[self.station_columns(index)])
+                         for index, station in enumerate(stations))
+        return StructureState(state.points + d_x, k, stations)
 
 
 class _StructureLinearization:

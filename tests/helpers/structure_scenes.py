@@ -18,8 +18,12 @@ class StructureScene:
 
 
 def structure_scene(rng: np.random.Generator, n_views: int = 4, n_points: int = 12, sigma: float = 0.0,
-                    arc_deg: float = 60.0, distance: float = 8.0) -> StructureScene:
+                    arc_deg: float = 60.0, distance: float = 8.0, general: bool = False) -> StructureScene:
     """Points in a 4 m box at the origin; cameras on an arc of ``arc_deg`` at ``distance`` m, looking at it.
+
+    ``general``: cameras instead anywhere within 60 deg of the -z axis at 7-11 m, each looking at a
+    point within 1 m of the origin and rolled by up to 30 deg (the paper's Sec. 7.8 "different points
+    of view"; an arc of cameras all looking at one centre is close to critical for Sec. 6.2).
 
     Intrinsics per view as the localizer's benchmark draws them (fx 500-1200, aspect 0.9-1.1, principal
     point within 40 px of the centre of a 640 x 480 image); every point is seen in every view.
@@ -27,8 +31,15 @@ def structure_scene(rng: np.random.Generator, n_views: int = 4, n_points: int = 
     world = rng.uniform(-2.0, 2.0, (n_points, 3))
     poses, intrinsics, observations = [], [], []
     for angle in np.radians(np.linspace(-arc_deg / 2, arc_deg / 2, n_views)) + rng.normal(0, 0.02, n_views):
-        centre = distance * np.array([np.sin(angle), 0.3 * rng.normal(), -np.cos(angle)])
-        R = look_at(centre, rng.normal(0, 0.3, 3), up=(0.0, -1.0, 0.0))
+        if general:
+            polar, azimuth = np.radians(rng.uniform(0, 60)), rng.uniform(0, 2 * np.pi)
+            direction = np.array([np.sin(polar) * np.cos(azimuth), np.sin(polar) * np.sin(azimuth), -np.cos(polar)])
+            centre = rng.uniform(7.0, 11.0) * direction
+            roll = np.radians(rng.uniform(-30, 30))
+            R = look_at(centre, rng.normal(0, 0.5, 3), up=(np.sin(roll), -np.cos(roll), 0.0))
+        else:
+            centre = distance * np.array([np.sin(angle), 0.3 * rng.normal(), -np.cos(angle)])
+            R = look_at(centre, rng.normal(0, 0.3, 3), up=(0.0, -1.0, 0.0))
         t = -R @ centre
         fx = rng.uniform(500, 1200)
         K = Intrinsics(fx, fx * rng.uniform(0.9, 1.1), 319.5 + rng.uniform(-40, 40), 239.5 + rng.uniform(-40, 40))

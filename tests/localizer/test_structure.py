@@ -148,9 +148,9 @@ def test_structure_jacobians_against_finite_differences() -> None:
     rejected: dict = {}
     ids, obs = _flatten(scene.observations, 3, rejected)
     Rs, ts = [R for R, _ in scene.poses], [t for _, t in scene.poses]
-    problem = StructureProblem(Rs, ts, obs, estimate_k=True, station_view=2)
+    problem = StructureProblem(Rs, ts, obs, estimate_k=True, station_views=(2,))
     k = np.array([[K.fx, K.fy, K.u0, K.v0, 2.0] for K in scene.intrinsics]) * 1.01  # a given skew, too
-    state = StructureState(np.array([scene.points[i] for i in ids]) + 0.01, k, GeneralMotion().state_from_pose(*scene.poses[2]))
+    state = StructureState(np.array([scene.points[i] for i in ids]) + 0.01, k, (GeneralMotion().state_from_pose(*scene.poses[2]),))
     residuals, _, j_c, j_x = problem.jacobians(state)
     q = problem.camera_unknowns
     for column in range(q):

@@ -1,0 +1,398 @@
+"""Poses and structure together, every intrinsic unknown and varying (Werman et al., Sec. 6.2).
+
+N views of n points, no pose and no point known: 3n + 6(N - 1) unknowns up to scale, with
+the first camera as the world frame, against 2N(n - 2) invariants (Sec. 6.2): N >= 8 and
+n >= 6. The paper fits from near the truth and warns of local minima; this needs no start:
+
+1. *Projective reconstruction* of the points every view sees, by iterative projective
+   factorization (Sturm and Triggs 1996): the rescaled measurements [lambda_ij x_ij] have
+   rank 4; alternate a rank-4 SVD and the projective depths lambda, rows and columns balanced.
+2. *Metric upgrade* from zero skew alone. With P_1 = [I | 0], the absolute dual quadric is
+   Q* = H diag(1, 1, 1, 0) H^T, H = [[K_1, 0], [-p^T K_1, 1]] (K_1: 4 unknowns, p: the plane at
+   infinity, 3), and each other view's dual image of the absolute conic w*_i = P_i Q* P_i^T
+   must have zero skew: (w12 w33 - w13 w23) = 0, one equation per view, so 8 views give 7
+   equations for the 7 unknowns (the paper's "8 views are necessary"). Solved from many
+   starts; each solution that puts every point in front of every camera is a candidate.
+3. *Joint refinement*: the reprojection error over every pose, every view's (fx, fy, u0, v0)
+   and the points (the LM of :mod:`ici_localizer.structure`), the scale held by one
+   coordinate of the second camera's centre. The candidate with the lowest cost wins; two
+   distinct candidates that fit equally well are refused as ambiguous, as are configurations
+   whose refinement cannot fix the unknowns (critical motions: the normal matrix is singular).
+
+Points seen in fewer than every view are triangulated afterwards from the views that see
+them (:func:`~ici_localizer.structure.triangulate_known_motion` with the estimated poses and
+intrinsics); ``known_distance`` between two landmarks makes the result metric.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Hashable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ici_geometry import Intrinsics, decompose_projection
+from ici_geometry.errors import Degenerate, IciError, InvalidInput, NoSolution
+from ici_geometry.least_squares import levenberg_marquardt
+from ici_localizer.motion import GeneralMotion
+from ici_localizer.structure import (
+    Landmark,
+    StructureProblem,
+    StructureState,
+    _flatten,
+    fit_structure,
+    triangulate_known_motion,
+)
+
+MIN_VIEWS, MIN_POINTS = 8, 6  # the counting minimum (Sec. 6.2); 9 views make the metric upgrade over-determined
+FACTORIZATION_ITERATIONS = 500
+UPGRADE_STARTS = 40
+AMBIGUITY_FOCAL_GAP = 0.01  # candidates whose first focal lengths differ by more than this are distinct
+
+
+@dataclass(frozen=True)
+class Reconstruction:
+    """Every view's pose (the first is (I, 0)) and intrinsics, and the landmarks, up to scale unless ``scale_known``.
+
+    The scale, unless known, is that of the second camera's centre's largest coordinate, held in
+    the refinement (the covariances are in that gauge: the first camera and that coordinate fixed).
+    """
+
+    poses: list[tuple[NDArray[np.float64], NDArray[np.float64]]]
+    intrinsics: list[Intrinsics]
+    landmarks: dict[Hashable, Landmark]
+    rms_px: float
+    sigma_px: float
+    scale_known: bool
+    candidates: int  # metric upgrades that survived the cheirality test
+
+
+def projective_factorization(pixels: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """Cameras (N, 3, 4) and points (4, n) with pixels ~ P_i X_j, and the relative 5th singular value left.
+
+    Sturm-Triggs: each view's pixels normalised (centroid 0, RMS radius sqrt 2), depths from 1,
+    alternately a rank-4 factorization and depths projected on the rays, balanced each time.
+    """
+    views, n = pixels.shape[:2]
+    normalizers = []
+    x = np.empty((views, n, 3))
+    for i in range(views):
+        centre = pixels[i].mean(axis=0)
+        scale = math.sqrt(2.0) / max(float(np.sqrt(np.mean(np.sum((pixels[i] - centre) ** 2, axis=1)))), 1e-300)
+        T = np.array([[scale, 0, -scale * centre[0]], [0, scale, -scale * centre[1]], [0, 0, 1.0]])  # noqa: N806
+        normalizers.append(T)
+        x[i] = np.column_stack([pixels[i], np.ones(n)]) @ T.T
+    depths = np.ones((views, n))
+    residual = 1.0
+    for _ in range(FACTORIZATION_ITERATIONS):
+        for _ in range(3):  # balance: unit rows (views) and columns (points)
+            depths /= np.sqrt(np.sum((depths[:, :, None] * x) ** 2, axis=(1, 2)))[:, None]
+            depths /= np.sqrt(np.sum((depths[:, :, None] * x) ** 2, axis=(0, 2)))[None, :]
+        W = (depths[:, :, None] * x).transpose(0, 2, 1).reshape(3 * views, n)  # noqa: N806
+        u, s, vt = np.linalg.svd(W, full_matrices=False)
+        P = (u[:, :4] * s[:4]).reshape(views, 3, 4)  # noqa: N806
+        X = vt[:4]  # noqa: N806
+        new_residual = float(s[4] / s[0]) if len(s) > 4 else 0.0
+        projected = np.einsum('vij,jn->vni', P, X)  # (views, n, 3)
+        depths = np.sum(projected * x, axis=2) / np.sum(x * x, axis=2)
+        if abs(residual - new_residual) <= 1e-12 * max(residual, 1e-300) or new_residual < 1e-14:
+            residual = new_residual
+            break
+        residual = new_residual
+    cameras = np.array([np.linalg.inv(T) @ Pi for T, Pi in zip(normalizers, P)])
+    return cameras, X, residual
+
+
+def projective_residuals(cameras: NDArray[np.float64], points: NDArray[np.float64], pixels: NDArray[np.float64]):
+    """Reprojection residuals (2Nn) of P_i X_j and their Jacobian on (every P's 12 entries, every X's 4)."""
+    views, n = pixels.shape[:2]
+    h = np.einsum('vij,jn->vni', cameras, points)  # (N, n, 3)
+    w = h[:, :, 2]
+    u, v = h[:, :, 0] / w, h[:, :, 1] / w
+    residuals = np.concatenate([(u - pixels[:, :, 0]).ravel(), (v - pixels[:, :, 1]).ravel()])
+    jac = np.zeros((2, views, n, 12 * views + 4 * n))
+    X = points.T  # noqa: N806  (n, 4)
+    for i in range(views):
+        cols = slice(12 * i, 12 * i + 12)
+        block_u = np.zeros((n, 12))
+        block_u[:, 0:4] = X / w[i][:, None]
+        block_u[:, 8:12] = -(u[i] / w[i])[:, None] * X
+        block_v = np.zeros((n, 12))
+        block_v[:, 4:8] = X / w[i][:, None]
+        block_v[:, 8:12] = -(v[i] / w[i])[:, None] * X
+        jac[0, i, :, cols], jac[1, i, :, cols] = block_u, block_v
+        for j in range(n):
+            point_cols = slice(12 * views + 4 * j, 12 * views + 4 * j + 4)
+            jac[0, i, j, point_cols] = (cameras[i, 0] - u[i, j] * cameras[i, 2]) / w[i, j]
+            jac[1, i, j, point_cols] = (cameras[i, 1] - v[i, j] * cameras[i, 2]) / w[i, j]
+    return residuals, jac.reshape(2 * views * n, -1)
+
+
+def refine_projective(cameras, points, pixels):
+    """Projective bundle adjustment (the shared LM): the factorization's rank-4 fit made a reprojection fit.
+
+    Iterative factorization converges slowly (to ~0.5 px on exact data after hundreds of steps);
+    a few LM steps on the reprojection error make it exact. Every P and X is kept at unit norm.
+    """
+    views = len(cameras)
+
+    def unpack(x):
+        return x[:12 * views].reshape(views, 3, 4), x[12 * views:].reshape(-1, 4).T
+
+    def evaluate(x):
+        cams, pts = unpack(x)
+        if np.any(np.abs(np.einsum('vj,jn->vn', cams[:, 2], pts)) < 1e-12):
+            return None
+        return projective_residuals(cams, pts, pixels)
+
+    def retract(x, step):
+        cams, pts = unpack(x + step)
+        cams = cams / np.linalg.norm(cams.reshape(views, -1), axis=1)[:, None, None]
+        pts = pts / np.linalg.norm(pts, axis=0)
+        return np.concatenate([cams.ravel(), pts.T.ravel()])
+
+    start = retract(np.concatenate([cameras.ravel(), points.T.ravel()]), 0.0)
+    fit = levenberg_marquardt(evaluate, retract, start, max_iterations=200, relative_tolerance=1e-15)
+    return unpack(fit.state)
+
+
+def _canonical(cameras, points):
+    """Transform so that the first camera is [I | 0]."""
+    first = cameras[0]
+    centre = np.linalg.svd(first)[2][-1]  # first @ centre = 0
+    H0 = np.linalg.inv(np.vstack([first, centre]))  # noqa: N806  first @ H0 = [I | 0]
+    return np.einsum('vij,jk->vik', cameras, H0), np.linalg.solve(H0, points)
+
+
+def _upgrade_matrix(q: NDArray[np.float64]) -> NDArray[np.float64]:
+    fx, fy, u0, v0, p1, p2, p3 = q
+    K = np.array([[fx, 0.0, u0], [0.0, fy, v0], [0.0, 0.0, 1.0]])  # noqa: N806
+    H = np.eye(4)  # noqa: N806
+    H[:3, :3] = K
+    H[3, :3] = -np.array([p1, p2, p3]) @ K
+    return H
+
+
+def skew_residuals(q: NDArray[np.float64], cameras: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """Each view's sine of the skew angle of w*_i = P_i Q* P_i^T (views 2..N); None where w* is not a conic of a camera."""
+    H = _upgrade_matrix(q)  # noqa: N806
+    M = np.einsum('vij,jk->vik', cameras[1:], H[:, :3])  # noqa: N806  P_i H diag(1,1,1,0) H^T P_i^T = M M^T
+    w = np.einsum('vij,vkj->vik', M, M)
+    first = w[:, 0, 0] * w[:, 2, 2] - w[:, 0, 2] ** 2
+    second = w[:, 1, 1] * w[:, 2, 2] - w[:, 1, 2] ** 2
+    if np.any(first <= 0) or np.any(second <= 0):
+        return None
+    return (w[:, 0, 1] * w[:, 2, 2] - w[:, 0, 2] * w[:, 1, 2]) / np.sqrt(first * second)
+
+
+def _numeric_jacobian(function, q, step=1e-7):
+    base = function(q)
+    columns = []
+    for k in range(len(q)):
+        delta = np.zeros(len(q))
+        delta[k] = step * max(1.0, abs(q[k]))
+        plus, minus = function(q + delta), function(q - delta)
+        if plus is None or minus is None:
+            return base, None
+        columns.append((plus - minus) / (2 * delta[k]))
+    return base, np.column_stack(columns)
+
+
+def metric_upgrades(cameras: NDArray[np.float64], pixels: NDArray[np.float64], rng: np.random.Generator,
+                    starts: int = UPGRADE_STARTS) -> list[NDArray[np.float64]]:
+    """Solutions q = (fx, fy, u0, v0, p) of the zero-skew equations from random starts (distinct, best first).
+
+    Starts: principal point near the first view's pixel centroid, focal lengths of 0.3-3 image
+    spreads, the plane at infinity near the affine one; the Jacobian is by central differences.
+    """
+    centre = pixels[0].mean(axis=0)
+    spread = float(np.sqrt(np.mean(np.sum((pixels[0] - centre) ** 2, axis=1))))
+    found: list[tuple[float, NDArray[np.float64]]] = []
+
+    def evaluate(q):
+        r, jac = _numeric_jacobian(lambda v: skew_residuals(v, cameras), q)
+        if r is None or jac is None:
+            return None
+        return r, jac
+
+    for _ in range(starts):
+        focal = spread * math.exp(rng.uniform(math.log(0.3), math.log(3.0)))
+        q0 = np.array([focal, focal * rng.uniform(0.8, 1.25), centre[0] + rng.normal(0, spread / 3),
+                       centre[1] + rng.normal(0, spread / 3), *rng.normal(0, 1.0 / focal, 3)])
+        if skew_residuals(q0, cameras) is None:
+            continue
+        try:
+            fit = levenberg_marquardt(evaluate, lambda q, d: q + d, q0, max_iterations=200, relative_tolerance=1e-14)
+        except NoSolution:
+            continue
+        q = fit.state
+        if q[0] <= 0 or q[1] <= 0:
+            continue
+        if not any(abs(q[0] / other[0] - 1) < 1e-6 and abs(q[1] / other[1] - 1) < 1e-6 for _, other in found):
+            found.append((math.sqrt(fit.cost / max(len(cameras) - 1, 1)), q))
+    found.sort(key=lambda item: item[0])
+    return [q for _, q in found]
+
+
+def _metric_cameras(cameras, points, q):
+    """(Rs, ts, k (N, 5), Euclidean points (n, 3)) for upgrade q, or None if a point is behind a camera.
+
+    The upgrade fixes the metric frame up to a similarity that may include a reflection; the
+    reflected frame is tried too (at most one of the two puts every point in front).
+    """
+    for reflection in (np.eye(4), np.diag([1.0, 1.0, -1.0, 1.0])):
+        metric = _metric_frame(cameras, points, _upgrade_matrix(q) @ reflection)
+        if metric is not None:
+            return metric
+    return None
+
+
+def _metric_frame(cameras, points, H):  # noqa: N803
+    metric = np.einsum('vij,jk->vik', cameras, H)
+    X = np.linalg.solve(H, points)  # noqa: N806
+    if np.any(np.abs(X[3]) < 1e-12 * np.abs(X).max()):
+        return None
+    euclidean = (X[:3] / X[3]).T
+    Rs, ts, ks = [], [], []
+    for P in metric:  # noqa: N806
+        try:
+            K, R, t = decompose_projection(P)  # noqa: N806
+        except IciError:
+            return None
+        Rs.append(R)
+        ts.append(t)
+        ks.append([K[0, 0], K[1, 1], K[0, 2], K[1, 2], 0.0])
+    R0, t0 = Rs[0], ts[0]  # noqa: N806  the first camera as the world frame (it is [K_1 | 0] up to rounding)
+    euclidean = euclidean @ R0.T + t0
+    Rs = [R @ R0.T for R in Rs]
+    ts = [t - R @ t0 for R, t in zip(Rs, ts)]
+    depths = np.array([euclidean @ R[2] + t[2] for R, t in zip(Rs, ts)])
+    if not np.all(depths > 0):
+        return None
+    k = np.array(ks)
+    if np.any(k[:, :2] <= 0):
+        return None
+    return Rs, ts, k, euclidean
+
+
+def pose_and_structure(
+    observations: Sequence[Mapping[Hashable, ArrayLike]],
+    *,
+    known_distance: tuple[Hashable, Hashable, float] | None = None,
+    rng: np.random.Generator | int | None = 0,
+    starts: int = UPGRADE_STARTS,
+    sigma_px: float = 1.0,
+    allow_minimal: bool = False,
+) -> Reconstruction:
+    """Poses, intrinsics and structure from tracks alone (Sec. 6.2).
+
+    Args:
+        observations: one dict per view, landmark id -> (u, v).
+        known_distance: (id1, id2, metres) to make the result metric.
+        rng: seed or generator of the metric upgrade's starts.
+        starts: how many starts the metric upgrade tries.
+        sigma_px: pixel noise for covariances when the fit cannot estimate it.
+        allow_minimal: with exactly 8 views, return the reconstruction when only one of the
+            metric upgrades found puts the points in front of the cameras. Off by default: at
+            N = 8 the zero-skew equations are as many as the upgrade's unknowns, each of their
+            real roots is an exact fit, and a root the search did not find may be the true one
+            (measured on Sec. 7.8 scenes: a plausible wrong root was the only one found in 1 of 10).
+
+    Raises:
+        InvalidInput: fewer than 8 views or 6 points seen in every view;
+        Degenerate: a critical configuration (the refinement cannot fix the unknowns), or two
+            different reconstructions that fit equally well (ambiguous);
+        NoSolution: no metric upgrade puts the points in front of the cameras.
+    """
+    generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    views = len(observations)
+    if views < MIN_VIEWS:
+        raise InvalidInput(f'pose and structure with every intrinsic unknown needs N >= {MIN_VIEWS} views, got {views}')
+    common = [pid for pid in observations[0] if all(pid in view for view in observations[1:])]
+    if len(common) < MIN_POINTS:
+        raise InvalidInput(f'{len(common)} landmarks are seen in every view; Sec. 6.2 needs n >= {MIN_POINTS}')
+    pixels = np.array([[np.asarray(view[pid], dtype=float) for pid in common] for view in observations])
+    if pixels.shape[2:] != (2,) or not np.all(np.isfinite(pixels)):
+        raise InvalidInput('every pixel must be two finite numbers')
+
+    if views == MIN_VIEWS and not allow_minimal:
+        raise Degenerate('with exactly 8 views the zero-skew constraints only just fix the metric upgrade: several '
+                         'reconstructions fit exactly and the data cannot tell which is right; add a view, or pass '
+                         'allow_minimal=True to accept a unique candidate')
+    cameras, points, rank_residual = projective_factorization(pixels)
+    cameras, points = refine_projective(cameras, points, pixels)
+    cameras, points = _canonical(cameras, points)
+    candidates = []
+    for q in metric_upgrades(cameras, pixels, generator, starts):
+        metric = _metric_cameras(cameras, points, q)
+        if metric is not None:
+            candidates.append(metric)
+    if not candidates:
+        raise NoSolution('no metric upgrade of the projective reconstruction puts every point in front of every camera '
+                         f'(the factorization left {rank_residual:.1e} of rank 4)')
+    obs_dicts = [{pid: view[pid] for pid in common} for view in observations]
+    ids, obs = _flatten(obs_dicts, views, {})
+    fits = []
+    for Rs, ts, k, euclidean in candidates:  # noqa: N806
+        order = [common.index(pid) for pid in ids]
+        fit = _refine(Rs, ts, k, euclidean[order], obs)
+        if fit is not None:
+            fits.append(fit)
+    if not fits:
+        raise NoSolution('no candidate reconstruction refined to a fit with every point in front of the cameras')
+    fits.sort(key=lambda item: item[0].cost)
+    best, problem = fits[0]
+    m = 2 * len(obs.view)
+    dof = m - 3 * obs.n_points - problem.camera_unknowns
+    sigma = math.sqrt(best.cost / dof) if dof >= 3 else sigma_px
+    for other, _ in fits[1:]:
+        if other.cost <= best.cost + max(9.0 * sigma**2, 1e-9 * m) and \
+                abs(other.state.k[0, 0] / best.state.k[0, 0] - 1) > AMBIGUITY_FOCAL_GAP:
+            raise Degenerate(f'ambiguous: {len(fits)} metric reconstructions refine to costs {best.cost:.3g} and '
+                             f'{other.cost:.3g}, within the noise of each other, with focal lengths '
+                             f'{best.state.k[0, 0]:.1f} and {other.state.k[0, 0]:.1f}')
+    covariances, _ = best.linearization.covariances(sigma)  # Degenerate for a critical configuration
+    state = best.state
+    Rs, ts = problem.poses(state)  # noqa: N806
+    intrinsics = [Intrinsics(*(float(c) for c in row[:4])) for row in state.k]
+    landmarks = {pid: Landmark(state.points[i], covariances[i], views, float('nan')) for i, pid in enumerate(ids)}
+    # every other landmark seen by 3 or more views, from the estimated cameras
+    rest = [{pid: uv for pid, uv in view.items() if pid not in landmarks} for view in observations]
+    if sum(len(view) for view in rest):
+        try:
+            extra = triangulate_known_motion(list(zip(Rs, ts)), rest, intrinsics=intrinsics, sigma_px=sigma, min_views=3)
+            landmarks.update(extra)
+        except IciError:  # nothing more to add: the core reconstruction stands
+            pass
+    scale_known = known_distance is not None
+    if scale_known:
+        first, second, metres = known_distance
+        if first not in landmarks or second not in landmarks:
+            raise InvalidInput(f'known_distance names {first!r} and {second!r}: both must be reconstructed')
+        length = float(np.linalg.norm(landmarks[first].position - landmarks[second].position))
+        if not (metres > 0 and length > 0):
+            raise InvalidInput('known_distance must be a positive distance between distinct landmarks')
+        factor = metres / length
+        landmarks = {pid: Landmark(l.position * factor, l.covariance * factor**2, l.views, l.rms_px) for pid, l in landmarks.items()}
+        ts = [t * factor for t in ts]
+    rms = math.sqrt(best.cost / m)
+    return Reconstruction(list(zip(Rs, ts)), intrinsics, landmarks, rms, sigma, scale_known, len(candidates))
+
+
+def _refine(Rs, ts, k, points, obs):  # noqa: N803
+    """The joint fit from one candidate: (fit, problem), or None if it leaves the valid region."""
+    stations = tuple(GeneralMotion().state_from_pose(R, t) for R, t in zip(Rs[1:], ts[1:]))
+    centre = -Rs[1].T @ ts[1]
+    axis = int(np.argmax(np.abs(centre)))
+    if abs(centre[axis]) < 1e-12:
+        return None
+    problem = StructureProblem(list(Rs), list(ts), obs, estimate_k=True, station_views=tuple(range(1, len(Rs))), held=())
+    held = (problem.station_columns(0).start + axis,)  # the second camera's largest centre coordinate: the scale
+    problem = StructureProblem(list(Rs), list(ts), obs, estimate_k=True, station_views=tuple(range(1, len(Rs))), held=held)
+    try:
+        fit = fit_structure(problem, StructureState(points, k, stations))
+    except NoSolution:
+        return None
+    return fit, problem
