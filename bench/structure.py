@@ -228,6 +228,53 @@ def real(out: list[str]) -> dict:
     return results
 
 
+def pose_and_structure_rows(trials: int, out: list[str]) -> dict:
+    """Sec. 6.2 from tracks alone, against the truth after a similarity alignment."""
+    from ici_geometry import Degenerate, NoSolution
+    from ici_localizer import pose_and_structure
+
+    results = {}
+    out.append('\n## Sec. 6.2: poses and structure from tracks alone (every intrinsic unknown), after a similarity alignment\n')
+    out.append('Cameras anywhere within 60 deg of one side of the points at 7-11 m, rolled up to 30 deg, intrinsics varying per view; '
+               'nothing starts from the truth. Error: the largest point error after the alignment, relative to the scene. With noise, '
+               'errors of a few percent are the conditioning of every intrinsic free per view (compare the 12-30x above), not '
+               'wrong answers; without noise anything but exact is wrong.\n')
+    out.append('| views | points | sigma (px) | returned | within 1e-6 (sigma 0) or 2 % | refused: ambiguous or minimal | refused: other | '
+               'median error (%) | s / call |\n|---|---|---|---|---|---|---|---|---|')
+    for views, points, sigma, minimal in ((8, 6, 0.0, True), (10, 6, 0.0, False), (12, 10, 0.5, False), (12, 10, 1.0, False)):
+        returned, good, ambiguous, other, errors, times = 0, 0, 0, 0, [], []
+        for trial in range(trials):
+            scene = structure_scene(np.random.default_rng(5000 + trial), n_views=views, n_points=points, sigma=sigma, general=True)
+            start = time.perf_counter()
+            try:
+                result = pose_and_structure(scene.observations, rng=trial, allow_minimal=minimal)
+            except Degenerate:
+                ambiguous += 1
+                continue
+            except (NoSolution, IciError):
+                other += 1
+                continue
+            finally:
+                times.append(time.perf_counter() - start)
+            returned += 1
+            ids = sorted(result.landmarks)
+            error = _similarity_error(np.array([result.landmarks[i].position for i in ids]), np.array([scene.points[i] for i in ids]))
+            errors.append(error)
+            good += error < (1e-6 if sigma == 0 else 0.02)
+        results[(views, points, sigma)] = (returned, good, trials)
+        out.append(f'| {views}{" (allow_minimal)" if minimal else ""} | {points} | {sigma} | {returned} of {trials} | {good} | '
+                   f'{ambiguous} | {other} | {100 * np.median(errors) if errors else float("nan"):.2g} | {np.median(times):.1f} |')
+    return results
+
+
+def _similarity_error(estimated, true) -> float:
+    e, t = estimated - estimated.mean(axis=0), true - true.mean(axis=0)
+    u, s, vt = np.linalg.svd(t.T @ e)
+    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    scale = np.trace(np.diag(s) @ d) / np.sum(e**2)
+    return float(np.abs(scale * e @ (u @ d @ vt).T - t).max() / np.abs(t).max())
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--trials', type=int, default=40)
@@ -239,6 +286,7 @@ def main() -> int:
     body: list[str] = []
     synthetic_results = synthetic(args.trials, body)
     real_results = real(body)
+    sec62 = pose_and_structure_rows(max(args.trials // 2, 5), body)
     summary = ['## Summary against the targets\n', '| target | measured |\n|---|---|']
     for n_views in (3, 5, 8):
         ours = [synthetic_results[(n_views, s, 'ici, K unknown (poses known)')] / synthetic_results[(n_views, s, 'ML reference, K unknown (truth start)')]
@@ -256,7 +304,11 @@ def main() -> int:
         if (name, 'ML reference') in real_results:
             ratio = real_results[(name, 'ici, K unknown')] / real_results[(name, 'ML reference')]
             summary.append(f'| real {name}, K unknown: within 1.1x of the ML reference | {ratio:.2f}x |')
-    summary.append('| Sec. 6.2 (pose and structure, nothing known) against the truth after a similarity | not built yet |')
+    for (views, points, sigma), (returned, good, trials) in sec62.items():
+        within = 'exact (1e-6)' if sigma == 0 else 'within 2 % of the scene'
+        summary.append(f'| Sec. 6.2, {views} views, {points} points, sigma {sigma}: recovered from no start, failures refused '
+                       f'| {good} of {trials} {within}; {trials - returned} refused; {returned - good} returned '
+                       f'{"wrong" if sigma == 0 else "with a larger error"} |')
     text = '\n'.join(out + summary + [''] + body) + f'\n\nMachine: {_machine()}. Total run time {time.time() - start:.0f} s.\n'
     args.out.write_text(text)
     print(text)
