@@ -39,7 +39,7 @@ from scipy.sparse import lil_matrix
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / 'tests' / 'helpers'))
 
-from structure_scenes import structure_scene  # noqa: E402
+from structure_scenes import similarity_error, structure_scene  # noqa: E402
 
 from ici_geometry import IciError, project  # noqa: E402
 from ici_localizer import estimate_pose, triangulate_known_motion  # noqa: E402
@@ -258,21 +258,13 @@ def pose_and_structure_rows(trials: int, out: list[str]) -> dict:
                 times.append(time.perf_counter() - start)
             returned += 1
             ids = sorted(result.landmarks)
-            error = _similarity_error(np.array([result.landmarks[i].position for i in ids]), np.array([scene.points[i] for i in ids]))
+            error = similarity_error(np.array([result.landmarks[i].position for i in ids]), np.array([scene.points[i] for i in ids]))
             errors.append(error)
             good += error < (1e-6 if sigma == 0 else 0.02)
         results[(views, points, sigma)] = (returned, good, trials)
         out.append(f'| {views}{" (allow_minimal)" if minimal else ""} | {points} | {sigma} | {returned} of {trials} | {good} | '
                    f'{ambiguous} | {other} | {100 * np.median(errors) if errors else float("nan"):.2g} | {np.median(times):.1f} |')
     return results
-
-
-def _similarity_error(estimated, true) -> float:
-    e, t = estimated - estimated.mean(axis=0), true - true.mean(axis=0)
-    u, s, vt = np.linalg.svd(t.T @ e)
-    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-    scale = np.trace(np.diag(s) @ d) / np.sum(e**2)
-    return float(np.abs(scale * e @ (u @ d @ vt).T - t).max() / np.abs(t).max())
 
 
 def main() -> int:

@@ -15,9 +15,8 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Hashable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -32,6 +31,7 @@ from ici_localizer.structure import (
     _flatten,
     _validated_intrinsics,
     _validated_poses,
+    fit_noise,
     fit_structure,
     triangulate_known_motion,
 )
@@ -88,14 +88,8 @@ def interpolate_pose(
     first = estimate_pose(world, pixels, prior_sigma_px=sigma_px)
     used = np.array([pid in structure for pid in seen])
     if method == 'two_stage':
-        return _with_inliers(first, used)
+        return replace(first, inliers=used)
     return _joint(poses, observations, station, first, structure, used, sigma_px)
-
-
-def _with_inliers(estimate: PoseEstimate, used: NDArray[np.bool_]) -> PoseEstimate:
-    from dataclasses import replace
-
-    return replace(estimate, inliers=used)
 
 
 def _joint(poses, observations, station: int, first: PoseEstimate, structure, used, sigma_px: float) -> PoseEstimate:
@@ -109,9 +103,7 @@ def _joint(poses, observations, station: int, first: PoseEstimate, structure, us
     k = np.insert(k, station, [first.fx, first.fy, first.u0, first.v0, 0.0], axis=0)
     problem = StructureProblem(Rs, ts, obs, estimate_k=True, station_views=(station,))
     fit = fit_structure(problem, StructureState(points, k, (GeneralMotion().state_from_pose(first.R, first.t),)))
-    m = 2 * len(obs.view)
-    dof = m - 3 * obs.n_points - problem.camera_unknowns
-    sigma = math.sqrt(fit.cost / dof) if dof >= 3 else sigma_px
+    sigma, dof = fit_noise(fit, problem, sigma_px)
     _, camera_covariance = fit.linearization.covariances(sigma)
     state = fit.state
     mine = obs.view == station
@@ -180,7 +172,7 @@ def interpolate_invariants(
     ids = list(structure)
     if len(ids) < 3:
         raise InvalidInput(f'the other stations triangulate {len(ids)} landmarks; 2-D interpolation needs n >= 3')
-    (R, t), = (tuple(np.asarray(p, float) for p in pose) for pose in [poses[station]])
+    (R,), (t,) = _validated_poses([poses[station]])  # noqa: N806
     X = np.array([structure[pid].position for pid in ids])  # noqa: N806
     xc = X @ R.T + t
     if np.any(xc[:, 2] <= 0):

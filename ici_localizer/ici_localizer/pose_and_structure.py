@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Hashable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -42,6 +42,7 @@ from ici_localizer.structure import (
     StructureProblem,
     StructureState,
     _flatten,
+    fit_noise,
     fit_structure,
     triangulate_known_motion,
 )
@@ -345,8 +346,7 @@ def pose_and_structure(
     fits.sort(key=lambda item: item[0].cost)
     best, problem = fits[0]
     m = 2 * len(obs.view)
-    dof = m - 3 * obs.n_points - problem.camera_unknowns
-    sigma = math.sqrt(best.cost / dof) if dof >= 3 else sigma_px
+    sigma, _ = fit_noise(best, problem, sigma_px)
     for other, _ in fits[1:]:
         if other.cost <= best.cost + max(9.0 * sigma**2, 1e-9 * m) and \
                 abs(other.state.k[0, 0] / best.state.k[0, 0] - 1) > AMBIGUITY_FOCAL_GAP:
@@ -388,9 +388,9 @@ def _refine(Rs, ts, k, points, obs):  # noqa: N803
     axis = int(np.argmax(np.abs(centre)))
     if abs(centre[axis]) < 1e-12:
         return None
-    problem = StructureProblem(list(Rs), list(ts), obs, estimate_k=True, station_views=tuple(range(1, len(Rs))), held=())
-    held = (problem.station_columns(0).start + axis,)  # the second camera's largest centre coordinate: the scale
-    problem = StructureProblem(list(Rs), list(ts), obs, estimate_k=True, station_views=tuple(range(1, len(Rs))), held=held)
+    problem = StructureProblem(list(Rs), list(ts), obs, estimate_k=True, station_views=tuple(range(1, len(Rs))))
+    # the second camera's largest centre coordinate holds the scale
+    problem = replace(problem, held=(problem.station_columns(0).start + axis,))
     try:
         fit = fit_structure(problem, StructureState(points, k, stations))
     except NoSolution:

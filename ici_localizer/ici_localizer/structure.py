@@ -161,13 +161,10 @@ def triangulate_known_motion(
         keep_points = np.array([i not in bad for i in range(obs.n_points)])
         for i, reason in bad.items():
             rejected[ids[i]] = reason
-        ids = [pid for i, pid in enumerate(ids) if keep_points[i]]
+        ids, obs = _kept(ids, obs, keep_points)
         if not ids:
             return Triangulation({}, rejected, [_intrinsics(k[v]) for v in range(n_views)], fit_sigma, rms)
         previous = (points[keep_points], k)
-        remap = np.cumsum(keep_points) - 1
-        keep = keep_points[obs.point]
-        obs = _Observations(obs.view[keep], remap[obs.point[keep]], obs.pixel[keep], n_views, len(ids))
         counts = np.bincount(obs.view, minlength=n_views)
         if not known and np.any((counts < 3) & (counts > 0)):
             raise Degenerate('after removing the points that do not fit, a view sees fewer than 3: its intrinsics are lost')
@@ -251,9 +248,7 @@ def _ray_parallax_deg(rays: NDArray[np.float64], owners: NDArray[np.intp], n_poi
 
 def _without_parallax(ids, obs: _Observations, Ks, Rs, min_parallax_deg: float, rejected: dict):
     """Drop the points whose rays (from the given intrinsics) meet at less than ``min_parallax_deg``."""
-    kv = Ks[obs.view]
-    b = (obs.pixel[:, 1] - kv[:, 3]) / kv[:, 1]
-    a = (obs.pixel[:, 0] - kv[:, 2] - kv[:, 4] * b) / kv[:, 0]
+    a, b = _normalized(Ks, obs.view, obs.pixel)
     rays = np.einsum('oji,oj->oi', np.array(Rs)[obs.view], np.column_stack([a, b, np.ones_like(a)]))
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
     parallax = _ray_parallax_deg(rays, obs.point, obs.n_points)
@@ -262,6 +257,18 @@ def _without_parallax(ids, obs: _Observations, Ks, Rs, min_parallax_deg: float, 
         return ids, obs
     for i in np.flatnonzero(~keep_points):
         rejected[ids[i]] = f'parallax {parallax[i]:.2f} deg < {min_parallax_deg:g} deg: too little baseline for depth'
+    return _kept(ids, obs, keep_points)
+
+
+def _normalized(k: NDArray[np.float64], views: NDArray[np.intp], pixels: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+    """(a, b) = K^-1 (u, v) of each observation with its view's intrinsics (skew included)."""
+    kv = k[views]
+    b = (pixels[..., 1] - kv[..., 3]) / kv[..., 1]
+    return (pixels[..., 0] - kv[..., 2] - kv[..., 4] * b) / kv[..., 0], b
+
+
+def _kept(ids: list[Hashable], obs: _Observations, keep_points: NDArray[np.bool_]) -> tuple[list[Hashable], _Observations]:
+    """The ids and observations of the points ``keep_points`` marks, the points renumbered."""
     remap = np.cumsum(keep_points) - 1
     keep = keep_points[obs.point]
     kept = [pid for i, pid in enumerate(ids) if keep_points[i]]
@@ -288,9 +295,7 @@ def _residuals(points, k, Rs, ts, obs) -> tuple[NDArray[np.float64], NDArray[np.
 
 def linear_triangulation(k, Rs, ts, obs) -> NDArray[np.float64]:
     """Each point by the homogeneous DLT over its views, pixels normalized by the views' intrinsics."""
-    kv = k[obs.view]
-    b = (obs.pixel[:, 1] - kv[:, 3]) / kv[:, 1]
-    a = (obs.pixel[:, 0] - kv[:, 2] - kv[:, 4] * b) / kv[:, 0]
+    a, b = _normalized(k, obs.view, obs.pixel)
     P = np.concatenate([np.array(Rs), np.array(ts)[:, :, None]], axis=2)[obs.view]  # noqa: N806  (m, 3, 4)
     rows = np.concatenate([a[:, None] * P[:, 2] - P[:, 0], b[:, None] * P[:, 2] - P[:, 1]])
     owners = np.concatenate([obs.point, obs.point])
@@ -356,9 +361,7 @@ def _repaired(points, k, Rs, ts, obs) -> NDArray[np.float64]:
         v = obs.view[o]
         depths = xc[front & (obs.view == v), 2]
         depth = float(np.median(depths)) if len(depths) else float(np.median(xc[front, 2]))
-        fx, fy, u0, v0, skew = k[v]
-        b = (obs.pixel[o, 1] - v0) / fy
-        a = (obs.pixel[o, 0] - u0 - skew * b) / fx
+        a, b = _normalized(k, v, obs.pixel[o])
         points[i] = Rs[v].T @ (depth * np.array([a, b, 1.0]) - ts[v])
     return points
 
@@ -558,8 +561,15 @@ def fit_structure(problem: StructureProblem, start: StructureState):
             return None
         return _StructureLinearization(residuals, j_c, j_x, problem.obs)
 
-    return levenberg_marquardt(evaluate, problem.retract, start, options=LMOptions(max_iterations=MAX_ITERATIONS, relative_tolerance=1e-10, damping=Nielsen()),
-                               invalid_start='the start puts points behind a camera')
+    options = LMOptions(max_iterations=MAX_ITERATIONS, relative_tolerance=1e-10, damping=Nielsen())
+    return levenberg_marquardt(evaluate, problem.retract, start, options=options, invalid_start='the start puts points behind a camera')
+
+
+def fit_noise(fit, problem: StructureProblem, sigma_px: float) -> tuple[float, int]:
+    """(pixel noise sigma, redundancy) of a fit: estimated from its cost when it has 3 or more redundant
+    measurements, else ``sigma_px``."""
+    dof = 2 * len(problem.obs.view) - 3 * problem.obs.n_points - problem.camera_unknowns
+    return (math.sqrt(fit.cost / dof) if dof >= 3 else sigma_px), dof
 
 
 def _solve(Rs, ts, Ks, obs, sigma_px, previous=None):
@@ -595,10 +605,8 @@ def _solve(Rs, ts, Ks, obs, sigma_px, previous=None):
         if previous is not None:  # the last fit's state did not lead anywhere: start afresh
             return _solve(Rs, ts, Ks, obs, sigma_px)
         raise NoSolution('no start converged to a fit with every point in front of the cameras')
-    m = 2 * len(obs.view)
-    dof = m - 3 * obs.n_points - problem.camera_unknowns
-    rms = math.sqrt(best.cost / m)
-    sigma = math.sqrt(best.cost / dof) if dof >= 3 else sigma_px
+    sigma, _ = fit_noise(best, problem, sigma_px)
+    rms = math.sqrt(best.cost / (2 * len(obs.view)))
     covariances, _ = best.linearization.covariances(sigma)
     return best.state.points, best.state.k, sigma, rms, covariances
 
@@ -613,7 +621,7 @@ def _per_point_rms(points, k, Rs, ts, obs) -> NDArray[np.float64]:
 def _check_points(points, k, Rs, ts, obs, estimate_k: bool, min_parallax_deg, centres) -> dict[int, str]:
     """Points to leave out, with the reason: behind a camera, too little parallax, or not fitting."""
     bad: dict[int, str] = {}
-    xc = _camera_points(points, Rs, ts, obs)
+    residuals, xc = _residuals(points, k, Rs, ts, obs)
     for o in np.flatnonzero(xc[:, 2] <= 0):
         bad[int(obs.point[o])] = f'behind camera {int(obs.view[o])}'
     rays = points[obs.point] - centres[obs.view]
@@ -624,13 +632,12 @@ def _check_points(points, k, Rs, ts, obs, estimate_k: bool, min_parallax_deg, ce
             bad[int(i)] = f'parallax {parallax[i]:.2f} deg < {min_parallax_deg:g} deg: too little baseline for depth'
     if bad:
         return bad
-    # the worst point that does not fit, one per refit: an outlier bends the per-view intrinsics
-    # and so every residual of its views; the noise level is a median's (robust_sigma), not the fit's
+    # points that do not fit, the noise level a median's (robust_sigma), not the fit's: an outlier
+    # bends the per-view intrinsics and so every residual of its views
     m = 2 * len(obs.view)
     dof = m - 3 * obs.n_points - (4 * len(np.unique(obs.view)) if estimate_k else 0)
     if dof < 3:  # the fit absorbs the noise: nothing to test a point against
         return bad
-    residuals, _ = _residuals(points, k, Rs, ts, obs)
     # the median residual, scaled up for what the fit absorbed (on average m / dof of the variance)
     noise = max(robust_sigma(np.linalg.norm(residuals, axis=1), 2) * math.sqrt(m / dof), NOISE_FLOOR_PX)
     squared = np.bincount(obs.point, weights=np.sum(residuals**2, axis=1), minlength=obs.n_points)

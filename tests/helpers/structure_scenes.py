@@ -50,3 +50,12 @@ def structure_scene(rng: np.random.Generator, n_views: int = 4, n_points: int = 
         intrinsics.append(K)
         observations.append({i: pixels[i] for i in range(n_points)})
     return StructureScene({i: world[i] for i in range(n_points)}, poses, intrinsics, observations)
+
+
+def similarity_error(estimated: np.ndarray, true: np.ndarray) -> float:
+    """Largest point error after the best similarity (Umeyama), relative to the scene's extent."""
+    e, t = estimated - estimated.mean(axis=0), true - true.mean(axis=0)
+    u, s, vt = np.linalg.svd(t.T @ e)
+    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    scale = np.trace(np.diag(s) @ d) / np.sum(e**2)
+    return float(np.abs(scale * e @ (u @ d @ vt).T - t).max() / np.abs(t).max())

@@ -9,20 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from structure_scenes import structure_scene
+from structure_scenes import similarity_error, structure_scene
 
 from ici_geometry import Degenerate, InvalidInput
 from ici_localizer.pose_and_structure import pose_and_structure, projective_residuals
-
-
-def similarity_error(estimated: np.ndarray, true: np.ndarray) -> float:
-    """Largest point error after the best similarity (Umeyama), relative to the scene's extent."""
-    e, t = estimated - estimated.mean(axis=0), true - true.mean(axis=0)
-    u, s, vt = np.linalg.svd(t.T @ e)
-    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-    rotation = u @ d @ vt
-    scale = np.trace(np.diag(s) @ d) / np.sum(e**2)
-    return float(np.abs(scale * e @ rotation.T - t).max() / np.abs(t).max())
 
 
 def test_ten_views_of_six_points_are_recovered_exactly_from_nothing() -> None:
