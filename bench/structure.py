@@ -168,13 +168,13 @@ def synthetic(trials: int, out: list[str]) -> dict:
                     return {i: landmark.position for i, landmark in result.items()}
 
                 run('OpenCV triangulatePoints, true P (2 views)', opencv)
-                run('ici, K known', lambda: positions(triangulate_known_motion(scene.poses, scene.observations,
+                run('ici, K known', lambda: positions(triangulate_known_motion(scene.poses, scene.observations, sigma_px=sigma,
                                                                                intrinsics=[K.K for K in scene.intrinsics])))
                 run('node case: DLT, cameras localized per view', lambda: dlt([K @ np.column_stack([R, t]) for R, t, K in cameras],
                                                                               scene.observations, list(truth)))
                 run('node case: ici with the localized poses and K', lambda: positions(triangulate_known_motion(
-                    [(R, t) for R, t, _ in cameras], scene.observations, intrinsics=[K for _, _, K in cameras])))
-                run('ici, K unknown (poses known)', lambda: positions(triangulate_known_motion(scene.poses, scene.observations)))
+                    [(R, t) for R, t, _ in cameras], scene.observations, intrinsics=[K for _, _, K in cameras], sigma_px=sigma)))
+                run('ici, K unknown (poses known)', lambda: positions(triangulate_known_motion(scene.poses, scene.observations, sigma_px=sigma)))
                 run('ML reference, K unknown (truth start)', lambda: ml_reference(
                     scene.poses, scene.observations, [[K.fx, K.fy, K.u0, K.v0] for K in scene.intrinsics], truth))
             for name, entries in rows.items():
@@ -247,7 +247,7 @@ def pose_and_structure_rows(trials: int, out: list[str]) -> dict:
             scene = structure_scene(np.random.default_rng(5000 + trial), n_views=views, n_points=points, sigma=sigma, general=True)
             start = time.perf_counter()
             try:
-                result = pose_and_structure(scene.observations, rng=trial, allow_minimal=minimal)
+                result = pose_and_structure(scene.observations, rng=trial, allow_minimal=minimal, sigma_px=max(sigma, 0.5))
             except Degenerate:
                 ambiguous += 1
                 continue

@@ -274,6 +274,17 @@ def robust_sigma(norms: NDArray[np.float64], dimension: int) -> float:
     return float(np.median(norms)) / math.sqrt(chi_square_quantile(0.5, dimension))
 
 
+FIT_TEST_SIGNIFICANCE = 1e-3  # a fit the noise explains fails the chi-square test one time in a thousand
+
+
+def explained_by_noise(cost: float, dof: int, sigma: float, significance: float = FIT_TEST_SIGNIFICANCE) -> bool:
+    """Whether pixel noise ``sigma`` explains a fit's cost: cost / sigma^2 is chi-square with ``dof`` degrees if so.
+
+    With fewer than 3 redundant measurements the fit absorbs the noise and there is nothing to test: True.
+    """
+    return dof < 3 or cost / sigma**2 <= chi_square_quantile(1.0 - significance, dof)
+
+
 def chi_square_quantile(probability: float, dof: int) -> float:
     """The ``probability`` quantile of chi-square with ``dof`` degrees of freedom.
 

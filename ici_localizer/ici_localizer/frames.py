@@ -23,12 +23,11 @@ from numpy.typing import NDArray
 
 from ici_geometry import Intrinsics, implausibility
 from ici_geometry.errors import IciError, InvalidInput
-from ici_geometry.least_squares import chi_square_quantile
+from ici_geometry.least_squares import FIT_TEST_SIGNIFICANCE, chi_square_quantile, explained_by_noise
 from ici_localizer.intrinsics import OPTIONS
 from ici_localizer.motion import MOTION_DOF
 from ici_localizer.pose import PoseEstimate, estimate_pose, required_landmarks
 
-FIT_TEST_SIGNIFICANCE = 1e-3  # a frame the noise explains fails the chi-square test one time in a thousand
 # A RANSAC consensus must be at least twice the 5-point sample: random pixels give a 5-point sample
 # plus a chance inlier or two (measured: 6 of 300), never ten
 MIN_RANSAC_CONSENSUS = 10
@@ -247,13 +246,13 @@ def evidence_against(estimate: PoseEstimate, n_known: int, settings: LocalizerSe
     if inliers < needed or ratio < settings.min_inlier_ratio:
         return 'too_few_inliers', (f'{inliers} of {n_known} landmarks are inliers ({100 * ratio:.0f}%; need '
                                    f'{needed} and {100 * settings.min_inlier_ratio:.0f}%)')
-    if estimate.dof >= 3:  # fewer: sigma_px is the prior, not an estimate
+    if not explained_by_noise(estimate.dof * estimate.sigma_px**2, estimate.dof, settings.pixel_noise_px):
+        # (with fewer than 3 dof sigma_px is the prior, not an estimate, and there is no test)
         statistic = estimate.dof * estimate.sigma_px**2 / settings.pixel_noise_px**2
         limit = chi_square_quantile(1.0 - FIT_TEST_SIGNIFICANCE, estimate.dof)
-        if not statistic <= limit:
-            return 'poor_fit', (f'the fit leaves {estimate.sigma_px:.2f} px noise ({estimate.rms_px:.2f} px RMS) on '
-                                f'{inliers} inliers, more than pixel_noise_px {settings.pixel_noise_px:g} explains '
-                                f'(chi-square {statistic:.0f} > {limit:.0f}, {estimate.dof} dof)')
+        return 'poor_fit', (f'the fit leaves {estimate.sigma_px:.2f} px noise ({estimate.rms_px:.2f} px RMS) on '
+                            f'{inliers} inliers, more than pixel_noise_px {settings.pixel_noise_px:g} explains '
+                            f'(chi-square {statistic:.0f} > {limit:.0f}, {estimate.dof} dof)')
     if (reason := implausibility(estimate.intrinsics, settings.image_size)) is not None:
         return 'implausible_intrinsics', f'the pose implies intrinsics no camera has: {reason}'
     return None

@@ -22,7 +22,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ici_geometry import Intrinsics
-from ici_geometry.errors import InvalidInput
+from ici_geometry.errors import InvalidInput, Refuted
+from ici_geometry.least_squares import explained_by_noise
 from ici_localizer.motion import GeneralMotion
 from ici_localizer.pose import PoseEstimate, estimate_pose
 from ici_localizer.structure import (
@@ -56,7 +57,8 @@ def interpolate_pose(
             two-stage covariance treats the triangulated landmarks as exact, so it is too small
             (measured: its squared Mahalanobis centre error averages ~6 where 3 is right); the
             joint fit's includes the structure's uncertainty, which is why it is the default.
-        sigma_px: pixel noise for the covariance when the fit is not redundant enough to estimate it.
+        sigma_px: the pixels' noise: for the covariance when the fit is not redundant enough to estimate
+            it, and the level the fits' residuals must be explained by (else Refuted).
 
     Returns:
         A :class:`~ici_localizer.pose.PoseEstimate` of the station, as :func:`estimate_pose` gives;
@@ -64,7 +66,8 @@ def interpolate_pose(
 
     Raises:
         InvalidInput: not exactly one unknown station, fewer than 4 stations or 5 landmarks seen
-            by the station and 3 known stations; Degenerate, NoSolution as the two stages raise them.
+            by the station and 3 known stations; Degenerate, NoSolution as the two stages raise them;
+        Refuted: a stage's residuals are more than ``sigma_px`` explains.
     """
     if method not in METHODS:
         raise InvalidInput(f'method must be one of {METHODS}, got {method!r}')
@@ -77,7 +80,7 @@ def interpolate_pose(
     if len(observations) != len(poses):
         raise InvalidInput(f'{len(poses)} poses but {len(observations)} observation sets')
     known = [i for i in range(len(poses)) if i != station]
-    structure = triangulate_known_motion([poses[i] for i in known], [observations[i] for i in known])
+    structure = triangulate_known_motion([poses[i] for i in known], [observations[i] for i in known], sigma_px=sigma_px)
     seen = observations[station]
     ids = [pid for pid in seen if pid in structure]
     if len(ids) < 5:
@@ -86,10 +89,30 @@ def interpolate_pose(
     world = np.array([structure[pid].position for pid in ids])
     pixels = np.array([np.asarray(seen[pid], dtype=float) for pid in ids])
     first = estimate_pose(world, pixels, prior_sigma_px=sigma_px)
+    cost = _station_cost(first, world, pixels, [structure[pid].covariance for pid in ids], sigma_px)
+    if not explained_by_noise(cost, first.dof, 1.0):
+        raise Refuted(f'the station\'s pixels are not the images of the triangulated landmarks: whitened by the pixel '
+                      f'noise sigma_px {sigma_px:g} and the landmarks\' covariances, chi-square {cost:.0f} with '
+                      f'{first.dof} dof')
     used = np.array([pid in structure for pid in seen])
     if method == 'two_stage':
         return replace(first, inliers=used)
     return _joint(poses, observations, station, first, structure, used, sigma_px)
+
+
+def _station_cost(estimate: PoseEstimate, world, pixels, covariances, sigma_px: float) -> float:
+    """Sum of r^T C^-1 r over the station's landmarks, C = sigma^2 I + J Cov(X) J^T: the reprojection residual
+    whitened by the pixel noise and by each triangulated landmark's own uncertainty (J = d pixel / d X)."""
+    xc = world @ estimate.R.T + estimate.t
+    z = xc[:, 2]
+    a, b = xc[:, 0] / z, xc[:, 1] / z
+    residuals = np.column_stack([estimate.fx * a + estimate.u0, estimate.fy * b + estimate.v0]) - pixels
+    jac = np.zeros((len(z), 2, 3))
+    jac[:, 0, 0], jac[:, 0, 2] = estimate.fx / z, -estimate.fx * a / z
+    jac[:, 1, 1], jac[:, 1, 2] = estimate.fy / z, -estimate.fy * b / z
+    jac = jac @ estimate.R
+    total = sigma_px**2 * np.eye(2) + np.einsum('nai,nij,nbj->nab', jac, np.array(covariances), jac)
+    return float(np.einsum('na,nab,nb->', residuals, np.linalg.inv(total), residuals))
 
 
 def _joint(poses, observations, station: int, first: PoseEstimate, structure, used, sigma_px: float) -> PoseEstimate:
@@ -104,6 +127,9 @@ def _joint(poses, observations, station: int, first: PoseEstimate, structure, us
     problem = StructureProblem(Rs, ts, obs, estimate_k=True, station_views=(station,))
     fit = fit_structure(problem, StructureState(points, k, (GeneralMotion().state_from_pose(first.R, first.t),)))
     sigma, dof = fit_noise(fit, problem, sigma_px)
+    if not explained_by_noise(fit.cost, dof, sigma_px):
+        raise Refuted(f'the joint fit leaves {sigma:.2f} px noise, more than sigma_px {sigma_px:g} explains '
+                      f'(chi-square, {dof} dof): the known poses and the pixels do not agree')
     _, camera_covariance = fit.linearization.covariances(sigma)
     state = fit.state
     mine = obs.view == station

@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ici_geometry.errors import Degenerate, InvalidInput, Refuted
-from ici_geometry.least_squares import levenberg_marquardt
+from ici_geometry.least_squares import explained_by_noise, levenberg_marquardt
 
 ANGLE_SAMPLES = 720  # over [-pi/2, pi/2): 0.25 deg, then refined
 REFINEMENT_ROUNDS = 20
@@ -89,6 +89,7 @@ def planar_motion_and_structure(
     *,
     reference_angle: float = 0.0,
     known_length: tuple[Hashable, Hashable, float] | None = None,
+    sigma_px: float = 1.0,
 ) -> PlanarMotionStructure:
     """Rotations about Z of every view and the ceiling's structure, from the points all views see.
 
@@ -96,11 +97,14 @@ def planar_motion_and_structure(
         observations: one dict per view, id -> (u, v); view 0 is the reference.
         reference_angle: the reference view's rotation (sets the world's axes).
         known_length: (id1, id2, metres) to fix the scale.
+        sigma_px: the pixels' noise: each view's pixel differences must be explained, by the affine
+            image of the rotated ceiling, to this level (chi-square, p < 1e-3), else Refuted.
 
     Raises:
         InvalidInput: fewer than 2 views or 4 common points, or a known length naming unknown ids;
         Degenerate: collinear points, or no view turned against the reference;
-        Refuted: a view whose u and v scales have opposite signs (a mirror: not this model).
+        Refuted: a view whose u and v scales have opposite signs (a mirror: not this model), or
+            pixels that no rotation about Z of one ceiling explains to ``sigma_px``.
     """
     if len(observations) < 2:
         raise InvalidInput(f'planar motion and structure needs at least 2 views, got {len(observations)}')
@@ -140,6 +144,7 @@ def planar_motion_and_structure(
     m = n - 1
     xy = np.column_stack([structure[:m], structure[m:]])
     angles, xy = _resolve_signs(angles, xy, differences, reference_angle)
+    _check_fit(angles, xy, differences, sigma_px)
     xy = np.vstack([np.zeros(2), xy])
     points = {pid: xy[i] for i, pid in enumerate(common)}
     if known_length is not None:
@@ -227,6 +232,27 @@ def _best_angle(block, structure) -> float:
     _, vectors = np.linalg.eigh(columns.T @ columns)
     c, s = vectors[:, 0]
     return math.atan2(s, c)
+
+
+def _check_fit(angles, xy, differences, sigma_px: float) -> None:
+    """Refuted unless every view's pixel differences are the affine image of the rotated ceiling to ``sigma_px``.
+
+    Per view, du = alpha a' and dv = beta b' are fitted by least squares. The differences to point 0
+    share its noise, Cov = sigma^2 (I + 1 1^T), whose inverse is (I - 1 1^T / n) / sigma^2, so the
+    whitened squared residuals over 2N(n - 1) differences, less 2N scales, 2n - 3 structure unknowns
+    and N - 1 angles, are chi-square when the model holds.
+    """
+    views, n = differences.shape[:2]
+    cost = 0.0
+    for view, angle in enumerate(angles):
+        c, s = math.cos(angle), math.sin(angle)
+        for values, d in ((c * xy[:, 0] - s * xy[:, 1], differences[view, 1:, 0]), (s * xy[:, 0] + c * xy[:, 1], differences[view, 1:, 1])):
+            r = d - float(d @ values / (values @ values)) * values
+            cost += float(r @ r - r.sum() ** 2 / n)
+    dof = 2 * views * (n - 1) - 2 * views - (2 * n - 3) - (views - 1)
+    if not explained_by_noise(cost, dof, sigma_px):
+        raise Refuted(f'no rotation about Z of one ceiling explains these pixels to sigma_px {sigma_px:g} '
+                      f'({math.sqrt(cost / max(dof, 1)):.2f} px noise left, {dof} dof)')
 
 
 def _resolve_signs(angles, xy, differences, reference_angle):

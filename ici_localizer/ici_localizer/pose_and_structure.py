@@ -34,8 +34,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ici_geometry import Intrinsics, decompose_projection
-from ici_geometry.errors import Degenerate, IciError, InvalidInput, NoSolution
-from ici_geometry.least_squares import levenberg_marquardt
+from ici_geometry.errors import Degenerate, IciError, InvalidInput, NoSolution, Refuted
+from ici_geometry.least_squares import explained_by_noise, levenberg_marquardt
 from ici_localizer.motion import GeneralMotion
 from ici_localizer.structure import (
     Landmark,
@@ -294,7 +294,8 @@ def pose_and_structure(
         known_distance: (id1, id2, metres) to make the result metric.
         rng: seed or generator of the metric upgrade's starts.
         starts: how many starts the metric upgrade tries.
-        sigma_px: pixel noise for covariances when the fit cannot estimate it.
+        sigma_px: the pixels' noise: for covariances when the fit cannot estimate it, and the level
+            the reconstruction's residuals must be explained by (else Refuted).
         allow_minimal: with exactly 8 views, return the reconstruction when only one of the
             metric upgrades found puts the points in front of the cameras. Off by default: at
             N = 8 the zero-skew equations are as many as the upgrade's unknowns, each of their
@@ -305,7 +306,8 @@ def pose_and_structure(
         InvalidInput: fewer than 8 views or 6 points seen in every view;
         Degenerate: a critical configuration (the refinement cannot fix the unknowns), or two
             different reconstructions that fit equally well (ambiguous);
-        NoSolution: no metric upgrade puts the points in front of the cameras.
+        NoSolution: no metric upgrade puts the points in front of the cameras;
+        Refuted: the best reconstruction's residuals are more than ``sigma_px`` explains.
     """
     generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     views = len(observations)
@@ -346,7 +348,10 @@ def pose_and_structure(
     fits.sort(key=lambda item: item[0].cost)
     best, problem = fits[0]
     m = 2 * len(obs.view)
-    sigma, _ = fit_noise(best, problem, sigma_px)
+    sigma, dof = fit_noise(best, problem, sigma_px)
+    if not explained_by_noise(best.cost, dof, sigma_px):
+        raise Refuted(f'the best reconstruction leaves {sigma:.2f} px noise, more than sigma_px {sigma_px:g} explains '
+                      f'(chi-square, {dof} dof): these tracks are not views of one rigid scene by zero-skew cameras')
     for other, _ in fits[1:]:
         if other.cost <= best.cost + max(9.0 * sigma**2, 1e-9 * m) and \
                 abs(other.state.k[0, 0] / best.state.k[0, 0] - 1) > AMBIGUITY_FOCAL_GAP:

@@ -37,8 +37,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ici_geometry import Intrinsics
-from ici_geometry.errors import Degenerate, InvalidInput, NoSolution
-from ici_geometry.least_squares import LMOptions, Nielsen, chi_square_quantile, levenberg_marquardt, robust_sigma
+from ici_geometry.errors import Degenerate, InvalidInput, NoSolution, Refuted
+from ici_geometry.least_squares import (
+    LMOptions,
+    Nielsen,
+    chi_square_quantile,
+    explained_by_noise,
+    levenberg_marquardt,
+    robust_sigma,
+)
 from ici_localizer.motion import CameraState, GeneralMotion
 
 FIELD_OF_VIEW_GUESSES = (0.25, 0.6, 1.2)  # rad spanned by the RMS pixel spread: the starts of the alternation
@@ -105,8 +112,9 @@ def triangulate_known_motion(
         observations: one dict per view, landmark id -> (u, v) pixel.
         intrinsics: None (unknown, zero skew, may differ per view: Sec. 5.1), or one 3 x 3
             K (or :class:`~ici_geometry.Intrinsics`) per view.
-        sigma_px: pixel noise assumed for the covariance when the fit has fewer than 3
-            redundant measurements (else it is estimated from the residuals).
+        sigma_px: the pixels' noise (std per coordinate): assumed for the covariance when the fit
+            has fewer than 3 redundant measurements (else the noise is estimated from the
+            residuals), and the level the final fit's residuals must be explained by.
         min_views: views a point needs (default 3 with unknown intrinsics, 2 with given ones).
         min_parallax_deg: smallest angle between two of a point's rays.
 
@@ -116,6 +124,8 @@ def triangulate_known_motion(
         Degenerate: no baseline (every camera centre at one place) or views whose geometry cannot
             fix their intrinsics (the normal equations are singular).
         NoSolution: no start gave a fit with the points in front of the cameras.
+        Refuted: the fit's residuals are more than ``sigma_px`` explains (chi-square, p < 1e-3),
+            e.g. pixels that are not images of points seen from these poses.
     """
     known = intrinsics is not None
     Rs, ts = _validated_poses(poses)
@@ -153,7 +163,7 @@ def triangulate_known_motion(
 
     removals, previous = 0, None
     while True:  # fit, drop the points that do not fit or have no parallax, refit from the last fit
-        points, k, fit_sigma, rms, covariances = _solve(Rs, ts, Ks, obs, sigma_px, previous)
+        points, k, fit_sigma, rms, covariances, cost, dof = _solve(Rs, ts, Ks, obs, sigma_px, previous)
         bad = _check_points(points, k, Rs, ts, obs, not known, min_parallax_deg, centres) if removals <= MAX_REMOVALS else {}
         if not bad:
             break
@@ -169,6 +179,10 @@ def triangulate_known_motion(
         if not known and np.any((counts < 3) & (counts > 0)):
             raise Degenerate('after removing the points that do not fit, a view sees fewer than 3: its intrinsics are lost')
 
+    if not explained_by_noise(cost, dof, sigma_px):
+        raise Refuted(f'the fit leaves {fit_sigma:.2f} px noise ({rms:.2f} px RMS) on {len(ids)} points, more than '
+                      f'sigma_px {sigma_px:g} explains (chi-square, {dof} dof): the poses, the pixels or the camera '
+                      'model do not agree')
     per_point_rms = _per_point_rms(points, k, Rs, ts, obs)
     counts = np.bincount(obs.point, minlength=obs.n_points)
     landmarks = {pid: Landmark(points[i], covariances[i], int(counts[i]), float(per_point_rms[i])) for i, pid in enumerate(ids)}
@@ -539,12 +553,16 @@ class _StructureLinearization:
 
         Raises Degenerate when the camera unknowns are not determined (the reduced matrix is singular).
         """
-        v_inv, wv, reduced = self._reduced(0.0)
+        try:
+            v_inv, wv, reduced = self._reduced(0.0)
+        except np.linalg.LinAlgError:
+            raise Degenerate('a point is not determined by its rays (its normal block is singular)') from None
         if not self.q:
             return sigma**2 * v_inv, None
-        scale = np.sqrt(np.maximum(reduced.diagonal(), 1e-300))
-        conditioned = reduced / np.outer(scale, scale)
-        if np.linalg.cond(conditioned) > MAX_CONDITION:
+        diagonal = reduced.diagonal()
+        scale = np.sqrt(np.maximum(diagonal, 1e-300))
+        conditioned = reduced / np.outer(scale, scale) if np.all(diagonal > 1e-150) else None
+        if conditioned is None or np.linalg.cond(conditioned) > MAX_CONDITION:
             raise Degenerate('the views cannot fix their unknowns with these points (the reduced normal matrix is singular): '
                              'e.g. collinear stations looking along their line, or too little relief')
         s_inv = np.linalg.inv(conditioned) / np.outer(scale, scale)
@@ -573,7 +591,7 @@ def fit_noise(fit, problem: StructureProblem, sigma_px: float) -> tuple[float, i
 
 
 def _solve(Rs, ts, Ks, obs, sigma_px, previous=None):
-    """The reprojection fit: (points, intrinsics, sigma, rms, point covariances), from ``previous`` if given."""
+    """The reprojection fit: (points, intrinsics, sigma, rms, point covariances, cost, dof), from ``previous`` if given."""
     problem = StructureProblem(Rs, ts, obs, estimate_k=Ks is None)
     if previous is not None:
         starts = [previous]
@@ -605,10 +623,10 @@ def _solve(Rs, ts, Ks, obs, sigma_px, previous=None):
         if previous is not None:  # the last fit's state did not lead anywhere: start afresh
             return _solve(Rs, ts, Ks, obs, sigma_px)
         raise NoSolution('no start converged to a fit with every point in front of the cameras')
-    sigma, _ = fit_noise(best, problem, sigma_px)
+    sigma, dof = fit_noise(best, problem, sigma_px)
     rms = math.sqrt(best.cost / (2 * len(obs.view)))
     covariances, _ = best.linearization.covariances(sigma)
-    return best.state.points, best.state.k, sigma, rms, covariances
+    return best.state.points, best.state.k, sigma, rms, covariances, best.cost, dof
 
 
 def _per_point_rms(points, k, Rs, ts, obs) -> NDArray[np.float64]:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from structure_scenes import structure_scene
 
-from ici_geometry import Degenerate, InvalidInput, look_at, project, rotation_angle_deg
+from ici_geometry import Degenerate, InvalidInput, Refuted, look_at, project, rotation_angle_deg
 from ici_localizer.interpolation import interpolate_invariants, interpolate_pose
 from ici_localizer.motion import GeneralMotion
 from ici_localizer.structure import StructureProblem, StructureState, _flatten, triangulate_known_motion
@@ -119,16 +119,20 @@ def test_covariance_matches_monte_carlo(given: bool) -> None:
 
     300 trials estimate a variance to ~8 % (sqrt(2/300)); the first-order covariance is also
     off by the problem's curvature, a few percent at 0.5 px. The trace ratio must be within 0.75-1.33.
-    The outlier test (0.999 chi-square quantile) leaves out a good point in about 1 % of the
-    trials; those trials are set aside, and must stay rare.
+    The outlier test leaves out a good point in about 1 % of the trials, and the whole fit's test
+    refuses good data one time in a thousand; those trials are set aside, and must stay rare.
     """
     scene = structure_scene(np.random.default_rng(8), n_views=5, n_points=12)
     rng = np.random.default_rng(9)
     errors, predicted, incomplete = [], [], 0
     for _ in range(300):
         noisy = [{i: uv + rng.normal(0, 0.5, 2) for i, uv in view.items()} for view in scene.observations]
-        result = triangulate_known_motion(scene.poses, noisy, intrinsics=[K.K for K in scene.intrinsics] if given else None,
-                                          sigma_px=0.5)
+        try:
+            result = triangulate_known_motion(scene.poses, noisy, intrinsics=[K.K for K in scene.intrinsics] if given else None,
+                                              sigma_px=0.5)
+        except Refuted:  # the fit test (p = 1e-3) refuses good data one time in a thousand
+            incomplete += 1
+            continue
         if len(result) < 12:
             incomplete += 1
             continue
