@@ -412,7 +412,7 @@ def _focal_ransac(trials: int, out: list[str]) -> list[str]:
 
     class PoseLibFocal(PoseRansacEstimator):
         def _focal(self, world, pixels):
-            pp = self.intrinsics.offset[2:]
+            pp = np.array(self.intrinsics.principal_point)
             poses, focals = poselib.p4pf(pixels - pp, world, True)
             return [CameraSolution(pose.R, np.asarray(pose.t), Intrinsics(f, f, pp[0], pp[1])) for pose, f in zip(poses, focals)]
 

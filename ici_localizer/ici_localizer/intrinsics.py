@@ -32,6 +32,11 @@ class IntrinsicsModel:
     def count(self) -> int:
         return self.expand.shape[1]
 
+    @property
+    def principal_point(self) -> tuple[float, float]:
+        """(u0, v0) where the option holds them fixed ('f', 'none')."""
+        return float(self.offset[2]), float(self.offset[3])
+
     def intrinsics(self, k: NDArray[np.float64]) -> Intrinsics:
         fx, fy, u0, v0 = self.expand @ k + self.offset
         return Intrinsics(float(fx), float(fy), float(u0), float(v0))

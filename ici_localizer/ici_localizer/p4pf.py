@@ -153,14 +153,11 @@ def solve_p4pf(world: NDArray[np.float64], pixels: NDArray[np.float64],
     solutions = []
     for a in intersect_three_quadrics(quadrics):
         solution = _camera(a, N1, N2, N3, world_scale, image_scale, centroid, principal_point)
-        if solution is not None:
-            m2, m3 = A2 @ a, A3 @ a
-            unused = abs(m2 @ m3) / max(np.linalg.norm(m2) * np.linalg.norm(m3), 1e-300)
-            solutions.append((unused, solution))
-    for unused, solution in list(solutions):
-        depth = world @ solution.R[2] + solution.t[2]
-        if not np.all(depth > 0):
-            solutions.remove((unused, solution))
+        if solution is None or not np.all(world @ solution.R[2] + solution.t[2] > 0):
+            continue
+        m2, m3 = A2 @ a, A3 @ a
+        unused = abs(m2 @ m3) / max(np.linalg.norm(m2) * np.linalg.norm(m3), 1e-300)
+        solutions.append((unused, solution))
     solutions.sort(key=lambda item: item[0])
     return [solution for _, solution in solutions]
 

@@ -38,7 +38,6 @@ from ici_geometry.least_squares import explained_by_noise, levenberg_marquardt
 
 ANGLE_SAMPLES = 720  # over [-pi/2, pi/2): 0.25 deg, then refined
 REFINEMENT_ROUNDS = 20
-MIN_ROTATION_DEG = 1.0  # views closer to the reference angle than this do not separate the axes
 
 
 @dataclass(frozen=True)

@@ -191,9 +191,9 @@ def _initial_cameras(model: MotionModel, intrinsics: IntrinsicsModel, world, pix
             raise NoSolution('no pose puts the landmarks in front of the calibrated camera')
         return solutions, len(solutions) if n == 3 else 0
     if planar:  # 'f' (the others are refused by _check_geometry)
-        return [planar_pose(world, pixels, principal_point=tuple(intrinsics.offset[2:]))], 0
+        return [planar_pose(world, pixels, principal_point=intrinsics.principal_point)], 0
     if n == 4 and intrinsics.name == 'f':
-        solutions = solve_p4pf(world, pixels, principal_point=tuple(intrinsics.offset[2:]))
+        solutions = solve_p4pf(world, pixels, principal_point=intrinsics.principal_point)
         if not solutions:
             raise NoSolution('the 4-point focal-length problem has no physically valid solution')
         return solutions, 0  # over-determined by one: the fit, not a count of exact roots, decides
@@ -318,13 +318,13 @@ class PoseRansacEstimator:
 
     def _planar_focal(self, world, pixels) -> list[CameraSolution]:
         try:
-            return [planar_pose(world, pixels, principal_point=tuple(self.intrinsics.offset[2:]))]
+            return [planar_pose(world, pixels, principal_point=self.intrinsics.principal_point)]
         except NoSolution:  # no real focal length or points behind: no hypothesis from this sample
             return []
 
     def _focal(self, world, pixels) -> list[CameraSolution]:
         try:
-            return solve_p4pf(world, pixels, principal_point=tuple(self.intrinsics.offset[2:]))
+            return solve_p4pf(world, pixels, principal_point=self.intrinsics.principal_point)
         except Degenerate:  # a nearly coplanar sample, or a landmark at the principal point
             return []
 

@@ -337,9 +337,9 @@ def pose_and_structure(
                          f'(the factorization left {rank_residual:.1e} of rank 4)')
     obs_dicts = [{pid: view[pid] for pid in common} for view in observations]
     ids, obs = _flatten(obs_dicts, views, {})
+    order = [common.index(pid) for pid in ids]  # the candidates' points are in ``common`` order
     fits = []
     for Rs, ts, k, euclidean in candidates:  # noqa: N806
-        order = [common.index(pid) for pid in ids]
         fit = _refine(Rs, ts, k, euclidean[order], obs)
         if fit is not None:
             fits.append(fit)
