@@ -300,7 +300,7 @@ def pose_and_structure(
             metric upgrades found puts the points in front of the cameras. Off by default: at
             N = 8 the zero-skew equations are as many as the upgrade's unknowns, each of their
             real roots is an exact fit, and a root the search did not find may be the true one
-            (measured on Sec. 7.8 scenes: a plausible wrong root was the only one found in 1 of 10).
+            (measured, bench/structure.md: of 20 Sec. 7.8 scenes 6 exact, 13 refused, 1 wrong).
 
     Raises:
         InvalidInput: fewer than 8 views or 6 points seen in every view;
