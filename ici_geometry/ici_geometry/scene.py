@@ -149,6 +149,75 @@ def zoom_sequence(
     )
 
 
+@dataclass(frozen=True)
+class WalkSequence(SyntheticSequence):
+    """A walk whose map covers only its start: ``mapped`` marks the landmarks a survey gave."""
+
+    mapped: NDArray[np.bool_] = None  # type: ignore[assignment]
+
+
+def walk_sequence(
+    *,
+    seed: int = 0,
+    n_frames: int = 150,
+    n_landmarks: int = 900,
+    noise_px: float = 0.5,
+    rate_hz: float = 10.0,
+    image_size: tuple[int, int] = (640, 480),
+    focal_range: tuple[float, float] = (450.0, 700.0),
+    length_m: float = 45.0,
+    mapped_until_m: float = 10.0,
+    max_depth_m: float = 20.0,
+    start_ns: int = 1_700_000_000_000_000_000,
+) -> WalkSequence:
+    """A camera carried down a street, looking at its left facade while it zooms; the map covers the start.
+
+    * Landmarks: on a facade along x from -5 to ``length_m`` + 15 m (map frame per REP 103: x
+      forward, y left, z up), 6 m to the left of the walk with 2 m of relief, 0-6 m high; sorted
+      random 32-bit ids. ``mapped``: those with x < ``mapped_until_m`` - a survey of the start only.
+    * Motion: the camera walks ``length_m`` along x at 1.5 m height (0.3 m per frame at the
+      defaults), weaving 0.5 m towards the facade and back, and looks at it, panning +-30 deg
+      about the facade's normal and tilting a little.
+    * Intrinsics, new every frame, zero skew: a zoom ramp over ``focal_range`` with 0.4 %
+      focus breathing, fy = 1.02 fx, the principal point jittering by 0.5 px.
+    * Observations: landmarks in view closer than ``max_depth_m``, with Gaussian pixel noise
+      ``noise_px``.
+    """
+    if n_frames < 2 or n_landmarks < 10:
+        raise InvalidInput('need at least two frames and ten landmarks')
+    if noise_px < 0 or rate_hz <= 0:
+        raise InvalidInput('noise_px must be >= 0 and rate_hz > 0')
+    rng = np.random.default_rng(seed)
+    width, height = image_size
+    landmarks = np.column_stack([
+        rng.uniform(-5.0, length_m + 15.0, n_landmarks),
+        6.0 + rng.uniform(0.0, 2.0, n_landmarks),
+        rng.uniform(0.0, 6.0, n_landmarks),
+    ])
+    landmark_ids = np.sort(rng.choice(2**32, size=n_landmarks, replace=False)).astype(np.uint32)
+    s = np.linspace(0.0, 1.0, n_frames)
+    focal = focal_range[0] * (focal_range[1] / focal_range[0]) ** s
+    frames = []
+    for k in range(n_frames):
+        position = np.array([length_m * s[k], 0.5 * np.sin(2 * np.pi * 3 * s[k]), 1.5])
+        pan = np.radians(30.0) * np.sin(2 * np.pi * 4 * s[k] + 0.5)
+        target = position + np.array([8.0 * np.sin(pan), 8.0 * np.cos(pan), 0.8 * np.sin(2 * np.pi * 5 * s[k])])
+        R = look_at(position, target)
+        t = -R @ position
+        fx = focal[k] * (1.0 + rng.normal(0.0, 0.004))
+        intrinsics = Intrinsics(float(fx), float(1.02 * fx), float((width - 1) / 2.0 + rng.normal(0.0, 0.5)),
+                                float((height - 1) / 2.0 + rng.normal(0.0, 0.5)))
+        inside, pixels = visible_observations(intrinsics, R, t, landmarks, image_size)
+        inside &= (landmarks - position) @ R[2] < max_depth_m
+        true_pixels = pixels[inside]
+        frames.append(SceneFrame(
+            stamp_ns=start_ns + round(k * 1e9 / rate_hz), R=R, t=t, intrinsics=intrinsics, ids=landmark_ids[inside],
+            pixels=true_pixels + rng.normal(0.0, noise_px, size=true_pixels.shape), true_pixels=true_pixels,
+        ))
+    return WalkSequence(landmark_ids=landmark_ids, landmarks=landmarks, frames=tuple(frames), image_size=(width, height),
+                        noise_px=noise_px, seed=seed, mapped=landmarks[:, 0] < mapped_until_m)
+
+
 # Lourakis & Deriche, Sec. 7.1: the simulated camera and the three motions of Table 1,
 # and Sec. 7.1.3: the two x-translations of Table 2 (singular for classical Kruppa).
 KRUPPA_INTRINSICS = Intrinsics(840.0, 770.0, 310.0, 270.0)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter, deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,6 +27,7 @@ from ici_geometry.least_squares import FIT_TEST_SIGNIFICANCE, chi_square_quantil
 from ici_localizer.intrinsics import OPTIONS
 from ici_localizer.motion import MOTION_DOF
 from ici_localizer.pose import PoseEstimate, estimate_pose, required_landmarks
+from ici_localizer.residuals import landmark_whitened_costs
 
 # A RANSAC consensus must be at least twice the 5-point sample: random pixels give a 5-point sample
 # plus a chance inlier or two (measured: 6 of 300), never ten
@@ -121,6 +122,7 @@ class LocalizerStats:
     poses: int = 0
     unknown_ids: int = 0
     non_finite_pixels: int = 0
+    learning_errors: int = 0  # internal errors while learning landmarks (the frames' poses were still published)
     rejected: Counter[str] = field(default_factory=Counter)
     last_reason: str = ''
     window_s: float = 5.0
@@ -216,12 +218,32 @@ def localize_frame(
         )
     except IciError as exc:  # only the solver's own verdicts; any other exception is a bug and propagates
         return rejected(exc.kind, str(exc), **counts)
-    if (evidence := evidence_against(estimate, n_known, settings)) is not None:
+    covariances = landmark_map.lookup_covariances(ids) if hasattr(landmark_map, 'lookup_covariances') else None
+    uncertain = None
+    if covariances is not None and np.any(covariances[estimate.inliers]):
+        uncertain = (points[estimate.inliers], pixels[known][estimate.inliers], covariances[estimate.inliers])
+    if (evidence := evidence_against(estimate, n_known, settings, uncertain)) is not None:
         return rejected(*evidence, **counts)
+    if uncertain is not None:
+        estimate = with_landmark_uncertainty(estimate, *uncertain, settings.pixel_noise_px)
     return FrameOutcome(estimate, 'pose', '', **counts)
 
 
-def evidence_against(estimate: PoseEstimate, n_known: int, settings: LocalizerSettings) -> tuple[str, str] | None:
+def with_landmark_uncertainty(estimate: PoseEstimate, world, pixels, covariances, sigma_px: float) -> PoseEstimate:
+    """The estimate with its covariance scaled for the landmarks' own uncertainty (learned ones).
+
+    First order, the pose covariance is proportional to the pixel noise variance; a landmark with
+    covariance Cov(X) adds J Cov(X) J^T to its pixels' noise. The scale is the mean inflation of
+    the noise variance over the inliers, tr(sigma^2 I + J Cov(X) J^T) / (2 sigma^2): exact when every
+    landmark inflates it alike, and it ignores that learned landmarks share errors (they came from
+    the same frames), so it is a floor, not a bound.
+    """
+    _, inflation = landmark_whitened_costs(estimate.R, estimate.t, estimate.intrinsics, world, pixels, covariances, sigma_px)
+    return replace(estimate, covariance=estimate.covariance * float(np.mean(inflation)))
+
+
+def evidence_against(estimate: PoseEstimate, n_known: int, settings: LocalizerSettings,
+                     uncertain: tuple[NDArray, NDArray, NDArray] | None = None) -> tuple[str, str] | None:
     """(category, reason) if the data do not support ``estimate``, else None.
 
     * convergence: a fit its iteration cap stopped is not at a minimum;
@@ -233,7 +255,11 @@ def evidence_against(estimate: PoseEstimate, n_known: int, settings: LocalizerSe
       chi-square with the fit's dof if the model and the noise level hold; T beyond its 1 - 1e-3
       quantile means the fit does not explain the data (outliers left in, a wrong solution). The
       reprojection errors of the invariant fit are not used: that fit is not their minimum, and at
-      500 dof their few-percent excess alone would fail good frames one time in ten;
+      500 dof their few-percent excess alone would fail good frames one time in ten. With
+      ``uncertain`` landmarks (world points, pixels and covariances of the inliers, some learned)
+      the test is on the reprojection residuals whitened by sigma^2 I + J Cov(X) J^T instead
+      (:func:`~ici_localizer.residuals.landmark_whitened_costs`): the fit's own cost knows nothing
+      of the landmarks' errors and would refuse every frame that uses learned ones;
     * intrinsics: positive focal lengths, aspect within 2, and with the image size a focal length
       and principal point a real camera can have (:func:`ici_geometry.implausibility`).
     """
@@ -246,7 +272,14 @@ def evidence_against(estimate: PoseEstimate, n_known: int, settings: LocalizerSe
     if inliers < needed or ratio < settings.min_inlier_ratio:
         return 'too_few_inliers', (f'{inliers} of {n_known} landmarks are inliers ({100 * ratio:.0f}%; need '
                                    f'{needed} and {100 * settings.min_inlier_ratio:.0f}%)')
-    if not explained_by_noise(estimate.dof * estimate.sigma_px**2, estimate.dof, settings.pixel_noise_px):
+    if uncertain is not None:
+        costs, _ = landmark_whitened_costs(estimate.R, estimate.t, estimate.intrinsics, *uncertain, settings.pixel_noise_px)
+        limit = chi_square_quantile(1.0 - FIT_TEST_SIGNIFICANCE, max(estimate.dof, 1))
+        if estimate.dof >= 3 and costs.sum() > limit:
+            return 'poor_fit', (f'the reprojection residuals on {inliers} inliers, whitened by pixel_noise_px '
+                                f'{settings.pixel_noise_px:g} and the learned landmarks\' covariances, are more than '
+                                f'they explain (chi-square {costs.sum():.0f} > {limit:.0f}, {estimate.dof} dof)')
+    elif not explained_by_noise(estimate.dof * estimate.sigma_px**2, estimate.dof, settings.pixel_noise_px):
         # (with fewer than 3 dof sigma_px is the prior, not an estimate, and there is no test)
         statistic = estimate.dof * estimate.sigma_px**2 / settings.pixel_noise_px**2
         limit = chi_square_quantile(1.0 - FIT_TEST_SIGNIFICANCE, estimate.dof)

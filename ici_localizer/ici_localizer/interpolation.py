@@ -25,6 +25,7 @@ from ici_geometry import Intrinsics
 from ici_geometry.errors import InvalidInput, Refuted
 from ici_geometry.least_squares import explained_by_noise
 from ici_localizer.motion import GeneralMotion
+from ici_localizer.residuals import landmark_whitened_costs
 from ici_localizer.pose import PoseEstimate, estimate_pose
 from ici_localizer.structure import (
     StructureProblem,
@@ -101,18 +102,10 @@ def interpolate_pose(
 
 
 def _station_cost(estimate: PoseEstimate, world, pixels, covariances, sigma_px: float) -> float:
-    """Sum of r^T C^-1 r over the station's landmarks, C = sigma^2 I + J Cov(X) J^T: the reprojection residual
-    whitened by the pixel noise and by each triangulated landmark's own uncertainty (J = d pixel / d X)."""
-    xc = world @ estimate.R.T + estimate.t
-    z = xc[:, 2]
-    a, b = xc[:, 0] / z, xc[:, 1] / z
-    residuals = np.column_stack([estimate.fx * a + estimate.u0, estimate.fy * b + estimate.v0]) - pixels
-    jac = np.zeros((len(z), 2, 3))
-    jac[:, 0, 0], jac[:, 0, 2] = estimate.fx / z, -estimate.fx * a / z
-    jac[:, 1, 1], jac[:, 1, 2] = estimate.fy / z, -estimate.fy * b / z
-    jac = jac @ estimate.R
-    total = sigma_px**2 * np.eye(2) + np.einsum('nai,nij,nbj->nab', jac, np.array(covariances), jac)
-    return float(np.einsum('na,nab,nb->', residuals, np.linalg.inv(total), residuals))
+    """Sum of r^T C^-1 r over the station's landmarks: whitened by the pixel noise and each landmark's uncertainty."""
+    costs, _ = landmark_whitened_costs(estimate.R, estimate.t, estimate.intrinsics, world, pixels,
+                                       np.array(covariances), sigma_px)
+    return float(costs.sum())
 
 
 def _joint(poses, observations, station: int, first: PoseEstimate, structure, used, sigma_px: float) -> PoseEstimate:

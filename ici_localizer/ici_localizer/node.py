@@ -14,6 +14,12 @@ and publishes. Topics (relative, so they remap and namespace as usual):
   order), ``estimated_camera_info`` (CameraInfo of the per-frame intrinsics)
   and ``/diagnostics``.
 
+With ``learn_landmarks`` it also adopts landmarks that are not in the map
+(:mod:`ici_localizer.learning`, Sec. 5), uses them for later poses, publishes the
+map it localizes against (surveyed and learned) on the latched ``~/landmark_map``
+(private: ``landmark_map`` is its input), and writes it to ``map_save_path`` on the
+``~/save_map`` service (std_srvs/Trigger) and at shutdown.
+
 No input stops it: undecodable messages, layouts that break the contract,
 unknown or duplicate ids, NaN pixels and unsolvable frames are counted and
 reported in diagnostics, and that frame publishes no pose.
@@ -35,11 +41,13 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, PointCloud2
+from std_srvs.srv import Trigger
 
 from ici_geometry.errors import InvalidInput
 from ici_localizer.compiled import compiled_path_enabled, warm_up
 from ici_localizer.frames import LocalizerSettings, LocalizerStats, localize_frame, rejected
 from ici_localizer.intrinsics import OPTIONS
+from ici_localizer.learning import LandmarkLearner, LearningOptions
 from ici_localizer.motion import MOTION_DOF
 from ici_msgs_shim import (
     LandmarkMap,
@@ -47,10 +55,13 @@ from ici_msgs_shim import (
     RclpyBackend,
     camera_info,
     intrinsics_from_camera_info,
+    combined_map,
     landmark_map_from_cloud,
+    landmark_map_to_cloud,
     load_landmark_map,
     observations_from_cloud,
     pose_stamped,
+    save_landmark_map,
 )
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN, diagnostic_array
 from ici_msgs_shim.node_parameters import DiagnosticsTimer, descriptor
@@ -107,6 +118,7 @@ class LocalizerNode(Node):
         )
         self.declare_parameter('landmarks_queue_depth', 5, descriptor('landmarks subscription queue depth; read at start-up',
                                                                       P.PARAMETER_INTEGER, read_only=True, integer=(1, 10000)))
+        self._declare_learning_parameters()
 
         self.stats = LocalizerStats()
         self._camera_info_intrinsics: tuple[float, float, float, float] | None = None  # latest calibrated camera_info
@@ -136,9 +148,102 @@ class LocalizerNode(Node):
         # best effort matches any camera driver's publisher; only used with unknown_intrinsics 'none'
         self.create_subscription(CameraInfo, 'camera_info', self._on_camera_info, to_rclpy(SENSOR_DATA), raw=True)
         self._last_estimate = None
+        self._start_learning()
         self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
+
+    # --- learning landmarks (Sec. 5) ----------------------------------------------
+    def _declare_learning_parameters(self) -> None:
+        P, defaults = ParameterType, LearningOptions()  # noqa: N806
+        learning = {  # name: (default, description, kind, range); all read at start-up
+            'learn_landmarks': (False, 'adopt landmarks that are not in the map (triangulated from localized frames)',
+                                P.PARAMETER_BOOL, None),
+            'learn_max_sigma_m': (defaults.max_sigma_m, 'a landmark is used once the largest 1-sigma axis of its covariance '
+                                  '(with its window\'s shared error) is at most this', P.PARAMETER_DOUBLE, (1e-6, 1e3)),
+            'learn_min_views': (defaults.min_views, 'keyframes a new landmark must be seen from', P.PARAMETER_INTEGER, (2, 1000)),
+            'learn_min_parallax_deg': (defaults.min_parallax_deg, 'smallest angle between two rays of a new landmark',
+                                       P.PARAMETER_DOUBLE, (0.0, 89.0)),
+            'learn_window': (defaults.window, 'keyframes adjusted together', P.PARAMETER_INTEGER, (3, 1000)),
+            'learn_keyframe_distance_m': (defaults.keyframe_distance_m, 'camera motion that makes a localized frame a keyframe',
+                                          P.PARAMETER_DOUBLE, (1e-6, 1e6)),
+            'map_save_path': ('', 'where save_map and shutdown write the map (surveyed and learned); empty: not written',
+                              P.PARAMETER_STRING, None),
+        }
+        for name, (default, text, kind, bounds) in learning.items():
+            limits = ({'integer': bounds} if kind == P.PARAMETER_INTEGER else {'floating': bounds}) if bounds else {}
+            self.declare_parameter(name, default, descriptor(f'{text}; read at start-up', kind, read_only=True, **limits))
+
+    def _start_learning(self) -> None:
+        self.learner: LandmarkLearner | None = None
+        self._learned_map: LandmarkMap | None = None  # the surveyed map with the learned landmarks, rebuilt on change
+        self._learned_from: LandmarkMap | None = None  # the surveyed map the learner's landmarks belong to
+        if not self.get_parameter('learn_landmarks').value:
+            return
+        value = self.get_parameter
+        self._learning_options = LearningOptions(
+            min_views=value('learn_min_views').value, min_parallax_deg=value('learn_min_parallax_deg').value,
+            max_sigma_m=value('learn_max_sigma_m').value, window=value('learn_window').value,
+            keyframe_distance_m=value('learn_keyframe_distance_m').value, pixel_noise_px=self.settings.pixel_noise_px,
+        ).validate()
+        self.learned_map_publisher = self.create_publisher(PointCloud2, '~/landmark_map', to_rclpy(LATCHED))
+        self.create_service(Trigger, '~/save_map', self._on_save_map)
+        self.get_logger().info('learning landmarks that are not in the map'
+                               + (f'; the map is saved to {value("map_save_path").value}' if value('map_save_path').value else ''))
+
+    def _map_for_frame(self) -> LandmarkMap | None:
+        """The map a frame is localized against: the surveyed one, with the learned landmarks if learning."""
+        surveyed = self.landmark_map
+        if self.learner is None and self.get_parameter('learn_landmarks').value and surveyed is not None:
+            self.learner = LandmarkLearner(self._learning_options)
+        if self.learner is None or surveyed is None:
+            return surveyed
+        if surveyed is not self._learned_from:  # a new survey: landmarks learned against another are meaningless
+            if self._learned_from is not None:
+                self.get_logger().warning(f'the landmark map changed: forgetting {len(self.learner.learned)} learned landmarks')
+            self.learner, self._learned_from, self._learned_map = LandmarkLearner(self._learning_options), surveyed, surveyed
+        return self._learned_map
+
+    def _learn_from(self, observations, estimate, landmark_map: LandmarkMap) -> Any:
+        """Feed a published frame to the learner; the estimate with the learned landmarks' shared error."""
+        surveyed = self._learned_from
+        finite = np.all(np.isfinite(observations.pixels), axis=1)
+        ids, pixels = observations.ids[finite], observations.pixels[finite]
+        known, _ = landmark_map.lookup(ids)
+        estimate = self.learner.shared_uncertainty(estimate, ids[known][estimate.inliers])
+        in_survey, survey_points = surveyed.lookup(ids)
+        self.learner.observe(estimate, ids, pixels, in_survey, survey_points)
+        if self.learner.changed:
+            self._learned_map = combined_map(surveyed, *self.learner.positions())
+            self.learned_map_publisher.publish(landmark_map_to_cloud(BACKEND, self._learned_map, observations.stamp_ns))
+            self.learner.changed = False
+        return estimate
+
+    def _on_save_map(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        response.success, response.message = self._save_map()
+        return response
+
+    def _save_map(self) -> tuple[bool, str]:
+        path = self.get_parameter('map_save_path').value
+        if not path:
+            return False, 'map_save_path is not set'
+        if self._learned_from is None or self.learner is None:
+            return False, 'no landmark map yet'
+        ids, points, _ = self.learner.positions()
+        saved = combined_map(self._learned_from, ids, points, self.learner.total_covariances(ids))
+        try:
+            save_landmark_map(saved, path)
+        except OSError as exc:
+            self.get_logger().error(f'cannot save the map to {path}: {exc}')
+            return False, f'cannot write {path}: {exc}'
+        message = f'saved {len(saved)} landmarks ({len(ids)} learned) to {path}'
+        self.get_logger().info(message)
+        return True, message
+
+    def destroy_node(self) -> None:
+        if self.learner is not None and self.get_parameter('map_save_path').value:
+            self._save_map()
+        super().destroy_node()
 
     def _compile_kernels(self) -> None:
         """Compile or load the numba kernels before subscribing, so the first frame is not seconds late."""
@@ -271,16 +376,23 @@ class LocalizerNode(Node):
         except LayoutError as exc:
             self.stats.record(rejected('layout', str(exc)))
             return
-        landmark_map = self.landmark_map  # one map for the whole frame, whatever a parameter change does meanwhile
+        landmark_map = self._map_for_frame()  # one map for the whole frame, whatever a parameter change does meanwhile
         try:
             outcome = localize_frame(observations.ids, observations.pixels, landmark_map, self.settings, self._rng,
                                      prior=self._prior)
         except Exception as exc:  # noqa: BLE001 - a bug: logged with its traceback and counted, never a pose
             self.get_logger().error(f'internal error on the frame at {observations.stamp_ns} ns:\n{traceback.format_exc()}')
             outcome = rejected('internal_error', f'internal error: {type(exc).__name__}: {exc}')
-        self._prior = outcome.estimate  # None after a rejected frame: the next one samples afresh
-        if outcome.estimate is not None:
-            self._publish(observations, outcome.estimate, landmark_map)
+        estimate = outcome.estimate
+        if estimate is not None and self.learner is not None:
+            try:
+                estimate = self._learn_from(observations, estimate, landmark_map)
+            except Exception:  # noqa: BLE001 - a bug in learning must not cost the pose: logged, learning goes on
+                self.get_logger().error(f'internal error while learning landmarks:\n{traceback.format_exc()}')
+                self.stats.learning_errors += 1
+        self._prior = estimate  # None after a rejected frame: the next one samples afresh
+        if estimate is not None:
+            self._publish(observations, estimate, landmark_map)
         else:
             self.get_logger().debug(f'frame at {observations.stamp_ns} ns rejected: {outcome.reason}')
         # from the tracker's publish to our outputs: transport, queueing and solving (one machine's clock)
@@ -328,6 +440,10 @@ class LocalizerNode(Node):
         }
         if (note := self.settings.ignored()) is not None:
             values['settings_note'] = note
+        if self.learner is not None:
+            values.update({'mapped_landmarks': len(self._learned_from or ()), 'learned_landmarks': len(self.learner.learned),
+                           'candidate_landmarks': self.learner.candidates, 'learning_errors': self.stats.learning_errors})
+            values.update({f'learning_{k}': v for k, v in sorted(self.learner.counts.items())})
         values.update({f'rejected_{k}': v for k, v in sorted(stats.rejected.items())})
         if estimate is not None:
             values.update({

@@ -54,3 +54,32 @@ def reprojection_residuals(
     d_full[n:, 1], d_full[n:, 3] = c[n:], 1.0
     jacobian = np.hstack([focal[:, None] * dc, d_full @ intrinsics.expand])
     return residuals, jacobian
+
+
+def landmark_whitened_costs(
+    R: NDArray[np.float64],  # noqa: N803
+    t: NDArray[np.float64],
+    intrinsics,
+    world: NDArray[np.float64],
+    pixels: NDArray[np.float64],
+    covariances: NDArray[np.float64],
+    sigma_px: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per landmark, r^T C^-1 r with C = sigma^2 I + J Cov(X) J^T (J = d pixel / d X), and tr C / (2 sigma^2).
+
+    The reprojection residual r whitened by the pixel noise and by the landmark's own uncertainty
+    (a triangulated or learned landmark, Sec. 5.1): chi-square with 2 degrees per landmark, less the
+    fit's unknowns, if the model holds. The second value is how much the landmark inflates the noise.
+    """
+    xc = world @ R.T + t
+    z = xc[:, 2]
+    a, b = xc[:, 0] / z, xc[:, 1] / z
+    fx, fy = intrinsics.fx, intrinsics.fy
+    residuals = np.column_stack([fx * a + intrinsics.u0, fy * b + intrinsics.v0]) - pixels
+    jac = np.zeros((len(z), 2, 3))
+    jac[:, 0, 0], jac[:, 0, 2] = fx / z, -fx * a / z
+    jac[:, 1, 1], jac[:, 1, 2] = fy / z, -fy * b / z
+    jac = jac @ R
+    total = sigma_px**2 * np.eye(2) + np.matmul(np.matmul(jac, covariances), jac.transpose(0, 2, 1))
+    costs = np.einsum('na,nab,nb->n', residuals, np.linalg.inv(total), residuals)
+    return costs, np.trace(total, axis1=1, axis2=2) / (2 * sigma_px**2)

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import sparse
 
 from ici_geometry import Intrinsics
 from ici_geometry.errors import Degenerate, InvalidInput, NoSolution, Refuted
@@ -417,6 +418,8 @@ class StructureProblem:
 
     ``station_views``: views whose pose is unknown (Sec. 5.2: one; Sec. 6.2: all but the first).
     ``held``: camera unknowns held at their start (a gauge: e.g. one coordinate of a centre fixes the scale).
+    ``held_points``: per point, True for one held at its start (a surveyed landmark: it anchors the views
+    that see it, as in the node's windowed adjustment), or None for every point free.
     """
 
     Rs: list[NDArray[np.float64]]
@@ -425,6 +428,7 @@ class StructureProblem:
     estimate_k: bool
     station_views: tuple[int, ...] = ()
     held: tuple[int, ...] = ()
+    held_points: NDArray[np.bool_] | None = None
 
     @property
     def _all_unknowns(self) -> int:
@@ -468,6 +472,8 @@ class StructureProblem:
         d_cam[:, 0, 1] += kv[:, 4] / z  # a given skew s: u = fx a + s b + u0
         d_cam[:, 0, 2] -= kv[:, 4] * b / z
         j_x = np.einsum('oai,oij->oaj', d_cam, np.array(Rs)[obs.view])
+        if self.held_points is not None:
+            j_x[self.held_points[obs.point]] = 0.0
         j_c = np.zeros((m, 2, self._all_unknowns))
         if self.estimate_k:
             rows = np.arange(m)
@@ -495,19 +501,22 @@ class StructureProblem:
 class _StructureLinearization:
     """The damped normal equations with the points eliminated by their 3 x 3 blocks (Schur complement)."""
 
-    def __init__(self, residuals, j_c, j_x, obs: _Observations) -> None:
+    def __init__(self, residuals, j_c, j_x, obs: _Observations, held_points: NDArray[np.bool_] | None = None) -> None:
         self.cost = float(np.sum(residuals**2))
-        n = obs.n_points
-        self.V = np.zeros((n, 3, 3))
-        np.add.at(self.V, obs.point, np.einsum('oai,oaj->oij', j_x, j_x))
-        self.g_x = np.zeros((n, 3))
-        np.add.at(self.g_x, obs.point, -np.einsum('oai,oa->oi', j_x, residuals))
+        n, m = obs.n_points, len(obs.point)
+        # sums over each point's observations, as one sparse product (np.add.at is ten times slower)
+        by_point = sparse.csr_matrix((np.ones(m), (obs.point, np.arange(m))), shape=(n, m))
+        self.V = (by_point @ np.matmul(j_x.transpose(0, 2, 1), j_x).reshape(m, 9)).reshape(n, 3, 3)
+        if held_points is not None:  # no rows in j_x: a unit block keeps them out of the step (their g_x and W are 0)
+            self.V[held_points] = np.eye(3)
+        self.g_x = -(by_point @ np.matmul(j_x.transpose(0, 2, 1), residuals[:, :, None])[:, :, 0])
         self.q = j_c.shape[2]
         if self.q:
-            self.U = np.einsum('oai,oaj->ij', j_c, j_c)
-            self.g_c = -np.einsum('oai,oa->i', j_c, residuals)
-            self.W = np.zeros((n, self.q, 3))  # coupling of point i with the camera unknowns
-            np.add.at(self.W, obs.point, np.einsum('oai,oaj->oij', j_c, j_x))
+            flat = j_c.reshape(-1, self.q)
+            self.U = flat.T @ flat
+            self.g_c = -flat.T @ residuals.reshape(-1)
+            # coupling of point i with the camera unknowns: (n, q, 3)
+            self.W = (by_point @ np.matmul(j_c.transpose(0, 2, 1), j_x).reshape(m, 3 * self.q)).reshape(n, self.q, 3)
 
     def _diagonals(self):
         return np.maximum(np.einsum('ijj->ij', self.V), 1e-12), (np.maximum(self.U.diagonal(), 1e-12) if self.q else None)
@@ -521,8 +530,8 @@ class _StructureLinearization:
             return v_inv, None, None
         U = self.U.copy()  # noqa: N806
         U.flat[:: self.q + 1] += damping * diag_u
-        wv = np.einsum('nai,nij->naj', self.W, v_inv)  # W_i V_i^-1
-        return v_inv, wv, U - np.einsum('naj,nbj->ab', wv, self.W)
+        wv = np.matmul(self.W, v_inv)  # W_i V_i^-1
+        return v_inv, wv, U - _stacked(wv) @ _stacked(self.W).T
 
     def step(self, damping: float):
         try:
@@ -530,14 +539,14 @@ class _StructureLinearization:
         except np.linalg.LinAlgError:
             return None
         if not self.q:
-            return np.einsum('nij,nj->ni', v_inv, self.g_x), None
-        rhs = self.g_c - np.einsum('naj,nj->a', wv, self.g_x)
+            return np.matmul(v_inv, self.g_x[:, :, None])[:, :, 0], None
+        rhs = self.g_c - _stacked(wv) @ self.g_x.reshape(-1)
         try:
             factor = np.linalg.cholesky(reduced)
         except np.linalg.LinAlgError:
             return None
         d_c = np.linalg.solve(factor.T, np.linalg.solve(factor, rhs))
-        d_x = np.einsum('nij,nj->ni', v_inv, self.g_x - np.einsum('nai,a->ni', self.W, d_c))
+        d_x = np.matmul(v_inv, (self.g_x - np.matmul(self.W.transpose(0, 2, 1), d_c))[:, :, None])[:, :, 0]
         return d_x, d_c
 
     def predicted_reduction(self, damping: float, step) -> float:
@@ -550,6 +559,8 @@ class _StructureLinearization:
 
     def covariances(self, sigma: float) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
         """sigma^2 (J^T J)^-1: each point's 3 x 3 block (over all unknowns) and the camera unknowns' block.
+
+        A held point's block is meaningless (sigma^2 I): it is not an unknown.
 
         Raises Degenerate when the camera unknowns are not determined (the reduced matrix is singular).
         """
@@ -566,8 +577,13 @@ class _StructureLinearization:
             raise Degenerate('the views cannot fix their unknowns with these points (the reduced normal matrix is singular): '
                              'e.g. collinear stations looking along their line, or too little relief')
         s_inv = np.linalg.inv(conditioned) / np.outer(scale, scale)
-        coupled = np.einsum('naj,ab,nbk->njk', wv, s_inv, wv)
+        coupled = np.matmul(np.matmul(wv.transpose(0, 2, 1), s_inv), wv)
         return sigma**2 * (v_inv + coupled), sigma**2 * s_inv
+
+
+def _stacked(blocks: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(n, q, 3) per-point blocks side by side as one q x 3n matrix."""
+    return blocks.transpose(1, 0, 2).reshape(blocks.shape[1], -1)
 
 
 def fit_structure(problem: StructureProblem, start: StructureState):
@@ -577,7 +593,7 @@ def fit_structure(problem: StructureProblem, start: StructureState):
         residuals, xc, j_c, j_x = problem.jacobians(state)
         if np.any(xc[:, 2] <= 0):
             return None
-        return _StructureLinearization(residuals, j_c, j_x, problem.obs)
+        return _StructureLinearization(residuals, j_c, j_x, problem.obs, problem.held_points)
 
     options = LMOptions(max_iterations=MAX_ITERATIONS, relative_tolerance=1e-10, damping=Nielsen())
     return levenberg_marquardt(evaluate, problem.retract, start, options=options, invalid_start='the start puts points behind a camera')
@@ -586,7 +602,8 @@ def fit_structure(problem: StructureProblem, start: StructureState):
 def fit_noise(fit, problem: StructureProblem, sigma_px: float) -> tuple[float, int]:
     """(pixel noise sigma, redundancy) of a fit: estimated from its cost when it has 3 or more redundant
     measurements, else ``sigma_px``."""
-    dof = 2 * len(problem.obs.view) - 3 * problem.obs.n_points - problem.camera_unknowns
+    free_points = problem.obs.n_points - (int(problem.held_points.sum()) if problem.held_points is not None else 0)
+    dof = 2 * len(problem.obs.view) - 3 * free_points - problem.camera_unknowns
     return (math.sqrt(fit.cost / dof) if dof >= 3 else sigma_px), dof
 
 

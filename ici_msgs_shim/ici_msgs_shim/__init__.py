@@ -8,6 +8,7 @@ not import rclpy.
 
 from ici_msgs_shim.backends import MessageBackend, RclpyBackend, RosbagsBackend, jazzy_typestore
 from ici_msgs_shim.landmark_map import (
+    combined_map,
     LandmarkMap,
     landmark_map_from_cloud,
     landmark_map_to_cloud,
@@ -22,6 +23,7 @@ __all__ = [
     'MAP_LAYOUT',
     'OBSERVATION_LAYOUT',
     'LandmarkMap',
+    'combined_map',
     'LayoutError',
     'MessageBackend',
     'Observations',

@@ -6,6 +6,10 @@ YAML form::
     landmarks:
       17: [1.25, -0.5, 2.0]
       42: [3.0, 0.75, 1.5]
+    covariances:          # optional: landmarks that are not exact (learned ones), in m^2,
+      42: [1.0e-4, 0, 0, 1.0e-4, 0, 4.0e-4]   # upper triangle xx, xy, xz, yy, yz, zz
+
+A landmark without a covariance is taken as exact (a survey).
 """
 
 from __future__ import annotations
@@ -25,14 +29,18 @@ from ici_msgs_shim.clouds import cloud_message, read_cloud
 from ici_msgs_shim.layout import MAP_LAYOUT
 
 
+UPPER_TRIANGLE = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
 @dataclass(frozen=True, eq=False)
 class LandmarkMap:
     frame_id: str
     ids: NDArray[np.uint32]  # unique
     points: NDArray[np.float64]  # (n, 3)
+    covariances: NDArray[np.float64] | None = None  # (n, 3, 3) m^2, zero for exact landmarks; None: all exact
 
     @classmethod
-    def create(cls, frame_id: str, ids: ArrayLike, points: ArrayLike) -> LandmarkMap:
+    def create(cls, frame_id: str, ids: ArrayLike, points: ArrayLike, covariances: ArrayLike | None = None) -> LandmarkMap:
         ids_array = np.asarray(ids)
         if ids_array.size and (ids_array.min() < 0 or ids_array.max() >= 2**32):
             raise InvalidInput('landmark ids must be in [0, 2^32)')
@@ -44,19 +52,45 @@ class LandmarkMap:
             raise InvalidInput('landmark map has duplicate ids')
         if not np.all(np.isfinite(points_array)):
             raise InvalidInput('landmark map has non-finite coordinates')
-        return cls(str(frame_id), ids_array, points_array)
+        if covariances is None:
+            return cls(str(frame_id), ids_array, points_array)
+        cov = np.asarray(covariances, dtype=np.float64)
+        if cov.shape != (len(ids_array), 3, 3) or not np.all(np.isfinite(cov)):
+            raise InvalidInput(f'landmark covariances must be finite, one 3 x 3 per landmark; got shape {cov.shape}')
+        if np.abs(cov - cov.transpose(0, 2, 1)).max(initial=0.0) > 1e-9 * max(np.abs(cov).max(initial=0.0), 1e-30) \
+                or np.any(np.linalg.eigvalsh(0.5 * (cov + cov.transpose(0, 2, 1)))[:, 0] < -1e-12):
+            raise InvalidInput('landmark covariances must be symmetric and positive semi-definite')
+        return cls(str(frame_id), ids_array, points_array, cov)
 
     def __len__(self) -> int:
         return len(self.ids)
 
-    def lookup(self, ids: ArrayLike) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
-        """(known mask, points of the known ids in the order given)."""
+    def _rows(self, ids: ArrayLike) -> tuple[NDArray[np.bool_], NDArray[np.intp]]:
+        """(known mask over ``ids``, the map rows of the known ones in the order given)."""
         query = np.asarray(ids, dtype=np.uint32)
         order = np.argsort(self.ids)
         sorted_ids = self.ids[order]
         pos = np.clip(np.searchsorted(sorted_ids, query), 0, max(len(sorted_ids) - 1, 0))
         known = (sorted_ids[pos] == query) if len(sorted_ids) else np.zeros(len(query), bool)
-        return known, self.points[order[pos[known]]]
+        return known, order[pos[known]]
+
+    def lookup(self, ids: ArrayLike) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+        """(known mask, points of the known ids in the order given)."""
+        known, rows = self._rows(ids)
+        return known, self.points[rows]
+
+    def lookup_covariances(self, ids: ArrayLike) -> NDArray[np.float64] | None:
+        """Covariances (k, 3, 3) of the known ones among ``ids``, in the order given; None if every landmark is exact."""
+        return None if self.covariances is None else self.covariances[self._rows(ids)[1]]
+
+
+def combined_map(surveyed: LandmarkMap, ids: ArrayLike, points: ArrayLike, covariances: ArrayLike) -> LandmarkMap:
+    """``surveyed`` (exact, unless it has covariances) with more landmarks ``ids`` at ``points``, ``covariances``."""
+    ids, points = np.asarray(ids), np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    own = surveyed.covariances if surveyed.covariances is not None else np.zeros((len(surveyed), 3, 3))
+    return LandmarkMap.create(surveyed.frame_id, np.concatenate([surveyed.ids.astype(np.int64), ids.astype(np.int64)]),
+                              np.vstack([surveyed.points, points]),
+                              np.concatenate([own, np.asarray(covariances, dtype=np.float64).reshape(-1, 3, 3)]))
 
 
 class _UniqueKeyLoader(yaml.SafeLoader):
@@ -100,8 +134,23 @@ def load_landmark_map(path: str | Path) -> LandmarkMap:
             raise InvalidInput(f'{path}: landmark {key}: expected [x, y, z], got {value!r}')
         ids.append(key)
         points.append(value)
+    covariances = None
+    if document.get('covariances') is not None:
+        given = document['covariances']
+        if not isinstance(given, dict):
+            raise InvalidInput(f'{path}: "covariances" must map landmark ids to [xx, xy, xz, yy, yz, zz]')
+        row = {pid: i for i, pid in enumerate(ids)}
+        covariances = np.zeros((len(ids), 3, 3))
+        for key, value in given.items():
+            if key not in row:
+                raise InvalidInput(f'{path}: covariance for landmark {key!r}, which the map does not have')
+            if (not isinstance(value, list) or len(value) != 6
+                    or not all(isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in value)):
+                raise InvalidInput(f'{path}: landmark {key}: covariance must be [xx, xy, xz, yy, yz, zz], got {value!r}')
+            xx, xy, xz, yy, yz, zz = value
+            covariances[row[key]] = [[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]]
     try:
-        return LandmarkMap.create(str(frame_id), np.array(ids, dtype=np.int64), points)
+        return LandmarkMap.create(str(frame_id), np.array(ids, dtype=np.int64), points, covariances)
     except InvalidInput as exc:
         raise InvalidInput(f'{path}: {exc}') from None
 
@@ -113,6 +162,10 @@ def save_landmark_map(landmark_map: LandmarkMap, path: str | Path) -> None:
         f'  {int(i)}: [{float(x)!r}, {float(y)!r}, {float(z)!r}]'
         for i, (x, y, z) in zip(landmark_map.ids, landmark_map.points)
     ]
+    if landmark_map.covariances is not None:
+        lines.append('covariances:')
+        lines += [f'  {int(i)}: [{", ".join(repr(float(c[a, b])) for a, b in UPPER_TRIANGLE)}]'
+                  for i, c in zip(landmark_map.ids, landmark_map.covariances) if np.any(c)]
     Path(path).write_text('\n'.join(lines) + '\n')
 
 

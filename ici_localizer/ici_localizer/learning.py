@@ -1,0 +1,283 @@
+"""Adopting landmarks that are not in the map (Werman et al., Sec. 5: "arbitrary landmarks"; no ROS here).
+
+Every localized frame has a pose and its own intrinsics. Frames whose camera has moved
+``keyframe_distance_m`` (or turned ``keyframe_angle_deg``) since the last keyframe become
+keyframes, and the last ``window`` keyframes are adjusted together each time one is added:
+a bundle adjustment over their poses, every keyframe's (fx, fy, u0, v0), the learned
+landmarks they see and the *candidates* (unmapped ids seen from at least ``min_views``
+keyframes with ``min_parallax_deg`` between their rays), with the surveyed landmarks held
+where the map puts them (Sec. 5.1 with the poses refined too: :class:`~ici_localizer.
+structure.StructureProblem` with held points). The oldest ``held_keyframes`` poses are held
+as well, so the window keeps the frame and scale after the surveyed landmarks leave view.
+
+A candidate is *learned* - added to the map and used for later poses - once the largest
+standard deviation of its covariance is at most ``max_sigma_m``. While its keyframes are in
+the window a learned landmark keeps being refined; after that it is frozen.
+
+Why a window, not one triangulation per landmark from the frames' poses: each localized pose
+is off by its own noise, so landmarks triangulated from single poses carry those errors and
+the next poses, fitted to those landmarks, carry them on; on the walk scene that lost the
+track 10 m past the map. The joint fit makes the new landmarks and the poses that see them
+agree.
+
+What is not modelled: the held poses and the frozen landmarks are treated as exact, so the
+covariances are of the window given them, and the error grows slowly with the distance
+driven past the map (as odometry does). ``max_sigma_m`` should be set well below the
+accuracy one needs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, deque
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ici_geometry.errors import IciError, InvalidInput
+from ici_geometry.least_squares import explained_by_noise
+from ici_localizer.motion import GeneralMotion
+from ici_localizer.pose import PoseEstimate
+from ici_localizer.structure import (
+    Landmark,
+    StructureProblem,
+    StructureState,
+    _check_points,
+    _kept,
+    _Observations,
+    _normalized,
+    _per_point_rms,
+    _ray_parallax_deg,
+    fit_noise,
+    fit_structure,
+    linear_triangulation,
+)
+
+MAX_REMOVAL_ROUNDS = 3  # of dropping points that do not fit, per adjustment
+
+
+@dataclass(frozen=True)
+class LearningOptions:
+    min_views: int = 3  # keyframes a candidate needs before it is triangulated
+    min_parallax_deg: float = 2.0  # smallest angle between two of its rays
+    max_sigma_m: float = 0.05  # largest 1-sigma axis of its covariance for it to be used
+    window: int = 10  # keyframes adjusted together
+    held_keyframes: int = 2  # the window's oldest keyframes, whose poses are held (the frame and scale)
+    keyframe_distance_m: float = 0.25  # camera motion that makes a localized frame a keyframe
+    keyframe_angle_deg: float = 5.0  # or camera rotation
+    pixel_noise_px: float = 1.0  # the tracker's noise: the window's residuals must be explained by it
+
+    def validate(self) -> LearningOptions:
+        if self.min_views < 2:
+            raise InvalidInput(f'learn_min_views must be at least 2 (a point needs two rays), got {self.min_views}')
+        if not (self.max_sigma_m > 0 and math.isfinite(self.max_sigma_m)):
+            raise InvalidInput(f'learn_max_sigma_m must be positive, got {self.max_sigma_m}')
+        if not 0 <= self.min_parallax_deg < 90:
+            raise InvalidInput(f'learn_min_parallax_deg must be in [0, 90), got {self.min_parallax_deg}')
+        if not 1 <= self.held_keyframes < self.window or self.window < self.min_views:
+            raise InvalidInput(f'the window ({self.window} keyframes) must exceed held_keyframes ({self.held_keyframes}) '
+                               f'and be at least min_views ({self.min_views})')
+        if not (self.keyframe_distance_m > 0 and self.keyframe_angle_deg > 0 and self.pixel_noise_px > 0):
+            raise InvalidInput('keyframe_distance_m, keyframe_angle_deg and pixel_noise_px must be positive')
+        return self
+
+
+@dataclass
+class _Keyframe:
+    R: NDArray[np.float64]
+    t: NDArray[np.float64]
+    k: NDArray[np.float64]  # fx, fy, u0, v0, skew (0)
+    observations: dict[int, NDArray[np.float64]]  # every finite observation of the frame: id -> (u, v)
+    position_covariance: NDArray[np.float64]  # 3 x 3 of its camera centre, as published (with the shared part)
+
+    @property
+    def centre(self) -> NDArray[np.float64]:
+        return -self.R.T @ self.t
+
+
+@dataclass
+class LandmarkLearner:
+    """The window of keyframes, the learned landmarks, and counters of what happened (for diagnostics)."""
+
+    options: LearningOptions = field(default_factory=LearningOptions)
+    learned: dict[int, Landmark] = field(default_factory=dict)
+    counts: Counter[str] = field(default_factory=Counter)  # keyframes, adjustments, refuted windows, rejected points
+    changed: bool = False  # the learned landmarks changed since the owner last cleared this (to republish a map)
+    _window: deque[_Keyframe] = field(default_factory=deque)
+    _surveyed: dict[int, NDArray[np.float64]] = field(default_factory=dict)  # the surveyed landmarks the window sees
+    # per learned landmark, the uncertainty of the window's frame it was learned in (its held poses' centres):
+    # an error all landmarks of a window share, so it does not average out over them
+    _shared: dict[int, NDArray[np.float64]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.options.validate()
+
+    @property
+    def candidates(self) -> int:
+        """Unmapped ids the window sees that are not learned (yet)."""
+        seen = {pid for frame in self._window for pid in frame.observations}
+        return len(seen - self._surveyed.keys() - self.learned.keys())
+
+    def observe(self, estimate: PoseEstimate, ids: NDArray[np.uint32], pixels: NDArray[np.float64],
+                surveyed: NDArray[np.bool_], surveyed_points: NDArray[np.float64]) -> list[int]:
+        """Take one localized frame; return the ids learned from it (empty unless it is a keyframe).
+
+        ``ids``/``pixels``: the frame's observations (unique ids, finite pixels); ``surveyed``: which of
+        them the surveyed map holds, at ``surveyed_points`` (in the same order).
+        """
+        if not self._is_keyframe(estimate):
+            return []
+        self.counts['keyframes'] += 1
+        k = np.array([estimate.fx, estimate.fy, estimate.u0, estimate.v0, 0.0])
+        self._window.append(_Keyframe(estimate.R, estimate.t, k, {int(p): uv for p, uv in zip(ids.tolist(), pixels)},
+                                      estimate.covariance[:3, :3].copy()))
+        for pid, point in zip(ids[surveyed].tolist(), surveyed_points):
+            self._surveyed[int(pid)] = np.asarray(point, dtype=float)
+        if len(self._window) > self.options.window:
+            self._window.popleft()
+            seen = {pid for frame in self._window for pid in frame.observations}
+            self._surveyed = {pid: x for pid, x in self._surveyed.items() if pid in seen}
+        if len(self._window) < max(self.options.min_views, self.options.held_keyframes + 1):
+            return []
+        try:
+            return self._adjust()
+        except IciError as exc:  # the window cannot be adjusted (e.g. no baseline yet): learn nothing from it
+            self.counts[f'window_{exc.kind}'] += 1
+            return []
+
+    def shared_uncertainty(self, estimate: PoseEstimate, ids: NDArray[np.uint32]) -> PoseEstimate:
+        """``estimate`` (from landmarks ``ids``, its inliers) with the learned landmarks' shared error added.
+
+        A pose fitted to learned landmarks inherits the error of the frame they were learned in, which
+        no number of them averages out: the mean shared covariance of its learned inliers is added to
+        its position block (a rigid shift; rotation and scale drift are not modelled). Without learned
+        inliers the estimate is returned as it is.
+        """
+        shared = [self._shared[int(pid)] for pid in ids.tolist() if int(pid) in self._shared]
+        if not shared:
+            return estimate
+        covariance = estimate.covariance.copy()
+        covariance[:3, :3] += np.mean(shared, axis=0)
+        return replace(estimate, covariance=covariance)
+
+    def _is_keyframe(self, estimate: PoseEstimate) -> bool:
+        if not self._window:
+            return True
+        last = self._window[-1]
+        moved = float(np.linalg.norm(estimate.camera_center - last.centre))
+        turned = math.degrees(math.acos(float(np.clip((np.trace(estimate.R @ last.R.T) - 1) / 2, -1.0, 1.0))))
+        return moved >= self.options.keyframe_distance_m or turned >= self.options.keyframe_angle_deg
+
+    def _problem_points(self):
+        """(ids, observations, start positions, held mask) of the window's points: surveyed, learned, candidates."""
+        frames = list(self._window)
+        sightings: dict[int, list[int]] = {}
+        for v, frame in enumerate(frames):
+            for pid in frame.observations:
+                sightings.setdefault(pid, []).append(v)
+        ids = [pid for pid, views in sightings.items()
+               if pid in self._surveyed or pid in self.learned or len(views) >= self.options.min_views]
+        index = {pid: i for i, pid in enumerate(ids)}
+        view, point, pixel = [], [], []
+        for v, frame in enumerate(frames):
+            for pid, uv in frame.observations.items():
+                if pid in index:
+                    view.append(v)
+                    point.append(index[pid])
+                    pixel.append(uv)
+        obs = _Observations(np.array(view, dtype=np.intp), np.array(point, dtype=np.intp),
+                            np.array(pixel, dtype=float).reshape(-1, 2), len(frames), len(ids))
+        # surveyed landmarks, and learned ones too few keyframes still see to refine, anchor the window as they are
+        held = np.array([pid in self._surveyed or (pid in self.learned and len(sightings[pid]) < self.options.min_views)
+                         for pid in ids], dtype=bool)
+        Rs, ts, k = [f.R for f in frames], [f.t for f in frames], np.array([f.k for f in frames])
+        start = linear_triangulation(k, Rs, ts, obs)  # candidates start here; the others where they are
+        for i, pid in enumerate(ids):
+            if pid in self._surveyed:
+                start[i] = self._surveyed[pid]
+            elif pid in self.learned:
+                start[i] = self.learned[pid].position
+        # candidates whose rays barely meet have no depth: leave them for later keyframes
+        a, b = _normalized(k, obs.view, obs.pixel)
+        rays = np.einsum('oji,oj->oi', np.array(Rs)[obs.view], np.column_stack([a, b, np.ones_like(a)]))
+        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        parallax = _ray_parallax_deg(rays, obs.point, obs.n_points)
+        keep = held | np.array([pid in self.learned for pid in ids]) | (parallax >= self.options.min_parallax_deg)
+        self.counts['candidate_parallax'] += int((~keep).sum())
+        if not np.all(keep):
+            ids, obs = _kept(ids, obs, keep)
+            start, held = start[keep], held[keep]
+        return ids, obs, start, held, (Rs, ts, k)
+
+    def _adjust(self) -> list[int]:
+        """Bundle-adjust the window; learn the candidates it determines well enough."""
+        ids, obs, points, held, (Rs, ts, k) = self._problem_points()
+        n_held = self.options.held_keyframes
+        stations = tuple(range(n_held, len(Rs)))
+        state = StructureState(points, k, tuple(GeneralMotion().state_from_pose(Rs[v], ts[v]) for v in stations))
+        for _ in range(MAX_REMOVAL_ROUNDS + 1):
+            problem = StructureProblem(Rs, ts, obs, estimate_k=True, station_views=stations, held_points=held)
+            fit = fit_structure(problem, state)
+            state = fit.state
+            fitted_Rs, fitted_ts = problem.poses(state)
+            centres = np.array([-R.T @ t for R, t in zip(fitted_Rs, fitted_ts)])
+            bad = _check_points(state.points, state.k, fitted_Rs, fitted_ts, obs, True, 0.0, centres)
+            if not bad:
+                break
+            keep = np.ones(obs.n_points, dtype=bool)
+            keep[list(bad)] = False
+            for i in bad:
+                if ids[i] in self.learned:  # a learned landmark the window no longer agrees with
+                    del self.learned[ids[i]]
+                    del self._shared[ids[i]]
+                    self.changed = True
+                    self.counts['unlearned'] += 1
+                else:
+                    self.counts['surveyed_not_fitting' if held[i] else 'candidate_not_fitting'] += 1
+            ids, obs = _kept(ids, obs, keep)
+            state = StructureState(state.points[keep], state.k, state.stations)
+            held = held[keep]
+        sigma, dof = fit_noise(fit, problem, self.options.pixel_noise_px)
+        if not fit.converged or not explained_by_noise(fit.cost, dof, self.options.pixel_noise_px):
+            self.counts['window_refuted'] += 1  # the poses, landmarks and pixels do not agree: learn nothing now
+            return []
+        covariances, _ = fit.linearization.covariances(sigma)
+        self.counts['adjustments'] += 1
+        self.changed = True
+        for frame, R, t, kv in zip(self._window, fitted_Rs, fitted_ts, state.k):
+            frame.R, frame.t, frame.k = R, t, kv
+        views = np.bincount(obs.point, minlength=obs.n_points)
+        rms = _per_point_rms(state.points, state.k, fitted_Rs, fitted_ts, obs)
+        shared = np.mean([frame.position_covariance for frame in list(self._window)[:n_held]], axis=0)
+        new = []
+        for i, pid in enumerate(ids):
+            if held[i]:
+                continue
+            covariance = 0.5 * (covariances[i] + covariances[i].T)
+            landmark = Landmark(state.points[i].copy(), covariance, int(views[i]), float(rms[i]))
+            refined = pid in self.learned
+            if refined or math.sqrt(max(float(np.linalg.eigvalsh(covariance + shared)[-1]), 0.0)) <= self.options.max_sigma_m:
+                self.learned[pid] = landmark
+                self._shared[pid] = shared
+                if not refined:
+                    new.append(pid)
+            else:
+                self.counts['candidate_uncertain'] += 1
+        return new
+
+    def positions(self) -> tuple[NDArray[np.uint32], NDArray[np.float64], NDArray[np.float64]]:
+        """The learned landmarks' ids (ascending), positions (map frame) and covariances (m^2, their own).
+
+        Their own covariance is from the window they were adjusted in; the error they share with the
+        other landmarks of that window is added to the poses by :meth:`shared_uncertainty`, and to the
+        covariances a saved map writes (:meth:`total_covariances`).
+        """
+        ids = np.array(sorted(self.learned), dtype=np.uint32)
+        landmarks = [self.learned[int(i)] for i in ids]
+        return (ids, np.array([lm.position for lm in landmarks]).reshape(-1, 3),
+                np.array([lm.covariance for lm in landmarks]).reshape(-1, 3, 3))
+
+    def total_covariances(self, ids: NDArray[np.uint32]) -> NDArray[np.float64]:
+        """Own plus shared covariance of the learned landmarks ``ids``: what a map of them alone can claim."""
+        return np.array([self.learned[int(i)].covariance + self._shared[int(i)] for i in ids]).reshape(-1, 3, 3)
