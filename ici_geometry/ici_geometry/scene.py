@@ -159,13 +159,13 @@ class WalkSequence(SyntheticSequence):
 def walk_sequence(
     *,
     seed: int = 0,
-    n_frames: int = 150,
+    n_frames: int = 300,
     n_landmarks: int = 900,
     noise_px: float = 0.5,
     rate_hz: float = 10.0,
     image_size: tuple[int, int] = (640, 480),
     focal_range: tuple[float, float] = (450.0, 700.0),
-    length_m: float = 45.0,
+    length_m: float = 30.0,
     mapped_until_m: float = 10.0,
     max_depth_m: float = 20.0,
     start_ns: int = 1_700_000_000_000_000_000,
@@ -175,7 +175,7 @@ def walk_sequence(
     * Landmarks: on a facade along x from -5 to ``length_m`` + 15 m (map frame per REP 103: x
       forward, y left, z up), 6 m to the left of the walk with 2 m of relief, 0-6 m high; sorted
       random 32-bit ids. ``mapped``: those with x < ``mapped_until_m`` - a survey of the start only.
-    * Motion: the camera walks ``length_m`` along x at 1.5 m height (0.3 m per frame at the
+    * Motion: the camera walks ``length_m`` along x at 1.5 m height (0.1 m per frame at the
       defaults), weaving 0.5 m towards the facade and back, and looks at it, panning +-30 deg
       about the facade's normal and tilting a little.
     * Intrinsics, new every frame, zero skew: a zoom ramp over ``focal_range`` with 0.4 %

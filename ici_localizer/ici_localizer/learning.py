@@ -61,11 +61,11 @@ MAX_REMOVAL_ROUNDS = 3  # of dropping points that do not fit, per adjustment
 class LearningOptions:
     min_views: int = 3  # keyframes a candidate needs before it is triangulated
     min_parallax_deg: float = 2.0  # smallest angle between two of its rays
-    max_sigma_m: float = 0.05  # largest 1-sigma axis of its covariance for it to be used
-    window: int = 10  # keyframes adjusted together
+    max_sigma_m: float = 0.1  # largest 1-sigma axis of its covariance (with the shared error) for it to be used
+    window: int = 12  # keyframes adjusted together
     held_keyframes: int = 2  # the window's oldest keyframes, whose poses are held (the frame and scale)
-    keyframe_distance_m: float = 0.25  # camera motion that makes a localized frame a keyframe
-    keyframe_angle_deg: float = 5.0  # or camera rotation
+    keyframe_distance_m: float = 0.5  # camera motion that makes a localized frame a keyframe
+    keyframe_angle_deg: float = 30.0  # or camera rotation
     pixel_noise_px: float = 1.0  # the tracker's noise: the window's residuals must be explained by it
 
     def validate(self) -> LearningOptions:
@@ -145,6 +145,17 @@ class LandmarkLearner:
         except IciError as exc:  # the window cannot be adjusted (e.g. no baseline yet): learn nothing from it
             self.counts[f'window_{exc.kind}'] += 1
             return []
+
+    def lost(self) -> None:
+        """The track was lost (a frame without a pose): start a new window; the learned landmarks stay.
+
+        The keyframes before the gap may share no landmark with the next one, and their held poses
+        would anchor the new window to a frame it is not connected to.
+        """
+        if self._window:
+            self.counts['windows_restarted'] += 1
+        self._window.clear()
+        self._surveyed.clear()
 
     def shared_uncertainty(self, estimate: PoseEstimate, ids: NDArray[np.uint32]) -> PoseEstimate:
         """``estimate`` (from landmarks ``ids``, its inliers) with the learned landmarks' shared error added.

@@ -390,6 +390,8 @@ class LocalizerNode(Node):
             except Exception:  # noqa: BLE001 - a bug in learning must not cost the pose: logged, learning goes on
                 self.get_logger().error(f'internal error while learning landmarks:\n{traceback.format_exc()}')
                 self.stats.learning_errors += 1
+        elif estimate is None and self.learner is not None:
+            self.learner.lost()  # a frame without a pose: the next keyframe starts a new window
         self._prior = estimate  # None after a rejected frame: the next one samples afresh
         if estimate is not None:
             self._publish(observations, estimate, landmark_map)

@@ -4,7 +4,9 @@
 zooms (for the localizer). ``--scene kruppa``: the self-calibration scenario
 of Lourakis & Deriche Sec. 7.1 - four views of 300 points by a camera with
 constant intrinsics (640x480, alpha_u 840, alpha_v 770, principal point
-(310, 270)) displaced by the three motions of their Table 1.
+(310, 270)) displaced by the three motions of their Table 1. ``--scene walk``: a
+camera carried down a street looking at a facade while it zooms, with a map of the
+street's first 10 m only (for learning landmarks, Werman et al. Sec. 5).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import sys
 from pathlib import Path
 
 from ici_geometry.errors import IciError
-from ici_geometry.scene import kruppa_sequence, zoom_sequence
+from ici_geometry.scene import kruppa_sequence, walk_sequence, zoom_sequence
 from ici_msgs_shim.landmark_map import LandmarkMap
 from ici_msgs_shim.recording import invocation, prepare_output, write_ici_bag
 from ici_msgs_shim.topics import MAP_FRAME
@@ -28,14 +30,14 @@ def build_parser() -> argparse.ArgumentParser:
         'landmark observations, ground-truth poses and ground-truth CameraInfo.',
     )
     parser.add_argument('output', type=Path, help='bag directory to create')
-    parser.add_argument('--scene', choices=['zoom', 'kruppa'], default='zoom')
+    parser.add_argument('--scene', choices=['zoom', 'kruppa', 'walk'], default='zoom')
     parser.add_argument('--seed', type=int, default=0)
-    parser.add_argument('--frames', type=int, default=60)
-    parser.add_argument('--landmarks', type=int, default=300)
+    parser.add_argument('--frames', type=int, default=None, help='default 60 (walk: 300)')
+    parser.add_argument('--landmarks', type=int, default=None, help='default 300 (walk: 900)')
     parser.add_argument('--noise-px', type=float, default=0.5, help='pixel noise sigma on u and v')
     parser.add_argument('--rate-hz', type=float, default=10.0)
-    parser.add_argument('--focal-min', type=float, default=600.0)
-    parser.add_argument('--focal-max', type=float, default=1100.0)
+    parser.add_argument('--focal-min', type=float, default=None, help='default 600 (walk: 450)')
+    parser.add_argument('--focal-max', type=float, default=None, help='default 1100 (walk: 700)')
     parser.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
     parser.add_argument('--force', action='store_true', help='replace an existing bag')
     return parser
@@ -43,23 +45,30 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    walk = args.scene == 'walk'
+    frames = args.frames if args.frames is not None else (300 if walk else 60)
+    landmarks = args.landmarks if args.landmarks is not None else (900 if walk else 300)
+    focal_range = (args.focal_min if args.focal_min is not None else (450.0 if walk else 600.0),
+                   args.focal_max if args.focal_max is not None else (700.0 if walk else 1100.0))
     try:
+        surveyed = None
         if args.scene == 'kruppa':
-            sequence = kruppa_sequence(seed=args.seed, noise_px=args.noise_px, n_points=args.landmarks, rate_hz=args.rate_hz)
+            sequence = kruppa_sequence(seed=args.seed, noise_px=args.noise_px, n_points=landmarks, rate_hz=args.rate_hz)
+        elif walk:
+            sequence = walk_sequence(seed=args.seed, n_frames=frames, n_landmarks=landmarks, noise_px=args.noise_px,
+                                     rate_hz=args.rate_hz, focal_range=focal_range)
+            surveyed = sequence.mapped  # the map covers the walk's start only
         else:
-            sequence = zoom_sequence(
-                seed=args.seed,
-                n_frames=args.frames,
-                n_landmarks=args.landmarks,
-                noise_px=args.noise_px,
-                rate_hz=args.rate_hz,
-                focal_range=(args.focal_min, args.focal_max),
-            )
+            sequence = zoom_sequence(seed=args.seed, n_frames=frames, n_landmarks=landmarks, noise_px=args.noise_px,
+                                     rate_hz=args.rate_hz, focal_range=focal_range)
+        ids, points = sequence.landmark_ids, sequence.landmarks
+        if surveyed is not None:
+            ids, points = ids[surveyed], points[surveyed]
         prepare_output(args.output, args.force)
         map_path = write_ici_bag(
             args.output,
             frames=sequence.frames,
-            landmark_map=LandmarkMap.create(MAP_FRAME, sequence.landmark_ids, sequence.landmarks),
+            landmark_map=LandmarkMap.create(MAP_FRAME, ids, points),
             image_size=sequence.image_size,
             storage=args.storage,
             custom_data={
@@ -73,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     except (IciError, OSError) as exc:
         print(f'ici-make-bag: error: {exc}', file=sys.stderr)
         return 2
-    print(f'wrote {args.output} ({len(sequence.frames)} frames, {len(sequence.landmarks)} landmarks) and {map_path}')
+    print(f'wrote {args.output} ({len(sequence.frames)} frames, {len(sequence.landmarks)} landmarks, {len(ids)} in the map) '
+          f'and {map_path}')
     return 0
 
 

@@ -1,0 +1,103 @@
+"""The localizer learning landmarks on a live graph: the walk bag, whose map covers only the street's first 10 m.
+
+The camera walks 30 m; after about x = 12 m no surveyed landmark is in view, so every later
+pose rests on landmarks the node learned. What must hold:
+
+* it keeps localizing: at least 85 % of the frames get a pose (with the full map: all 300);
+* it is never confidently wrong: each pose's camera-centre error, judged by the node's own
+  position covariance, d^2 = e^T C^-1 e, is chi^2(3) if the covariance is honest. We require
+  every d^2 below 27.9, the chi^2(3) quantile for a 0.1 % false alarm over the ~280 poses
+  (1 - 1e-3 / 280). The covariance grows as the walk leaves the map; drift along the
+  street is what the learned map cannot avoid (bench/learning.md measures it);
+* the learned map is published on ``~/landmark_map``, saved by ``~/save_map`` and at
+  shutdown, and the saved YAML loads back with the learned landmarks and their covariances.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from graph_helpers import Collector, replay_through, spinning
+from test_localizer_node import ground_truth, start_localizer
+
+from ici_geometry.least_squares import chi_square_quantile
+from ici_msgs_shim import landmark_map_from_cloud, load_landmark_map
+from ici_msgs_shim.qos import LATCHED, to_rclpy
+
+REPO = Path(__file__).resolve().parents[2]
+BAG = REPO / 'bags' / 'walk'
+pytestmark = pytest.mark.ros
+
+
+def test_walk_beyond_the_map_learns_landmarks_and_stays_honest(make_node, rclpy_context, tmp_path: Path) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from sensor_msgs.msg import PointCloud2
+    from std_srvs.srv import Trigger
+
+    saved = tmp_path / 'learned.yaml'
+    localizer = start_localizer(
+        rclpy_context, map_file=str(BAG) + '_map.yaml', diagnostics_period_s=0.1, landmarks_reliable=True,
+        landmarks_queue_depth=1000, pixel_noise_px=0.5, ransac_threshold_px=3.0, learn_landmarks=True,
+        map_save_path=str(saved),
+    )
+    probe = make_node('learning_probe')
+    outputs = Collector(probe, {'/pose_with_covariance': PoseWithCovarianceStamped, '/diagnostics': DiagnosticArray})
+    maps = Collector(probe, {'/ici_localizer/landmark_map': PointCloud2}, qos=to_rclpy(LATCHED))
+    client = probe.create_client(Trigger, '/ici_localizer/save_map')
+    poses, _ = ground_truth(BAG)
+    try:
+        with spinning(rclpy_context, localizer, probe):
+            replay_through(make_node('learning_replay'), BAG, rate=3.0, topics=['/landmarks'])
+            deadline = time.monotonic() + 120.0
+            while localizer.stats.frames < len(poses) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(0.3)  # the last diagnostics and map messages
+            assert client.wait_for_service(timeout_sec=5.0)
+            future = client.call_async(Trigger.Request())
+            deadline = time.monotonic() + 10.0
+            while not future.done() and time.monotonic() < deadline:
+                time.sleep(0.02)
+            response = future.result()
+        stats, learned = localizer.stats, dict(localizer.learner.learned)
+    finally:
+        saved.unlink(missing_ok=True)  # what shutdown writes must come from destroy_node, not the service
+        localizer.destroy_node()
+
+    assert stats.frames == len(poses) == 300
+    assert stats.poses >= 0.85 * len(poses), f'{stats.poses} poses: {dict(stats.rejected)}'
+    limit = chi_square_quantile(1.0 - 1e-3 / len(poses), 3)
+    d2, beyond = [], []
+    for msg in outputs.messages['/pose_with_covariance']:
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        R_true, t_true = poses[stamp]
+        p = msg.pose.pose.position
+        error = np.array([p.x, p.y, p.z]) - (-R_true.T @ t_true)
+        covariance = np.reshape(msg.pose.covariance, (6, 6))[:3, :3]
+        d2.append(float(error @ np.linalg.solve(covariance, error)))
+        beyond.append(-(R_true.T @ t_true)[0] > 15.0)
+    d2 = np.array(d2)
+    assert np.max(d2) < limit, f'worst d2 {np.max(d2):.1f} (limit {limit:.1f}); median {np.median(d2):.2f}'
+    assert np.sum(beyond) >= 120  # the test covers the part of the walk that only learned landmarks explain
+
+    assert len(learned) >= 150
+    assert response.success, response.message
+    status = outputs.messages['/diagnostics'][-1].status[0]
+    values = {v.key: v.value for v in status.values}
+    assert int(values['learned_landmarks']) == len(learned) and int(values['mapped_landmarks']) == 251
+    assert 'candidate_landmarks' in values
+    published = landmark_map_from_cloud(maps.messages['/ici_localizer/landmark_map'][-1])
+    assert len(published) == 251 + len(learned)
+
+    reloaded = load_landmark_map(saved)  # written at shutdown
+    assert len(reloaded) == 251 + len(learned) and reloaded.covariances is not None
+    ids = np.array(sorted(learned), dtype=np.uint32)
+    known, points = reloaded.lookup(ids)
+    assert known.all()
+    # written with repr: the positions load back to the last bit; the covariance adds the shared part
+    np.testing.assert_allclose(points, [learned[int(i)].position for i in ids], rtol=0, atol=1e-12)
+    own = np.array([learned[int(i)].covariance for i in ids])
+    assert np.all(np.linalg.eigvalsh(reloaded.lookup_covariances(ids) - own)[:, 0] >= -1e-12)
