@@ -146,3 +146,23 @@ def test_kruppa_fit_residuals_over_the_intrinsic_parameters(skew: bool) -> None:
     _, J = _evaluate(pairs, params, weights, scales)
     numerical = numeric(lambda d: _evaluate(pairs, params + d, weights, scales)[0], len(params), 1e-7)
     assert close(J, numerical)
+
+
+def test_landmark_whitened_costs_use_the_projection_jacobian() -> None:
+    """r^T (sigma^2 I + J C J^T)^-1 r with J = d pixel / d X taken by central differences."""
+    from ici_geometry import Intrinsics, project, rotation_from_rotvec
+    from ici_localizer.residuals import landmark_whitened_costs
+
+    rng = np.random.default_rng(4)
+    R, t = rotation_from_rotvec(rng.normal(0, 0.2, 3)), np.array([0.1, -0.2, 6.0])
+    k = Intrinsics(700.0, 720.0, 320.0, 240.0)
+    world = rng.uniform(-2, 2, (6, 3))
+    pixels = project(k.K, R, t, world)[0] + rng.normal(0, 1.0, (6, 2))
+    covariances = np.array([np.diag(rng.uniform(1e-4, 1e-2, 3)) for _ in range(6)])
+    costs, inflation = landmark_whitened_costs(R, t, k, world, pixels, covariances, 0.7)
+    for i in range(6):
+        J = numeric(lambda d, i=i: project(k.K, R, t, world[i:i + 1] + d)[0][0], 3, 1e-6)
+        total = 0.49 * np.eye(2) + J @ covariances[i] @ J.T
+        r = project(k.K, R, t, world[i:i + 1])[0][0] - pixels[i]
+        assert costs[i] == pytest.approx(r @ np.linalg.solve(total, r), rel=1e-6)
+        assert inflation[i] == pytest.approx(np.trace(total) / (2 * 0.49), rel=1e-6)

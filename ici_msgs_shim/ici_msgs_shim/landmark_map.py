@@ -155,16 +155,23 @@ def load_landmark_map(path: str | Path) -> LandmarkMap:
         raise InvalidInput(f'{path}: {exc}') from None
 
 
+def _yaml_float(value: float) -> str:
+    """``repr`` (it loads back exactly), with a '.' in the mantissa: YAML 1.1 reads 1e-05 as a string."""
+    text = repr(float(value))
+    mantissa, e, exponent = text.partition('e')
+    return f'{mantissa}.0e{exponent}' if e and '.' not in mantissa else text
+
+
 def save_landmark_map(landmark_map: LandmarkMap, path: str | Path) -> None:
     """Write the map as YAML; floats are written with ``repr`` so they load back exactly."""
     lines = [f'frame_id: {landmark_map.frame_id}', 'landmarks:']
     lines += [
-        f'  {int(i)}: [{float(x)!r}, {float(y)!r}, {float(z)!r}]'
+        f'  {int(i)}: [{_yaml_float(x)}, {_yaml_float(y)}, {_yaml_float(z)}]'
         for i, (x, y, z) in zip(landmark_map.ids, landmark_map.points)
     ]
     if landmark_map.covariances is not None:
         lines.append('covariances:')
-        lines += [f'  {int(i)}: [{", ".join(repr(float(c[a, b])) for a, b in UPPER_TRIANGLE)}]'
+        lines += [f'  {int(i)}: [{", ".join(_yaml_float(c[a, b]) for a, b in UPPER_TRIANGLE)}]'
                   for i, c in zip(landmark_map.ids, landmark_map.covariances) if np.any(c)]
     Path(path).write_text('\n'.join(lines) + '\n')
 

@@ -10,7 +10,7 @@ from ici_msgs_shim import LandmarkMap, load_landmark_map, save_landmark_map
 
 def test_yaml_round_trip_is_exact(tmp_path: Path) -> None:
     rng = np.random.default_rng(0)
-    original = LandmarkMap.create('world', [2**32 - 1, 0, 17], rng.normal(size=(3, 3)) * 1e3)
+    original = LandmarkMap.create('world', [2**32 - 1, 0, 17, 5], np.vstack([rng.normal(size=(3, 3)) * 1e3, [1e-05, -3e20, 2.5e-300]]))
     save_landmark_map(original, tmp_path / 'm.yaml')
     loaded = load_landmark_map(tmp_path / 'm.yaml')
     assert loaded.frame_id == 'world'
@@ -49,3 +49,44 @@ def test_malformed_map_files_name_the_problem(tmp_path: Path, text: str, reason:
 def test_a_missing_map_file_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match='cannot read landmark map'):
         load_landmark_map(tmp_path / 'nope.yaml')
+
+
+def test_covariances_round_trip_and_exact_landmarks_stay_exact(tmp_path: Path) -> None:
+    covariances = np.zeros((3, 3, 3))
+    covariances[1] = [[4e-4, 1e-5, 0], [1e-5, 9e-4, -2e-5], [0, -2e-5, 1e-3]]
+    original = LandmarkMap.create('map', [5, 6, 7], np.arange(9.0).reshape(3, 3), covariances)
+    save_landmark_map(original, tmp_path / 'm.yaml')
+    text = (tmp_path / 'm.yaml').read_text()
+    assert 'covariances:\n  6: [' in text and '  5: [' not in text.split('covariances:')[1]  # exact ones are not written
+    loaded = load_landmark_map(tmp_path / 'm.yaml')
+    np.testing.assert_array_equal(loaded.covariances, covariances)  # repr floats: bit for bit
+    np.testing.assert_array_equal(loaded.lookup_covariances([7, 6, 99]), covariances[[2, 1]])
+    assert LandmarkMap.create('map', [1], [[0, 0, 0]]).lookup_covariances([1]) is None
+
+
+def test_combined_map_appends_uncertain_landmarks_to_an_exact_survey() -> None:
+    from ici_msgs_shim import combined_map
+
+    survey = LandmarkMap.create('site', [1, 2], [[0, 0, 0], [1, 1, 1]])
+    combined = combined_map(survey, [9], [[2, 2, 2]], [np.eye(3) * 1e-4])
+    assert combined.frame_id == 'site' and combined.ids.tolist() == [1, 2, 9]
+    np.testing.assert_array_equal(combined.lookup_covariances([1, 9]), [np.zeros((3, 3)), np.eye(3) * 1e-4])
+    with pytest.raises(ValueError, match='duplicate ids'):
+        combined_map(survey, [2], [[2, 2, 2]], [np.eye(3)])
+
+
+@pytest.mark.parametrize(
+    ('text', 'reason'),
+    [
+        ('landmarks:\n  1: [0, 0, 0]\ncovariances:\n  2: [1, 0, 0, 1, 0, 1]\n', 'which the map does not have'),
+        ('landmarks:\n  1: [0, 0, 0]\ncovariances:\n  1: [1, 0, 0]\n', r'must be \[xx, xy, xz, yy, yz, zz\]'),
+        ('landmarks:\n  1: [0, 0, 0]\ncovariances:\n  1: [1, 0, 0, 1, 0, .nan]\n', r'must be \[xx, xy, xz, yy, yz, zz\]'),
+        ('landmarks:\n  1: [0, 0, 0]\ncovariances:\n  1: [1, 5, 0, 1, 0, 1]\n', 'positive semi-definite'),
+        ('landmarks:\n  1: [0, 0, 0]\ncovariances: [1, 2]\n', '"covariances" must map landmark ids'),
+    ],
+)
+def test_malformed_covariances_name_the_problem(tmp_path: Path, text: str, reason: str) -> None:
+    path = tmp_path / 'bad.yaml'
+    path.write_text(text)
+    with pytest.raises(ValueError, match=reason):
+        load_landmark_map(path)

@@ -1,0 +1,115 @@
+"""Learning landmarks beyond the map (ici_localizer.learning), without ROS.
+
+Noise-free, every step is exact (the poses by Sec. 4.1, the window by its bundle adjustment), so the
+learned landmarks must equal the truth to the solvers' tolerances: LM stops at a relative cost change
+of 1e-10, which on exact data leaves errors of ~1e-8 m; we allow 1e-5 m on a 10 m scene.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ici_geometry.scene import walk_sequence
+from ici_localizer.frames import LocalizerSettings, localize_frame
+from ici_localizer.learning import LandmarkLearner, LearningOptions
+from ici_localizer.structure import StructureProblem, StructureState, _Observations, fit_structure
+from ici_msgs_shim import LandmarkMap, combined_map
+
+
+def walk(learner: LandmarkLearner, seq, frames: int):
+    """The node's loop: localize against the survey plus what was learned, feed the learner."""
+    survey = LandmarkMap.create('map', seq.landmark_ids[seq.mapped], seq.landmarks[seq.mapped])
+    settings = LocalizerSettings(pixel_noise_px=0.5)
+    landmark_map, outcomes = survey, []
+    for frame in seq.frames[:frames]:
+        outcome = localize_frame(frame.ids, frame.pixels, landmark_map, settings)
+        outcomes.append(outcome)
+        if outcome.estimate is None:
+            learner.lost()
+            continue
+        in_survey, points = survey.lookup(frame.ids)
+        learner.observe(outcome.estimate, frame.ids, frame.pixels, in_survey, points)
+        landmark_map = combined_map(survey, *learner.positions())
+    return outcomes
+
+
+def test_noise_free_walk_learns_the_true_landmarks_and_localizes_past_the_map() -> None:
+    seq = walk_sequence(seed=3, n_frames=160, length_m=16.0, noise_px=0.0, mapped_until_m=6.0)
+    learner = LandmarkLearner(LearningOptions(pixel_noise_px=0.5))
+    outcomes = walk(learner, seq, 160)
+    assert all(o.estimate is not None for o in outcomes), [o.reason for o in outcomes if o.estimate is None][:3]
+    ids, points, covariances = learner.positions()
+    assert len(ids) > 100
+    truth = seq.landmarks[np.searchsorted(seq.landmark_ids, ids)]
+    assert np.max(np.linalg.norm(points - truth, axis=1)) < 1e-5
+    assert not np.isin(ids, seq.landmark_ids[seq.mapped]).any()  # surveyed landmarks are never relearned
+    assert np.all(np.linalg.eigvalsh(covariances)[:, 0] >= -1e-15)
+    last = outcomes[-1].estimate
+    centre = seq.frames[159].camera_center
+    assert seq.landmarks[np.isin(seq.landmark_ids, seq.frames[159].ids), 0].min() > 6.0  # no surveyed landmark in view
+    assert np.linalg.norm(last.camera_center - centre) < 1e-5
+
+
+def test_window_restarts_after_a_lost_frame_and_candidates_are_counted() -> None:
+    seq = walk_sequence(seed=3, n_frames=160, length_m=16.0, noise_px=0.0, mapped_until_m=6.0)
+    learner = LandmarkLearner(LearningOptions(pixel_noise_px=0.5))
+    walk(learner, seq, 30)
+    assert learner.counts['keyframes'] >= 4 and learner.candidates > 0
+    learner.lost()
+    assert learner.candidates == 0 and learner.counts['windows_restarted'] == 1
+    assert learner.learned  # what was learned stays
+
+
+def test_shared_uncertainty_adds_the_window_error_to_poses_from_learned_landmarks() -> None:
+    seq = walk_sequence(seed=3, n_frames=160, length_m=16.0, noise_px=0.3, mapped_until_m=6.0)
+    learner = LandmarkLearner(LearningOptions(pixel_noise_px=0.3))
+    outcomes = walk(learner, seq, 80)
+    estimate = outcomes[-1].estimate
+    ids = learner.positions()[0]
+    lifted = learner.shared_uncertainty(estimate, ids)
+    added = lifted.covariance - estimate.covariance
+    assert np.all(np.linalg.eigvalsh(added[:3, :3]) > 0) and not np.any(added[3:])
+    assert learner.shared_uncertainty(estimate, np.array([1, 2], dtype=np.uint32)) is estimate  # no learned inlier
+    totals = learner.total_covariances(ids)
+    own = learner.positions()[2]
+    assert np.all(np.linalg.eigvalsh(totals - own)[:, 0] > 0)
+
+
+@pytest.mark.parametrize(('options', 'reason'), [
+    ({'min_views': 1}, 'at least 2'),
+    ({'max_sigma_m': 0.0}, 'must be positive'),
+    ({'max_sigma_m': float('nan')}, 'must be positive'),
+    ({'min_parallax_deg': 90.0}, r'in \[0, 90\)'),
+    ({'window': 2, 'held_keyframes': 2}, 'must exceed held_keyframes'),
+    ({'keyframe_distance_m': -1.0}, 'must be positive'),
+])
+def test_invalid_options_are_refused(options, reason) -> None:
+    with pytest.raises(ValueError, match=reason):
+        LandmarkLearner(LearningOptions(**options))
+
+
+def test_held_points_stay_where_they_are_and_anchor_the_views() -> None:
+    """Structure with every view's intrinsics free and some points held: the free ones come out exact."""
+    seq = walk_sequence(seed=1, n_frames=40, length_m=4.0, noise_px=0.0)
+    frames = seq.frames[:25:6]
+    seen = np.unique(np.concatenate([f.ids for f in frames]), return_counts=True)
+    ids = seen[0][seen[1] >= 3].tolist()
+    index = {pid: i for i, pid in enumerate(ids)}
+    view, point, pixel = [], [], []
+    for v, f in enumerate(frames):
+        for pid, uv in zip(f.ids.tolist(), f.pixels):
+            if pid in index:
+                view.append(v), point.append(index[pid]), pixel.append(uv)
+    obs = _Observations(np.array(view), np.array(point), np.array(pixel), len(frames), len(ids))
+    assert len(ids) > 40
+    truth = seq.landmarks[np.searchsorted(seq.landmark_ids, ids)]
+    held = np.arange(len(ids)) % 3 == 0
+    start = truth + np.where(held[:, None], 0.0, 0.3)
+    k = np.array([[f.intrinsics.fx * 1.05, f.intrinsics.fy, f.intrinsics.u0 + 3, f.intrinsics.v0, 0.0] for f in frames])
+    problem = StructureProblem([f.R for f in frames], [f.t for f in frames], obs, estimate_k=True, held_points=held)
+    fit = fit_structure(problem, StructureState(start, k))
+    assert fit.converged
+    np.testing.assert_array_equal(fit.state.points[held], truth[held])
+    assert np.max(np.abs(fit.state.points[~held] - truth[~held])) < 1e-6
+    assert np.max(np.abs(fit.state.k[:, 0] - [f.intrinsics.fx for f in frames])) < 1e-4
