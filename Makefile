@@ -12,7 +12,7 @@ STAMP := $(VENV)/.ici-installed
 PACKAGES := ici_geometry ici_msgs_shim ici_localizer ici_selfcalib ici_bringup
 SHARED_DATA ?= ../shared/data
 
-.PHONY: setup demo test bags bench bench-selfcalib bench-structure bench-memory bench-load fuzz colcon clean
+.PHONY: setup demo test bags bench bench-selfcalib bench-structure bench-learning bench-memory bench-load fuzz colcon clean
 
 setup: $(STAMP)
 
@@ -45,6 +45,9 @@ bench-selfcalib: $(STAMP)
 # Structure from known motion (Sec. 5.1) against OpenCV and the ML reference; tables in bench/structure.md.
 bench-structure: $(STAMP)
 	$(BIN)/python bench/structure.py
+
+bench-learning: $(STAMP)
+	$(BIN)/python bench/learning.py
 
 bench-memory: $(STAMP)
 	$(BIN)/python bench/memory.py

@@ -2,7 +2,7 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    ici.command: ici-make-bag bags/walk --scene walk --seed 0
+    ici.command: ici-make-bag bags/walk --scene walk --seed 0 --force
     ici.image_size: 640x480
     ici.noise_px: '0.5'
     ici.seed: '0'

@@ -25,8 +25,8 @@ from ici_geometry import Intrinsics
 from ici_geometry.errors import InvalidInput, Refuted
 from ici_geometry.least_squares import explained_by_noise
 from ici_localizer.motion import GeneralMotion
-from ici_localizer.residuals import landmark_whitened_costs
 from ici_localizer.pose import PoseEstimate, estimate_pose
+from ici_localizer.residuals import landmark_whitened_costs
 from ici_localizer.structure import (
     StructureProblem,
     StructureState,

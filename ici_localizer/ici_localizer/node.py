@@ -54,8 +54,8 @@ from ici_msgs_shim import (
     LayoutError,
     RclpyBackend,
     camera_info,
-    intrinsics_from_camera_info,
     combined_map,
+    intrinsics_from_camera_info,
     landmark_map_from_cloud,
     landmark_map_to_cloud,
     load_landmark_map,
@@ -159,8 +159,9 @@ class LocalizerNode(Node):
         learning = {  # name: (default, description, kind, range); all read at start-up
             'learn_landmarks': (False, 'adopt landmarks that are not in the map (triangulated from localized frames)',
                                 P.PARAMETER_BOOL, None),
-            'learn_max_sigma_m': (defaults.max_sigma_m, 'a landmark is used once the largest 1-sigma axis of its covariance '
-                                  '(with its window\'s shared error) is at most this', P.PARAMETER_DOUBLE, (1e-6, 1e3)),
+            'learn_max_sigma_m': (defaults.max_sigma_m, ('a landmark is used once the largest 1-sigma axis of its covariance '
+                                                         "(with its window's shared error) is at most this"),
+                                  P.PARAMETER_DOUBLE, (1e-6, 1e3)),
             'learn_min_views': (defaults.min_views, 'keyframes a new landmark must be seen from', P.PARAMETER_INTEGER, (2, 1000)),
             'learn_min_parallax_deg': (defaults.min_parallax_deg, 'smallest angle between two rays of a new landmark',
                                        P.PARAMETER_DOUBLE, (0.0, 89.0)),

@@ -8,8 +8,8 @@ not import rclpy.
 
 from ici_msgs_shim.backends import MessageBackend, RclpyBackend, RosbagsBackend, jazzy_typestore
 from ici_msgs_shim.landmark_map import (
-    combined_map,
     LandmarkMap,
+    combined_map,
     landmark_map_from_cloud,
     landmark_map_to_cloud,
     load_landmark_map,
@@ -23,13 +23,13 @@ __all__ = [
     'MAP_LAYOUT',
     'OBSERVATION_LAYOUT',
     'LandmarkMap',
-    'combined_map',
     'LayoutError',
     'MessageBackend',
     'Observations',
     'RclpyBackend',
     'RosbagsBackend',
     'camera_info',
+    'combined_map',
     'intrinsics_from_camera_info',
     'jazzy_typestore',
     'landmark_map_from_cloud',

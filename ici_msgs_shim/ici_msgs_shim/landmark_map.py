@@ -28,7 +28,6 @@ from ici_msgs_shim.backends import MessageBackend
 from ici_msgs_shim.clouds import cloud_message, read_cloud
 from ici_msgs_shim.layout import MAP_LAYOUT
 
-
 UPPER_TRIANGLE = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 

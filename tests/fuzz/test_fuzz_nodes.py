@@ -214,7 +214,7 @@ def test_random_parameter_changes_never_break_the_localizer(localizer) -> None:
         localizer._on_landmarks(b'\x00garbage')  # still a counted rejection, whatever the settings
         assert localizer.stats.rejected['internal_error'] == 0
     restore = [Parameter(n, Parameter.Type.DOUBLE_ARRAY, []) if n in UNSET_ARRAYS and v is None else Parameter(n, value=v)
-               for n, v in defaults.items() if n not in ('landmarks_reliable', 'landmarks_queue_depth')]
+               for n, v in defaults.items() if not localizer.describe_parameter(n).read_only]
     assert localizer.set_parameters_atomically(restore).successful
     assert localizer.diagnostics.period_s > 0
     assert answers_a_good_frame(localizer, good, 10**12)

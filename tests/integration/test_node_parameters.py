@@ -30,7 +30,11 @@ LOCALIZER_DYNAMIC = {
     'min_landmarks', 'min_inlier_ratio', 'pixel_noise_px', 'planar_height', 'image_width', 'image_height',
     'diagnostics_period_s', 'tracking', 'camera_intrinsics',
 }
-LOCALIZER_READ_ONLY = {'landmarks_reliable': True, 'landmarks_queue_depth': 50}
+LOCALIZER_READ_ONLY = {
+    'landmarks_reliable': True, 'landmarks_queue_depth': 50, 'learn_landmarks': True, 'learn_max_sigma_m': 0.2,
+    'learn_min_views': 4, 'learn_min_parallax_deg': 3.0, 'learn_window': 8, 'learn_keyframe_distance_m': 1.0,
+    'map_save_path': '/tmp/map.yaml',
+}
 SELFCALIB_DYNAMIC = {'max_relative_std', 'max_focal_variation', 'output_yaml', 'camera_name', 'diagnostics_period_s'}
 SELFCALIB_READ_ONLY = {
     'source': 'image', 'image_width': 320, 'image_height': 240, 'min_common_tracks': 10, 'keyframe_parallax_px': 5.0,
