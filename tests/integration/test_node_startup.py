@@ -78,9 +78,11 @@ def test_a_good_start_runs_until_interrupted() -> None:
         [str(BIN / 'ici_localizer'), '--ros-args', '-p', f'map_file:={WADHAM_MAP}', '-p', 'diagnostics_period_s:=0.5'],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
-    deadline = time.monotonic() + 30
+    deadline = time.monotonic() + 60
     started = ''
-    while time.monotonic() < deadline and 'loaded 1331 landmarks' not in started:
+    # the last start-up step logs (compiling or loading the numba kernels can take seconds on a fresh
+    # clone; a SIGINT before it ends interrupts the start, status 130, which is not what this tests)
+    while time.monotonic() < deadline and not ('kernels ready' in started or 'the Python path' in started):
         started += node.stderr.readline()
     time.sleep(0.5)
     assert node.poll() is None, started
