@@ -22,5 +22,6 @@ setup(
     entry_points={'console_scripts': [
         'ici_localizer = ici_localizer.node:main',
         'ici-pose-report = ici_localizer.report:main',
+        'ici-map-from-bag = ici_localizer.map_from_bag:main',
     ]},
 )

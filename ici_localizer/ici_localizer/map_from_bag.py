@@ -1,0 +1,220 @@
+"""``ici-map-from-bag BAG OUT.yaml``: a landmark map and a trajectory from a bag of tracks alone.
+
+No survey, no calibration: the bag's ``/landmarks`` tracks are all there is.
+
+1. Bootstrap (Werman et al. Sec. 6.2, :func:`~ici_localizer.pose_and_structure.pose_and_structure`):
+   ``--views`` frames from the start of the bag, spaced as widely as keeps half the landmarks
+   consecutive frames share (at least ``--min-common``) seen in all of them, give every pose, every frame's intrinsics and those landmarks, up to scale
+   (or metric with ``--known-distance ID1 ID2 METRES``), in the frame of the first camera (optical
+   axes: x right, y down, z forward). A critical or ambiguous start is refused, with the reason.
+2. Extension (Sec. 5, :mod:`ici_localizer.learning`): every frame is localized against the map so
+   far, as the node does, and the landmarks it learns join the map.
+
+Without a known distance the unit is the bootstrap's (its second camera's largest centre coordinate
+held); the learner's distances are then set from the scene: keyframes every 1/14 and a largest
+landmark sigma of 1/70 of the median landmark depth (0.5 m and 0.1 m at 7 m, the node's defaults).
+
+Writes the map YAML the node reads (``map_file``; learned landmarks with their covariances) and,
+with ``--trajectory``, a CSV of the posed frames: stamp_ns, the camera centre x, y, z and its
+orientation qx, qy, qz, qw (camera to map), fx, fy, u0, v0. Progress goes to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ici_geometry import quaternion_xyzw_from_rotation
+from ici_geometry.errors import Degenerate, IciError, InvalidInput
+from ici_localizer.frames import LocalizerSettings, localize_frame
+from ici_localizer.learning import LandmarkLearner, LearningOptions
+from ici_localizer.pose_and_structure import Reconstruction, pose_and_structure
+from ici_msgs_shim import LandmarkMap, Observations, combined_map, observations_from_cloud, save_landmark_map
+from ici_msgs_shim.bagio import BagError, read_messages
+from ici_msgs_shim.topics import LANDMARKS
+
+DEPTH_PER_KEYFRAME = 14.0  # the node's 0.5 m keyframes at 7 m
+DEPTH_PER_SIGMA = 70.0  # the node's 0.1 m at 7 m
+MAX_RELATIVE_SIGMA = 0.1  # median largest landmark sigma / depth beyond which the bootstrap is refused
+
+
+@dataclass
+class MapFromTracks:
+    """What the tool builds: the map, every posed frame, and how the bootstrap went."""
+
+    landmark_map: LandmarkMap
+    trajectory: list[tuple[int, np.ndarray, np.ndarray, tuple[float, float, float, float]]]  # stamp, R, t, (fx, fy, u0, v0)
+    bootstrap_frames: list[int]
+    bootstrap: Reconstruction
+    frames: int
+    learned: int
+
+
+def read_tracks(bag: str | Path) -> list[Observations]:
+    """The bag's landmark frames, in time order (frames that break the contract are skipped and counted)."""
+    frames, skipped = [], 0
+    for _, _, msg in read_messages(bag, [LANDMARKS]):
+        try:
+            observations = observations_from_cloud(msg)
+        except ValueError:
+            skipped += 1
+            continue
+        finite = np.all(np.isfinite(observations.pixels), axis=1)
+        _, counts = np.unique(observations.ids[finite], return_counts=True)
+        if np.any(counts > 1):
+            skipped += 1
+            continue
+        frames.append(Observations(observations.stamp_ns, observations.frame_id, observations.ids[finite],
+                                   observations.pixels[finite]))
+    if skipped:
+        print(f'ici-map-from-bag: skipped {skipped} landmark messages that break the wire contract', file=sys.stderr)
+    if not frames:
+        raise InvalidInput(f'{bag}: no {LANDMARKS} frames')
+    return frames
+
+
+def _common(frames: list[Observations], chosen: list[int]) -> set[int]:
+    return set(frames[chosen[0]].ids.tolist()).intersection(*[set(frames[i].ids.tolist()) for i in chosen[1:]])
+
+
+def bootstrap_frames(frames: list[Observations], views: int, min_common: int) -> list[int]:
+    """``views`` frames from the start, as widely spaced as keeps half the landmarks consecutive frames share.
+
+    Wider spacing gives the bootstrap baseline; more common landmarks give it structure. Half of what
+    ``views`` consecutive frames share (and at least ``min_common``) is the compromise.
+    """
+    if len(frames) < views:
+        raise InvalidInput(f'the bag has {len(frames)} landmark frames; the bootstrap needs {views}')
+    wanted = max(min_common, len(_common(frames, list(range(views)))) // 2)
+    for step in range(max((len(frames) - 1) // max(views - 1, 1), 1), 0, -1):
+        chosen = list(range(0, step * (views - 1) + 1, step))
+        if len(_common(frames, chosen)) >= wanted:
+            return chosen
+    raise InvalidInput(f'no {views} frames from the start of the bag share {min_common} landmarks: '
+                       'lower --views or --min-common')
+
+
+def map_from_tracks(frames: list[Observations], *, views: int = 10, min_common: int = 20,
+                    known_distance: tuple[int, int, float] | None = None, sigma_px: float = 1.0,
+                    ransac_threshold_px: float = 3.0, max_relative_sigma: float = MAX_RELATIVE_SIGMA,
+                    progress=None) -> MapFromTracks:
+    """Bootstrap by Sec. 6.2, extend by learning; Degenerate if the bootstrap does not determine the scene.
+
+    A reconstruction can fit the tracks to the pixel noise and still be far off when the motion is
+    near-critical for unknown, varying intrinsics (a walk that only pans: measured on bags/walk, its
+    fy/fx came out 1.9 against 1.02, with landmark sigmas of 26 % of their depth; on general views,
+    2-4 %). Its covariance says so: a median largest sigma over ``max_relative_sigma`` of the depth
+    is refused rather than written as a map.
+    """
+    chosen = bootstrap_frames(frames, views, min_common)
+    common = _common(frames, chosen)
+    tracks = [{int(p): uv for p, uv in zip(frames[i].ids.tolist(), frames[i].pixels) if p in common} for i in chosen]
+    reconstruction = pose_and_structure(tracks, known_distance=known_distance, sigma_px=sigma_px)
+    ids = np.array(sorted(reconstruction.landmarks), dtype=np.int64)
+    points = np.array([reconstruction.landmarks[i].position for i in ids])
+    covariances = np.array([reconstruction.landmarks[i].covariance for i in ids])
+    covariances = 0.5 * (covariances + covariances.transpose(0, 2, 1))
+    survey = LandmarkMap.create('map', ids, points, covariances)
+    depth = float(np.median(points[:, 2]))  # the first camera is the frame: z is depth
+    relative = float(np.median(np.sqrt(np.maximum(np.linalg.eigvalsh(covariances)[:, -1], 0.0)) / points[:, 2]))
+    if relative > max_relative_sigma:
+        raise Degenerate(f'the bootstrap on frames {chosen[0]}-{chosen[-1]} fits the tracks ({reconstruction.rms_px:.2f} px RMS) '
+                         f'but does not determine the scene: its landmarks are uncertain by {100 * relative:.0f} % of their '
+                         f'depth (limit {100 * max_relative_sigma:.0f} %); the motion is near-critical for unknown, varying '
+                         'intrinsics (e.g. a camera that only pans or orbits): start from a survey instead')
+    options = LearningOptions(pixel_noise_px=sigma_px) if known_distance is not None else LearningOptions(
+        pixel_noise_px=sigma_px, keyframe_distance_m=depth / DEPTH_PER_KEYFRAME, max_sigma_m=depth / DEPTH_PER_SIGMA)
+    learner = LandmarkLearner(options)
+    settings = LocalizerSettings(ransac_threshold_px=ransac_threshold_px, pixel_noise_px=sigma_px)
+    rng, prior, landmark_map, trajectory = np.random.default_rng(0), None, survey, []
+    for index, frame in enumerate(frames):
+        outcome = localize_frame(frame.ids, frame.pixels, landmark_map, settings, rng, prior)
+        estimate = outcome.estimate
+        if estimate is None:
+            learner.lost()
+        else:
+            known, _ = landmark_map.lookup(frame.ids)
+            estimate = learner.shared_uncertainty(estimate, frame.ids[known][estimate.inliers])
+            in_survey, survey_points = survey.lookup(frame.ids)
+            learner.observe(estimate, frame.ids, frame.pixels, in_survey, survey_points)
+            if learner.changed:
+                learned_ids, learned_points, _ = learner.positions()
+                landmark_map = combined_map(survey, learned_ids, learned_points, learner.total_covariances(learned_ids))
+                learner.changed = False
+            trajectory.append((frame.stamp_ns, estimate.R, estimate.t, (estimate.fx, estimate.fy, estimate.u0, estimate.v0)))
+        prior = estimate
+        if progress is not None:
+            progress(index + 1, len(frames), len(trajectory), len(learner.learned))
+    learned_ids, learned_points, _ = learner.positions()
+    final = combined_map(survey, learned_ids, learned_points, learner.total_covariances(learned_ids))
+    return MapFromTracks(final, trajectory, chosen, reconstruction, len(frames), len(learned_ids))
+
+
+def write_trajectory(result: MapFromTracks, path: Path) -> None:
+    lines = ['stamp_ns,x,y,z,qx,qy,qz,qw,fx,fy,u0,v0']
+    for stamp, R, t, k in result.trajectory:
+        centre, q = -R.T @ t, quaternion_xyzw_from_rotation(R.T)
+        lines.append(','.join([str(stamp), *(repr(float(c)) for c in (*centre, *q, *k))]))
+    path.write_text('\n'.join(lines) + '\n')
+
+
+def _progress(done: int, total: int, posed: int, learned: int) -> None:
+    if done == total or done % 10 == 0:
+        width = 30
+        bar = '#' * (width * done // total) + '-' * (width - width * done // total)
+        end = '\n' if done == total else ''
+        print(f'\r[{bar}] {done}/{total} frames, {posed} posed, {learned} landmarks learned', end=end, file=sys.stderr, flush=True)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='ici-map-from-bag', description=__doc__.split('\n\n')[0])
+    parser.add_argument('bag', type=Path)
+    parser.add_argument('output', type=Path, help='map YAML to write')
+    parser.add_argument('--known-distance', nargs=3, metavar=('ID1', 'ID2', 'METRES'),
+                        help='two landmarks of the bootstrap and their distance: a metric map')
+    parser.add_argument('--trajectory', type=Path, help='CSV of the posed frames')
+    parser.add_argument('--views', type=int, default=10, help='bootstrap frames (Sec. 6.2 needs 10 to be unambiguous)')
+    parser.add_argument('--min-common', type=int, default=20, help='landmarks the bootstrap frames must all see')
+    parser.add_argument('--pixel-noise-px', type=float, default=1.0, help='the tracks\' noise (std per coordinate)')
+    parser.add_argument('--ransac-threshold-px', type=float, default=3.0)
+    parser.add_argument('--max-relative-sigma', type=float, default=MAX_RELATIVE_SIGMA,
+                        help='refuse a bootstrap whose landmarks are more uncertain than this fraction of their depth')
+    parser.add_argument('--quiet', action='store_true', help='no progress bar')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        known = None
+        if args.known_distance is not None:
+            first, second, metres = args.known_distance
+            try:
+                known = (int(first), int(second), float(metres))
+            except ValueError:
+                raise InvalidInput(f'--known-distance takes two landmark ids and metres, got {args.known_distance}') from None
+        frames = read_tracks(args.bag)
+        result = map_from_tracks(frames, views=args.views, min_common=args.min_common, known_distance=known,
+                                 sigma_px=args.pixel_noise_px, ransac_threshold_px=args.ransac_threshold_px,
+                                 max_relative_sigma=args.max_relative_sigma,
+                                 progress=None if args.quiet else _progress)
+        save_landmark_map(result.landmark_map, args.output)
+        if args.trajectory is not None:
+            write_trajectory(result, args.trajectory)
+    except (IciError, BagError, OSError) as exc:
+        print(f'ici-map-from-bag: error: {exc}', file=sys.stderr)
+        return 2
+    scale = 'metric' if known is not None else 'up to scale'
+    print(f'wrote {args.output}: {len(result.landmark_map)} landmarks ({len(result.landmark_map) - result.learned} from the '
+          f'bootstrap on frames {result.bootstrap_frames[0]}-{result.bootstrap_frames[-1]}, {result.learned} learned), '
+          f'{scale}; {len(result.trajectory)} of {result.frames} frames posed'
+          + (f'; trajectory in {args.trajectory}' if args.trajectory is not None else ''))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
