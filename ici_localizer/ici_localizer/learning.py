@@ -158,14 +158,18 @@ class LandmarkLearner:
         self._surveyed.clear()
 
     def shared_uncertainty(self, estimate: PoseEstimate, ids: NDArray[np.uint32]) -> PoseEstimate:
-        """``estimate`` (from landmarks ``ids``, its inliers) with the learned landmarks' shared error added.
+        """``estimate`` (from landmarks ``ids``, its inliers) with the learned landmarks' common error added.
 
-        A pose fitted to learned landmarks inherits the error of the frame they were learned in, which
-        no number of them averages out: the mean shared covariance of its learned inliers is added to
-        its position block (a rigid shift; rotation and scale drift are not modelled). Without learned
+        A pose fitted to learned landmarks inherits their errors, and those are correlated (the
+        landmarks of one window share its poses' errors, including the rotation and scale drift this
+        model has no term for), so no number of them averages them out. The mean total covariance
+        (own plus shared) of the learned inliers is added to the position block: the bound for fully
+        correlated landmark errors. Measured on three walk seeds (bench/learning.md) it keeps every
+        pose's d^2 under the 0.1 % limit, where adding the shared part alone let scale drift through
+        (d^2 up to 54); the price is covariances about 1.5x too large near the map. Without learned
         inliers the estimate is returned as it is.
         """
-        shared = [self._shared[int(pid)] for pid in ids.tolist() if int(pid) in self._shared]
+        shared = [self._shared[int(pid)] + self.learned[int(pid)].covariance for pid in ids.tolist() if int(pid) in self._shared]
         if not shared:
             return estimate
         covariance = estimate.covariance.copy()
