@@ -228,10 +228,13 @@ class LocalizerNode(Node):
         path = self.get_parameter('map_save_path').value
         if not path:
             return False, 'map_save_path is not set'
-        if self._learned_from is None or self.learner is None:
+        if self._learned_from is not None and self.learner is not None:
+            ids, points, _ = self.learner.positions()
+            saved = combined_map(self._learned_from, ids, points, self.learner.total_covariances(ids))
+        elif self.landmark_map is not None:  # no frame yet: the survey as it is
+            ids, saved = (), self.landmark_map
+        else:
             return False, 'no landmark map yet'
-        ids, points, _ = self.learner.positions()
-        saved = combined_map(self._learned_from, ids, points, self.learner.total_covariances(ids))
         try:
             save_landmark_map(saved, path)
         except OSError as exc:
@@ -242,7 +245,7 @@ class LocalizerNode(Node):
         return True, message
 
     def destroy_node(self) -> None:
-        if self.learner is not None and self.get_parameter('map_save_path').value:
+        if self.get_parameter('learn_landmarks').value and self.get_parameter('map_save_path').value:
             self._save_map()
         super().destroy_node()
 

@@ -102,3 +102,34 @@ def test_walk_beyond_the_map_learns_landmarks_and_stays_honest(make_node, rclpy_
     np.testing.assert_allclose(points, [learned[int(i)].position for i in ids], rtol=0, atol=1e-12)
     own = np.array([learned[int(i)].covariance for i in ids])
     assert np.all(np.linalg.eigvalsh(reloaded.lookup_covariances(ids) - own)[:, 0] >= -1e-12)
+
+
+def test_learning_node_refuses_garbage_and_a_save_without_a_path(rclpy_context, tmp_path: Path) -> None:
+    """Bad input never reaches the learner; save_map without map_save_path says so; a bad path is an error."""
+    from rclpy.serialization import serialize_message
+    from std_srvs.srv import Trigger
+
+    from ici_msgs_shim import Observations, RclpyBackend, observations_to_cloud
+
+    localizer = start_localizer(rclpy_context, map_file=str(BAG) + '_map.yaml', learn_landmarks=True)
+    try:
+        response = localizer._on_save_map(Trigger.Request(), Trigger.Response())
+        assert not response.success and 'map_save_path is not set' in response.message
+        localizer._on_landmarks(b'\x00garbage')
+        known = load_landmark_map(str(BAG) + '_map.yaml')
+        nan_frame = Observations(1, 'cam', known.ids[:20], np.full((20, 2), np.nan))
+        duplicate = Observations(2, 'cam', np.repeat(known.ids[:10], 2), np.zeros((20, 2)))
+        for frame in (nan_frame, duplicate):
+            localizer._on_landmarks(serialize_message(observations_to_cloud(RclpyBackend(), frame)))
+        assert localizer.stats.poses == 0 and localizer.stats.rejected['internal_error'] == 0
+        assert localizer.stats.rejected['layout'] == 1 and localizer.stats.rejected['duplicate_ids'] == 1
+        assert localizer.learner is not None and not localizer.learner.learned and localizer.learner.counts['keyframes'] == 0
+    finally:
+        localizer.destroy_node()
+    bad = start_localizer(rclpy_context, map_file=str(BAG) + '_map.yaml', learn_landmarks=True,
+                          map_save_path=str(tmp_path / 'no' / 'such' / 'dir' / 'map.yaml'))
+    try:
+        response = bad._on_save_map(Trigger.Request(), Trigger.Response())
+        assert not response.success and 'cannot write' in response.message
+    finally:
+        bad.destroy_node()  # the save at shutdown fails the same way: logged, not raised
