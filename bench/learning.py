@@ -30,7 +30,7 @@ import numpy as np
 
 from ici_geometry.scene import walk_sequence
 from ici_localizer.frames import LocalizerSettings, localize_frame
-from ici_localizer.learning import LandmarkLearner, LearningOptions
+from ici_localizer.learning import LandmarkLearner, LearningOptions, learn_from_frame
 from ici_msgs_shim import LandmarkMap, combined_map
 
 REPO = Path(__file__).resolve().parents[1]
@@ -50,10 +50,7 @@ def run(seq, mode: str):
         estimate = outcome.estimate
         if estimate is not None and learner is not None:
             tic = time.perf_counter()
-            known, _ = landmark_map.lookup(frame.ids)
-            estimate = learner.shared_uncertainty(estimate, frame.ids[known][estimate.inliers])
-            in_survey, points = survey.lookup(frame.ids)
-            learner.observe(estimate, frame.ids, frame.pixels, in_survey, points)
+            estimate = learn_from_frame(learner, estimate, frame.ids, frame.pixels, landmark_map, survey)
             if learner.changed:
                 landmark_map, learner.changed = combined_map(survey, *learner.positions()), False
             learn_s += time.perf_counter() - tic

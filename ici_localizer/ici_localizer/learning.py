@@ -296,3 +296,19 @@ class LandmarkLearner:
     def total_covariances(self, ids: NDArray[np.uint32]) -> NDArray[np.float64]:
         """Own plus shared covariance of the learned landmarks ``ids``: what a map of them alone can claim."""
         return np.array([self.learned[int(i)].covariance + self._shared[int(i)] for i in ids]).reshape(-1, 3, 3)
+
+
+def learn_from_frame(learner: LandmarkLearner, estimate: PoseEstimate, ids: NDArray[np.uint32], pixels: NDArray[np.float64],
+                     landmark_map, survey) -> PoseEstimate:
+    """One localized frame into ``learner``; the estimate with its learned landmarks' common error (to publish).
+
+    The loop of the node, ``ici-map-from-bag`` and the benchmark. ``ids``/``pixels``: the frame's finite
+    observations; ``landmark_map``: what the frame was localized against (survey and learned);
+    ``survey``: the surveyed map alone (both with ``lookup``). When ``learner.changed`` is set afterwards,
+    the caller rebuilds its map from :meth:`LandmarkLearner.positions`.
+    """
+    known, _ = landmark_map.lookup(ids)
+    estimate = learner.shared_uncertainty(estimate, ids[known][estimate.inliers])
+    in_survey, survey_points = survey.lookup(ids)
+    learner.observe(estimate, ids, pixels, in_survey, survey_points)
+    return estimate

@@ -31,7 +31,7 @@ import numpy as np
 from ici_geometry import quaternion_xyzw_from_rotation
 from ici_geometry.errors import Degenerate, IciError, InvalidInput
 from ici_localizer.frames import LocalizerSettings, localize_frame
-from ici_localizer.learning import LandmarkLearner, LearningOptions
+from ici_localizer.learning import LandmarkLearner, LearningOptions, learn_from_frame
 from ici_localizer.pose_and_structure import Reconstruction, pose_and_structure
 from ici_msgs_shim import LandmarkMap, Observations, combined_map, observations_from_cloud, save_landmark_map
 from ici_msgs_shim.bagio import BagError, read_messages
@@ -137,10 +137,7 @@ def map_from_tracks(frames: list[Observations], *, views: int = 10, min_common: 
         if estimate is None:
             learner.lost()
         else:
-            known, _ = landmark_map.lookup(frame.ids)
-            estimate = learner.shared_uncertainty(estimate, frame.ids[known][estimate.inliers])
-            in_survey, survey_points = survey.lookup(frame.ids)
-            learner.observe(estimate, frame.ids, frame.pixels, in_survey, survey_points)
+            estimate = learn_from_frame(learner, estimate, frame.ids, frame.pixels, landmark_map, survey)
             if learner.changed:
                 learned_ids, learned_points, _ = learner.positions()
                 landmark_map = combined_map(survey, learned_ids, learned_points, learner.total_covariances(learned_ids))

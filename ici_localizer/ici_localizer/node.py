@@ -47,7 +47,7 @@ from ici_geometry.errors import InvalidInput
 from ici_localizer.compiled import compiled_path_enabled, warm_up
 from ici_localizer.frames import LocalizerSettings, LocalizerStats, localize_frame, rejected
 from ici_localizer.intrinsics import OPTIONS
-from ici_localizer.learning import LandmarkLearner, LearningOptions
+from ici_localizer.learning import LandmarkLearner, LearningOptions, learn_from_frame
 from ici_localizer.motion import MOTION_DOF
 from ici_msgs_shim import (
     LandmarkMap,
@@ -210,10 +210,7 @@ class LocalizerNode(Node):
         surveyed = self._learned_from
         finite = np.all(np.isfinite(observations.pixels), axis=1)
         ids, pixels = observations.ids[finite], observations.pixels[finite]
-        known, _ = landmark_map.lookup(ids)
-        estimate = self.learner.shared_uncertainty(estimate, ids[known][estimate.inliers])
-        in_survey, survey_points = surveyed.lookup(ids)
-        self.learner.observe(estimate, ids, pixels, in_survey, survey_points)
+        estimate = learn_from_frame(self.learner, estimate, ids, pixels, landmark_map, surveyed)
         if self.learner.changed:
             self._learned_map = combined_map(surveyed, *self.learner.positions())
             self.learned_map_publisher.publish(landmark_map_to_cloud(BACKEND, self._learned_map, observations.stamp_ns))

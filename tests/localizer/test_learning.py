@@ -12,7 +12,7 @@ import pytest
 
 from ici_geometry.scene import walk_sequence
 from ici_localizer.frames import LocalizerSettings, localize_frame
-from ici_localizer.learning import LandmarkLearner, LearningOptions
+from ici_localizer.learning import LandmarkLearner, LearningOptions, learn_from_frame
 from ici_localizer.structure import StructureProblem, StructureState, _Observations, fit_structure
 from ici_msgs_shim import LandmarkMap, combined_map
 
@@ -28,8 +28,7 @@ def walk(learner: LandmarkLearner, seq, frames: int):
         if outcome.estimate is None:
             learner.lost()
             continue
-        in_survey, points = survey.lookup(frame.ids)
-        learner.observe(outcome.estimate, frame.ids, frame.pixels, in_survey, points)
+        learn_from_frame(learner, outcome.estimate, frame.ids, frame.pixels, landmark_map, survey)
         landmark_map = combined_map(survey, *learner.positions())
     return outcomes
 
