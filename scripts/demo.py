@@ -27,7 +27,11 @@ BIN = Path(sys.executable).parent
 
 # model_house has a handful of tracks 5-12 px off (see bags/README.md) and its last views' corners fit to
 # 1.2 px: localize it with RANSAC and a tracker noise of 1.5 px
-LOCALIZER_PARAMETERS = {'model_house': {'ransac_threshold_px': 3.0, 'pixel_noise_px': 1.5}}
+# walk: its map covers the first 10 m of 30; the localizer learns the rest (Werman et al. Sec. 5)
+LOCALIZER_PARAMETERS = {
+    'model_house': {'ransac_threshold_px': 3.0, 'pixel_noise_px': 1.5},
+    'walk': {'learn_landmarks': True, 'ransac_threshold_px': 3.0, 'pixel_noise_px': 0.5},
+}
 
 
 def bringup_parameters(bag: Path, width: int, height: int, images: bool) -> dict:
