@@ -63,7 +63,7 @@ from ici_msgs_shim import (
     pose_stamped,
     save_landmark_map,
 )
-from ici_msgs_shim.diagnostics import ERROR, OK, WARN, diagnostic_array
+from ici_msgs_shim.diagnostics import ERROR, OK, WARN
 from ici_msgs_shim.node_parameters import DiagnosticsTimer, descriptor
 from ici_msgs_shim.poses import pose_with_covariance_stamped
 from ici_msgs_shim.qos import LATCHED, RELIABLE, SENSOR_DATA, QosSpec, SubscriptionHealth, to_rclpy
@@ -149,7 +149,7 @@ class LocalizerNode(Node):
         self.create_subscription(CameraInfo, 'camera_info', self._on_camera_info, to_rclpy(SENSOR_DATA), raw=True)
         self._last_estimate = None
         self._start_learning()
-        self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics)
+        self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics, input_topic='landmarks')
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -364,6 +364,7 @@ class LocalizerNode(Node):
     def _on_landmarks_with_info(self, data: bytes, info: dict) -> None:
         """The subscription's callback: sequence gaps count skipped frames, the source time gives latency."""
         self.landmarks_health.saw(info)
+        self.diagnostics.saw_input()
         self._on_landmarks(data, info.get('source_timestamp'))
 
     def _on_landmarks(self, data: bytes, source_ns: int | None = None) -> None:
@@ -377,6 +378,7 @@ class LocalizerNode(Node):
         except LayoutError as exc:
             self.stats.record(rejected('layout', str(exc)))
             return
+        self.diagnostics.camera_frame = observations.frame_id or self.diagnostics.camera_frame
         landmark_map = self._map_for_frame()  # one map for the whole frame, whatever a parameter change does meanwhile
         try:
             outcome = localize_frame(observations.ids, observations.pixels, landmark_map, self.settings, self._rng,
@@ -456,7 +458,7 @@ class LocalizerNode(Node):
                 'last_ransac_samples': estimate.ransac.iterations if estimate.ransac is not None else 'no RANSAC',
             })
         self.diagnostics_publisher.publish(
-            diagnostic_array(BACKEND, self.get_clock().now().nanoseconds, 'ici_localizer: pose', level, message, values),
+            self.diagnostics.array(BACKEND, self.get_clock().now().nanoseconds, 'pose', level, message, values),
         )
 
 

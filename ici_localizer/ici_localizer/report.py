@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def on_diagnostics(msg):
         for status in msg.status:
-            if status.name.startswith('ici_selfcalib'):
+            if status.name.endswith('ici_selfcalib: intrinsics'):  # '<fully qualified node name>: <task>'
                 comparison.selfcalib_status = status.message
                 values = {v.key: v.value for v in status.values}
                 comparison.selfcalib_busy = values.get('calibrating') == 'True'

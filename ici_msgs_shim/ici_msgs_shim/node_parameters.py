@@ -37,21 +37,57 @@ def descriptor(
 
 
 class DiagnosticsTimer:
-    """The ``diagnostics_period_s`` parameter and the timer it drives; a change takes effect at once."""
+    """The diagnostics of a node, as diagnostic_updater publishes them, and the timer that sends them.
 
-    def __init__(self, node: Any, callback: Any, default_s: float = 1.0) -> None:
+    Parameters: ``diagnostics_period_s``; ``hardware_id`` (empty: the camera frame, i.e. the frame_id
+    of the latest input message); ``input_min_rate_hz`` and ``input_max_rate_hz`` (0: unbounded), the
+    expected rate of the input topic. Each message holds the node's task status, named
+    ``<fully qualified node name>: <task>``, and ``<fully qualified node name>: <input topic> topic
+    status``, the input's :class:`~ici_msgs_shim.diagnostics.FrequencyStatus` (STALE when it stops).
+    A change of any of them takes effect at once.
+    """
+
+    def __init__(self, node: Any, callback: Any, default_s: float = 1.0, input_topic: str = '') -> None:
         from rcl_interfaces.msg import ParameterType
+
+        from ici_msgs_shim.diagnostics import FrequencyStatus
 
         node.declare_parameter(
             DIAGNOSTICS_PERIOD_PARAMETER, default_s,
             ParameterDescriptor(description='seconds between /diagnostics messages', type=ParameterType.PARAMETER_DOUBLE,
                                 floating_point_range=[DIAGNOSTICS_PERIOD_RANGE]),
         )
+        node.declare_parameter('hardware_id', '', descriptor(
+            "hardware_id of the diagnostics (empty: the camera frame, the input's frame_id)", ParameterType.PARAMETER_STRING))
+        for name, bound in (('input_min_rate_hz', 'lowest'), ('input_max_rate_hz', 'highest')):
+            node.declare_parameter(name, 0.0, descriptor(
+                f'{bound} expected rate of the input topic for its frequency status (0: unbounded)',
+                ParameterType.PARAMETER_DOUBLE, floating=(0.0, 1e6)))
+        self.node, self.input_topic, self.camera_frame = node, input_topic, ''
+        self.input = FrequencyStatus(node.get_parameter('input_min_rate_hz').value, node.get_parameter('input_max_rate_hz').value)
         self.timer = node.create_timer(node.get_parameter(DIAGNOSTICS_PERIOD_PARAMETER).value, callback)
 
     @property
     def period_s(self) -> float:
         return self.timer.timer_period_ns / 1e9
+
+    def saw_input(self, frame_id: str = '') -> None:
+        """One input message arrived (decodable or not: the frequency is the topic's)."""
+        self.input.tick()
+        if frame_id:
+            self.camera_frame = frame_id
+
+    def array(self, backend: Any, stamp_ns: int, task: str, level: int, message: str, values: Any) -> Any:
+        """The DiagnosticArray: the task's status and the input topic's frequency status."""
+        from ici_msgs_shim.diagnostics import diagnostic_status, diagnostic_statuses
+
+        name = self.node.get_fully_qualified_name()
+        hardware_id = self.node.get_parameter('hardware_id').value or self.camera_frame
+        topic = self.node.resolve_topic_name(self.input_topic) if self.input_topic else 'input'
+        return diagnostic_statuses(backend, stamp_ns, [
+            diagnostic_status(backend, f'{name}: {task}', level, message, values, hardware_id),
+            diagnostic_status(backend, f'{name}: {topic} topic status', *self.input.report(), hardware_id),
+        ])
 
     def apply(self, parameters: list[Any]) -> None:
         """Post-set callback part: re-time the timer if the period changed (rclpy checked the range)."""
@@ -59,3 +95,7 @@ class DiagnosticsTimer:
             if parameter.name == DIAGNOSTICS_PERIOD_PARAMETER:
                 self.timer.timer_period_ns = round(parameter.value * 1e9)
                 self.timer.reset()  # rcl keeps the old deadline otherwise: an hour-long period would linger
+            elif parameter.name == 'input_min_rate_hz':
+                self.input.min_hz = parameter.value
+            elif parameter.name == 'input_max_rate_hz':
+                self.input.max_hz = parameter.value

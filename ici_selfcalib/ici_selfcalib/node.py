@@ -40,7 +40,7 @@ from ici_geometry import Intrinsics
 from ici_geometry.errors import InvalidInput
 from ici_msgs_shim import RclpyBackend, camera_info, observations_from_cloud
 from ici_msgs_shim.camera_yaml import read_camera_yaml, write_camera_yaml
-from ici_msgs_shim.diagnostics import ERROR, OK, WARN, diagnostic_array
+from ici_msgs_shim.diagnostics import ERROR, OK, WARN
 from ici_msgs_shim.images import image_from_msg
 from ici_msgs_shim.node_parameters import DiagnosticsTimer, descriptor
 from ici_msgs_shim.qos import LATCHED, QosSpec, SubscriptionHealth, to_rclpy
@@ -121,7 +121,7 @@ class SelfCalibrationNode(Node):
             self.create_subscription(Image, 'image', self._on_image, to_rclpy(qos), raw=True,
                                      event_callbacks=self.input_health.event_callbacks())
         self.create_service(Trigger, '~/reset', self._on_reset)  # private: /ici_selfcalib/reset, one per node
-        self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics)
+        self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics, input_topic=self.source)
         self.worker = LatestWorker(self._calibrate_once, 'ici_selfcalib_calibration')
         # SIFT on 12 MP takes seconds: images wait here, image_queue_depth of them, the oldest dropped first
         self.tracker = LatestWorker(self._track_image, 'ici_selfcalib_features', self.get_parameter('image_queue_depth').value)
@@ -181,11 +181,13 @@ class SelfCalibrationNode(Node):
             self.session.last_reason = f'rejected message: {reason}'
 
     def _on_landmarks(self, data: bytes) -> None:
+        self.diagnostics.saw_input()
         try:
             observations = observations_from_cloud(deserialize_message(data, PointCloud2))
         except Exception as exc:  # noqa: BLE001 - bad layouts (LayoutError) and undecodable bytes alike are counted
             self._reject(str(exc))
             return
+        self.diagnostics.camera_frame = observations.frame_id or self.diagnostics.camera_frame
         with self.lock:
             self.frame_id = observations.frame_id
             keyframe = self.session.add_frame(observations.stamp_ns, observations.ids, observations.pixels)
@@ -194,11 +196,13 @@ class SelfCalibrationNode(Node):
 
     def _on_image(self, data: bytes) -> None:
         """Decode and check on the executor; features are tracked on the tracker thread (newest image wins)."""
+        self.diagnostics.saw_input()
         try:
             image = image_from_msg(deserialize_message(data, Image))
         except Exception as exc:  # noqa: BLE001 - bad layouts (ImageLayoutError) and undecodable bytes alike
             self._reject(str(exc))
             return
+        self.diagnostics.camera_frame = image.frame_id or self.diagnostics.camera_frame
         with self.lock:
             first = self.session is None
             if first:
@@ -290,8 +294,8 @@ class SelfCalibrationNode(Node):
         if session is None:
             problem = self.input_health.problem(self.source)
             level, message = (ERROR, problem) if problem else (WARN, 'no image yet')
-            self.diagnostics_publisher.publish(diagnostic_array(
-                BACKEND, self.get_clock().now().nanoseconds, 'ici_selfcalib: intrinsics', level, message, values))
+            self.diagnostics_publisher.publish(self.diagnostics.array(
+                BACKEND, self.get_clock().now().nanoseconds, 'intrinsics', level, message, values))
             return
         calibration = session.last
         if (problem := self.input_health.problem(self.source)) is not None:
@@ -318,7 +322,7 @@ class SelfCalibrationNode(Node):
             values.update({'residual': f'{calibration.residual:.4g}', 'method': calibration.method,
                            'dropped_pairs': str(calibration.dropped_pairs)})
         self.diagnostics_publisher.publish(
-            diagnostic_array(BACKEND, self.get_clock().now().nanoseconds, 'ici_selfcalib: intrinsics', level, message, values),
+            self.diagnostics.array(BACKEND, self.get_clock().now().nanoseconds, 'intrinsics', level, message, values),
         )
 
 

@@ -28,14 +28,15 @@ pytestmark = pytest.mark.ros
 LOCALIZER_DYNAMIC = {
     'map_file', 'map_frame', 'motion', 'unknown_intrinsics', 'principal_point', 'ransac_threshold_px', 'ransac_seed',
     'min_landmarks', 'min_inlier_ratio', 'pixel_noise_px', 'planar_height', 'image_width', 'image_height',
-    'diagnostics_period_s', 'tracking', 'camera_intrinsics',
+    'diagnostics_period_s', 'tracking', 'camera_intrinsics', 'hardware_id', 'input_min_rate_hz', 'input_max_rate_hz',
 }
 LOCALIZER_READ_ONLY = {
     'landmarks_reliable': True, 'landmarks_queue_depth': 50, 'learn_landmarks': True, 'learn_max_sigma_m': 0.2,
     'learn_min_views': 4, 'learn_min_parallax_deg': 3.0, 'learn_window': 8, 'learn_keyframe_distance_m': 1.0,
     'map_save_path': '/tmp/map.yaml',
 }
-SELFCALIB_DYNAMIC = {'max_relative_std', 'max_focal_variation', 'output_yaml', 'camera_name', 'diagnostics_period_s'}
+SELFCALIB_DYNAMIC = {'max_relative_std', 'max_focal_variation', 'output_yaml', 'camera_name', 'diagnostics_period_s',
+                     'hardware_id', 'input_min_rate_hz', 'input_max_rate_hz'}
 SELFCALIB_READ_ONLY = {
     'source': 'image', 'image_width': 320, 'image_height': 240, 'min_common_tracks': 10, 'keyframe_parallax_px': 5.0,
     'window_keyframes': 4, 'max_tracks_per_frame': 100, 'refine': False, 'features': 'orb', 'max_features': 100, 'match_ratio': 0.7,
@@ -409,3 +410,43 @@ def test_diagnostics_describe_the_recent_frames_and_recover(localizer_graph) -> 
     status = published[-1].status[0]
     values = {v.key: v.value for v in status.values}
     assert status.level == bytes([OK]) and values['recent_frames'] == '1' and values['rejected_layout'] == '1'
+
+
+def test_diagnostics_follow_diagnostic_updater_conventions(rclpy_context) -> None:
+    """Two namespaced localizers report apart: '<fully qualified name>: <task>', the camera frame as
+    hardware_id (or the parameter), and a frequency status of their input topic that goes STALE."""
+    from rclpy.parameter import Parameter
+
+    from ici_localizer.node import LocalizerNode
+    from ici_msgs_shim.diagnostics import OK, STALE, WARN
+
+    nodes = [LocalizerNode(context=rclpy_context, namespace=ns, parameter_overrides=[
+        Parameter('map_file', value=WADHAM_MAP), *extra]) for ns, extra in (
+        ('/robot1', []), ('/robot2', [Parameter('hardware_id', value='cam-serial-42'), Parameter('input_max_rate_hz', value=20.0)]))]
+    try:
+        frame = wadham_frame()
+        published = {}
+        for node in nodes:
+            published[node] = []
+            node.diagnostics_publisher.publish = published[node].append
+            node.diagnostics.input.window_s = 0.5  # 5 s in use; shortened so the test need not wait
+            node._publish_diagnostics()  # before any input
+            assert published[node][-1].status[1].level == bytes([WARN])
+            for _ in range(5):
+                node.diagnostics.saw_input()  # as the subscription's callback does, then the frame itself
+                localize(node, frame)
+            node._publish_diagnostics()
+        first, second = (published[node][-1].status for node in nodes)
+        assert [s.name for s in first] == ['/robot1/ici_localizer: pose', '/robot1/ici_localizer: /robot1/landmarks topic status']
+        assert [s.name for s in second] == ['/robot2/ici_localizer: pose', '/robot2/ici_localizer: /robot2/landmarks topic status']
+        assert {s.hardware_id for s in first} == {frame.frame_id} and frame.frame_id  # the camera frame by default
+        assert {s.hardware_id for s in second} == {'cam-serial-42'}
+        assert first[1].level == bytes([OK])  # no bounds: any rate is met
+        assert second[1].level == bytes([WARN]) and second[1].message == 'Frequency too high.'  # 5 frames in milliseconds
+        time.sleep(0.6)  # the input stops
+        nodes[0]._publish_diagnostics()
+        stale = published[nodes[0]][-1].status[1]
+        assert stale.level == bytes([STALE]) and 'the input stopped' in stale.message
+    finally:
+        for node in nodes:
+            node.destroy_node()
