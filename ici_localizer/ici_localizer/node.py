@@ -66,7 +66,7 @@ from ici_msgs_shim import (
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN
 from ici_msgs_shim.node_parameters import DiagnosticsTimer, descriptor
 from ici_msgs_shim.poses import pose_with_covariance_stamped
-from ici_msgs_shim.qos import LATCHED, RELIABLE, SENSOR_DATA, QosSpec, SubscriptionHealth, to_rclpy
+from ici_msgs_shim.qos import LATCHED, RELIABLE, SENSOR_DATA, QosSpec, SubscriptionHealth, overridable, to_rclpy
 from ici_msgs_shim.runner import run_node
 
 BACKEND = RclpyBackend()
@@ -132,9 +132,11 @@ class LocalizerNode(Node):
         self._prior = None  # the previous frame's pose while frames keep being posed (tracking)
         self._compile_kernels()
 
-        self.pose_publisher = self.create_publisher(PoseStamped, 'pose', to_rclpy(RELIABLE))
-        self.covariance_publisher = self.create_publisher(PoseWithCovarianceStamped, 'pose_with_covariance', to_rclpy(RELIABLE))
-        self.camera_info_publisher = self.create_publisher(CameraInfo, 'estimated_camera_info', to_rclpy(RELIABLE))
+        self.pose_publisher = self.create_publisher(PoseStamped, 'pose', to_rclpy(RELIABLE), qos_overriding_options=overridable())
+        self.covariance_publisher = self.create_publisher(PoseWithCovarianceStamped, 'pose_with_covariance', to_rclpy(RELIABLE),
+                                                          qos_overriding_options=overridable())
+        self.camera_info_publisher = self.create_publisher(CameraInfo, 'estimated_camera_info', to_rclpy(RELIABLE),
+                                                            qos_overriding_options=overridable())
         self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # raw: decode inside the callback, so a payload that is not a PointCloud2 is a counted rejection
         landmarks_qos = QosSpec(
@@ -143,6 +145,7 @@ class LocalizerNode(Node):
         )
         self.landmarks_health = SubscriptionHealth()  # lost (fragmented best-effort) frames, QoS mismatches
         self.create_subscription(PointCloud2, 'landmarks', self._on_landmarks_with_info, to_rclpy(landmarks_qos),
+                                 qos_overriding_options=overridable(),
                                  raw=True, event_callbacks=self.landmarks_health.event_callbacks())
         self.create_subscription(PointCloud2, 'landmark_map', self._on_map, to_rclpy(LATCHED), raw=True)
         # best effort matches any camera driver's publisher; only used with unknown_intrinsics 'none'

@@ -123,3 +123,12 @@ class SubscriptionHealth:
             return (f'{self.incompatible} publisher(s) on {topic} offer QoS this subscription cannot match '
                     f'({self.incompatible_policy}): no message of theirs arrives')
         return None
+
+
+def overridable() -> Any:
+    """QoSOverridingOptions for a node's topics: the standard ``qos_overrides./<topic>.<publisher|subscription>.
+    <history|depth|reliability>`` parameters (read-only, set at start-up with ``-p`` or a params file) replace
+    the profile the node chose, as in every rclcpp and rclpy node that opts in."""
+    from rclpy.qos_overriding_options import QoSOverridingOptions
+
+    return QoSOverridingOptions.with_default_policies()

@@ -43,7 +43,7 @@ from ici_msgs_shim.camera_yaml import read_camera_yaml, write_camera_yaml
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN
 from ici_msgs_shim.images import image_from_msg
 from ici_msgs_shim.node_parameters import DiagnosticsTimer, descriptor
-from ici_msgs_shim.qos import LATCHED, QosSpec, SubscriptionHealth, to_rclpy
+from ici_msgs_shim.qos import LATCHED, QosSpec, SubscriptionHealth, overridable, to_rclpy
 from ici_msgs_shim.runner import run_node
 from ici_selfcalib.session import ImageSession, SessionSettings, TrackSession
 from ici_selfcalib.worker import LatestWorker
@@ -109,16 +109,18 @@ class SelfCalibrationNode(Node):
         self.served: tuple[str, Intrinsics] | None = None  # (where from, intrinsics) of the latched camera_info
         self.lock = threading.Lock()  # the session is shared with the workers
         self.closing = False
-        self.camera_info_publisher = self.create_publisher(CameraInfo, 'camera_info', to_rclpy(LATCHED))
+        self.camera_info_publisher = self.create_publisher(CameraInfo, 'camera_info', to_rclpy(LATCHED), qos_overriding_options=overridable())
         self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.input_health = SubscriptionHealth()  # lost (fragmented best-effort) messages, QoS mismatches
         if self.source == 'landmarks':
             qos = QosSpec(self.get_parameter('landmarks_reliable').value, False, self.get_parameter('landmarks_queue_depth').value)
             self.create_subscription(PointCloud2, 'landmarks', self._on_landmarks, to_rclpy(qos), raw=True,
+                                     qos_overriding_options=overridable(),
                                      event_callbacks=self.input_health.event_callbacks())
         else:
             qos = QosSpec(self.get_parameter('image_reliable').value, False, self.get_parameter('image_queue_depth').value)
             self.create_subscription(Image, 'image', self._on_image, to_rclpy(qos), raw=True,
+                                     qos_overriding_options=overridable(),
                                      event_callbacks=self.input_health.event_callbacks())
         self.create_service(Trigger, '~/reset', self._on_reset)  # private: /ici_selfcalib/reset, one per node
         self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics, input_topic=self.source)

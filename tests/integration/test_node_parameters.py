@@ -45,6 +45,11 @@ SELFCALIB_READ_ONLY = {
 ROS_OWN = {'use_sim_time', 'start_type_description_service'}  # declared by rclpy for every node
 
 
+def own_parameters(node) -> set[str]:
+    """The node's parameters, less rclpy's own and the standard qos_overrides.* (tested on their own)."""
+    return {name for name in node._parameters if name not in ROS_OWN and not name.startswith('qos_overrides.')}
+
+
 def serialized_cloud(observations: Observations) -> bytes:
     from rclpy.serialization import serialize_message
 
@@ -100,11 +105,11 @@ def test_every_parameter_is_covered_here(localizer_graph, rclpy_context) -> None
     from ici_selfcalib.node import SelfCalibrationNode
 
     localizer, _, _ = localizer_graph
-    assert set(localizer._parameters) - ROS_OWN == LOCALIZER_DYNAMIC | set(LOCALIZER_READ_ONLY)
+    assert own_parameters(localizer) == LOCALIZER_DYNAMIC | set(LOCALIZER_READ_ONLY)
     selfcalib = SelfCalibrationNode(context=rclpy_context, parameter_overrides=[
         Parameter('image_width', value=640), Parameter('image_height', value=480)])
     try:
-        assert set(selfcalib._parameters) - ROS_OWN == SELFCALIB_DYNAMIC | set(SELFCALIB_READ_ONLY)
+        assert own_parameters(selfcalib) == SELFCALIB_DYNAMIC | set(SELFCALIB_READ_ONLY)
     finally:
         selfcalib.destroy_node()
 
@@ -450,3 +455,39 @@ def test_diagnostics_follow_diagnostic_updater_conventions(rclpy_context) -> Non
     finally:
         for node in nodes:
             node.destroy_node()
+
+
+def test_standard_qos_overrides_replace_the_chosen_profiles(rclpy_context) -> None:
+    """qos_overrides./<topic>.<publisher|subscription>.<policy>, as every opted-in ROS 2 node takes them."""
+    from rclpy.parameter import Parameter
+    from rclpy.qos import ReliabilityPolicy
+
+    from ici_localizer.node import LocalizerNode
+
+    node = LocalizerNode(context=rclpy_context, parameter_overrides=[
+        Parameter('map_file', value=WADHAM_MAP),
+        Parameter('qos_overrides./landmarks.subscription.reliability', value='reliable'),
+        Parameter('qos_overrides./landmarks.subscription.depth', value=77),
+        Parameter('qos_overrides./pose.publisher.reliability', value='best_effort'),
+    ])
+    try:
+        landmarks = next(s for s in node.subscriptions if s.topic_name == '/landmarks').qos_profile
+        assert landmarks.reliability == ReliabilityPolicy.RELIABLE and landmarks.depth == 77  # landmarks_reliable is False
+        assert node.get_publishers_info_by_topic('/pose')[0].qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+        for name in ('qos_overrides./pose_with_covariance.publisher.reliability',
+                     'qos_overrides./estimated_camera_info.publisher.depth'):
+            assert node.has_parameter(name)
+        result = node.set_parameters([Parameter('qos_overrides./landmarks.subscription.depth', value=5)])[0]
+        assert not result.successful  # read-only: a profile is fixed once the subscription exists
+    finally:
+        node.destroy_node()
+    from ici_selfcalib.node import SelfCalibrationNode
+
+    selfcalib = SelfCalibrationNode(context=rclpy_context, parameter_overrides=[
+        Parameter('image_width', value=640), Parameter('image_height', value=480),
+        Parameter('qos_overrides./camera_info.publisher.depth', value=3)])
+    try:
+        assert next(p for p in selfcalib.publishers if p.topic_name == '/camera_info').qos_profile.depth == 3
+        assert selfcalib.has_parameter('qos_overrides./landmarks.subscription.reliability')
+    finally:
+        selfcalib.destroy_node()
