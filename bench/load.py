@@ -142,7 +142,7 @@ class Graph:
 
 def start_nodes(map_file: Path, ransac: bool, selfcalib: bool, workdir: Path) -> list[subprocess.Popen]:
     params = workdir / 'load.yaml'
-    lines = ['ici_localizer:', '  ros__parameters:', f'    map_file: {map_file}', '    diagnostics_period_s: 0.5',
+    lines = ['ici_localizer:', '  ros__parameters:', f'    map_file: {map_file}', '    diagnostic_updater:', '      period: 0.5',
              f'    ransac_threshold_px: {3.0 if ransac else 0.0}', '    image_width: 640', '    image_height: 480']
     if selfcalib:
         lines += ['ici_selfcalib:', '  ros__parameters:', '    image_width: 640', '    image_height: 480',

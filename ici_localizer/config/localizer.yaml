@@ -13,6 +13,7 @@ ici_localizer:
     planar_height: 0.0
     image_width: 0
     image_height: 0
-    diagnostics_period_s: 1.0
+    diagnostic_updater:
+      period: 1.0                # seconds between /diagnostics messages
     landmarks_reliable: false    # true: every frame (bag evaluation); false: sensor-data QoS, latest frames
     landmarks_queue_depth: 5

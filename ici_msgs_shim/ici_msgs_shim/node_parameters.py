@@ -14,7 +14,7 @@ from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
-DIAGNOSTICS_PERIOD_PARAMETER = 'diagnostics_period_s'
+DIAGNOSTICS_PERIOD_PARAMETER = 'diagnostic_updater.period'  # diagnostic_updater's name
 # a zero period would make the timer fire continuously (one core at 100 %); an hour is plenty slow
 DIAGNOSTICS_PERIOD_RANGE = FloatingPointRange(from_value=0.01, to_value=3600.0)
 
@@ -39,7 +39,7 @@ def descriptor(
 class DiagnosticsTimer:
     """The diagnostics of a node, as diagnostic_updater publishes them, and the timer that sends them.
 
-    Parameters: ``diagnostics_period_s``; ``hardware_id`` (empty: the camera frame, i.e. the frame_id
+    Parameters: ``diagnostic_updater.period`` (seconds, as diagnostic_updater names it); ``hardware_id`` (empty: the camera frame, i.e. the frame_id
     of the latest input message); ``input_min_rate_hz`` and ``input_max_rate_hz`` (0: unbounded), the
     expected rate of the input topic. Each message holds the node's task status, named
     ``<fully qualified node name>: <task>``, and ``<fully qualified node name>: <input topic> topic

@@ -20,4 +20,5 @@ ici_selfcalib:
     landmarks_queue_depth: 10
     image_reliable: true          # big images need it (best effort loses most above ~0.5 MB); false for a best-effort driver
     image_queue_depth: 5
-    diagnostics_period_s: 1.0
+    diagnostic_updater:
+      period: 1.0

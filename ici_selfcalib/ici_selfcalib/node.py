@@ -54,7 +54,7 @@ BACKEND = RclpyBackend()
 class SelfCalibrationNode(Node):
     """Parameters that shape the session (source, image size, keyframe selection, features, QoS) are
     read-only: a change is refused. ``max_relative_std``, ``max_focal_variation``, ``output_yaml``,
-    ``camera_name`` and ``diagnostics_period_s`` apply from the next calibration or diagnostics message.
+    ``camera_name`` and ``diagnostic_updater.period`` apply from the next calibration or diagnostics message.
     """
 
     def __init__(self, **node_options: Any) -> None:

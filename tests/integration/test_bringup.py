@@ -23,7 +23,7 @@ def test_wildcards_namespaces_and_command_line_overrides_reach_the_node(make_nod
 
     params = tmp_path / 'ici.yaml'
     params.write_text(
-        '/**:\n  ros__parameters:\n    diagnostics_period_s: 0.2\n    map_frame: from_the_file\n'
+        '/**:\n  ros__parameters:\n    diagnostic_updater:\n      period: 0.2\n    map_frame: from_the_file\n'
         f'/robot1/ici_localizer:\n  ros__parameters:\n    map_file: {BAGS / "wadham_map.yaml"}\n'
         '    landmarks_reliable: true\n    landmarks_queue_depth: 100\n',
     )

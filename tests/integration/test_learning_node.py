@@ -41,7 +41,7 @@ def test_walk_beyond_the_map_learns_landmarks_and_stays_honest(make_node, rclpy_
 
     saved = tmp_path / 'learned.yaml'
     localizer = start_localizer(
-        rclpy_context, map_file=str(BAG) + '_map.yaml', diagnostics_period_s=0.1, landmarks_reliable=True,
+        rclpy_context, map_file=str(BAG) + '_map.yaml', **{'diagnostic_updater.period': 0.1}, landmarks_reliable=True,
         landmarks_queue_depth=1000, pixel_noise_px=0.5, ransac_threshold_px=3.0, learn_landmarks=True,
         map_save_path=str(saved),
     )

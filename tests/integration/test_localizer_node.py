@@ -61,7 +61,7 @@ def ground_truth(bag: Path):
 
 def run_bag(make_node, rclpy_context, bag: Path, rate: float, **parameters):
     # reliable, deep queue: every frame is processed however loaded the machine (sensor-data QoS would drop)
-    localizer = start_localizer(rclpy_context, map_file=str(bag) + '_map.yaml', diagnostics_period_s=0.1,
+    localizer = start_localizer(rclpy_context, map_file=str(bag) + '_map.yaml', **{'diagnostic_updater.period': 0.1},
                                 landmarks_reliable=True, landmarks_queue_depth=1000, **parameters)
     probe = make_node('localizer_probe')
     outputs = output_collector(probe)
@@ -153,7 +153,7 @@ def test_node_survives_bad_input_and_says_why(make_node, rclpy_context) -> None:
 
     bag = BAGS / 'wadham'
     landmark_map = load_landmark_map(str(bag) + '_map.yaml')
-    localizer = start_localizer(rclpy_context, map_file=str(bag) + '_map.yaml', diagnostics_period_s=0.1)
+    localizer = start_localizer(rclpy_context, map_file=str(bag) + '_map.yaml', **{'diagnostic_updater.period': 0.1})
     probe = make_node('bad_input_probe')
     outputs = output_collector(probe)
     publisher = probe.create_publisher(PointCloud2, '/landmarks', 10)

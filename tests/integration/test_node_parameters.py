@@ -28,14 +28,14 @@ pytestmark = pytest.mark.ros
 LOCALIZER_DYNAMIC = {
     'map_file', 'map_frame', 'motion', 'unknown_intrinsics', 'principal_point', 'ransac_threshold_px', 'ransac_seed',
     'min_landmarks', 'min_inlier_ratio', 'pixel_noise_px', 'planar_height', 'image_width', 'image_height',
-    'diagnostics_period_s', 'tracking', 'camera_intrinsics', 'hardware_id', 'input_min_rate_hz', 'input_max_rate_hz',
+    'diagnostic_updater.period', 'tracking', 'camera_intrinsics', 'hardware_id', 'input_min_rate_hz', 'input_max_rate_hz',
 }
 LOCALIZER_READ_ONLY = {
     'landmarks_reliable': True, 'landmarks_queue_depth': 50, 'learn_landmarks': True, 'learn_max_sigma_m': 0.2,
     'learn_min_views': 4, 'learn_min_parallax_deg': 3.0, 'learn_window': 8, 'learn_keyframe_distance_m': 1.0,
     'map_save_path': '/tmp/map.yaml',
 }
-SELFCALIB_DYNAMIC = {'max_relative_std', 'max_focal_variation', 'output_yaml', 'camera_name', 'diagnostics_period_s',
+SELFCALIB_DYNAMIC = {'max_relative_std', 'max_focal_variation', 'output_yaml', 'camera_name', 'diagnostic_updater.period',
                      'hardware_id', 'input_min_rate_hz', 'input_max_rate_hz'}
 SELFCALIB_READ_ONLY = {
     'source': 'image', 'image_width': 320, 'image_height': 240, 'min_common_tracks': 10, 'keyframe_parallax_px': 5.0,
@@ -79,7 +79,7 @@ def localizer_graph(rclpy_context, make_node):
     from ici_localizer.node import LocalizerNode
 
     localizer = LocalizerNode(context=rclpy_context, parameter_overrides=[
-        Parameter('map_file', value=WADHAM_MAP), Parameter('diagnostics_period_s', value=0.1)])
+        Parameter('map_file', value=WADHAM_MAP), Parameter('diagnostic_updater.period', value=0.1)])
     probe = make_node('parameter_probe')
     outputs = Collector(probe, {'/pose': PoseStamped, '/estimated_camera_info': CameraInfo, '/diagnostics': DiagnosticArray})
     try:
@@ -267,15 +267,15 @@ def test_diagnostics_period_changes_the_rate(localizer_graph) -> None:
         time.sleep(seconds)
         return len(outputs.messages['/diagnostics']) - before
 
-    assert set_one(localizer, 'diagnostics_period_s', 0.05).successful
+    assert set_one(localizer, 'diagnostic_updater.period', 0.05).successful
     assert localizer.diagnostics.period_s == pytest.approx(0.05)
     assert count_during(1.0) >= 5  # 20 expected; generous for a loaded machine
-    assert set_one(localizer, 'diagnostics_period_s', 60.0).successful
+    assert set_one(localizer, 'diagnostic_updater.period', 60.0).successful
     assert localizer.diagnostics.period_s == pytest.approx(60.0)
     time.sleep(0.2)  # one already on its way may still arrive
     assert count_during(1.0) == 0
     for bad in (0.0, -1.0):
-        assert not set_one(localizer, 'diagnostics_period_s', bad).successful
+        assert not set_one(localizer, 'diagnostic_updater.period', bad).successful
     assert localizer.diagnostics.period_s == pytest.approx(60.0)
 
 
@@ -331,7 +331,7 @@ def test_selfcalib_dynamic_parameters_apply_to_the_next_calibration(rclpy_contex
         assert node.worker.wait_idle(60.0)
         assert node.session.settings.max_relative_std == 1e-6 and 'ill-conditioned' in node.session.last_reason
 
-        assert set_one(node, 'diagnostics_period_s', 0.5).successful and node.diagnostics.period_s == pytest.approx(0.5)
+        assert set_one(node, 'diagnostic_updater.period', 0.5).successful and node.diagnostics.period_s == pytest.approx(0.5)
         assert not set_one(node, 'max_relative_std', -1.0).successful
     finally:
         node.destroy_node()

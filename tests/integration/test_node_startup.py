@@ -19,8 +19,8 @@ pytestmark = pytest.mark.ros
 
 # (program, its arguments, what the one error line must name)
 BAD_STARTS = [
-    ('ici_localizer', ['-p', 'diagnostics_period_s:=0.0'], 'diagnostics_period_s'),
-    ('ici_localizer', ['-p', 'diagnostics_period_s:=-1.0'], 'diagnostics_period_s'),
+    ('ici_localizer', ['-p', 'diagnostic_updater.period:=0.0'], 'diagnostic_updater.period'),
+    ('ici_localizer', ['-p', 'diagnostic_updater.period:=-1.0'], 'diagnostic_updater.period'),
     ('ici_localizer', ['-p', 'ransac_threshold_px:=3'], "expecting type 'DOUBLE'"),
     ('ici_localizer', ['-p', 'image_width:=640.0'], "expecting type 'INTEGER'"),
     ('ici_localizer', ['-p', 'image_width:=-640'], 'image_width out of range'),
@@ -33,8 +33,8 @@ BAD_STARTS = [
     ('ici_localizer', ['-p', 'min_inlier_ratio:=1.5'], 'min_inlier_ratio out of range'),
     ('ici_localizer', ['-p', 'ransac_seed:=-1'], 'ransac_seed out of range'),
     ('ici_localizer', ['-p', 'no_value_given'], 'Failed to parse ROS arguments'),
-    ('ici_selfcalib', ['-p', 'image_width:=640', '-p', 'image_height:=480', '-p', 'diagnostics_period_s:=0.0'],
-     'diagnostics_period_s'),
+    ('ici_selfcalib', ['-p', 'image_width:=640', '-p', 'image_height:=480', '-p', 'diagnostic_updater.period:=0.0'],
+     'diagnostic_updater.period'),
     ('ici_selfcalib', ['-p', 'image_width:=640', '-p', 'image_height:=480', '-p', 'max_relative_std:=-1.0'],
      'max_relative_std out of range'),
     ('ici_selfcalib', [], 'image_width and image_height must be set'),
@@ -53,11 +53,11 @@ def test_a_bad_parameter_is_refused_at_start_up_in_one_line(program: str, ros_ar
 
 def test_bringup_refuses_a_bad_parameter_of_either_node_in_one_line(tmp_path: Path) -> None:
     params = tmp_path / 'ici.yaml'
-    params.write_text('ici_localizer:\n  ros__parameters:\n    diagnostics_period_s: 0.0\n')
+    params.write_text('ici_localizer:\n  ros__parameters:\n    diagnostic_updater:\n      period: 0.0\n')
     result = subprocess.run([str(BIN / 'ici-bringup'), str(params)], capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and 'Traceback' not in result.stderr
     errors = [line for line in result.stderr.splitlines() if line.startswith('ici_localizer: error: ')]
-    assert len(errors) == 1 and 'diagnostics_period_s' in errors[0], result.stderr
+    assert len(errors) == 1 and 'diagnostic_updater.period' in errors[0], result.stderr
     params.write_text('ici_camera:\n  ros__parameters:\n    x: 1\n')
     result = subprocess.run([str(BIN / 'ici-bringup'), str(params)], capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "ici-bringup: error: " in result.stderr and "unknown nodes ['ici_camera']" in result.stderr
@@ -75,7 +75,7 @@ def test_a_good_start_runs_until_interrupted() -> None:
     import time
 
     node = subprocess.Popen(
-        [str(BIN / 'ici_localizer'), '--ros-args', '-p', f'map_file:={WADHAM_MAP}', '-p', 'diagnostics_period_s:=0.5'],
+        [str(BIN / 'ici_localizer'), '--ros-args', '-p', f'map_file:={WADHAM_MAP}', '-p', 'diagnostic_updater.period:=0.5'],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     deadline = time.monotonic() + 60

@@ -32,7 +32,7 @@ def start_selfcalib(rclpy_context, **parameters):
 
     parameters.setdefault('landmarks_reliable', True)
     parameters.setdefault('landmarks_queue_depth', 100)
-    parameters.setdefault('diagnostics_period_s', 0.1)
+    parameters.setdefault('diagnostic_updater.period', 0.1)
     return SelfCalibrationNode(context=rclpy_context, parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()])
 
 
