@@ -9,7 +9,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
-        (f'share/{PACKAGE}/config', ['config/ici.yaml']),
+        (f'share/{PACKAGE}/config', ['config/ici.yaml', 'config/ici.rviz']),
         (f'share/{PACKAGE}/launch', ['launch/ici.launch.py']),
     ],
     install_requires=['setuptools'],

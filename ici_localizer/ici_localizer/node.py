@@ -42,6 +42,7 @@ from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker, MarkerArray
 
 from ici_geometry.errors import InvalidInput
 from ici_localizer.compiled import compiled_path_enabled, warm_up
@@ -64,6 +65,7 @@ from ici_msgs_shim import (
     save_landmark_map,
 )
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN
+from ici_msgs_shim.markers import frustum_marker, landmark_markers
 from ici_msgs_shim.node_parameters import DiagnosticsTimer, descriptor
 from ici_msgs_shim.poses import pose_with_covariance_stamped
 from ici_msgs_shim.qos import LATCHED, RELIABLE, SENSOR_DATA, QosSpec, SubscriptionHealth, overridable, to_rclpy
@@ -118,6 +120,9 @@ class LocalizerNode(Node):
         )
         self.declare_parameter('landmarks_queue_depth', 5, descriptor('landmarks subscription queue depth; read at start-up',
                                                                       P.PARAMETER_INTEGER, read_only=True, integer=(1, 10000)))
+        self.declare_parameter('publish_markers', True, descriptor(
+            'publish ~/landmark_markers (the map: surveyed and learned) and ~/camera_marker (the frustum) for RViz',
+            P.PARAMETER_BOOL))
         self._declare_learning_parameters()
 
         self.stats = LocalizerStats()
@@ -138,6 +143,9 @@ class LocalizerNode(Node):
         self.camera_info_publisher = self.create_publisher(CameraInfo, 'estimated_camera_info', to_rclpy(RELIABLE),
                                                             qos_overriding_options=overridable())
         self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.landmark_markers_publisher = self.create_publisher(MarkerArray, '~/landmark_markers', to_rclpy(LATCHED))
+        self.camera_marker_publisher = self.create_publisher(Marker, '~/camera_marker', to_rclpy(RELIABLE))
+        self._markers_for: LandmarkMap | None = None  # the map the latched markers show
         # raw: decode inside the callback, so a payload that is not a PointCloud2 is a counted rejection
         landmarks_qos = QosSpec(
             reliable=self.get_parameter('landmarks_reliable').value, transient_local=False,
@@ -417,6 +425,20 @@ class LocalizerNode(Node):
         size = (self.get_parameter('image_width').value, self.get_parameter('image_height').value)
         self.camera_info_publisher.publish(camera_info(BACKEND, stamp, observations.frame_id, estimate.intrinsics, size))
         self._last_estimate = estimate
+        if self.get_parameter('publish_markers').value:
+            self._publish_markers(stamp, frame, observations, estimate, landmark_map, size)
+
+    def _publish_markers(self, stamp: int, frame: str, observations, estimate, landmark_map: LandmarkMap, size) -> None:
+        """The map's markers when it changed (latched), and the frustum of this pose."""
+        if landmark_map is not self._markers_for:
+            self.landmark_markers_publisher.publish(landmark_markers(stamp, landmark_map))
+            self._markers_for = landmark_map
+        _, points = landmark_map.lookup(observations.ids)
+        depths = points @ estimate.R[2] + estimate.t[2]
+        depth = 0.25 * float(np.median(depths[depths > 0])) if np.any(depths > 0) else 1.0
+        if size[0] <= 0 or size[1] <= 0:  # unknown image size: the one the principal point centres
+            size = (round(2 * estimate.u0 + 1), round(2 * estimate.v0 + 1))
+        self.camera_marker_publisher.publish(frustum_marker(stamp, frame, estimate.R, estimate.t, estimate.intrinsics, size, depth))
 
     def _publish_diagnostics(self) -> None:
         """The state now (the last ``stats.window_s`` seconds of frames), then totals since start-up."""

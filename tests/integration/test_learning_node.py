@@ -38,6 +38,7 @@ def test_walk_beyond_the_map_learns_landmarks_and_stays_honest(make_node, rclpy_
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from sensor_msgs.msg import PointCloud2
     from std_srvs.srv import Trigger
+    from visualization_msgs.msg import Marker, MarkerArray
 
     saved = tmp_path / 'learned.yaml'
     localizer = start_localizer(
@@ -47,7 +48,9 @@ def test_walk_beyond_the_map_learns_landmarks_and_stays_honest(make_node, rclpy_
     )
     probe = make_node('learning_probe')
     outputs = Collector(probe, {'/pose_with_covariance': PoseWithCovarianceStamped, '/diagnostics': DiagnosticArray})
-    maps = Collector(probe, {'/ici_localizer/landmark_map': PointCloud2}, qos=to_rclpy(LATCHED))
+    maps = Collector(probe, {'/ici_localizer/landmark_map': PointCloud2, '/ici_localizer/landmark_markers': MarkerArray},
+                     qos=to_rclpy(LATCHED))
+    frustums = Collector(probe, {'/ici_localizer/camera_marker': Marker})
     client = probe.create_client(Trigger, '/ici_localizer/save_map')
     poses, _ = ground_truth(BAG)
     try:
@@ -92,6 +95,9 @@ def test_walk_beyond_the_map_learns_landmarks_and_stays_honest(make_node, rclpy_
     assert 'candidate_landmarks' in values
     published = landmark_map_from_cloud(maps.messages['/ici_localizer/landmark_map'][-1])
     assert len(published) == 251 + len(learned)
+    surveyed_markers, learned_markers = maps.messages['/ici_localizer/landmark_markers'][-1].markers  # for RViz
+    assert len(surveyed_markers.points) == 251 and len(learned_markers.points) == len(learned)
+    assert len(frustums.messages['/ici_localizer/camera_marker']) == stats.poses
 
     reloaded = load_landmark_map(saved)  # written at shutdown
     assert len(reloaded) == 251 + len(learned) and reloaded.covariances is not None

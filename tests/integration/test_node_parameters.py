@@ -29,6 +29,7 @@ LOCALIZER_DYNAMIC = {
     'map_file', 'map_frame', 'motion', 'unknown_intrinsics', 'principal_point', 'ransac_threshold_px', 'ransac_seed',
     'min_landmarks', 'min_inlier_ratio', 'pixel_noise_px', 'planar_height', 'image_width', 'image_height',
     'diagnostic_updater.period', 'tracking', 'camera_intrinsics', 'hardware_id', 'input_min_rate_hz', 'input_max_rate_hz',
+    'publish_markers',
 }
 LOCALIZER_READ_ONLY = {
     'landmarks_reliable': True, 'landmarks_queue_depth': 50, 'learn_landmarks': True, 'learn_max_sigma_m': 0.2,
@@ -491,3 +492,24 @@ def test_standard_qos_overrides_replace_the_chosen_profiles(rclpy_context) -> No
         assert selfcalib.has_parameter('qos_overrides./landmarks.subscription.reliability')
     finally:
         selfcalib.destroy_node()
+
+
+def test_the_rviz_config_shows_topics_the_localizer_publishes(rclpy_context) -> None:
+    """Every display of ici_bringup/config/ici.rviz subscribes to a topic the node publishes, with its durability."""
+    from rclpy.parameter import Parameter
+    from rclpy.qos import DurabilityPolicy
+
+    from ici_localizer.node import LocalizerNode
+
+    config = yaml.safe_load((REPO / 'ici_bringup' / 'config' / 'ici.rviz').read_text())
+    displays = {d['Topic']['Value']: d['Topic'] for d in config['Visualization Manager']['Displays'] if 'Topic' in d}
+    assert config['Visualization Manager']['Global Options']['Fixed Frame'] == 'map'
+    node = LocalizerNode(context=rclpy_context, parameter_overrides=[Parameter('map_file', value=WADHAM_MAP)])
+    try:
+        published = {p.topic_name: p for p in node.publishers}
+        assert set(displays) <= set(published), set(displays) - set(published)
+        for topic, settings in displays.items():
+            latched = published[topic].qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+            assert (settings['Durability Policy'] == 'Transient Local') == latched, topic
+    finally:
+        node.destroy_node()
