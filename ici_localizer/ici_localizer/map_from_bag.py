@@ -4,9 +4,10 @@ No survey, no calibration: the bag's ``/landmarks`` tracks are all there is.
 
 1. Bootstrap (Werman et al. Sec. 6.2, :func:`~ici_localizer.pose_and_structure.pose_and_structure`):
    ``--views`` frames from the start of the bag, spaced as widely as keeps half the landmarks
-   consecutive frames share (at least ``--min-common``) seen in all of them, give every pose, every frame's intrinsics and those landmarks, up to scale
-   (or metric with ``--known-distance ID1 ID2 METRES``), in the frame of the first camera (optical
-   axes: x right, y down, z forward). A critical or ambiguous start is refused, with the reason.
+   consecutive frames share (at least ``--min-common``) seen in all of them, give every pose, every
+   frame's intrinsics and those landmarks, up to scale (or metric with ``--known-distance ID1 ID2
+   METRES``), in the frame of the first camera (optical axes: x right, y down, z forward). A
+   critical, ambiguous or undetermined start is refused, with the reason.
 2. Extension (Sec. 5, :mod:`ici_localizer.learning`): every frame is localized against the map so
    far, as the node does, and the landmarks it learns join the map.
 

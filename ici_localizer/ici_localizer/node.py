@@ -137,7 +137,8 @@ class LocalizerNode(Node):
         self._prior = None  # the previous frame's pose while frames keep being posed (tracking)
         self._compile_kernels()
 
-        self.pose_publisher = self.create_publisher(PoseStamped, 'pose', to_rclpy(RELIABLE), qos_overriding_options=overridable())
+        self.pose_publisher = self.create_publisher(PoseStamped, 'pose', to_rclpy(RELIABLE),
+                                                    qos_overriding_options=overridable())
         self.covariance_publisher = self.create_publisher(PoseWithCovarianceStamped, 'pose_with_covariance', to_rclpy(RELIABLE),
                                                           qos_overriding_options=overridable())
         self.camera_info_publisher = self.create_publisher(CameraInfo, 'estimated_camera_info', to_rclpy(RELIABLE),

@@ -46,3 +46,30 @@ def read_camera_yaml(path: str | Path) -> tuple[str, Intrinsics, tuple[int, int]
         return str(document.get('camera_name', '')), Intrinsics.from_matrix(K), size
     except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:  # ValueError: shapes, InvalidInput
         raise InvalidInput(f'{path}: not a camera calibration YAML: {exc}') from None
+
+
+DEFAULT_CAMERA_INFO_URL = 'file://${ROS_HOME}/camera_info/${NAME}.yaml'  # camera_info_manager's default
+
+
+def resolve_camera_info_url(url: str, camera_name: str, environ: dict[str, str] | None = None) -> Path:
+    """The file a ``camera_info_url`` names, as camera_info_manager resolves it.
+
+    ``file://`` URLs and plain paths; ``${NAME}`` is the camera name, ``${ROS_HOME}`` the ROS_HOME
+    environment variable or ``~/.ros``; an empty URL is camera_info_manager's default,
+    ``file://${ROS_HOME}/camera_info/${NAME}.yaml``. ``package://`` needs an ament index this node may
+    not have and is refused, as any other scheme.
+    """
+    import os
+
+    env = os.environ if environ is None else environ
+    text = url or DEFAULT_CAMERA_INFO_URL
+    ros_home = env.get('ROS_HOME') or str(Path(env.get('HOME', str(Path.home()))) / '.ros')
+    text = text.replace('${NAME}', camera_name).replace('${ROS_HOME}', ros_home)
+    if '://' in text:
+        scheme, _, rest = text.partition('://')
+        if scheme != 'file':
+            raise InvalidInput(f'camera_info_url {url!r}: only file:// URLs (or a path) are supported, not {scheme}://')
+        text = rest
+    if '${' in text:
+        raise InvalidInput(f'camera_info_url {url!r}: unknown substitution (only ${{NAME}} and ${{ROS_HOME}})')
+    return Path(text)

@@ -19,6 +19,12 @@ A thin adapter around :mod:`ici_selfcalib.session`:
   as ERROR) and serves ``~/reset`` (std_srvs/Trigger: the lens changed), which
   forgets the keyframes and the image size and publishes an uncalibrated
   CameraInfo (K, R, P all zero, as sensor_msgs defines it) in place of the old one.
+
+As camera_info_manager and camera_calibration do it: ``camera_info_url`` (``file://``,
+``${ROS_HOME}``, ``${NAME}``; it replaces ``output_yaml`` when set) is where calibrations are written
+and read back; ``~/set_camera_info`` (sensor_msgs/SetCameraInfo) serves and stores a calibration
+set from outside; and with ``commit_service`` each accepted calibration is sent to the camera
+driver's SetCameraInfo service (diagnostics ``commit``: pending, committed, or why not).
 """
 
 from __future__ import annotations
@@ -30,16 +36,17 @@ from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from sensor_msgs.srv import SetCameraInfo
 from std_srvs.srv import Trigger
 
 from ici_geometry import Intrinsics
 from ici_geometry.errors import InvalidInput
-from ici_msgs_shim import RclpyBackend, camera_info, observations_from_cloud
-from ici_msgs_shim.camera_yaml import read_camera_yaml, write_camera_yaml
+from ici_msgs_shim import LayoutError, RclpyBackend, camera_info, intrinsics_from_camera_info, observations_from_cloud
+from ici_msgs_shim.camera_yaml import read_camera_yaml, resolve_camera_info_url, write_camera_yaml
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN
 from ici_msgs_shim.images import image_from_msg
 from ici_msgs_shim.node_parameters import DiagnosticsTimer, descriptor
@@ -83,6 +90,12 @@ class SelfCalibrationNode(Node):
         fixed('image_queue_depth', 5, 'image queue depth', P.PARAMETER_INTEGER, integer=(1, 10000))
         self.declare_parameter('camera_name', 'camera', descriptor('camera_name in the YAML', P.PARAMETER_STRING))
         self.declare_parameter('output_yaml', '', descriptor('write each published calibration here', P.PARAMETER_STRING))
+        self.declare_parameter('camera_info_url', '', descriptor(
+            'where to write (and read back) the calibration, as camera_info_manager resolves it (file://, ${ROS_HOME}, '
+            '${NAME}); empty: output_yaml', P.PARAMETER_STRING))
+        self.declare_parameter('commit_service', '', descriptor(
+            "the camera driver's sensor_msgs/SetCameraInfo service to commit each accepted calibration to, as "
+            'camera_calibration does (empty: off)', P.PARAMETER_STRING))
         self.declare_parameter('max_relative_std', 0.05, descriptor(
             'withhold estimates whose focal std / focal or principal-point std / image size exceeds this',
             P.PARAMETER_DOUBLE, floating=(0.0, 1.0)))
@@ -109,7 +122,8 @@ class SelfCalibrationNode(Node):
         self.served: tuple[str, Intrinsics] | None = None  # (where from, intrinsics) of the latched camera_info
         self.lock = threading.Lock()  # the session is shared with the workers
         self.closing = False
-        self.camera_info_publisher = self.create_publisher(CameraInfo, 'camera_info', to_rclpy(LATCHED), qos_overriding_options=overridable())
+        self.camera_info_publisher = self.create_publisher(CameraInfo, 'camera_info', to_rclpy(LATCHED),
+                                                           qos_overriding_options=overridable())
         self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.input_health = SubscriptionHealth()  # lost (fragmented best-effort) messages, QoS mismatches
         if self.source == 'landmarks':
@@ -123,13 +137,35 @@ class SelfCalibrationNode(Node):
                                      qos_overriding_options=overridable(),
                                      event_callbacks=self.input_health.event_callbacks())
         self.create_service(Trigger, '~/reset', self._on_reset)  # private: /ici_selfcalib/reset, one per node
+        # as camera_info_manager serves it: a calibration set from outside is served, and stored, as our own
+        self.create_service(SetCameraInfo, '~/set_camera_info', self._on_set_camera_info)
+        self._commit_clients: dict[str, Any] = {}
+        self.commit_status = 'off'  # the last commit to the driver: off, pending, committed, or why it failed
         self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics, input_topic=self.source)
         self.worker = LatestWorker(self._calibrate_once, 'ici_selfcalib_calibration')
         # SIFT on 12 MP takes seconds: images wait here, image_queue_depth of them, the oldest dropped first
         self.tracker = LatestWorker(self._track_image, 'ici_selfcalib_features', self.get_parameter('image_queue_depth').value)
+        self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         if self.image_size is not None:
             self._serve_saved_calibration(self.image_size)
+
+    def _validate_parameters(self, parameters: list[Any]) -> SetParametersResult:
+        for p in parameters:
+            if p.name == 'camera_info_url' and p.value:
+                try:
+                    resolve_camera_info_url(p.value, self.get_parameter('camera_name').value)
+                except InvalidInput as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _calibration_path(self) -> Path | None:
+        """Where calibrations are written and read back: camera_info_url if set, else output_yaml, else nowhere."""
+        url = self.get_parameter('camera_info_url').value
+        if url:
+            return resolve_camera_info_url(url, self.get_parameter('camera_name').value)
+        output = self.get_parameter('output_yaml').value
+        return Path(output) if output else None
 
     def _apply_parameters(self, parameters: list[Any]) -> None:
         """rclpy has checked types, ranges and read-only flags; camera_name and output_yaml are read when used."""
@@ -159,8 +195,8 @@ class SelfCalibrationNode(Node):
 
     def _serve_saved_calibration(self, image_size: tuple[int, int]) -> None:
         """At start-up (or the first image): republish the calibration output_yaml holds, if it fits."""
-        output = self.get_parameter('output_yaml').value
-        if not output or not Path(output).exists():
+        output = self._calibration_path()
+        if output is None or not output.exists():
             return
         try:
             _, intrinsics, size = read_camera_yaml(output)
@@ -254,16 +290,73 @@ class SelfCalibrationNode(Node):
             self.get_logger().info(f'calibration withheld: {reason}')
             return
         intrinsics = Intrinsics(calibration.fx, calibration.fy, calibration.u0, calibration.v0)
-        self.camera_info_publisher.publish(camera_info(BACKEND, stamp_ns, frame_id, intrinsics, session.settings.image_size))
-        self.served = (f'calibrated from {len(frames)} keyframes', intrinsics)
-        output = self.get_parameter('output_yaml').value
-        if output:
+        self._serve(intrinsics, session.settings.image_size, stamp_ns, frame_id, f'calibrated from {len(frames)} keyframes')
+        self._commit(intrinsics, session.settings.image_size, stamp_ns, frame_id)
+
+    def _serve(self, intrinsics: Intrinsics, size: tuple[int, int], stamp_ns: int, frame_id: str, source: str) -> None:
+        """Publish a calibration (latched), remember it, and write it where calibrations are kept."""
+        self.camera_info_publisher.publish(camera_info(BACKEND, stamp_ns, frame_id, intrinsics, size))
+        self.served = (source, intrinsics)
+        try:
+            output = self._calibration_path()
+        except InvalidInput as exc:
+            self.output_error = str(exc)
+            return
+        if output is not None:
+            by_url = bool(self.get_parameter('camera_info_url').value)
             try:
-                write_camera_yaml(output, self.get_parameter('camera_name').value, intrinsics, session.settings.image_size)
+                if by_url:  # as camera_info_manager: ${ROS_HOME}/camera_info may not exist yet
+                    output.parent.mkdir(parents=True, exist_ok=True)
+                write_camera_yaml(output, self.get_parameter('camera_name').value, intrinsics, size)
                 self.output_error = ''
             except OSError as exc:
-                self.output_error = f'cannot write output_yaml {output}: {exc.strerror or exc}'
+                which = 'camera_info_url' if by_url else 'output_yaml'
+                self.output_error = f'cannot write {which} {output}: {exc.strerror or exc}'
                 self.get_logger().error(self.output_error)
+
+    def _commit(self, intrinsics: Intrinsics, size: tuple[int, int], stamp_ns: int, frame_id: str) -> None:
+        """Send an accepted calibration to the driver's set_camera_info (commit_service), as camera_calibration does."""
+        service = self.get_parameter('commit_service').value
+        if not service:
+            return
+        client = self._commit_clients.get(service) or self._commit_clients.setdefault(
+            service, self.create_client(SetCameraInfo, service))
+        if not client.service_is_ready():
+            self.commit_status = f'{service} is not available: not committed'
+            self.get_logger().warning(self.commit_status, throttle_duration_sec=10.0)
+            return
+        request = SetCameraInfo.Request()
+        request.camera_info = camera_info(BACKEND, stamp_ns, frame_id, intrinsics, size)
+        self.commit_status = f'pending on {service}'
+        client.call_async(request).add_done_callback(lambda future: self._committed(service, future))
+
+    def _committed(self, service: str, future: Any) -> None:
+        try:
+            response = future.result()
+        except Exception as exc:  # noqa: BLE001 - a failed call is reported, never fatal
+            self.commit_status = f'{service} failed: {exc}'
+        else:
+            self.commit_status = (f'committed to {service}' if response.success
+                                  else f'{service} refused it: {response.status_message}')
+        (self.get_logger().info if self.commit_status.startswith('committed') else self.get_logger().error)(self.commit_status)
+
+    def _on_set_camera_info(self, request: SetCameraInfo.Request, response: SetCameraInfo.Response) -> SetCameraInfo.Response:
+        """Serve a calibration set from outside (a calibration tool, an operator) as camera_info_manager does."""
+        try:
+            _, frame_id, intrinsics, size = intrinsics_from_camera_info(request.camera_info)
+            if intrinsics is None or size[0] <= 0 or size[1] <= 0:
+                raise InvalidInput('the CameraInfo must be calibrated (K set) and give the image size')
+            if self.image_size is not None and tuple(size) != tuple(self.image_size):
+                raise InvalidInput(f'it is for {size[0]}x{size[1]}, the images are {self.image_size[0]}x{self.image_size[1]}')
+        except (InvalidInput, LayoutError) as exc:
+            response.success, response.status_message = False, f'not set: {exc}'
+            return response
+        now = self.get_clock().now().nanoseconds
+        self._serve(intrinsics, tuple(size), now, frame_id or self.frame_id, 'set by set_camera_info')
+        response.success = not self.output_error
+        response.status_message = self.output_error or 'served' + (f' and stored in {self._calibration_path()}'
+                                                                   if self._calibration_path() else '')
+        return response
 
     def destroy_node(self) -> None:
         self.closing = True  # a calibration finishing after this publishes nothing
@@ -291,7 +384,7 @@ class SelfCalibrationNode(Node):
             'rejected_messages': self.rejected_messages, 'dropped_images': self.tracker.dropped, 'source': self.source,
             'lost_messages': self.input_health.lost,
             'internal_errors': self.worker.failures + self.tracker.failures,
-            'serving': served[0] if served else 'uncalibrated',
+            'serving': served[0] if served else 'uncalibrated', 'commit': self.commit_status,
         }
         if session is None:
             problem = self.input_health.problem(self.source)

@@ -37,7 +37,7 @@ LOCALIZER_READ_ONLY = {
     'map_save_path': '/tmp/map.yaml',
 }
 SELFCALIB_DYNAMIC = {'max_relative_std', 'max_focal_variation', 'output_yaml', 'camera_name', 'diagnostic_updater.period',
-                     'hardware_id', 'input_min_rate_hz', 'input_max_rate_hz'}
+                     'hardware_id', 'input_min_rate_hz', 'input_max_rate_hz', 'camera_info_url', 'commit_service'}
 SELFCALIB_READ_ONLY = {
     'source': 'image', 'image_width': 320, 'image_height': 240, 'min_common_tracks': 10, 'keyframe_parallax_px': 5.0,
     'window_keyframes': 4, 'max_tracks_per_frame': 100, 'refine': False, 'features': 'orb', 'max_features': 100, 'match_ratio': 0.7,

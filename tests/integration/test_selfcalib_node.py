@@ -355,3 +355,78 @@ def test_a_publisher_whose_qos_cannot_match_is_reported_not_silent(make_node, rc
         assert status.level == bytes([ERROR]) and 'cannot match (RELIABILITY)' in status.message
     finally:
         node.destroy_node()
+
+
+def test_set_camera_info_is_served_and_stored_at_the_camera_info_url(rclpy_context, tmp_path: Path) -> None:
+    """As camera_info_manager: ~/set_camera_info serves the calibration and writes it to camera_info_url."""
+    from sensor_msgs.srv import SetCameraInfo
+
+    from ici_geometry import Intrinsics
+    from ici_msgs_shim import RclpyBackend, camera_info
+    from ici_msgs_shim.camera_yaml import read_camera_yaml
+
+    node = start_selfcalib(rclpy_context, image_width=640, image_height=480, camera_name='front',
+                           camera_info_url=f'file://{tmp_path}/calib/${{NAME}}.yaml')
+    published = []
+    node.camera_info_publisher.publish = published.append
+    try:
+        given = Intrinsics(812.5, 805.0, 321.0, 238.5)
+        request = SetCameraInfo.Request()
+        request.camera_info = camera_info(RclpyBackend(), 5, 'front_optical', given, (640, 480))
+        response = node._on_set_camera_info(request, SetCameraInfo.Response())
+        assert response.success, response.status_message
+        name, stored, size = read_camera_yaml(tmp_path / 'calib' / 'front.yaml')  # the directory is created
+        assert (name, size) == ('front', (640, 480))
+        assert (stored.fx, stored.fy, stored.u0, stored.v0) == pytest.approx((812.5, 805.0, 321.0, 238.5))
+        assert intrinsics_from_camera_info(published[-1])[2].fx == pytest.approx(812.5)
+        assert node.served[0] == 'set by set_camera_info'
+        request.camera_info = camera_info(RclpyBackend(), 6, 'front_optical', given, (320, 240))
+        refused = node._on_set_camera_info(request, SetCameraInfo.Response())
+        assert not refused.success and 'images are 640x480' in refused.status_message
+        request.camera_info = camera_info(RclpyBackend(), 7, 'front_optical', None, (640, 480))
+        assert not node._on_set_camera_info(request, SetCameraInfo.Response()).success  # uncalibrated
+        assert len(published) == 1
+        from rclpy.parameter import Parameter
+
+        assert not node.set_parameters([Parameter('camera_info_url', value='package://x/cam.yaml')])[0].successful
+    finally:
+        node.destroy_node()
+
+
+def test_an_accepted_calibration_is_committed_to_the_driver(rclpy_context, make_node) -> None:
+    """commit_service: the driver's set_camera_info receives the calibration, as camera_calibration sends it."""
+    from sensor_msgs.srv import SetCameraInfo
+
+    from ici_geometry import Intrinsics
+
+    received = []
+
+    def driver_set_camera_info(request, response):
+        received.append(request.camera_info)
+        response.success, response.status_message = True, 'stored'
+        return response
+
+    driver = make_node('fake_camera')
+    driver.create_service(SetCameraInfo, '/fake_camera/set_camera_info', driver_set_camera_info)
+    node = start_selfcalib(rclpy_context, image_width=640, image_height=480, commit_service='/fake_camera/set_camera_info')
+    absent = start_selfcalib(rclpy_context, image_width=640, image_height=480, commit_service='/nobody/set_camera_info')
+    try:
+        with spinning(rclpy_context, node, driver, absent):
+            deadline = time.monotonic() + 10
+            client = node._commit_clients.get('/fake_camera/set_camera_info')
+            while (client is None or not client.service_is_ready()) and time.monotonic() < deadline:
+                node._commit(Intrinsics(800.0, 790.0, 320.0, 240.0), (640, 480), 1, 'cam')  # creates the client, retries
+                client = node._commit_clients['/fake_camera/set_camera_info']
+                time.sleep(0.05)
+            while not received and time.monotonic() < deadline:
+                time.sleep(0.02)
+            while node.commit_status.startswith('pending') and time.monotonic() < deadline:
+                time.sleep(0.02)
+            absent._commit(Intrinsics(800.0, 790.0, 320.0, 240.0), (640, 480), 1, 'cam')
+        assert received and intrinsics_from_camera_info(received[-1])[2].fx == pytest.approx(800.0)
+        assert received[-1].width == 640 and received[-1].height == 480
+        assert node.commit_status == 'committed to /fake_camera/set_camera_info'
+        assert 'is not available' in absent.commit_status
+    finally:
+        node.destroy_node()
+        absent.destroy_node()
