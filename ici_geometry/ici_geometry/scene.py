@@ -125,20 +125,8 @@ def zoom_sequence(
             u0=float((width - 1) / 2.0 + principal_drift_px * s[k] + rng.normal(0.0, 0.5)),
             v0=float((height - 1) / 2.0 - 0.5 * principal_drift_px * s[k] + rng.normal(0.0, 0.5)),
         )
-        inside, pixels = visible_observations(intrinsics, R, t, landmarks, image_size)
-        true_pixels = pixels[inside]
-        noisy = true_pixels + rng.normal(0.0, noise_px, size=true_pixels.shape)
-        frames.append(
-            SceneFrame(
-                stamp_ns=start_ns + round(k * 1e9 / rate_hz),
-                R=R,
-                t=t,
-                intrinsics=intrinsics,
-                ids=landmark_ids[inside],
-                pixels=noisy,
-                true_pixels=true_pixels,
-            ),
-        )
+        frames.append(observed_frame(start_ns + round(k * 1e9 / rate_hz), R, t, intrinsics, landmark_ids, landmarks,
+                                     image_size, noise_px, rng))
     return SyntheticSequence(
         landmark_ids=landmark_ids,
         landmarks=landmarks,
@@ -147,6 +135,18 @@ def zoom_sequence(
         noise_px=noise_px,
         seed=seed,
     )
+
+
+def observed_frame(stamp_ns: int, R: NDArray[np.float64], t: NDArray[np.float64], intrinsics: Intrinsics,  # noqa: N803
+                   landmark_ids: NDArray[np.uint32], landmarks: NDArray[np.float64], image_size: tuple[int, int],
+                   noise_px: float, rng: np.random.Generator, keep: NDArray[np.bool_] | None = None) -> SceneFrame:
+    """What a tracker reports of ``landmarks`` (those in view, and ``keep``), with Gaussian pixel noise."""
+    inside, pixels = visible_observations(intrinsics, R, t, landmarks, image_size)
+    if keep is not None:
+        inside &= keep
+    true_pixels = pixels[inside]
+    return SceneFrame(stamp_ns=stamp_ns, R=R, t=t, intrinsics=intrinsics, ids=landmark_ids[inside],
+                      pixels=true_pixels + rng.normal(0.0, noise_px, size=true_pixels.shape), true_pixels=true_pixels)
 
 
 @dataclass(frozen=True)
@@ -207,13 +207,9 @@ def walk_sequence(
         fx = focal[k] * (1.0 + rng.normal(0.0, 0.004))
         intrinsics = Intrinsics(float(fx), float(1.02 * fx), float((width - 1) / 2.0 + rng.normal(0.0, 0.5)),
                                 float((height - 1) / 2.0 + rng.normal(0.0, 0.5)))
-        inside, pixels = visible_observations(intrinsics, R, t, landmarks, image_size)
-        inside &= (landmarks - position) @ R[2] < max_depth_m
-        true_pixels = pixels[inside]
-        frames.append(SceneFrame(
-            stamp_ns=start_ns + round(k * 1e9 / rate_hz), R=R, t=t, intrinsics=intrinsics, ids=landmark_ids[inside],
-            pixels=true_pixels + rng.normal(0.0, noise_px, size=true_pixels.shape), true_pixels=true_pixels,
-        ))
+        # a tracker loses features beyond max_depth_m
+        frames.append(observed_frame(start_ns + round(k * 1e9 / rate_hz), R, t, intrinsics, landmark_ids, landmarks,
+                                     image_size, noise_px, rng, keep=(landmarks - position) @ R[2] < max_depth_m))
     return WalkSequence(landmark_ids=landmark_ids, landmarks=landmarks, frames=tuple(frames), image_size=(width, height),
                         noise_px=noise_px, seed=seed, mapped=landmarks[:, 0] < mapped_until_m)
 
