@@ -1,4 +1,6 @@
-"""``ici-bringup [PARAMS.yaml] [--ros-args ...]``: run ici_localizer and ici_selfcalib, each in its own process.
+"""``ici-bringup [PARAMS.yaml] [--namespace NS] [--use-sim-time] [--ros-args ...]``: run both ici nodes.
+
+Each node runs in its own process.
 
 What ``ros2 launch ici_bringup ici.launch.py`` does, where launch is not
 installed. PARAMS.yaml is an ordinary ROS 2 parameters file, handed to each
@@ -8,7 +10,9 @@ The nodes the file names run (both if it has only wildcard sections, or
 with no file, each with its defaults). ROS arguments after ``--ros-args`` reach both
 nodes after the file, so they override it (``-p use_sim_time:=true`` for
 both, ``-p ici_localizer:map_file:=M`` for one - rcl matches that rule only
-without a namespace - and ``-r __ns:=/robot1``).
+without a namespace - and ``-r __ns:=/robot1``). ``--namespace`` and
+``--use-sim-time`` are those two, as the launch file's ``namespace`` and
+``use_sim_time`` arguments (and ``PARAMS.yaml`` its ``params_file``).
 
 Separate processes, not one executor: a self-calibration keeps its process's
 GIL for seconds, which in one process left localization 34-41 % of frames at
@@ -103,20 +107,36 @@ def ros_arguments(argv: list[str]) -> tuple[list[str], list[str]]:
     return argv, []
 
 
+def node_arguments(params: Path | None, namespace: str = '', use_sim_time: bool = False,
+                   ros_args: list[str] | None = None) -> list[str]:
+    """The ROS arguments each node gets: the file, then the flags, then the user's own (which win)."""
+    arguments = ['--ros-args']
+    if params is not None:
+        arguments += ['--params-file', str(params)]
+    if namespace:
+        arguments += ['-r', f'__ns:={namespace if namespace.startswith("/") else "/" + namespace}']
+    if use_sim_time:
+        arguments += ['-p', 'use_sim_time:=true']
+    extra = list(ros_args or [])
+    return arguments + (extra[1:] if extra[:1] == ['--ros-args'] else extra)
+
+
 def main(argv: list[str] | None = None) -> int:
     from ici_msgs_shim.runner import report_failure
 
     own, ros_args = ros_arguments(list(sys.argv[1:] if argv is None else argv))
     parser = argparse.ArgumentParser(prog='ici-bringup', description=__doc__.splitlines()[0])
     parser.add_argument('params', type=Path, nargs='?', help='ROS 2 parameters YAML (default: each node its defaults)')
+    parser.add_argument('--namespace', default='', help='the nodes\' namespace (as -r __ns:=NS)')
+    parser.add_argument('--use-sim-time', action='store_true', help='follow /clock (as -p use_sim_time:=true)')
     args = parser.parse_args(own)
     try:
         names = nodes_to_run(args.params)
     except InvalidInput as exc:
         return report_failure('ici-bringup', exc)
-    file_args = ['--params-file', str(args.params)] if args.params else []
+    arguments = node_arguments(args.params, args.namespace, args.use_sim_time, ros_args)
     children = [
-        subprocess.Popen([sys.executable, '-m', NODES[name], '--ros-args', *file_args, *ros_args],  # noqa: S603
+        subprocess.Popen([sys.executable, '-m', NODES[name], *arguments],  # noqa: S603
                          preexec_fn=_child_setup, env=node_environment())  # noqa: PLW1509 - setpgrp and prctl only
         for name in names
     ]

@@ -81,3 +81,36 @@ def test_each_node_runs_in_its_own_process_and_stops_with_bringup(make_node, rcl
     assert bringup.returncode == 0, err
     left = subprocess.run(['ps', '-o', 'pid=', '--ppid', str(bringup.pid)], capture_output=True, text=True).stdout.split()
     assert left == []
+
+
+def test_namespace_and_sim_time_flags_become_ros_arguments_the_user_can_still_override() -> None:
+    from ici_bringup.bringup import node_arguments
+
+    assert node_arguments(None) == ['--ros-args']
+    assert node_arguments(Path('p.yaml'), 'robot2', True, ['--ros-args', '-p', 'use_sim_time:=false']) == [
+        '--ros-args', '--params-file', 'p.yaml', '-r', '__ns:=/robot2', '-p', 'use_sim_time:=true',
+        '-p', 'use_sim_time:=false']  # rcl applies the last: the user's own argument wins
+
+
+def test_namespace_flag_reaches_the_nodes(make_node, rclpy_context, tmp_path: Path) -> None:
+    params = tmp_path / 'ici.yaml'
+    params.write_text(f'ici_localizer:\n  ros__parameters:\n    map_file: {BAGS / "wadham_map.yaml"}\n')
+    bringup = subprocess.Popen([str(BIN / 'ici-bringup'), str(params), '--namespace', 'robot2', '--use-sim-time'],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    probe = make_node('bringup_flags_probe')
+    try:
+        with spinning(rclpy_context, probe):
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and dict(probe.get_node_names_and_namespaces()).get('ici_localizer') != '/robot2':
+                time.sleep(0.1)
+            names = dict(probe.get_node_names_and_namespaces())
+            # use_sim_time: the node subscribes to /clock, as rclpy does when the parameter is true
+            while time.monotonic() < deadline and not probe.get_subscriptions_info_by_topic('/clock'):
+                time.sleep(0.1)
+            clock_subscribers = {i.node_name for i in probe.get_subscriptions_info_by_topic('/clock')}
+    finally:
+        bringup.send_signal(signal.SIGINT)
+        _, err = bringup.communicate(timeout=30)
+    assert names.get('ici_localizer') == '/robot2', names
+    assert 'ici_localizer' in clock_subscribers, clock_subscribers
+    assert bringup.returncode == 0, err
