@@ -219,31 +219,25 @@ def localize_frame(
     except IciError as exc:  # only the solver's own verdicts; any other exception is a bug and propagates
         return rejected(exc.kind, str(exc), **counts)
     covariances = landmark_map.lookup_covariances(ids) if hasattr(landmark_map, 'lookup_covariances') else None
-    uncertain = None
+    whitened, inflation = None, None
     if covariances is not None and np.any(covariances[estimate.inliers]):
-        uncertain = (points[estimate.inliers], pixels[known][estimate.inliers], covariances[estimate.inliers])
-    if (evidence := evidence_against(estimate, n_known, settings, uncertain)) is not None:
+        inliers = estimate.inliers
+        costs, inflation = landmark_whitened_costs(estimate.R, estimate.t, estimate.intrinsics, points[inliers],
+                                                   pixels[known][inliers], covariances[inliers], settings.pixel_noise_px)
+        whitened = float(costs.sum())
+    if (evidence := evidence_against(estimate, n_known, settings, whitened)) is not None:
         return rejected(*evidence, **counts)
-    if uncertain is not None:
-        estimate = with_landmark_uncertainty(estimate, *uncertain, settings.pixel_noise_px)
+    if inflation is not None:
+        # First order the pose covariance is proportional to the pixel noise variance, and a landmark with
+        # covariance Cov(X) adds J Cov(X) J^T to its pixels' noise: scale by the mean inflation over the
+        # inliers. Exact when every landmark inflates it alike; the errors learned landmarks share are
+        # added by the learner (LandmarkLearner.shared_uncertainty), not here.
+        estimate = replace(estimate, covariance=estimate.covariance * float(np.mean(inflation)))
     return FrameOutcome(estimate, 'pose', '', **counts)
 
 
-def with_landmark_uncertainty(estimate: PoseEstimate, world, pixels, covariances, sigma_px: float) -> PoseEstimate:
-    """The estimate with its covariance scaled for the landmarks' own uncertainty (learned ones).
-
-    First order, the pose covariance is proportional to the pixel noise variance; a landmark with
-    covariance Cov(X) adds J Cov(X) J^T to its pixels' noise. The scale is the mean inflation of
-    the noise variance over the inliers, tr(sigma^2 I + J Cov(X) J^T) / (2 sigma^2): exact when every
-    landmark inflates it alike, and it ignores that learned landmarks share errors (they came from
-    the same frames), so it is a floor, not a bound.
-    """
-    _, inflation = landmark_whitened_costs(estimate.R, estimate.t, estimate.intrinsics, world, pixels, covariances, sigma_px)
-    return replace(estimate, covariance=estimate.covariance * float(np.mean(inflation)))
-
-
 def evidence_against(estimate: PoseEstimate, n_known: int, settings: LocalizerSettings,
-                     uncertain: tuple[NDArray, NDArray, NDArray] | None = None) -> tuple[str, str] | None:
+                     whitened_cost: float | None = None) -> tuple[str, str] | None:
     """(category, reason) if the data do not support ``estimate``, else None.
 
     * convergence: a fit its iteration cap stopped is not at a minimum;
@@ -255,10 +249,10 @@ def evidence_against(estimate: PoseEstimate, n_known: int, settings: LocalizerSe
       chi-square with the fit's dof if the model and the noise level hold; T beyond its 1 - 1e-3
       quantile means the fit does not explain the data (outliers left in, a wrong solution). The
       reprojection errors of the invariant fit are not used: that fit is not their minimum, and at
-      500 dof their few-percent excess alone would fail good frames one time in ten. With
-      ``uncertain`` landmarks (world points, pixels and covariances of the inliers, some learned)
-      the test is on the reprojection residuals whitened by sigma^2 I + J Cov(X) J^T instead
-      (:func:`~ici_localizer.residuals.landmark_whitened_costs`): the fit's own cost knows nothing
+      500 dof their few-percent excess alone would fail good frames one time in ten. When some
+      inliers are uncertain (learned) landmarks, ``whitened_cost`` is the sum over the inliers of the
+      reprojection residuals whitened by sigma^2 I + J Cov(X) J^T
+      (:func:`~ici_localizer.residuals.landmark_whitened_costs`) and the test is on it: the fit's own cost knows nothing
       of the landmarks' errors and would refuse every frame that uses learned ones;
     * intrinsics: positive focal lengths, aspect within 2, and with the image size a focal length
       and principal point a real camera can have (:func:`ici_geometry.implausibility`).
@@ -272,13 +266,12 @@ def evidence_against(estimate: PoseEstimate, n_known: int, settings: LocalizerSe
     if inliers < needed or ratio < settings.min_inlier_ratio:
         return 'too_few_inliers', (f'{inliers} of {n_known} landmarks are inliers ({100 * ratio:.0f}%; need '
                                    f'{needed} and {100 * settings.min_inlier_ratio:.0f}%)')
-    if uncertain is not None:
-        costs, _ = landmark_whitened_costs(estimate.R, estimate.t, estimate.intrinsics, *uncertain, settings.pixel_noise_px)
+    if whitened_cost is not None:
         limit = chi_square_quantile(1.0 - FIT_TEST_SIGNIFICANCE, max(estimate.dof, 1))
-        if estimate.dof >= 3 and costs.sum() > limit:
+        if estimate.dof >= 3 and whitened_cost > limit:
             return 'poor_fit', (f'the reprojection residuals on {inliers} inliers, whitened by pixel_noise_px '
                                 f'{settings.pixel_noise_px:g} and the learned landmarks\' covariances, are more than '
-                                f'they explain (chi-square {costs.sum():.0f} > {limit:.0f}, {estimate.dof} dof)')
+                                f'they explain (chi-square {whitened_cost:.0f} > {limit:.0f}, {estimate.dof} dof)')
     elif not explained_by_noise(estimate.dof * estimate.sigma_px**2, estimate.dof, settings.pixel_noise_px):
         # (with fewer than 3 dof sigma_px is the prior, not an estimate, and there is no test)
         statistic = estimate.dof * estimate.sigma_px**2 / settings.pixel_noise_px**2

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from ici_geometry import rotation_angle_deg
 from ici_geometry.errors import IciError, InvalidInput
 from ici_geometry.least_squares import explained_by_noise
 from ici_localizer.motion import GeneralMotion
@@ -45,13 +46,12 @@ from ici_localizer.structure import (
     StructureState,
     _check_points,
     _kept,
-    _normalized,
     _Observations,
     _per_point_rms,
-    _ray_parallax_deg,
     fit_noise,
     fit_structure,
     linear_triangulation,
+    pixel_parallax_deg,
 )
 
 MAX_REMOVAL_ROUNDS = 3  # of dropping points that do not fit, per adjustment
@@ -181,8 +181,8 @@ class LandmarkLearner:
             return True
         last = self._window[-1]
         moved = float(np.linalg.norm(estimate.camera_center - last.centre))
-        turned = math.degrees(math.acos(float(np.clip((np.trace(estimate.R @ last.R.T) - 1) / 2, -1.0, 1.0))))
-        return moved >= self.options.keyframe_distance_m or turned >= self.options.keyframe_angle_deg
+        return (moved >= self.options.keyframe_distance_m
+                or rotation_angle_deg(estimate.R, last.R) >= self.options.keyframe_angle_deg)
 
     def _problem_points(self):
         """(ids, observations, start positions, held mask) of the window's points: surveyed, learned, candidates."""
@@ -214,10 +214,7 @@ class LandmarkLearner:
             elif pid in self.learned:
                 start[i] = self.learned[pid].position
         # candidates whose rays barely meet have no depth: leave them for later keyframes
-        a, b = _normalized(k, obs.view, obs.pixel)
-        rays = np.einsum('oji,oj->oi', np.array(Rs)[obs.view], np.column_stack([a, b, np.ones_like(a)]))
-        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-        parallax = _ray_parallax_deg(rays, obs.point, obs.n_points)
+        parallax = pixel_parallax_deg(k, Rs, obs)
         keep = held | np.array([pid in self.learned for pid in ids]) | (parallax >= self.options.min_parallax_deg)
         self.counts['candidate_parallax'] += int((~keep).sum())
         if not np.all(keep):

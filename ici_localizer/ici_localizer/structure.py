@@ -261,12 +261,17 @@ def _ray_parallax_deg(rays: NDArray[np.float64], owners: NDArray[np.intp], n_poi
     return parallax
 
 
-def _without_parallax(ids, obs: _Observations, Ks, Rs, min_parallax_deg: float, rejected: dict):
-    """Drop the points whose rays (from the given intrinsics) meet at less than ``min_parallax_deg``."""
-    a, b = _normalized(Ks, obs.view, obs.pixel)
+def pixel_parallax_deg(k: NDArray[np.float64], Rs, obs: _Observations) -> NDArray[np.float64]:
+    """Per point, the largest angle between its rays as the given intrinsics and rotations cast them."""
+    a, b = _normalized(k, obs.view, obs.pixel)
     rays = np.einsum('oji,oj->oi', np.array(Rs)[obs.view], np.column_stack([a, b, np.ones_like(a)]))
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-    parallax = _ray_parallax_deg(rays, obs.point, obs.n_points)
+    return _ray_parallax_deg(rays, obs.point, obs.n_points)
+
+
+def _without_parallax(ids, obs: _Observations, Ks, Rs, min_parallax_deg: float, rejected: dict):
+    """Drop the points whose rays (from the given intrinsics) meet at less than ``min_parallax_deg``."""
+    parallax = pixel_parallax_deg(Ks, Rs, obs)
     keep_points = parallax >= min_parallax_deg
     if np.all(keep_points):
         return ids, obs
