@@ -139,10 +139,8 @@ def map_from_tracks(frames: list[Observations], *, views: int = 10, min_common: 
             learner.lost()
         else:
             estimate = learn_from_frame(learner, estimate, frame.ids, frame.pixels, landmark_map, survey)
-            if learner.changed:
-                learned_ids, learned_points, _ = learner.positions()
-                landmark_map = combined_map(survey, learned_ids, learned_points, learner.total_covariances(learned_ids))
-                learner.changed = False
+            if learner.changed:  # as the node: own covariances (the shared part is added to the poses)
+                landmark_map, learner.changed = combined_map(survey, *learner.positions()), False
             trajectory.append((frame.stamp_ns, estimate.R, estimate.t, (estimate.fx, estimate.fy, estimate.u0, estimate.v0)))
         prior = estimate
         if progress is not None:
