@@ -24,14 +24,16 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import dataclass
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from ici_geometry import quaternion_xyzw_from_rotation
 from ici_geometry.errors import Degenerate, IciError, InvalidInput
-from ici_localizer.frames import LocalizerSettings, localize_frame
+from ici_localizer.frames import FrameOutcome, LocalizerSettings, localize_frame
 from ici_localizer.learning import LandmarkLearner, LearningOptions, learn_from_frame
 from ici_localizer.pose_and_structure import Reconstruction, pose_and_structure
 from ici_msgs_shim import LandmarkMap, Observations, combined_map, observations_from_cloud, save_landmark_map
@@ -99,6 +101,31 @@ def bootstrap_frames(frames: list[Observations], views: int, min_common: int) ->
                        'lower --views or --min-common')
 
 
+def localize_and_learn(frames: Iterable, survey: LandmarkMap, learner: LandmarkLearner | None,
+                       settings: LocalizerSettings, rng: np.random.Generator | None = None) -> Iterator[tuple[Any, FrameOutcome]]:
+    """Localize each frame against the survey and what ``learner`` has learned, and feed it: (frame, outcome).
+
+    The loop of this tool, bench/learning.py and the tests; the node takes the same steps per message.
+    ``frames``: objects with ``ids`` and finite ``pixels``; ``learner`` None localizes against the survey
+    alone. The outcome's estimate carries the learned landmarks' common error
+    (:func:`~ici_localizer.learning.learn_from_frame`); the map is rebuilt, with the learned landmarks'
+    own covariances as the node has them, whenever the learner changed.
+    """
+    rng = np.random.default_rng(0) if rng is None else rng
+    prior, landmark_map = None, survey
+    for frame in frames:
+        outcome = localize_frame(frame.ids, frame.pixels, landmark_map, settings, rng, prior)
+        if learner is not None and outcome.estimate is None:
+            learner.lost()
+        elif learner is not None:
+            estimate = learn_from_frame(learner, outcome.estimate, frame.ids, frame.pixels, landmark_map, survey)
+            outcome = replace(outcome, estimate=estimate)
+            if learner.changed:
+                landmark_map, learner.changed = combined_map(survey, *learner.positions()), False
+        prior = outcome.estimate
+        yield frame, outcome
+
+
 def map_from_tracks(frames: list[Observations], *, views: int = 10, min_common: int = 20,
                     known_distance: tuple[int, int, float] | None = None, sigma_px: float = 1.0,
                     ransac_threshold_px: float = 3.0, max_relative_sigma: float = MAX_RELATIVE_SIGMA,
@@ -131,18 +158,10 @@ def map_from_tracks(frames: list[Observations], *, views: int = 10, min_common: 
         pixel_noise_px=sigma_px, keyframe_distance_m=depth / DEPTH_PER_KEYFRAME, max_sigma_m=depth / DEPTH_PER_SIGMA)
     learner = LandmarkLearner(options)
     settings = LocalizerSettings(ransac_threshold_px=ransac_threshold_px, pixel_noise_px=sigma_px)
-    rng, prior, landmark_map, trajectory = np.random.default_rng(0), None, survey, []
-    for index, frame in enumerate(frames):
-        outcome = localize_frame(frame.ids, frame.pixels, landmark_map, settings, rng, prior)
-        estimate = outcome.estimate
-        if estimate is None:
-            learner.lost()
-        else:
-            estimate = learn_from_frame(learner, estimate, frame.ids, frame.pixels, landmark_map, survey)
-            if learner.changed:  # as the node: own covariances (the shared part is added to the poses)
-                landmark_map, learner.changed = combined_map(survey, *learner.positions()), False
+    trajectory = []
+    for index, (frame, outcome) in enumerate(localize_and_learn(frames, survey, learner, settings)):
+        if (estimate := outcome.estimate) is not None:
             trajectory.append((frame.stamp_ns, estimate.R, estimate.t, (estimate.fx, estimate.fy, estimate.u0, estimate.v0)))
-        prior = estimate
         if progress is not None:
             progress(index + 1, len(frames), len(trajectory), len(learner.learned))
     learned_ids, learned_points, _ = learner.positions()

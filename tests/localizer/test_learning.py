@@ -11,26 +11,18 @@ import numpy as np
 import pytest
 
 from ici_geometry.scene import walk_sequence
-from ici_localizer.frames import LocalizerSettings, localize_frame
-from ici_localizer.learning import LandmarkLearner, LearningOptions, learn_from_frame
+from ici_localizer.frames import LocalizerSettings
+from ici_localizer.learning import LandmarkLearner, LearningOptions
+from ici_localizer.map_from_bag import localize_and_learn
 from ici_localizer.structure import StructureProblem, StructureState, _Observations, fit_structure
-from ici_msgs_shim import LandmarkMap, combined_map
+from ici_msgs_shim import LandmarkMap
 
 
 def walk(learner: LandmarkLearner, seq, frames: int):
     """The node's loop: localize against the survey plus what was learned, feed the learner."""
     survey = LandmarkMap.create('map', seq.landmark_ids[seq.mapped], seq.landmarks[seq.mapped])
-    settings = LocalizerSettings(pixel_noise_px=0.5)
-    landmark_map, outcomes = survey, []
-    for frame in seq.frames[:frames]:
-        outcome = localize_frame(frame.ids, frame.pixels, landmark_map, settings)
-        outcomes.append(outcome)
-        if outcome.estimate is None:
-            learner.lost()
-            continue
-        learn_from_frame(learner, outcome.estimate, frame.ids, frame.pixels, landmark_map, survey)
-        landmark_map = combined_map(survey, *learner.positions())
-    return outcomes
+    steps = localize_and_learn(seq.frames[:frames], survey, learner, LocalizerSettings(pixel_noise_px=0.5))
+    return [outcome for _, outcome in steps]
 
 
 def test_noise_free_walk_learns_the_true_landmarks_and_localizes_past_the_map() -> None:
