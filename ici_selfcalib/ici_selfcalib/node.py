@@ -43,7 +43,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from sensor_msgs.srv import SetCameraInfo
 from std_srvs.srv import Trigger
 
-from ici_geometry import Intrinsics
+from ici_geometry import Intrinsics, implausibility
 from ici_geometry.errors import InvalidInput
 from ici_msgs_shim import LayoutError, RclpyBackend, camera_info, intrinsics_from_camera_info, observations_from_cloud
 from ici_msgs_shim.camera_yaml import read_camera_yaml, resolve_camera_info_url, write_camera_yaml
@@ -348,6 +348,8 @@ class SelfCalibrationNode(Node):
                 raise InvalidInput('the CameraInfo must be calibrated (K set) and give the image size')
             if self.image_size is not None and tuple(size) != tuple(self.image_size):
                 raise InvalidInput(f'it is for {size[0]}x{size[1]}, the images are {self.image_size[0]}x{self.image_size[1]}')
+            if (reason := implausibility(intrinsics, tuple(size))) is not None:
+                raise InvalidInput(f'no camera has these intrinsics: {reason}')
         except (InvalidInput, LayoutError) as exc:
             response.success, response.status_message = False, f'not set: {exc}'
             return response

@@ -385,6 +385,12 @@ def test_set_camera_info_is_served_and_stored_at_the_camera_info_url(rclpy_conte
         assert not refused.success and 'images are 640x480' in refused.status_message
         request.camera_info = camera_info(RclpyBackend(), 7, 'front_optical', None, (640, 480))
         assert not node._on_set_camera_info(request, SetCameraInfo.Response()).success  # uncalibrated
+        for garbage in ([-812.5, 0, 321, 0, 805, 238.5, 0, 0, 1], [1e300, 0, 321, 0, 1e300, 238.5, 0, 0, 1],
+                        [812.5, 0, 5e4, 0, 805, 238.5, 0, 0, 1], [float('nan')] * 9):
+            request.camera_info = camera_info(RclpyBackend(), 8, 'front_optical', given, (640, 480))
+            request.camera_info.k = [float(v) for v in garbage]
+            refused = node._on_set_camera_info(request, SetCameraInfo.Response())
+            assert not refused.success and refused.status_message.startswith('not set'), garbage
         assert len(published) == 1
         from rclpy.parameter import Parameter
 
