@@ -21,6 +21,7 @@ setup(
     python_requires='>=3.11',
     entry_points={'console_scripts': [
         'ici_localizer = ici_localizer.node:main',
+        'ici_localizer_managed = ici_localizer.managed:main',
         'ici-pose-report = ici_localizer.report:main',
         'ici-map-from-bag = ici_localizer.map_from_bag:main',
     ]},

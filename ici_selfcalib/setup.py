@@ -19,5 +19,8 @@ setup(
     description='Camera intrinsics from fundamental matrices (simplified Kruppa equations from the SVD of F), published as CameraInfo.',
     license='Apache-2.0',
     python_requires='>=3.11',
-    entry_points={'console_scripts': ['ici_selfcalib = ici_selfcalib.node:main']},
+    entry_points={'console_scripts': [
+        'ici_selfcalib = ici_selfcalib.node:main',
+        'ici_selfcalib_managed = ici_selfcalib.managed:main',
+    ]},
 )

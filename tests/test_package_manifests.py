@@ -36,7 +36,8 @@ ROSDEP_KEYS = {
 # ROS packages whose Python module has the package's name
 ROS_PACKAGES = {
     'rclpy', 'launch', 'launch_ros', 'ament_index_python', 'rcl_interfaces', 'builtin_interfaces', 'std_msgs',
-    'sensor_msgs', 'geometry_msgs', 'diagnostic_msgs', 'std_srvs', 'rosgraph_msgs', 'visualization_msgs', *PACKAGES,
+    'sensor_msgs', 'geometry_msgs', 'diagnostic_msgs', 'std_srvs', 'rosgraph_msgs', 'visualization_msgs', 'lifecycle_msgs',
+    *PACKAGES,
 }
 
 

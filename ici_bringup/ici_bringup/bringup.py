@@ -1,4 +1,4 @@
-"""``ici-bringup [PARAMS.yaml] [--namespace NS] [--use-sim-time] [--ros-args ...]``: run both ici nodes.
+"""``ici-bringup [PARAMS.yaml] [--namespace NS] [--use-sim-time] [--managed] [--ros-args ...]``: run both ici nodes.
 
 Each node runs in its own process.
 
@@ -19,6 +19,15 @@ GIL for seconds, which in one process left localization 34-41 % of frames at
 30 Hz (p99 1.2 s). Ctrl-C or SIGTERM stops both; when either node exits the
 other is stopped too, and the exit status is the first failure's (2 for a bad
 parameter, whose one-line reason the node prints).
+
+``--managed`` runs the managed variants (``ici_localizer_managed``,
+``ici_selfcalib_managed``) and drives them as a lifecycle manager does
+(:mod:`ici_bringup.managed`): configure both, then activate both, through each
+node's ``change_state`` service (waiting up to ``--timeout`` seconds for the
+services and for each transition); a refusal is one line, ``ici-bringup:
+error: NODE: configure failed: REASON``, and exit status 2, the other node
+stopped. Ctrl-C or SIGTERM deactivates, cleans up and shuts down the nodes,
+then signals them as above.
 """
 
 from __future__ import annotations
@@ -33,10 +42,12 @@ from typing import Any
 
 import yaml
 
+from ici_bringup.managed import MANAGED_NODES, LifecycleDriver, TransitionFailed
 from ici_geometry.errors import InvalidInput
 
 NODES = {'ici_localizer': 'ici_localizer.node', 'ici_selfcalib': 'ici_selfcalib.node'}
 WILDCARDS = {'*', '**'}
+STOP_TIMEOUT_S = 10.0  # per transition of the managed stop, before the signal takes over
 
 
 def node_paths(document: Any, prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
@@ -129,14 +140,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('params', type=Path, nargs='?', help='ROS 2 parameters YAML (default: each node its defaults)')
     parser.add_argument('--namespace', default='', help='the nodes\' namespace (as -r __ns:=NS)')
     parser.add_argument('--use-sim-time', action='store_true', help='follow /clock (as -p use_sim_time:=true)')
+    parser.add_argument('--managed', action='store_true',
+                        help='run the managed (lifecycle) nodes and take them through configure and activate')
+    parser.add_argument('--timeout', type=float, default=120.0, metavar='SECONDS',
+                        help="with --managed: how long to wait for each node's lifecycle services and each transition")
     args = parser.parse_args(own)
     try:
         names = nodes_to_run(args.params)
     except InvalidInput as exc:
         return report_failure('ici-bringup', exc)
     arguments = node_arguments(args.params, args.namespace, args.use_sim_time, ros_args)
+    driver = None
+    if args.managed:  # before the nodes start: malformed ROS arguments are one line, bringup's
+        try:
+            driver = LifecycleDriver(['ici-bringup', *arguments], names)
+        except Exception as exc:  # noqa: BLE001 - rcl's argument and initialisation errors
+            return report_failure('ici-bringup', exc)
+    modules = MANAGED_NODES if args.managed else NODES
     children = [
-        subprocess.Popen([sys.executable, '-m', NODES[name], *arguments],  # noqa: S603
+        subprocess.Popen([sys.executable, '-m', modules[name], *arguments],  # noqa: S603
                          preexec_fn=_child_setup, env=node_environment())  # noqa: PLW1509 - setpgrp and prctl only
         for name in names
     ]
@@ -145,11 +167,24 @@ def main(argv: list[str] | None = None) -> int:
     def on_signal(signum, _frame):
         stop.append(signum)
 
+    def stopping() -> bool:  # asked to stop, or a node exited
+        return bool(stop) or any(child.poll() is not None for child in children)
+
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    status = 0
     try:
-        while not stop and all(child.poll() is None for child in children):
+        if driver is not None:
+            try:
+                driver.bring_up(args.timeout, stopping)
+            except TransitionFailed as exc:
+                status = report_failure('ici-bringup', exc)
+        while not status and not stopping():
             time.sleep(0.1)
     finally:
+        if driver is not None:  # the lifecycle's way down first; a second Ctrl-C skips to the signal
+            running = [name for name, child in zip(names, children, strict=True) if child.poll() is None]
+            driver.stop(running, STOP_TIMEOUT_S, lambda: len(stop) > 1)
+            driver.close()
         for child in children:
             if child.poll() is None:
                 child.send_signal(signal.SIGINT)  # the nodes shut down as on Ctrl-C
@@ -165,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     # stopped as asked: a clean exit, killed by the SIGINT, or interrupted during its start-up (runner: 130)
     stopped = (0, -signal.SIGINT, 128 + signal.SIGINT)
     failures = [child.returncode for child in children if child.returncode not in stopped]
-    return failures[0] if failures else 0
+    return status or (failures[0] if failures else 0)
 
 
 if __name__ == '__main__':

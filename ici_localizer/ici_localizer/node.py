@@ -37,7 +37,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, PointCloud2
@@ -65,6 +64,7 @@ from ici_msgs_shim import (
     save_landmark_map,
 )
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN
+from ici_msgs_shim.lifecycle import ConfiguredNode
 from ici_msgs_shim.markers import frustum_marker, landmark_markers
 from ici_msgs_shim.node_parameters import DiagnosticsTimer, descriptor
 from ici_msgs_shim.poses import pose_with_covariance_stamped
@@ -74,15 +74,18 @@ from ici_msgs_shim.runner import run_node
 BACKEND = RclpyBackend()
 
 
-class LocalizerNode(Node):
+class LocalizerNode(ConfiguredNode):
     """Every parameter is validated when set; each accepted change takes effect from the next frame.
 
     ``landmarks_reliable`` and ``landmarks_queue_depth`` shape the subscription
-    and are read-only (a change is refused, not ignored).
+    and are read-only (a change is refused, not ignored). The managed variant is
+    :class:`ici_localizer.managed.ManagedLocalizerNode`; both run the steps below
+    (:mod:`ici_msgs_shim.lifecycle`).
     """
 
-    def __init__(self, **node_options: Any) -> None:
-        super().__init__('ici_localizer', **node_options)
+    NODE_NAME = 'ici_localizer'
+
+    def _declare_parameters(self) -> None:
         P = ParameterType
         self.declare_parameter('map_file', '', descriptor('landmark map YAML; empty: the latched landmark_map topic', P.PARAMETER_STRING))
         self.declare_parameter('map_frame', '', descriptor("frame_id of published poses; empty: the map's own frame_id",
@@ -124,7 +127,10 @@ class LocalizerNode(Node):
             'publish ~/landmark_markers (the map: surveyed and learned) and ~/camera_marker (the frustum) for RViz',
             P.PARAMETER_BOOL))
         self._declare_learning_parameters()
+        DiagnosticsTimer.declare_parameters(self)
 
+    def _configure(self) -> None:
+        """Settings, the map, the kernels, then the topics, services, diagnostics and parameter callbacks."""
         self.stats = LocalizerStats()
         self._camera_info_intrinsics: tuple[float, float, float, float] | None = None  # latest calibrated camera_info
         self._rng = np.random.default_rng(self.get_parameter('ransac_seed').value)
@@ -137,15 +143,15 @@ class LocalizerNode(Node):
         self._prior = None  # the previous frame's pose while frames keep being posed (tracking)
         self._compile_kernels()
 
-        self.pose_publisher = self.create_publisher(PoseStamped, 'pose', to_rclpy(RELIABLE),
-                                                    qos_overriding_options=overridable())
-        self.covariance_publisher = self.create_publisher(PoseWithCovarianceStamped, 'pose_with_covariance', to_rclpy(RELIABLE),
-                                                          qos_overriding_options=overridable())
-        self.camera_info_publisher = self.create_publisher(CameraInfo, 'estimated_camera_info', to_rclpy(RELIABLE),
-                                                            qos_overriding_options=overridable())
-        self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.landmark_markers_publisher = self.create_publisher(MarkerArray, '~/landmark_markers', to_rclpy(LATCHED))
-        self.camera_marker_publisher = self.create_publisher(Marker, '~/camera_marker', to_rclpy(RELIABLE))
+        output = self.create_output_publisher  # silent while a managed node is inactive
+        self.pose_publisher = output(PoseStamped, 'pose', to_rclpy(RELIABLE), qos_overriding_options=overridable())
+        self.covariance_publisher = output(PoseWithCovarianceStamped, 'pose_with_covariance', to_rclpy(RELIABLE),
+                                           qos_overriding_options=overridable())
+        self.camera_info_publisher = output(CameraInfo, 'estimated_camera_info', to_rclpy(RELIABLE),
+                                            qos_overriding_options=overridable())
+        self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)  # also while inactive
+        self.landmark_markers_publisher = output(MarkerArray, '~/landmark_markers', to_rclpy(LATCHED))
+        self.camera_marker_publisher = output(Marker, '~/camera_marker', to_rclpy(RELIABLE))
         self._markers_for: LandmarkMap | None = None  # the map the latched markers show
         # raw: decode inside the callback, so a payload that is not a PointCloud2 is a counted rejection
         landmarks_qos = QosSpec(
@@ -161,9 +167,18 @@ class LocalizerNode(Node):
         self.create_subscription(CameraInfo, 'camera_info', self._on_camera_info, to_rclpy(SENSOR_DATA), raw=True)
         self._last_estimate = None
         self._start_learning()
-        self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics, input_topic='landmarks')
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
+        self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics, input_topic='landmarks', activity=self.activity)
+        self.add_parameter_callbacks(self._validate_parameters, self._apply_parameters)
+
+    def _release(self) -> None:
+        """Save the learned map to map_save_path (at shutdown, and when a managed node is cleaned up)."""
+        if self.get_parameter('learn_landmarks').value and self.get_parameter('map_save_path').value:
+            self._save_map()
+
+    def _forget(self) -> None:
+        """The maps, the learner and the tracked pose (the next configure starts afresh)."""
+        self._file_map = self._topic_map = self._learned_map = self._learned_from = None
+        self.learner, self._prior, self._last_estimate, self._markers_for = None, None, None, None
 
     # --- learning landmarks (Sec. 5) ----------------------------------------------
     def _declare_learning_parameters(self) -> None:
@@ -199,7 +214,7 @@ class LocalizerNode(Node):
             max_sigma_m=value('learn_max_sigma_m').value, window=value('learn_window').value,
             keyframe_distance_m=value('learn_keyframe_distance_m').value, pixel_noise_px=self.settings.pixel_noise_px,
         ).validate()
-        self.learned_map_publisher = self.create_publisher(PointCloud2, '~/landmark_map', to_rclpy(LATCHED))
+        self.learned_map_publisher = self.create_output_publisher(PointCloud2, '~/landmark_map', to_rclpy(LATCHED))
         self.create_service(Trigger, '~/save_map', self._on_save_map)
         self.get_logger().info('learning landmarks that are not in the map'
                                + (f'; the map is saved to {value("map_save_path").value}' if value('map_save_path').value else ''))
@@ -252,11 +267,6 @@ class LocalizerNode(Node):
         message = f'saved {len(saved)} landmarks ({len(ids)} learned) to {path}'
         self.get_logger().info(message)
         return True, message
-
-    def destroy_node(self) -> None:
-        if self.get_parameter('learn_landmarks').value and self.get_parameter('map_save_path').value:
-            self._save_map()
-        super().destroy_node()
 
     def _compile_kernels(self) -> None:
         """Compile or load the numba kernels before subscribing, so the first frame is not seconds late."""
@@ -374,10 +384,14 @@ class LocalizerNode(Node):
                 self.get_logger().warning(f'ignoring camera_info: {exc}', throttle_duration_sec=10.0)
 
     def _on_landmarks_with_info(self, data: bytes, info: dict) -> None:
-        """The subscription's callback: sequence gaps count skipped frames, the source time gives latency."""
+        """The subscription's callback: sequence gaps count skipped frames, the source time gives latency.
+
+        The map and camera_info are taken in any state; frames only while active (else counted as dropped).
+        """
         self.landmarks_health.saw(info)
         self.diagnostics.saw_input()
-        self._on_landmarks(data, info.get('source_timestamp'))
+        if self.activity.admit():
+            self._on_landmarks(data, info.get('source_timestamp'))
 
     def _on_landmarks(self, data: bytes, source_ns: int | None = None) -> None:
         try:

@@ -10,9 +10,12 @@ refused, never accepted and then dropped.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+if TYPE_CHECKING:
+    from ici_msgs_shim.lifecycle import Activity
 
 DIAGNOSTICS_PERIOD_PARAMETER = 'diagnostic_updater.period'  # diagnostic_updater's name
 # a zero period would make the timer fire continuously (one core at 100 %); an hour is plenty slow
@@ -47,10 +50,10 @@ class DiagnosticsTimer:
     A change of any of them takes effect at once.
     """
 
-    def __init__(self, node: Any, callback: Any, default_s: float = 1.0, input_topic: str = '') -> None:
+    @staticmethod
+    def declare_parameters(node: Any, default_s: float = 1.0) -> None:
+        """Declare the diagnostics parameters (in the node's constructor, before the timer is made)."""
         from rcl_interfaces.msg import ParameterType
-
-        from ici_msgs_shim.diagnostics import FrequencyStatus
 
         node.declare_parameter(
             DIAGNOSTICS_PERIOD_PARAMETER, default_s,
@@ -63,7 +66,13 @@ class DiagnosticsTimer:
             node.declare_parameter(name, 0.0, descriptor(
                 f'{bound} expected rate of the input topic for its frequency status (0: unbounded)',
                 ParameterType.PARAMETER_DOUBLE, floating=(0.0, 1e6)))
-        self.node, self.input_topic, self.camera_frame = node, input_topic, ''
+
+    def __init__(self, node: Any, callback: Any, input_topic: str = '', activity: Activity | None = None) -> None:
+        """The timer, from the parameters :meth:`declare_parameters` declared; ``activity`` (the node's)
+        turns the task's status into 'inactive' while a managed node is inactive."""
+        from ici_msgs_shim.diagnostics import FrequencyStatus
+
+        self.node, self.input_topic, self.camera_frame, self.activity = node, input_topic, '', activity
         self.input = FrequencyStatus(node.get_parameter('input_min_rate_hz').value, node.get_parameter('input_max_rate_hz').value)
         self.timer = node.create_timer(node.get_parameter(DIAGNOSTICS_PERIOD_PARAMETER).value, callback)
 
@@ -84,6 +93,9 @@ class DiagnosticsTimer:
         name = self.node.get_fully_qualified_name()
         hardware_id = self.node.get_parameter('hardware_id').value or self.camera_frame
         topic = self.node.resolve_topic_name(self.input_topic) if self.input_topic else 'input'
+        if self.activity is not None:  # a managed node's state, and what it dropped while inactive
+            level, message = self.activity.status(level, message, topic)
+            values = {**values, **self.activity.values()}
         return diagnostic_statuses(backend, stamp_ns, [
             diagnostic_status(backend, f'{name}: {task}', level, message, values, hardware_id),
             diagnostic_status(backend, f'{name}: {topic} topic status', *self.input.report(), hardware_id),

@@ -20,6 +20,7 @@ from contextlib import contextmanager
 from typing import Any
 
 STARTUP_FAILURE = 2  # exit status of a program that could not start, as for a bad command-line option
+INTERRUPTED = 130  # exit status of a program stopped by Ctrl-C (SIGINT) before it ran, as shells report it
 
 
 def split_command_line(argv: Sequence[str] | None = None) -> tuple[list[str], list[str]]:
@@ -85,6 +86,11 @@ def spin_until_shutdown(nodes: Sequence[Any], *, threads: int = 1) -> None:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # a callback that was running when Ctrl-C shut the context down (e.g. a managed node's
+        # configure) fails on the dead context: that is the shutdown, not an error of its own
+        if all(node.context.ok() for node in nodes):
+            raise
     finally:
         executor.shutdown()
         for node in nodes:
@@ -120,15 +126,43 @@ def run_nodes(
                 for factory in factories:
                     nodes.append(factory())
             except Exception as exc:  # noqa: BLE001 - any start-up failure is reported in one line, never a traceback
+                if _interrupted():
+                    return _destroy_quietly(nodes)
                 for node in nodes:
                     node.destroy_node()
                 return report_failure(program, exc)
+            if _interrupted():
+                return _destroy_quietly(nodes)
             spin_until_shutdown(nodes, threads=threads)
     except KeyboardInterrupt:
-        return 130
+        return INTERRUPTED
     except Exception as exc:  # noqa: BLE001 - malformed --ros-args and rcl initialisation errors
         return report_failure(program, exc)
     return 0
+
+
+def _interrupted() -> bool:
+    """Whether Ctrl-C shut the context down during the start-up.
+
+    rclpy's SIGINT handler shuts the context down and then raises
+    KeyboardInterrupt, which a native callback can swallow (llvmlite's, while the
+    localizer loads its numba kernels): the constructor then goes on and fails on
+    the dead context, or ends with a node that can never spin. Either way the
+    start was interrupted, not refused.
+    """
+    import rclpy
+
+    return not rclpy.ok()
+
+
+def _destroy_quietly(nodes: Sequence[Any]) -> int:
+    """Destroy the nodes of an interrupted start-up (the context is gone: errors are its echo); status 130."""
+    for node in nodes:
+        try:
+            node.destroy_node()
+        except Exception:  # noqa: BLE001, S112 - nothing to report: the user stopped the program
+            continue
+    return INTERRUPTED
 
 
 def run_node(factory: Callable[[], Any], program: str, argv: Sequence[str] | None = None, description: str = '') -> int:

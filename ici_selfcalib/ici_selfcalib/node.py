@@ -37,7 +37,6 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterType, SetParametersResult
-from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from sensor_msgs.srv import SetCameraInfo
@@ -49,6 +48,7 @@ from ici_msgs_shim import LayoutError, RclpyBackend, camera_info, intrinsics_fro
 from ici_msgs_shim.camera_yaml import read_camera_yaml, resolve_camera_info_url, write_camera_yaml
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN
 from ici_msgs_shim.images import image_from_msg
+from ici_msgs_shim.lifecycle import ConfiguredNode
 from ici_msgs_shim.node_parameters import DiagnosticsTimer, descriptor
 from ici_msgs_shim.qos import LATCHED, QosSpec, SubscriptionHealth, overridable, to_rclpy
 from ici_msgs_shim.runner import run_node
@@ -58,14 +58,17 @@ from ici_selfcalib.worker import LatestWorker
 BACKEND = RclpyBackend()
 
 
-class SelfCalibrationNode(Node):
+class SelfCalibrationNode(ConfiguredNode):
     """Parameters that shape the session (source, image size, keyframe selection, features, QoS) are
     read-only: a change is refused. ``max_relative_std``, ``max_focal_variation``, ``output_yaml``,
     ``camera_name`` and ``diagnostic_updater.period`` apply from the next calibration or diagnostics message.
+    The managed variant is :class:`ici_selfcalib.managed.ManagedSelfCalibrationNode`; both run the steps
+    below (:mod:`ici_msgs_shim.lifecycle`).
     """
 
-    def __init__(self, **node_options: Any) -> None:
-        super().__init__('ici_selfcalib', **node_options)
+    NODE_NAME = 'ici_selfcalib'
+
+    def _declare_parameters(self) -> None:
         P = ParameterType
 
         def fixed(name, default, description, kind, **ranges):
@@ -103,6 +106,11 @@ class SelfCalibrationNode(Node):
             'refuse a calibration when per-keyframe focal lengths of a free fit differ by more than this fraction '
             '(and beyond their noise): the camera zooms; 0 refuses any significant change', P.PARAMETER_DOUBLE,
             floating=(0.0, 1.0)))
+        DiagnosticsTimer.declare_parameters(self)
+
+    def _configure(self) -> None:
+        """Validation, the session, topics, services and diagnostics, then the worker threads (last: nothing
+        after them can fail, so a refused configuration leaves no thread behind)."""
         self.source = self.get_parameter('source').value
         if self.source not in ('landmarks', 'image'):
             raise InvalidInput(f"source must be 'landmarks' or 'image', got {self.source!r}")
@@ -122,8 +130,9 @@ class SelfCalibrationNode(Node):
         self.served: tuple[str, Intrinsics] | None = None  # (where from, intrinsics) of the latched camera_info
         self.lock = threading.Lock()  # the session is shared with the workers
         self.closing = False
-        self.camera_info_publisher = self.create_publisher(CameraInfo, 'camera_info', to_rclpy(LATCHED),
-                                                           qos_overriding_options=overridable())
+        self._latest_camera_info: Any = None  # the latched output's latest message (republished on activation)
+        self.camera_info_publisher = self.create_output_publisher(CameraInfo, 'camera_info', to_rclpy(LATCHED),
+                                                                  qos_overriding_options=overridable())
         self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.input_health = SubscriptionHealth()  # lost (fragmented best-effort) messages, QoS mismatches
         if self.source == 'landmarks':
@@ -141,14 +150,34 @@ class SelfCalibrationNode(Node):
         self.create_service(SetCameraInfo, '~/set_camera_info', self._on_set_camera_info)
         self._commit_clients: dict[str, Any] = {}
         self.commit_status = 'off'  # the last commit to the driver: off, pending, committed, or why it failed
-        self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics, input_topic=self.source)
+        self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics, input_topic=self.source, activity=self.activity)
+        self.add_parameter_callbacks(self._validate_parameters, self._apply_parameters)
+        if self.image_size is not None:
+            self._serve_saved_calibration(self.image_size)
         self.worker = LatestWorker(self._calibrate_once, 'ici_selfcalib_calibration')
         # SIFT on 12 MP takes seconds: images wait here, image_queue_depth of them, the oldest dropped first
         self.tracker = LatestWorker(self._track_image, 'ici_selfcalib_features', self.get_parameter('image_queue_depth').value)
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
-        if self.image_size is not None:
-            self._serve_saved_calibration(self.image_size)
+
+    def _release(self) -> None:
+        """Stop the workers: a calibration finishing after this publishes nothing."""
+        self.closing = True
+        self.tracker.stop()
+        self.worker.stop()
+
+    def _forget(self) -> None:
+        """The session, its keyframes and the calibration served (the next configure starts afresh)."""
+        with self.lock:
+            self.session, self.image_size, self.served, self._latest_camera_info = None, None, None, None
+        self._commit_clients = {}
+
+    def _activated(self) -> None:
+        """Publish the latched camera_info withheld while inactive (e.g. the saved calibration served at configure)."""
+        if self._latest_camera_info is not None:
+            self.camera_info_publisher.publish(self._latest_camera_info)
+
+    def _publish_camera_info(self, msg: Any) -> None:
+        self._latest_camera_info = msg
+        self.camera_info_publisher.publish(msg)
 
     def _validate_parameters(self, parameters: list[Any]) -> SetParametersResult:
         for p in parameters:
@@ -207,8 +236,7 @@ class SelfCalibrationNode(Node):
             self.get_logger().warning(f'not serving {output}: it is for {size[0]}x{size[1]}, the images are '
                                       f'{image_size[0]}x{image_size[1]}')
             return
-        self.camera_info_publisher.publish(camera_info(BACKEND, self.get_clock().now().nanoseconds, self.frame_id,
-                                                       intrinsics, image_size))
+        self._publish_camera_info(camera_info(BACKEND, self.get_clock().now().nanoseconds, self.frame_id, intrinsics, image_size))
         self.served = (f'saved in {output}', intrinsics)
         self.get_logger().info(f'serving the calibration saved in {output} until a new one is made')
 
@@ -220,6 +248,8 @@ class SelfCalibrationNode(Node):
 
     def _on_landmarks(self, data: bytes) -> None:
         self.diagnostics.saw_input()
+        if not self.activity.admit():  # a managed node while inactive: counted, not processed
+            return
         try:
             observations = observations_from_cloud(deserialize_message(data, PointCloud2))
         except Exception as exc:  # noqa: BLE001 - bad layouts (LayoutError) and undecodable bytes alike are counted
@@ -235,6 +265,8 @@ class SelfCalibrationNode(Node):
     def _on_image(self, data: bytes) -> None:
         """Decode and check on the executor; features are tracked on the tracker thread (newest image wins)."""
         self.diagnostics.saw_input()
+        if not self.activity.admit():
+            return
         try:
             image = image_from_msg(deserialize_message(data, Image))
         except Exception as exc:  # noqa: BLE001 - bad layouts (ImageLayoutError) and undecodable bytes alike
@@ -295,7 +327,7 @@ class SelfCalibrationNode(Node):
 
     def _serve(self, intrinsics: Intrinsics, size: tuple[int, int], stamp_ns: int, frame_id: str, source: str) -> None:
         """Publish a calibration (latched), remember it, and write it where calibrations are kept."""
-        self.camera_info_publisher.publish(camera_info(BACKEND, stamp_ns, frame_id, intrinsics, size))
+        self._publish_camera_info(camera_info(BACKEND, stamp_ns, frame_id, intrinsics, size))
         self.served = (source, intrinsics)
         try:
             output = self._calibration_path()
@@ -360,12 +392,6 @@ class SelfCalibrationNode(Node):
                                                                    if self._calibration_path() else '')
         return response
 
-    def destroy_node(self) -> None:
-        self.closing = True  # a calibration finishing after this publishes nothing
-        self.tracker.stop()
-        self.worker.stop()
-        super().destroy_node()
-
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         """The lens changed: forget the keyframes (and for images, their size); serve 'uncalibrated'."""
         with self.lock:
@@ -375,7 +401,7 @@ class SelfCalibrationNode(Node):
                     self.session, self.image_size = None, None
             size = self.image_size or (0, 0)
             self.served = None
-        self.camera_info_publisher.publish(camera_info(BACKEND, self.get_clock().now().nanoseconds, self.frame_id, None, size))
+        self._publish_camera_info(camera_info(BACKEND, self.get_clock().now().nanoseconds, self.frame_id, None, size))
         response.success, response.message = True, 'self-calibration restarted; camera_info is uncalibrated until a new one'
         return response
 

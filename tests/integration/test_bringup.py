@@ -74,6 +74,15 @@ def test_each_node_runs_in_its_own_process_and_stops_with_bringup(make_node, rcl
             while time.monotonic() < deadline and not {'ici_localizer', 'ici_selfcalib'} <= set(probe.get_node_names()):
                 time.sleep(0.1)
         assert {'ici_localizer', 'ici_selfcalib'} <= set(probe.get_node_names())
+        # and after the localizer's last start-up step (the node is on the graph before its numba kernels are
+        # loaded; a SIGINT before then interrupts its start, as test_node_startup explains)
+        started = ''
+        while time.monotonic() < deadline + 30 and not ('kernels ready' in started or 'the Python path' in started):
+            line = bringup.stderr.readline()
+            if not line:
+                break
+            started += line
+        assert 'kernels ready' in started or 'the Python path' in started, started
         assert bringup.poll() is None
     finally:
         bringup.send_signal(signal.SIGINT)

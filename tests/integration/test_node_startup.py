@@ -39,6 +39,9 @@ BAD_STARTS = [
      'max_relative_std out of range'),
     ('ici_selfcalib', [], 'image_width and image_height must be set'),
     ('ici_selfcalib', ['-p', 'source:=video'], "source must be 'landmarks' or 'image'"),
+    # the managed variants declare at start-up and validate the rest at configure (tests/integration/test_lifecycle.py)
+    ('ici_localizer_managed', ['-p', 'diagnostic_updater.period:=0.0'], 'diagnostic_updater.period'),
+    ('ici_selfcalib_managed', ['-p', 'image_width:=-640'], 'image_width out of range'),
 ]
 
 
@@ -92,7 +95,29 @@ def test_a_good_start_runs_until_interrupted() -> None:
     assert 'Traceback' not in err
 
 
-@pytest.mark.parametrize('program', ['ici_localizer', 'ici_selfcalib', 'ici-pose-report', 'ici-replay', 'ici-listen', 'ici-bringup'])
+def test_a_start_interrupted_by_ctrl_c_ends_quietly_with_status_130(capsys) -> None:
+    """rclpy's SIGINT handler shuts the context down, and a native callback (llvmlite's, while the localizer
+    loads its kernels) may swallow the KeyboardInterrupt: the start then fails on the dead context, or ends."""
+    import rclpy
+
+    from ici_msgs_shim.runner import run_nodes
+
+    def failing_on_the_dead_context():
+        rclpy.shutdown()  # what the signal handler did
+        raise RuntimeError("publisher's context is invalid")
+
+    def built_on_the_dead_context():
+        node = rclpy.create_node('interrupted_start')
+        rclpy.shutdown()
+        return node
+
+    for factory in (failing_on_the_dead_context, built_on_the_dead_context):
+        assert run_nodes('ici_test', [factory], ros_argv=['ici_test']) == 130
+        assert 'error' not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('program', ['ici_localizer', 'ici_selfcalib', 'ici-pose-report', 'ici-replay', 'ici-listen',
+                                     'ici-bringup', 'ici_localizer_managed', 'ici_selfcalib_managed'])
 def test_help_prints_usage_and_exits_without_starting_anything(program: str) -> None:
     result = subprocess.run([str(BIN / program), '--help'], capture_output=True, text=True, timeout=60)
     assert result.returncode == 0 and 'usage:' in result.stdout and 'Traceback' not in result.stderr, result.stderr
