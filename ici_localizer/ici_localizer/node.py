@@ -12,7 +12,10 @@ and publishes. Topics (relative, so they remap and namespace as usual):
 * publishes ``pose`` (PoseStamped, the camera in ``map_frame``, stamped with the
   image time), ``pose_with_covariance`` (PoseWithCovarianceStamped, REP 103
   order), ``estimated_camera_info`` (CameraInfo of the per-frame intrinsics)
-  and ``/diagnostics``.
+  and ``/diagnostics``;
+* broadcasts on ``/tf`` ``map -> camera``, or with ``base_frame`` ``map -> base`` (or ``map -> odom``
+  with ``odom_frame``), and publishes ``base_pose_with_covariance`` of the base
+  (:mod:`ici_msgs_shim.tf_broadcast`: ``publish_tf``, ``camera_frame``, ``camera_in_base``).
 
 With ``learn_landmarks`` it also adopts landmarks that are not in the map
 (:mod:`ici_localizer.learning`, Sec. 5), uses them for later poses, publishes the
@@ -70,6 +73,7 @@ from ici_msgs_shim.node_parameters import DiagnosticsTimer, descriptor
 from ici_msgs_shim.poses import pose_with_covariance_stamped
 from ici_msgs_shim.qos import LATCHED, RELIABLE, SENSOR_DATA, QosSpec, SubscriptionHealth, overridable, to_rclpy
 from ici_msgs_shim.runner import run_node
+from ici_msgs_shim.tf_broadcast import PoseBroadcaster
 
 BACKEND = RclpyBackend()
 
@@ -127,6 +131,7 @@ class LocalizerNode(ConfiguredNode):
             'publish ~/landmark_markers (the map: surveyed and learned) and ~/camera_marker (the frustum) for RViz',
             P.PARAMETER_BOOL))
         self._declare_learning_parameters()
+        PoseBroadcaster.declare(self)
         DiagnosticsTimer.declare_parameters(self)
 
     def _configure(self) -> None:
@@ -152,6 +157,7 @@ class LocalizerNode(ConfiguredNode):
         self.diagnostics_publisher = self.create_publisher(DiagnosticArray, '/diagnostics', 10)  # also while inactive
         self.landmark_markers_publisher = output(MarkerArray, '~/landmark_markers', to_rclpy(LATCHED))
         self.camera_marker_publisher = output(Marker, '~/camera_marker', to_rclpy(RELIABLE))
+        self.transforms = PoseBroadcaster(self, BACKEND, output)  # /tf, base_pose_with_covariance
         self._markers_for: LandmarkMap | None = None  # the map the latched markers show
         # raw: decode inside the callback, so a payload that is not a PointCloud2 is a counted rejection
         landmarks_qos = QosSpec(
@@ -437,6 +443,7 @@ class LocalizerNode(ConfiguredNode):
         self.covariance_publisher.publish(
             pose_with_covariance_stamped(BACKEND, stamp, frame, estimate.R, estimate.t, estimate.covariance),
         )
+        self.transforms.publish(stamp, frame, observations.frame_id, estimate.R, estimate.t, estimate.covariance)
         size = (self.get_parameter('image_width').value, self.get_parameter('image_height').value)
         self.camera_info_publisher.publish(camera_info(BACKEND, stamp, observations.frame_id, estimate.intrinsics, size))
         self._last_estimate = estimate
@@ -485,6 +492,7 @@ class LocalizerNode(ConfiguredNode):
         }
         if (note := self.settings.ignored()) is not None:
             values['settings_note'] = note
+        values.update(self.transforms.diagnostics())
         if self.learner is not None:
             values.update({'mapped_landmarks': len(self._learned_from or ()), 'learned_landmarks': len(self.learner.learned),
                            'candidate_landmarks': self.learner.candidates, 'learning_errors': self.stats.learning_errors})
