@@ -17,3 +17,10 @@ ici_localizer:
       period: 1.0                # seconds between /diagnostics messages
     landmarks_reliable: false    # true: every frame (bag evaluation); false: sensor-data QoS, latest frames
     landmarks_queue_depth: 5
+    # TF and the robot's base (read at start-up; see the README's "With a robot stack")
+    publish_tf: true             # false: leave /tf to others (e.g. robot_localization fusing base_pose_with_covariance)
+    camera_frame: ""             # the camera optical frame; empty: the landmarks' frame_id
+    base_frame: ""               # empty: TF map -> camera; set: base_pose_with_covariance and TF map -> base (or map -> odom)
+    odom_frame: ""               # with base_frame: TF map -> odom once odom -> base is on /tf (REP 105)
+    transform_tolerance_s: 0.1   # how far odometry may be from an image time (interpolated, never extrapolated further)
+    # camera_in_base: [x, y, z, qx, qy, qz, qw]   # the optical frame in base_frame; unset: from /tf_static and /tf
