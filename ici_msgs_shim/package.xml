@@ -18,6 +18,8 @@
   <exec_depend>visualization_msgs</exec_depend>
   <!-- /tf; no PyPI wheel: make setup builds it from ros2_ws/interfaces/tf2_msgs (optional at run time) -->
   <exec_depend>tf2_msgs</exec_depend>
+  <!-- the transform listener on a full install; without it (the PyPI wheels) ici reads /tf itself -->
+  <exec_depend>tf2_ros</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

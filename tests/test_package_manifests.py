@@ -37,7 +37,7 @@ ROSDEP_KEYS = {
 ROS_PACKAGES = {
     'rclpy', 'launch', 'launch_ros', 'ament_index_python', 'rcl_interfaces', 'builtin_interfaces', 'std_msgs',
     'sensor_msgs', 'geometry_msgs', 'diagnostic_msgs', 'std_srvs', 'rosgraph_msgs', 'visualization_msgs', 'lifecycle_msgs',
-    'tf2_msgs',
+    'tf2_msgs', 'tf2_ros',
     *PACKAGES,
 }
 

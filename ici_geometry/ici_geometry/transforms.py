@@ -181,6 +181,14 @@ class TransformBuffer:
         target_in_common = self._along(up_target, common, stamp_ns, tolerance_ns)
         return ~target_in_common @ source_in_common
 
+    def can_transform(self, target: str, source: str) -> bool:
+        """Whether the two frames are connected (at the latest time)."""
+        try:
+            self.lookup(target, source, None)
+        except TransformUnavailable:
+            return False
+        return True
+
     def _chain(self, frame: str) -> list[tuple[str, _Edge | None]]:
         """[(frame, its edge to the next), (parent, ...), ..., (root, None)]."""
         chain: list[tuple[str, _Edge | None]] = []

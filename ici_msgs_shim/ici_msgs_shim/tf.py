@@ -66,6 +66,15 @@ def tf_message(backend: MessageBackend, transforms: list[Any]) -> Any:
     return backend.new(TF_MESSAGE, transforms=list(transforms))
 
 
+def rigid_from_transform(transform: Any) -> Rigid:
+    """A geometry_msgs/Transform as a Rigid; InvalidInput if it is not finite or its quaternion is zero."""
+    r, q = transform.translation, transform.rotation
+    t = np.array([r.x, r.y, r.z], dtype=np.float64)
+    if not np.all(np.isfinite(t)):
+        raise InvalidInput('translation is not finite')
+    return Rigid(rotation_from_quaternion_xyzw([q.x, q.y, q.z, q.w]), t)
+
+
 @dataclass(frozen=True)
 class StampedTransform:
     parent: str
@@ -82,13 +91,9 @@ def transforms_from_tf_message(msg: Any) -> tuple[list[StampedTransform], list[s
         try:
             if not parent or not child or parent == child:
                 raise InvalidInput(f'frames {parent!r} -> {child!r} must be two different, non-empty names')
-            r, q = item.transform.translation, item.transform.rotation
-            t = np.array([r.x, r.y, r.z], dtype=np.float64)
-            if not np.all(np.isfinite(t)):
-                raise InvalidInput(f'{parent!r} -> {child!r}: translation is not finite')
-            transform = Rigid(rotation_from_quaternion_xyzw([q.x, q.y, q.z, q.w]), t)
+            transform = rigid_from_transform(item.transform)
         except InvalidInput as exc:
-            refused.append(str(exc))
+            refused.append(f'{parent!r} -> {child!r}: {exc}')
             continue
         usable.append(StampedTransform(parent, child, stamp_ns_of(item.header), transform))
     return usable, refused

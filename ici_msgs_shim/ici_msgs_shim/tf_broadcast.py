@@ -12,7 +12,10 @@ Parameters (read at start-up):
   localizer corrects odometry's drift and never reparents the base), else ``map -> base``.
 * ``camera_in_base`` ([x, y, z, qx, qy, qz, qw], default empty): the camera optical frame's pose
   in ``base_frame``. Empty: looked up on /tf_static and /tf (e.g. robot_state_publisher's
-  ``base_link -> camera_link -> camera_optical_frame`` chain).
+  ``base_link -> camera_link -> camera_optical_frame`` chain), through tf2_ros's buffer on a full
+  ROS 2 install and ici's :class:`~ici_geometry.transforms.TransformBuffer` where only the PyPI
+  wheels are. The broadcaster is a /tf publisher with tf2_ros's QoS either way (a lifecycle
+  publisher in the managed node, silent while inactive).
 * ``odom_frame`` (default empty) and ``transform_tolerance_s`` (0.1 s): how far from an image's
   time the odometry may be (interpolated between its messages, never extrapolated further).
 
@@ -27,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from ici_geometry.errors import IciError, InvalidInput
-from ici_geometry.transforms import Rigid, TransformBuffer, carried_pose_covariance
+from ici_geometry.transforms import Rigid, TransformBuffer, TransformUnavailable, carried_pose_covariance
 from ici_msgs_shim.qos import RELIABLE, to_rclpy
 from ici_msgs_shim.tf import (
     NO_TF2_MSGS,
@@ -98,7 +101,7 @@ class PoseBroadcaster:
         self.counts = {'tf_published': 0, 'base_poses': 0, 'tf_withheld': 0}
         self.last_withheld = ''
         self.tf_type = tf_message_class()
-        self.buffer = TransformBuffer()
+        self.buffer: Any = None  # tf2_ros's buffer on a full ROS 2 install, else ici's (fed below)
         self._broadcast_edges: set[tuple[str, str]] = set()  # ours: heard back on /tf, never taken as input
         output = create_publisher or node.create_publisher
         self.tf_publisher = None
@@ -110,10 +113,14 @@ class PoseBroadcaster:
         if self.base_frame:
             self.base_publisher = output(PoseWithCovarianceStamped, 'base_pose_with_covariance', to_rclpy(RELIABLE),
                                          qos_overriding_options=overridable())
-            # the mounting (unless given) and odometry come from TF, as tf2_ros.TransformListener reads it
+            # the mounting (unless given) and odometry come from TF
             if self.tf_type is not None and (self.camera_in_base is None or self.odom_frame):
-                node.create_subscription(self.tf_type, TF_TOPIC, self._on_tf, to_rclpy(TF_QOS))
-                node.create_subscription(self.tf_type, TF_STATIC_TOPIC, self._on_tf_static, to_rclpy(TF_STATIC_LISTEN_QOS))
+                self.buffer = Tf2RosBuffer.create(node)
+                if self.buffer is None:  # no tf2_ros (the PyPI wheels): listen as tf2_ros.TransformListener does
+                    self.buffer = TransformBuffer()
+                    node.create_subscription(self.tf_type, TF_TOPIC, self._on_tf, to_rclpy(TF_QOS))
+                    node.create_subscription(self.tf_type, TF_STATIC_TOPIC, self._on_tf_static,
+                                             to_rclpy(TF_STATIC_LISTEN_QOS))
 
     # --- listening ---------------------------------------------------------------
     def _on_tf(self, msg: Any) -> None:
@@ -146,13 +153,18 @@ class PoseBroadcaster:
         if not self.base_frame:
             return self._broadcast(stamp_ns, map_frame, camera_frame, camera_in_map)
         try:
-            camera_in_base = self.camera_in_base or self.buffer.lookup(self.base_frame, camera_frame, None)
+            if self.camera_in_base is not None:
+                camera_in_base = self.camera_in_base
+            elif self.buffer is None:
+                raise TransformUnavailable('tf2_msgs is not installed, so /tf_static cannot be read: set camera_in_base')
+            else:
+                camera_in_base = self.buffer.lookup(self.base_frame, camera_frame, None)
         except IciError as exc:
             return self._withhold(f'no mounting of {camera_frame!r} on {self.base_frame!r}: {exc}')
         base_offset = ~camera_in_base  # the base's pose in the camera frame
         base_in_map = camera_in_map @ base_offset
         self._publish_base_pose(stamp_ns, map_frame, base_in_map, carried_pose_covariance(camera_in_map, base_offset, covariance))
-        if not self.odom_frame or self.odom_frame not in self.buffer.frames():
+        if not self.odom_frame or self.buffer is None or not self.buffer.can_transform(self.odom_frame, self.base_frame):
             return self._broadcast(stamp_ns, map_frame, self.base_frame, base_in_map)
         try:
             base_in_odom = self.buffer.lookup(self.odom_frame, self.base_frame, stamp_ns, self.tolerance_s)
@@ -188,7 +200,7 @@ class PoseBroadcaster:
             mode = 'off (publish_tf false)'
         elif not self.base_frame:
             mode = 'map -> camera'
-        elif self.odom_frame and self.odom_frame in self.buffer.frames():
+        elif self.odom_frame and self.buffer is not None and self.buffer.can_transform(self.odom_frame, self.base_frame):
             mode = 'map -> odom'
         else:
             mode = 'map -> base' + (' (no odometry on /tf yet)' if self.odom_frame else '')
@@ -196,3 +208,52 @@ class PoseBroadcaster:
         if self.last_withheld:
             values['tf_last_withheld'] = self.last_withheld
         return values
+
+
+class Tf2RosBuffer:
+    """tf2_ros's Buffer and TransformListener behind :class:`~ici_geometry.transforms.TransformBuffer`'s lookups.
+
+    On a full ROS 2 install the transforms are read by tf2 itself, as every other node there reads
+    them; tf2's lookups interpolate and never extrapolate, and ``tolerance_s`` is applied on top,
+    as ici's own buffer does it: an image time just past the newest odometry takes the newest.
+    """
+
+    def __init__(self, tf2_ros: Any, node: Any, cache_s: float = 10.0) -> None:
+        from rclpy.duration import Duration
+
+        self.tf2_ros = tf2_ros
+        self.buffer = tf2_ros.Buffer(cache_time=Duration(seconds=cache_s), node=node)
+        self.listener = tf2_ros.TransformListener(self.buffer, node, spin_thread=False)
+
+    @classmethod
+    def create(cls, node: Any) -> Tf2RosBuffer | None:
+        """The tf2_ros listener on ``node``, or None where tf2_ros is not installed."""
+        try:
+            import tf2_ros
+        except ImportError:
+            return None
+        return cls(tf2_ros, node)
+
+    def lookup(self, target: str, source: str, stamp_ns: int | None = None, tolerance_s: float = 0.0) -> Rigid:
+        from rclpy.time import Time
+
+        from ici_msgs_shim.stamps import stamp_ns_of
+        from ici_msgs_shim.tf import rigid_from_transform
+
+        try:
+            try:
+                found = self.buffer.lookup_transform(target, source, Time() if stamp_ns is None else Time(nanoseconds=stamp_ns))
+            except self.tf2_ros.ExtrapolationException:
+                found = self.buffer.lookup_transform(target, source, Time())  # the newest, if it is near enough
+                gap_s = abs(stamp_ns_of(found.header) - stamp_ns) / 1e9
+                if gap_s > tolerance_s:
+                    raise TransformUnavailable(f'{target!r} -> {source!r}: the newest transform is {gap_s:.3f} s from '
+                                               f'the image time (tolerance {tolerance_s:g} s)') from None
+        except self.tf2_ros.TransformException as exc:
+            raise TransformUnavailable(f'{target!r} -> {source!r}: {exc}') from None
+        return rigid_from_transform(found.transform)
+
+    def can_transform(self, target: str, source: str) -> bool:
+        from rclpy.time import Time
+
+        return bool(self.buffer.can_transform(target, source, Time()))

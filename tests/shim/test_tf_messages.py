@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from ici_geometry import rotation_from_rotvec
 from ici_geometry.transforms import Rigid
@@ -40,3 +41,51 @@ def test_unusable_transforms_are_refused_with_a_reason_and_the_rest_kept(bags_ba
     assert [(u.parent, u.child) for u in usable] == [('odom', 'base_link')]
     assert len(refused) == 4
     assert any('not finite' in r for r in refused) and any('quaternion' in r for r in refused)
+
+
+def test_the_tf2_ros_adapter_maps_lookups_tolerance_and_errors(bags_backend):
+    """On a full install tf2_ros reads /tf; this checks the adapter's side against a stand-in with tf2_ros's API
+    (Buffer.lookup_transform / can_transform, its exception classes). tf2_ros itself is not on PyPI."""
+    import types
+
+    from ici_geometry.transforms import TransformUnavailable
+    from ici_msgs_shim.tf_broadcast import Tf2RosBuffer
+
+    class TransformException(Exception):  # noqa: N818 - tf2's names
+        pass
+
+    class ExtrapolationException(TransformException):
+        pass
+
+    class LookupException(TransformException):
+        pass
+
+    stored = transform_stamped(bags_backend, 2_000_000_000, 'odom', 'base_link',
+                               Rigid(rotation_from_rotvec([0.0, 0.0, 0.3]), np.array([1.0, 2.0, 0.0])))
+
+    class Buffer:
+        def __init__(self, cache_time, node):
+            self.cache_time = cache_time
+
+        def lookup_transform(self, target, source, time):
+            if (target, source) != ('odom', 'base_link'):
+                raise LookupException(f'"{target}" passed to lookupTransform argument target_frame does not exist')
+            if time.nanoseconds not in (0, 2_000_000_000):
+                raise ExtrapolationException('Lookup would require extrapolation into the future')
+            return stored
+
+        def can_transform(self, target, source, time):
+            return (target, source) == ('odom', 'base_link')
+
+    fake = types.SimpleNamespace(Buffer=Buffer, TransformListener=lambda buffer, node, spin_thread: None,
+                                 TransformException=TransformException, ExtrapolationException=ExtrapolationException)
+    adapter = Tf2RosBuffer(fake, node=None)
+    assert adapter.buffer.cache_time.nanoseconds == 10_000_000_000
+    exact = adapter.lookup('odom', 'base_link', 2_000_000_000)
+    np.testing.assert_allclose(exact.t, [1.0, 2.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(adapter.lookup('odom', 'base_link', 2_050_000_000, tolerance_s=0.1).t, exact.t, atol=1e-12)
+    with pytest.raises(TransformUnavailable, match=r'0\.200 s from the image time'):
+        adapter.lookup('odom', 'base_link', 2_200_000_000, tolerance_s=0.1)
+    with pytest.raises(TransformUnavailable, match='does not exist'):
+        adapter.lookup('map', 'base_link', None)
+    assert adapter.can_transform('odom', 'base_link') and not adapter.can_transform('map', 'odom')
