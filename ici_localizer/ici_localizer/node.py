@@ -443,7 +443,11 @@ class LocalizerNode(ConfiguredNode):
         self.covariance_publisher.publish(
             pose_with_covariance_stamped(BACKEND, stamp, frame, estimate.R, estimate.t, estimate.covariance),
         )
-        self.transforms.publish(stamp, frame, observations.frame_id, estimate.R, estimate.t, estimate.covariance)
+        try:
+            self.transforms.publish(stamp, frame, observations.frame_id, estimate.R, estimate.t, estimate.covariance)
+        except Exception:  # noqa: BLE001 - a bug in the TF output must not cost the pose: logged and counted
+            self.get_logger().error(f'internal error publishing the transforms:\n{traceback.format_exc()}')
+            self.transforms.counts['tf_errors'] += 1
         size = (self.get_parameter('image_width').value, self.get_parameter('image_height').value)
         self.camera_info_publisher.publish(camera_info(BACKEND, stamp, observations.frame_id, estimate.intrinsics, size))
         self._last_estimate = estimate

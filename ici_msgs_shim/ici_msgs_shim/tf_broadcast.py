@@ -98,7 +98,7 @@ class PoseBroadcaster:
             raise InvalidInput(f'base_frame {self.base_frame!r} must differ from odom_frame and camera_frame')
 
         self.node, self.backend = node, backend
-        self.counts = {'tf_published': 0, 'base_poses': 0, 'tf_withheld': 0}
+        self.counts = {'tf_published': 0, 'base_poses': 0, 'tf_withheld': 0, 'tf_errors': 0}
         self.last_withheld = ''
         self.tf_type = tf_message_class()
         self.buffer: Any = None  # tf2_ros's buffer on a full ROS 2 install, else ici's (fed below)

@@ -235,3 +235,18 @@ def test_contradictory_frame_parameters_fail_at_start_up_with_the_reason(rclpy_c
 
     with pytest.raises(InvalidInput, match=reason):
         start_localizer(rclpy_context, map_file=str(BAG) + '_map.yaml', **parameters).destroy_node()
+
+
+def test_a_bug_in_the_tf_output_is_counted_and_never_costs_the_pose(rclpy_context, monkeypatch) -> None:
+    from test_node_parameters import WADHAM_MAP, serialized_cloud, wadham_frame
+
+    localizer = start_localizer(rclpy_context, map_file=WADHAM_MAP)
+    try:
+        def broken(*args, **kwargs):
+            raise RuntimeError('a bug')
+
+        monkeypatch.setattr(localizer.transforms, 'publish', broken)
+        localizer._on_landmarks(serialized_cloud(wadham_frame()))
+        assert localizer.stats.poses == 1 and localizer.transforms.counts['tf_errors'] == 1
+    finally:
+        localizer.destroy_node()
