@@ -13,7 +13,7 @@ PACKAGES := ici_geometry ici_msgs_shim ici_localizer ici_selfcalib ici_bringup
 SHARED_DATA ?= ../shared/data
 INTERFACES := $(wildcard ros2_ws/interfaces/tf2_msgs/*.* ros2_ws/interfaces/tf2_msgs/*/*)
 
-.PHONY: setup interfaces demo test bags bench bench-selfcalib bench-structure bench-learning bench-memory bench-load fuzz colcon clean
+.PHONY: setup interfaces demo test report bags bench bench-selfcalib bench-structure bench-learning bench-memory bench-load fuzz colcon clean
 
 setup: $(STAMP)
 
@@ -55,6 +55,11 @@ bench-structure: $(STAMP)
 
 bench-learning: $(STAMP)
 	$(BIN)/python bench/learning.py
+
+# The report (docs/report.md, figures in docs/report/): the papers' experiments, the noise analysis and the anchors.
+report: $(STAMP)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements/bench.txt
+	$(BIN)/python bench/report.py
 
 bench-memory: $(STAMP)
 	$(BIN)/python bench/memory.py

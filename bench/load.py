@@ -274,14 +274,14 @@ def main() -> int:
         '',
         *header, *rows, '',
         'Target at 100 Hz with 50 landmarks (every frame posed, publish-to-pose p99 < 5 ms):', '', *targets, '',
-        'Under overload (300 Hz) the latency stays bounded, about 20-25 ms: the 5-deep sensor-data queue keeps the '
+        'Under overload (300 Hz) the latency stays bounded (the 300 Hz rows): the 5-deep sensor-data queue keeps the '
         'newest frames and the node counts the others (`skipped_frames` in its diagnostics, the skipped column). '
         'Latencies include the DDS trip on this 2-core machine shared by the generator, the listener and the nodes; '
         'rare stalls of this VM (up to 200-300 ms in other runs) show in the round-trip max of single rows, not in the node\'s own p99. '
         'The solver runs on the compiled path (numba kernels, bench/pose_speed.md): about 0.05 ms per frame without '
         'RANSAC and 0.06 ms with it once tracking holds (1 ms when it samples, 50 landmarks), so the latency is '
-        'mostly the DDS trip and the rclpy callback on this shared 2-core machine.' '
-        'The localizer's RSS is 227 MB, 123 MB more than before the compiled path: numba and its LLVM (llvmlite) are loaded with the cached kernels. Where memory matters more than speed, ICI_COMPILED=0 runs the Python path and numba is not imported.', '',
+        'mostly the DDS trip and the rclpy callback on this shared 2-core machine. '
+        "The localizer's RSS is 227 MB, 123 MB more than before the compiled path: numba and its LLVM (llvmlite) are loaded with the cached kernels. Where memory matters more than speed, ICI_COMPILED=0 runs the Python path and numba is not imported.", '',
     ]
     if soak_rows:
         lines += ['## Soak: 100 Hz, 50 landmarks, RANSAC, self-calibration running', '',

@@ -60,8 +60,8 @@ from ici_localizer.pose import _fit_invariants, _fit_reprojection  # noqa: E402
 try:
     import poselib
     import pycolmap
-except ImportError:  # pragma: no cover - the bench extra is missing
-    sys.exit('bench/pose.py needs the benchmark extra: make bench (pip install -r requirements/bench.txt)')
+except ImportError:  # the bench extra is missing: main() refuses; the report uses the other methods
+    poselib = pycolmap = None
 
 Answer = tuple[np.ndarray, np.ndarray, float]  # R, t, fx
 
@@ -477,6 +477,8 @@ def _focal_ransac(trials: int, out: list[str]) -> list[str]:
 
 
 def main() -> int:
+    if poselib is None or pycolmap is None:
+        sys.exit('bench/pose.py needs the benchmark extra: make bench (pip install -r requirements/bench.txt)')
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--trials', type=int, default=200)
     parser.add_argument('--out', type=Path, default=REPO / 'bench' / 'pose.md')
