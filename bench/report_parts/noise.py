@@ -163,8 +163,10 @@ def full_pose_spread(calibration: CalibrationSet, points: np.ndarray, sigma: flo
         estimate = estimate_pose(points, pixels + sigma * rng.standard_normal(pixels.shape))
         angles = Rotation.from_matrix(estimate.R).as_euler('xyz', degrees=True)
         found.append((angles[1], estimate.t[0], estimate.t[2]))
-    spread = np.std(np.array(found), axis=0)
-    return {'R_y': spread[0], 't_x': spread[1], 't_z': spread[2]}
+    found = np.array(found)
+    spread = np.std(found, axis=0)
+    return {'R_y': spread[0], 't_x': spread[1], 't_z': spread[2],
+            'corr': float(np.corrcoef(found[:, 0], found[:, 1])[0, 1])}
 
 
 def build(context: Context) -> str:
@@ -256,6 +258,8 @@ def build(context: Context) -> str:
             ax.set_ylabel('E_J' if n == 0 else '')
             ax.set_title(f'({"ab"[n]}) sigma = {sigma:g} px, 20 trials', fontsize=9)
 
+    u = project(CAMERA.K, *SET_I.pose(), points)[0][:, 0]
+    view_deg = float(np.degrees(np.arctan((u.max() - CAMERA.u0) / CAMERA.fx) - np.arctan((u.min() - CAMERA.u0) / CAMERA.fx)))
     spread = {sigma: full_pose_spread(SET_I, points, sigma, context.trials(full=300, quick=30), rng) for sigma in SIGMAS}
     lines += ['### The poorly determined t_z (Fig. 11)', '',
               figure(context, 'noise_fig11_tz', draw_fig11, size=(9.0, 3.2), alt='Fig. 11: noisy t_z cross-sections'), '',
@@ -279,13 +283,19 @@ def build(context: Context) -> str:
               'far the triplet\'s depths differ, a property of the paper\'s object (not given) at least as much as of '
               'the pose; the paper\'s own conclusion, that t_z "may be problematic for situations with a small field of '
               'view", is what the stand-in shows for both sets.', '',
-              'One triplet is one constraint. The estimator uses every triplet, whitened by their covariance, with '
-              'the four intrinsics unknown; its spread over the same noise, on all 50 landmarks of set I '
+              'One triplet is one constraint, and a cross-section holds the other five external parameters at their '
+              'true values: its spread is conditional on them. The estimator frees all six, and the four intrinsics; '
+              'its spread over the same noise, on all 50 landmarks of set I '
               f'({context.trials(full=300, quick=30)} trials):', '',
-              table(['sigma (px)', 'std R_y (deg)', 'std t_x (mm)', 'std t_z (mm)'],
-                    [[f'{s:g}', f'{v["R_y"]:.3f}', f'{v["t_x"]:.2f}', f'{v["t_z"]:.1f}'] for s, v in spread.items()]), '',
-              'so t_z stays the worst determined coordinate (depth and focal length trade off when fx is unknown) but '
-              'is bounded once all landmarks constrain it.', '',
+              table(['sigma (px)', 'std R_y (deg)', 'std t_x (mm)', 'std t_z (mm)', 'correlation of R_y and t_x'],
+                    [[f'{s:g}', f'{v["R_y"]:.3f}', f'{v["t_x"]:.2f}', f'{v["t_z"]:.1f}', f'{v["corr"]:.3f}']
+                     for s, v in spread.items()]), '',
+              'These marginal spreads are larger than the conditional ones of the histograms for R_y and t_x: the '
+              f'grid fills a narrow view ({view_deg:.0f} degrees across at fx = {CAMERA.fx:g} px), where turning the '
+              'camera about y and '
+              'sliding it along x move the image almost alike, and with u0 unknown the image\'s shift cannot tell them '
+              'apart (the correlation column). The cross-sections cannot show this: it lives in the directions they '
+              'hold fixed. t_z, poorly determined on its own, is bounded once all landmarks constrain it.', '',
               'The paper\'s numbers for Fig. 8 (its own calibration object, not this stand-in): R_y crossings from '
               '-5.425 to -4.178 deg at sigma = 1 and from -6.404 to -2.999 deg at sigma = 2.5. The ranges here differ '
               'with the object, the camera and the number of trials (a range grows with the trials; the std does not).']
