@@ -15,8 +15,13 @@ from __future__ import annotations
 import argparse
 import datetime
 import importlib
+import os
 import sys
 from pathlib import Path
+
+# before numpy loads: the report's matrices are small, and OpenBLAS's worker threads spin whenever the
+# other core is busy (a bundle adjustment took 0.8-21 s with two threads, 0.1-1.5 s with one, on 2 cores)
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 

@@ -22,7 +22,7 @@ the Cramer-Rao bound of the self-calibration bundle adjustment (expected mean
 single-focal methods the one focal is compared with alpha_u and with alpha_v.
 Reported: mean and standard deviation of the relative errors (%), failures,
 and median time per call; time per stage of the self-calibration pipeline;
-Table 3's angle and length-ratio errors (views 0 and 1, weighted SVD 4p K,
+Table 3's angle and length-ratio errors (views 0 and 3, weighted SVD 4p K,
 R from E; in parentheses the true A and R, the paper's lower bound); the
 other reading of Table 1 (every motion from the reference view) at sigma = 1;
 and real data: wadham (tracks), fountain_p11 (images, 4x downscaled),
