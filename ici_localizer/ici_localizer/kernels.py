@@ -410,6 +410,12 @@ def _p5(world, pixels, Rs, ts, ks):
         degree = 4
         lead = leading
         start = 1
+    if largest == 0.0:
+        return -1  # no quartic at all: the Python path's companion matrix would be all NaN
+    while degree > 0 and lead == 0.0:  # np.roots strips exact leading zeros (more roots at infinity)
+        lead = coefficients[start]
+        start += 1
+        degree -= 1
     companion = np.zeros((degree, degree), dtype=np.complex128)
     for j in range(degree):
         companion[0, j] = -coefficients[start + j] / lead

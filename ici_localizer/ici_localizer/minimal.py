@@ -75,6 +75,8 @@ def solve_p5_zero_skew(world: NDArray[np.float64], pixels: NDArray[np.float64]) 
 
     coefficients = skew_quartic(P1, P2)
     leading = coefficients[0]
+    if not np.any(coefficients):
+        raise Degenerate('degenerate landmark configuration for the 5-point solver (its quartic vanishes)')
     if abs(leading) < 1e-12 * np.max(np.abs(coefficients)):
         roots = np.roots(coefficients[1:])  # degree drops: one root went to infinity, i.e. P2 itself
         candidates = [P2]

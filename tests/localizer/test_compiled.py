@@ -170,3 +170,16 @@ def test_the_switch(monkeypatch) -> None:
     monkeypatch.setenv('ICI_COMPILED', '0')
     assert compiled.compiled_path_enabled(None) is False
     assert compiled.compiled_path_enabled(True) is True  # an explicit request wins over the environment
+
+
+def test_a_quartic_whose_two_leading_coefficients_vanish_gets_the_python_paths_answer() -> None:
+    """Five grid points (found by the report's Sec. 4.1 table) whose zero-skew quartic has exactly zero
+    x^4 and x^3 coefficients: the kernel divided by the vanishing leading one (ZeroDivisionError)."""
+    world = np.array([[700.0, 0.0, 200.0], [650.0, -100.0, 0.0], [500.0, -50.0, 200.0], [550.0, 0.0, 200.0],
+                      [500.0, 100.0, 200.0]])
+    pixels = np.array([[319.30802639409615, 263.3251400668379], [295.30715327178746, 199.08401598556551],
+                       [196.37495007410163, 232.16379735968815], [227.2992344937042, 262.38853888481486],
+                       [195.63277621548792, 320.29952988239495]])
+    fast, slow = both(world, pixels)
+    assert isinstance(slow, ValueError)  # the Python path: no physically valid solution
+    assert type(fast) is type(slow) and str(fast) == str(slow)
