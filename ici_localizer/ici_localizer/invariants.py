@@ -150,8 +150,11 @@ class InvariantSystem:
         """W (observed - model) and its Jacobian, for c = [a; b] and dc/dtheta."""
         ci, dci = c[self.base_i], dc[self.base_i]
         denominator = ci - c[self.base_k]
-        values = (ci - c[self.others]) / denominator
-        d_values = ((dci - dc[self.others]) - values[:, None] * (dci - dc[self.base_k])) / denominator[:, None]
+        # a trial step can put a base pair at one coordinate: the residuals are then not finite, and the
+        # least-squares loop refuses that step (no warning: it is an outcome, not a fault)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            values = (ci - c[self.others]) / denominator
+            d_values = ((dci - dc[self.others]) - values[:, None] * (dci - dc[self.base_k])) / denominator[:, None]
         stacked = np.empty((len(values), 1 + dc.shape[1]))
         stacked[:, 0] = self.observed - values
         stacked[:, 1:] = -d_values
