@@ -76,6 +76,7 @@ class PoseBroadcaster:
         node passes its lifecycle publishers'). The node owns what is created here and destroys it.
         """
         from geometry_msgs.msg import PoseWithCovarianceStamped
+        from rclpy.exceptions import ParameterUninitializedException
 
         from ici_msgs_shim.qos import overridable
 
@@ -83,8 +84,6 @@ class PoseBroadcaster:
         self.enabled, self.camera_frame = value('publish_tf'), value('camera_frame')
         self.base_frame, self.odom_frame = value('base_frame'), value('odom_frame')
         self.tolerance_s = value('transform_tolerance_s')
-        from rclpy.exceptions import ParameterUninitializedException
-
         try:
             mounting = value('camera_in_base')
         except ParameterUninitializedException:  # declared without a default: not given
@@ -113,8 +112,8 @@ class PoseBroadcaster:
         if self.base_frame:
             self.base_publisher = output(PoseWithCovarianceStamped, 'base_pose_with_covariance', to_rclpy(RELIABLE),
                                          qos_overriding_options=overridable())
-            # the mounting (unless given) and odometry come from TF
-            if self.tf_type is not None and (self.camera_in_base is None or self.odom_frame):
+            # the mounting (unless given) and, for map -> odom, the odometry come from TF
+            if self.tf_type is not None and (self.camera_in_base is None or (self.odom_frame and self.tf_publisher)):
                 self.buffer = Tf2RosBuffer.create(node)
                 if self.buffer is None:  # no tf2_ros (the PyPI wheels): listen as tf2_ros.TransformListener does
                     self.buffer = TransformBuffer()
@@ -164,6 +163,8 @@ class PoseBroadcaster:
         base_offset = ~camera_in_base  # the base's pose in the camera frame
         base_in_map = camera_in_map @ base_offset
         self._publish_base_pose(stamp_ns, map_frame, base_in_map, carried_pose_covariance(camera_in_map, base_offset, covariance))
+        if self.tf_publisher is None:
+            return None  # the odometry is only needed for map -> odom
         if not self.odom_frame or self.buffer is None or not self.buffer.can_transform(self.odom_frame, self.base_frame):
             return self._broadcast(stamp_ns, map_frame, self.base_frame, base_in_map)
         try:
@@ -175,8 +176,9 @@ class PoseBroadcaster:
     def _publish_base_pose(self, stamp_ns: int, map_frame: str, base_in_map: Rigid, covariance: np.ndarray) -> None:
         from ici_msgs_shim.poses import pose_with_covariance_stamped
 
-        R, t = base_in_map.R.T, -base_in_map.R.T @ base_in_map.t  # noqa: N806 - back to ici's world-to-frame form
-        self.base_publisher.publish(pose_with_covariance_stamped(self.backend, stamp_ns, map_frame, R, t, covariance))
+        map_in_base = ~base_in_map  # ici's world-to-frame (R, t), as pose messages take it
+        self.base_publisher.publish(pose_with_covariance_stamped(self.backend, stamp_ns, map_frame, map_in_base.R,
+                                                                 map_in_base.t, covariance))
         self.counts['base_poses'] += 1
 
     def _broadcast(self, stamp_ns: int, parent: str, child: str, child_in_parent: Rigid) -> None:
@@ -244,6 +246,8 @@ class Tf2RosBuffer:
             try:
                 found = self.buffer.lookup_transform(target, source, Time() if stamp_ns is None else Time(nanoseconds=stamp_ns))
             except self.tf2_ros.ExtrapolationException:
+                if stamp_ns is None:
+                    raise
                 found = self.buffer.lookup_transform(target, source, Time())  # the newest, if it is near enough
                 gap_s = abs(stamp_ns_of(found.header) - stamp_ns) / 1e9
                 if gap_s > tolerance_s:
