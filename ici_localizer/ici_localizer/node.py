@@ -173,7 +173,8 @@ class LocalizerNode(ConfiguredNode):
         self.create_subscription(CameraInfo, 'camera_info', self._on_camera_info, to_rclpy(SENSOR_DATA), raw=True)
         self._last_estimate = None
         self._start_learning()
-        self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics, input_topic='landmarks', activity=self.activity)
+        self.diagnostics = DiagnosticsTimer(self, self._publish_diagnostics, input_topic='landmarks', activity=self.activity,
+                                            camera_frame=self.transforms.camera_frame)
         self.add_parameter_callbacks(self._validate_parameters, self._apply_parameters)
 
     def _release(self) -> None:
@@ -410,7 +411,7 @@ class LocalizerNode(ConfiguredNode):
         except LayoutError as exc:
             self.stats.record(rejected('layout', str(exc)))
             return
-        self.diagnostics.camera_frame = observations.frame_id or self.diagnostics.camera_frame
+        self.diagnostics.camera_frame = self.transforms.camera_frame or observations.frame_id or self.diagnostics.camera_frame
         landmark_map = self._map_for_frame()  # one map for the whole frame, whatever a parameter change does meanwhile
         try:
             outcome = localize_frame(observations.ids, observations.pixels, landmark_map, self.settings, self._rng,

@@ -91,6 +91,7 @@ class ConfiguredNode(Node):
         super().__init__(self.NODE_NAME, **node_options)
         self.activity = Activity(managed=False)
         self._configured = False
+        self._retired = RetiredEventHandlers(self)
         self._declare_parameters()
         self._configure_tracked()
 
@@ -163,6 +164,7 @@ class ConfiguredNode(Node):
         self._parameter_callbacks = []
         before = {id(entity) for entity in self._before_configure}
         for entity in [e for e in self._entities() if id(e) not in before]:
+            self._retired.take_from(entity)  # its QoS event handlers outlive it by an executor round
             self._destroy_entity(entity)
 
     def _destroy_entity(self, entity: Any) -> None:
@@ -181,7 +183,63 @@ class ConfiguredNode(Node):
 
     def destroy_node(self) -> None:
         self._unconfigure(forget=False)
+        self._retired.destroy_all()
         super().destroy_node()
+
+
+class RetiredEventHandlers:
+    """QoS event handlers of destroyed publishers and subscriptions, destroyed one executor round later.
+
+    rclpy (Jazzy) builds a wait set in the executor's thread while a callback may
+    run in another (a MultiThreadedExecutor, a component container): if the
+    callback destroys a subscription, whose QoS event handlers the wait set has
+    already taken in, the executor's thread next re-enters a handler whose
+    destruction was requested and dies with ``InvalidHandle`` (ros2/rclpy#1284,
+    #1206; fixed upstream in ros2/rclpy#1590, not in Jazzy's wheels). A managed
+    node's ``cleanup`` is such a callback (the change_state service).
+
+    So a destroyed entity's handlers are first taken off the node (no wait set
+    built afterwards contains them) and a guard condition is triggered; its
+    callback runs only after the executor has woken from, and released, every
+    wait set built before (rclpy yields a guard's callback after the wait set's
+    scope), and only then are the handlers destroyed. A handler whose event was
+    taken in but not yet processed waits one more round. The entities themselves
+    are destroyed at once (each handler holds its rcl parent until it goes, so
+    the topic leaves the graph a round later).
+    """
+
+    def __init__(self, node: Node) -> None:
+        self._node = node
+        self._handlers: list[Any] = []
+        self._guard = node.create_guard_condition(self._destroy_idle)
+
+    def take_from(self, entity: Any) -> None:
+        """Detach ``entity``'s event handlers from it and from the node, before the entity is destroyed."""
+        handlers = list(getattr(entity, 'event_handlers', None) or ())
+        if not handlers:
+            return
+        entity.event_handlers = []  # rclpy's destroy_* would destroy them with the entity
+        for handler in handlers:
+            self._node.remove_waitable(handler)
+        self._handlers.extend(handlers)
+        self._guard.trigger()
+
+    def _destroy_idle(self) -> None:
+        busy = []
+        for handler in self._handlers:
+            if handler._executor_event:  # noqa: SLF001 - taken in a wait set, its callback still to run
+                busy.append(handler)
+            else:
+                handler.destroy()
+        self._handlers = busy
+        if busy:
+            self._guard.trigger()
+
+    def destroy_all(self) -> None:
+        """At the node's destruction (no executor spins it any more): every handler, now."""
+        for handler in self._handlers:
+            handler.destroy()
+        self._handlers = []
 
 
 SUCCESS, FAILURE, ERROR = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE, TransitionCallbackReturn.ERROR
@@ -202,6 +260,7 @@ class ManagedNode(LifecycleNodeMixin):
         Node.__init__(self, self.NODE_NAME, **node_options)  # not X's constructor: it would configure
         self.activity = Activity(managed=True)
         self._configured = False
+        self._retired = RetiredEventHandlers(self)
         self._read_at_configure: set[str] = set()  # start-up parameters: settable while unconfigured
         self._declare_parameters()  # type: ignore[attr-defined]
         self.add_on_set_parameters_callback(self._refuse_while_configured)

@@ -39,11 +39,15 @@ def descriptor(
     return ParameterDescriptor(description=description, type=kind, read_only=read_only, **extra)
 
 
+NO_HARDWARE_ID = 'none'  # diagnostic_updater's hardware_id when none is set
+
+
 class DiagnosticsTimer:
     """The diagnostics of a node, as diagnostic_updater publishes them, and the timer that sends them.
 
-    Parameters: ``diagnostic_updater.period`` (seconds, as diagnostic_updater names it); ``hardware_id`` (empty: the camera frame, i.e. the frame_id
-    of the latest input message); ``input_min_rate_hz`` and ``input_max_rate_hz`` (0: unbounded), the
+    Parameters: ``diagnostic_updater.period`` (seconds, as diagnostic_updater names it); ``hardware_id`` (empty: the
+    camera frame, i.e. the frame_id of the latest input message, or the one the node was given; before either,
+    ``none``, as diagnostic_updater sends when no id is set: every status carries one); ``input_min_rate_hz`` and ``input_max_rate_hz`` (0: unbounded), the
     expected rate of the input topic. Each message holds the node's task status, named
     ``<fully qualified node name>: <task>``, and ``<fully qualified node name>: <input topic> topic
     status``, the input's :class:`~ici_msgs_shim.diagnostics.FrequencyStatus` (STALE when it stops).
@@ -61,18 +65,20 @@ class DiagnosticsTimer:
                                 floating_point_range=[DIAGNOSTICS_PERIOD_RANGE]),
         )
         node.declare_parameter('hardware_id', '', descriptor(
-            "hardware_id of the diagnostics (empty: the camera frame, the input's frame_id)", ParameterType.PARAMETER_STRING))
+            "hardware_id of the diagnostics (empty: the camera frame, the input's frame_id; 'none' until it is known)", ParameterType.PARAMETER_STRING))
         for name, bound in (('input_min_rate_hz', 'lowest'), ('input_max_rate_hz', 'highest')):
             node.declare_parameter(name, 0.0, descriptor(
                 f'{bound} expected rate of the input topic for its frequency status (0: unbounded)',
                 ParameterType.PARAMETER_DOUBLE, floating=(0.0, 1e6)))
 
-    def __init__(self, node: Any, callback: Any, input_topic: str = '', activity: Activity | None = None) -> None:
+    def __init__(self, node: Any, callback: Any, input_topic: str = '', activity: Activity | None = None,
+                 camera_frame: str = '') -> None:
         """The timer, from the parameters :meth:`declare_parameters` declared; ``activity`` (the node's)
-        turns the task's status into 'inactive' while a managed node is inactive."""
+        turns the task's status into 'inactive' while a managed node is inactive; ``camera_frame``: the
+        hardware_id until an input message names its frame."""
         from ici_msgs_shim.diagnostics import FrequencyStatus
 
-        self.node, self.input_topic, self.camera_frame, self.activity = node, input_topic, '', activity
+        self.node, self.input_topic, self.camera_frame, self.activity = node, input_topic, camera_frame, activity
         self.input = FrequencyStatus(node.get_parameter('input_min_rate_hz').value, node.get_parameter('input_max_rate_hz').value)
         self.timer = node.create_timer(node.get_parameter(DIAGNOSTICS_PERIOD_PARAMETER).value, callback)
 
@@ -91,7 +97,7 @@ class DiagnosticsTimer:
         from ici_msgs_shim.diagnostics import diagnostic_status, diagnostic_statuses
 
         name = self.node.get_fully_qualified_name()
-        hardware_id = self.node.get_parameter('hardware_id').value or self.camera_frame
+        hardware_id = self.node.get_parameter('hardware_id').value or self.camera_frame or NO_HARDWARE_ID
         topic = self.node.resolve_topic_name(self.input_topic) if self.input_topic else 'input'
         if self.activity is not None:  # a managed node's state, and what it dropped while inactive
             level, message = self.activity.status(level, message, topic)

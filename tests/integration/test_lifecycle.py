@@ -194,6 +194,45 @@ def test_managed_localizer_through_every_transition(make_node, rclpy_context, tm
         node.destroy_node()
 
 
+def test_cleanup_while_an_executor_holds_a_wait_set_with_the_event_handlers(rclpy_context, make_node) -> None:
+    """The race of a MultiThreadedExecutor (ros2/rclpy#1284), step by step: its thread has taken a QoS event
+    handler of the landmarks subscription into a wait set when cleanup (the change_state callback, in another
+    thread) destroys the subscription; the thread then adds the handler to the wait set. rclpy raised
+    InvalidHandle there ("destruction was requested") and the executor died. The handlers now outlive their
+    entity until the executor has released that wait set: adding them works, and the next round destroys them
+    and takes the topic off the graph."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy  # as the executor builds its wait set
+
+    from ici_localizer.managed import ManagedLocalizerNode
+
+    node = ManagedLocalizerNode(context=rclpy_context, namespace='/race', parameter_overrides=[
+        Parameter('map_file', value=WADHAM_MAP)])
+    probe = make_node('race_probe')
+    try:
+        assert node.trigger_configure().to_label() == 'transition_success'
+        landmarks = next(s for s in node.subscriptions if s.topic_name == '/race/landmarks')
+        handlers = list(landmarks.event_handlers)
+        assert handlers and all(h in node.waitables for h in handlers)
+        for handler in handlers:  # the executor's thread: into its wait set's scope
+            handler.__enter__()
+        assert node.trigger_cleanup().to_label() == 'transition_success'  # the callback's thread
+        assert not any(h in node.waitables for h in handlers)  # no later wait set takes them in
+        wait_set = _rclpy.WaitSet(0, 0, 0, 0, 0, len(handlers), rclpy_context.handle)
+        for handler in handlers:  # the executor's thread again
+            handler.add_to_wait_set(wait_set)
+            handler.__exit__(None, None, None)
+        executor = SingleThreadedExecutor(context=rclpy_context)
+        executor.add_node(node)
+        executor.spin_once(timeout_sec=1.0)  # the guard's round: the handlers go, and the topic with them
+        executor.shutdown()
+        assert wait_until(lambda: '/race/landmarks' not in {
+            t for t, _ in probe.get_subscriber_names_and_types_by_node('ici_localizer', '/race')}, 10.0)
+    finally:
+        node.destroy_node()
+
+
 def test_managed_localizer_saves_its_learned_map_at_cleanup_and_shutdown(rclpy_context, tmp_path: Path) -> None:
     from rclpy.parameter import Parameter
 

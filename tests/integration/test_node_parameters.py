@@ -421,7 +421,8 @@ def test_diagnostics_describe_the_recent_frames_and_recover(localizer_graph) -> 
 
 def test_diagnostics_follow_diagnostic_updater_conventions(rclpy_context) -> None:
     """Two namespaced localizers report apart: '<fully qualified name>: <task>', the camera frame as
-    hardware_id (or the parameter), and a frequency status of their input topic that goes STALE."""
+    hardware_id (or the parameter; before any input, the camera_frame parameter or 'none', as
+    diagnostic_updater: never empty), and a frequency status of their input topic that goes STALE."""
     from rclpy.parameter import Parameter
 
     from ici_localizer.node import LocalizerNode
@@ -429,21 +430,27 @@ def test_diagnostics_follow_diagnostic_updater_conventions(rclpy_context) -> Non
 
     nodes = [LocalizerNode(context=rclpy_context, namespace=ns, parameter_overrides=[
         Parameter('map_file', value=WADHAM_MAP), *extra]) for ns, extra in (
-        ('/robot1', []), ('/robot2', [Parameter('hardware_id', value='cam-serial-42'), Parameter('input_max_rate_hz', value=20.0)]))]
+        ('/robot1', []), ('/robot2', [Parameter('hardware_id', value='cam-serial-42'), Parameter('input_max_rate_hz', value=20.0)]),
+        ('/robot3', [Parameter('camera_frame', value='robot3_camera_optical_frame')]))]
     try:
         frame = wadham_frame()
         published = {}
+        hardware_before_input = []
         for node in nodes:
             published[node] = []
             node.diagnostics_publisher.publish = published[node].append
             node.diagnostics.input.window_s = 0.5  # 5 s in use; shortened so the test need not wait
             node._publish_diagnostics()  # before any input
             assert published[node][-1].status[1].level == bytes([WARN])
+            hardware_before_input.append({s.hardware_id for s in published[node][-1].status})
+            assert published[node][-1].status[0].message == 'waiting for landmark frames'
             for _ in range(5):
                 node.diagnostics.saw_input()  # as the subscription's callback does, then the frame itself
                 localize(node, frame)
             node._publish_diagnostics()
-        first, second = (published[node][-1].status for node in nodes)
+        assert hardware_before_input == [{'none'}, {'cam-serial-42'}, {'robot3_camera_optical_frame'}]
+        first, second, third = (published[node][-1].status for node in nodes)
+        assert {s.hardware_id for s in third} == {'robot3_camera_optical_frame'}  # the parameter wins, as in the TF
         assert [s.name for s in first] == ['/robot1/ici_localizer: pose', '/robot1/ici_localizer: /robot1/landmarks topic status']
         assert [s.name for s in second] == ['/robot2/ici_localizer: pose', '/robot2/ici_localizer: /robot2/landmarks topic status']
         assert {s.hardware_id for s in first} == {frame.frame_id} and frame.frame_id  # the camera frame by default
