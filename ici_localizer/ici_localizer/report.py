@@ -37,7 +37,23 @@ class PoseComparison:
     calibrated: object = None  # the latest self-calibrated Intrinsics (camera_info), if any
     selfcalib_status: str = ''  # the latest ici_selfcalib diagnostics message
     selfcalib_busy: bool = False  # ici_selfcalib says it is (about to be) calibrating
-    selfcalib_frames: int = 0  # frames ici_selfcalib has taken in
+    selfcalib_frames: int | None = None  # frames ici_selfcalib has taken in (None: no diagnostics from it yet)
+    localizer_frames: int | None = None  # frames ici_localizer has taken in, from its diagnostics
+    localizer_poses: int = 0  # poses it has published, from its diagnostics
+
+    def missing(self, expected_frames: int | None) -> list[str]:
+        """What did not arrive: frames the nodes did not take in, poses published but not received."""
+        problems = []
+        if expected_frames is not None:
+            for node, taken in (('ici_localizer', self.localizer_frames), ('ici_selfcalib', self.selfcalib_frames)):
+                if taken is not None and taken < expected_frames:
+                    problems.append(f'{node} took in {taken} of the {expected_frames} frames replayed')
+            if self.localizer_frames is None:
+                problems.append('no diagnostics from ici_localizer')
+        received = len(self.estimates)
+        if received < self.localizer_poses:
+            problems.append(f'received {received} of the {self.localizer_poses} poses ici_localizer published')
+        return problems
 
     def summary(self) -> dict[str, float]:
         stamps = sorted(set(self.truth) & set(self.estimates))
@@ -87,6 +103,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--timeout', type=float, default=120.0)
     parser.add_argument('--calibration-only', action='store_true',
                         help='no poses expected (an image bag): wait for ici_selfcalib to finish, report its CameraInfo')
+    parser.add_argument('--expect-frames', type=int, metavar='N',
+                        help='the frames the replay sends: wait until the nodes report (in /diagnostics) that they took '
+                        'in N, and fail if any frame or published pose did not arrive')
+    parser.add_argument('--wait-for-publishers', type=float, default=0.0, metavar='SECONDS',
+                        help="wait up to SECONDS for the localizer's pose and estimated_camera_info publishers (the "
+                        "nodes' processes start first), then print 'ready' on stdout; so a replay started after that "
+                        'line reaches a report that hears every pose')
     args, ros_argv = parse_command_line(parser, argv)
 
     import rclpy
@@ -96,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from ici_msgs_shim import intrinsics_from_camera_info, load_landmark_map, pose_from_pose_stamped
     from ici_msgs_shim.poses import is_uncalibrated
-    from ici_msgs_shim.qos import LATCHED, RELIABLE, to_rclpy
+    from ici_msgs_shim.qos import LATCHED, QosSpec, to_rclpy
 
     comparison = PoseComparison()
     if args.map_file:
@@ -127,42 +150,69 @@ def main(argv: list[str] | None = None) -> int:
 
     def on_diagnostics(msg):
         for status in msg.status:
+            values = {v.key: v.value for v in status.values}
             if status.name.endswith('ici_selfcalib: intrinsics'):  # '<fully qualified node name>: <task>'
                 comparison.selfcalib_status = status.message
-                values = {v.key: v.value for v in status.values}
                 comparison.selfcalib_busy = values.get('calibrating') == 'True'
                 comparison.selfcalib_frames = int(values.get('frames', 0))
                 if comparison.selfcalib_busy:
                     last[0] = time.monotonic()
+            elif status.name.endswith('ici_localizer: pose'):
+                comparison.localizer_frames = int(values.get('frames', 0))
+                comparison.localizer_poses = int(values.get('poses', 0))
 
     try:
         with ros_graph(ros_argv):
             node = rclpy.create_node('ici_pose_report')
-            qos = to_rclpy(RELIABLE)
-            node.create_subscription(PoseStamped, 'pose', on_pose(comparison.estimates), qos)
+            qos = to_rclpy(QosSpec(reliable=True, transient_local=False, depth=1000))  # a whole replay's burst
+            outputs = [node.create_subscription(PoseStamped, 'pose', on_pose(comparison.estimates), qos),
+                       node.create_subscription(CameraInfo, 'estimated_camera_info', on_info(comparison.estimated_focal), qos)]
             node.create_subscription(PoseStamped, 'ground_truth/pose', on_pose(comparison.truth), qos)
-            node.create_subscription(CameraInfo, 'estimated_camera_info', on_info(comparison.estimated_focal), qos)
             node.create_subscription(CameraInfo, 'ground_truth/camera_info', on_info(comparison.true_focal), qos)
             node.create_subscription(CameraInfo, 'camera_info', on_calibration, to_rclpy(LATCHED))
-            node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
+            node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
+            if args.wait_for_publishers > 0:
+                if not args.calibration_only and not _spin_until(
+                        node, lambda: all(s.get_publisher_count() for s in outputs), args.wait_for_publishers):
+                    return report_failure('ici-pose-report', f'no publisher on {", ".join(s.topic_name for s in outputs)} '
+                                          f'after {args.wait_for_publishers:g} s: is ici_localizer running?')
+                print('ready', flush=True)
+            expected = args.expect_frames
+
+            def done() -> bool:
+                if comparison.selfcalib_busy:  # a self-calibration still running gets to finish
+                    return False
+                if args.calibration_only:  # every replayed image taken in and the last calibration done
+                    return bool(comparison.true_intrinsics) and (comparison.selfcalib_frames or 0) >= len(comparison.true_intrinsics)
+                if expected is not None and min(comparison.localizer_frames or 0, comparison.selfcalib_frames or expected) < expected:
+                    return False
+                return bool(comparison.truth) and len(comparison.estimates) >= comparison.localizer_poses
+
             deadline = time.monotonic() + args.timeout
             while time.monotonic() < deadline:
                 rclpy.spin_once(node, timeout_sec=0.05)
-                if args.calibration_only:  # every replayed image taken in and the last calibration done
-                    done = (comparison.true_intrinsics and not comparison.selfcalib_busy
-                            and comparison.selfcalib_frames >= len(comparison.true_intrinsics))
-                else:  # poses stopped; a self-calibration still running gets to finish
-                    done = bool(comparison.truth) and not comparison.selfcalib_busy
-                if done and time.monotonic() - last[0] > args.idle_timeout:
+                if done() and time.monotonic() - last[0] > args.idle_timeout:
                     break
             for _ in range(20):  # let a last latched camera_info / diagnostics message arrive
                 rclpy.spin_once(node, timeout_sec=0.05)
             print(comparison.format(poses=not args.calibration_only))
             if args.calibration_only:
                 return 0 if comparison.calibrated is not None else 1
+            if problems := comparison.missing(expected):
+                print('  missing: ' + '; '.join(problems))
+                return 1
             return 0 if comparison.summary()['poses'] else 1
     except KeyboardInterrupt:
         return 130
+
+
+def _spin_until(node, condition, timeout_s: float) -> bool:
+    import rclpy
+
+    deadline = time.monotonic() + timeout_s
+    while not condition() and time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    return condition()
 
 
 if __name__ == '__main__':

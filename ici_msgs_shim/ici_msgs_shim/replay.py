@@ -9,11 +9,12 @@ missing, corrupt or half-written bag is a one-line error and exit status 2
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import time
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,9 +52,15 @@ class BagReplayer:
         rate: float = 1.0,
         topics: Sequence[str] | None = None,
         clock: bool = False,
+        min_depth: int = 0,
     ) -> None:
+        """``min_depth``: each publisher's history is at least this deep (else as recorded): a reliable
+        publisher with a keep-last history drops its oldest message, acknowledged or not, when a replay
+        runs ahead of a slow subscriber by more than the depth."""
         if not (rate > 0 and math.isfinite(rate)):
             raise InvalidInput(f'rate must be a positive number, got {rate}')
+        if min_depth < 0:
+            raise InvalidInput(f'depth must be at least 0, got {min_depth}')
         self.bag = Path(bag)
         self.info: BagInfo = bag_info(self.bag)
         self.rate = rate
@@ -73,18 +80,21 @@ class BagReplayer:
             except InvalidInput as exc:  # a message type this installation does not have
                 self.report.skipped_topics[topic] = str(exc)
                 continue
-            self.qos[topic] = from_rosbags(summary.offered_qos)
+            recorded = from_rosbags(summary.offered_qos)
+            self.qos[topic] = dataclasses.replace(recorded, depth=max(recorded.depth, min_depth))
             self.publishers[topic] = node.create_publisher(msg_class, topic, to_rclpy(self.qos[topic]))
         self.clock_publisher = None
         if clock:
             self.clock_publisher = node.create_publisher(rclpy_message_class('rosgraph_msgs/msg/Clock'), '/clock', 10)
 
-    def wait_for_subscribers(self, timeout_s: float, count: int = 1) -> bool:
-        """Wait until every topic has ``count`` matched subscribers; False on timeout.
+    def wait_for_subscribers(self, timeout_s: float, count: int | Mapping[str, int] = 1) -> bool:
+        """Wait until every topic has ``count`` matched subscribers (per topic, from a mapping; topics
+        it leaves out need 1); False on timeout.
 
         Discovery of an existing subscriber takes from milliseconds to about
-        two seconds with Fast DDS, so a replay that must reach several known
-        subscribers says how many.
+        two seconds with Fast DDS, and nodes subscribe when they are ready (the
+        localizer after loading its kernels), so a replay that must reach several
+        known subscribers says how many: the first match is not the last.
         """
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
@@ -93,8 +103,9 @@ class BagReplayer:
             time.sleep(0.02)
         return False
 
-    def unmatched_topics(self, count: int = 1) -> list[str]:
-        return [t for t, p in self.publishers.items() if p.get_subscription_count() < count]
+    def unmatched_topics(self, count: int | Mapping[str, int] = 1) -> list[str]:
+        wanted = count if isinstance(count, Mapping) else dict.fromkeys(self.publishers, count)
+        return [t for t, p in self.publishers.items() if p.get_subscription_count() < wanted.get(t, 1)]
 
     def play(self, *, loop: bool = False, progress: Callable[[int, float], None] | None = None) -> ReplayReport:
         """Publish every message at ``t0 + (stamp - first) / rate``; BagError text lands in report.error."""
@@ -189,6 +200,29 @@ def format_summary(replayer: BagReplayer) -> str:
     return '\n'.join(lines)
 
 
+def subscriber_counts(specs: Sequence[str], topics: Sequence[str]) -> dict[str, int]:
+    """``--min-subscribers`` as a count per topic: ``N`` for every topic, ``TOPIC=N`` for one (the bag's name).
+
+    InvalidInput for a malformed entry, a negative count or a topic the replay does not publish.
+    """
+    default, named = 1, {}
+    for spec in specs:
+        topic, _, number = spec.rpartition('=')
+        try:
+            value = int(number)
+        except ValueError:
+            value = -1
+        if value < 0:
+            raise InvalidInput(f'--min-subscribers: {spec!r} is neither N nor TOPIC=N with N >= 0')
+        if topic and topic not in topics:
+            raise InvalidInput(f'--min-subscribers: the replay publishes no {topic} (it has {", ".join(topics)})')
+        if topic:
+            named[topic] = value
+        else:
+            default = value
+    return {topic: named.get(topic, default) for topic in topics}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='ici-replay', description=__doc__.splitlines()[0])
     parser.add_argument('bag', type=Path, help='rosbag2 directory (MCAP or sqlite3)')
@@ -201,8 +235,12 @@ def main(argv: list[str] | None = None) -> int:
         help='before playing, wait up to SECONDS (default 5) for every topic to have --min-subscribers subscribers, '
         'so that the first messages reach them; 0: play at once',
     )
-    parser.add_argument('--min-subscribers', type=int, default=1, metavar='N', help='(default 1)')
+    parser.add_argument('--min-subscribers', nargs='+', default=[], metavar='N|TOPIC=N',
+                        help='subscribers to wait for: N on every topic, TOPIC=N on one (the bag\'s topic name; default 1)')
     parser.add_argument('--delay', type=float, default=0.0, metavar='SECONDS', help='sleep before playing')
+    parser.add_argument('--depth', type=int, default=0, metavar='N',
+                        help='history depth of every publisher, if deeper than recorded: a replay faster than its reliable '
+                        'subscribers then loses nothing (default: as recorded)')
     args, ros_argv = parse_command_line(parser, argv)
 
     try:
@@ -214,13 +252,17 @@ def main(argv: list[str] | None = None) -> int:
     with ros_graph(ros_argv):
         node = rclpy.create_node('ici_replay')
         try:
-            replayer = BagReplayer(node, args.bag, rate=args.rate, topics=args.topics, clock=args.clock)
+            replayer = BagReplayer(node, args.bag, rate=args.rate, topics=args.topics, clock=args.clock, min_depth=args.depth)
         except (BagError, InvalidInput) as exc:
             return report_failure('ici-replay', str(exc))
-        wait, count = args.wait_for_subscribers, args.min_subscribers
-        if wait > 0 and not replayer.wait_for_subscribers(wait, count):
-            waiting = ', '.join(replayer.unmatched_topics(count))
-            print(f'ici-replay: fewer than {count} subscriber(s) on {waiting}; playing anyway', file=sys.stderr)
+        try:
+            counts = subscriber_counts(args.min_subscribers, list(replayer.publishers))
+        except InvalidInput as exc:
+            return report_failure('ici-replay', str(exc))
+        wait = args.wait_for_subscribers
+        if wait > 0 and not replayer.wait_for_subscribers(wait, counts):
+            waiting = ', '.join(f'{t} ({counts[t]})' for t in replayer.unmatched_topics(counts))
+            print(f'ici-replay: fewer subscribers than asked on {waiting}; playing anyway', file=sys.stderr)
         time.sleep(max(args.delay, 0.0))
         progress = ProgressLine(info.message_count, info.duration_s, args.rate)
         report = replayer.play(loop=args.loop, progress=progress)

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import sys
 import threading
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +55,9 @@ from ici_selfcalib.session import ImageSession, SessionSettings, TrackSession
 from ici_selfcalib.worker import LatestWorker
 
 BACKEND = RclpyBackend()
+
+
+SESSION_SOURCE = 'calibrated from'  # how a calibration of this session is named while served
 
 
 class SelfCalibrationNode(ConfiguredNode):
@@ -203,7 +205,7 @@ class SelfCalibrationNode(ConfiguredNode):
             if p.name in ('max_relative_std', 'max_focal_variation'):
                 with self.lock:
                     if self.session is not None:  # the next assessment judges by the new limit
-                        self.session.settings = replace(self.session.settings, **{p.name: p.value})
+                        self.session.update_settings(**{p.name: p.value})
 
     def _new_session(self, image_size: tuple[int, int]) -> TrackSession:
         settings = SessionSettings(
@@ -311,18 +313,22 @@ class SelfCalibrationNode(ConfiguredNode):
             session = self.session
             if session is None or not session.stamps:
                 return  # reset before the worker got here
-            frames, generation, stamp_ns = list(session.keyframes), session.generation, session.stamps[-1]
-            frame_id = self.frame_id
-        calibration, reason = session.assess(frames)
+            frames, stamps, generation = list(session.keyframes), list(session.stamps), session.generation
+            stamp_ns, frame_id = stamps[-1], self.frame_id
+        assessment = session.assess(frames)
         with self.lock:
             if session is not self.session or generation != session.generation or self.closing:
                 return  # reset meanwhile: this calibration belongs to the old lens (or the node is going)
-            session.record(frames, calibration, reason)
-        if calibration is None:
-            self.get_logger().info(f'calibration withheld: {reason}')
+            accepted = session.record(frames, assessment, stamps=stamps)
+            withdraw = session.last is None and self.served is not None and self.served[0].startswith(SESSION_SOURCE)
+        if accepted is None:
+            self.get_logger().info(f'calibration withheld: {session.last_reason}')
+            if withdraw:  # the session refuted the constancy of what it served: nothing stands now
+                self.get_logger().warning(f'calibration withdrawn: {session.last_reason}')
+                self._serve_uncalibrated(stamp_ns)
             return
-        intrinsics = Intrinsics(calibration.fx, calibration.fy, calibration.u0, calibration.v0)
-        self._serve(intrinsics, session.settings.image_size, stamp_ns, frame_id, f'calibrated from {len(frames)} keyframes')
+        intrinsics = Intrinsics(accepted.fx, accepted.fy, accepted.u0, accepted.v0)
+        self._serve(intrinsics, session.settings.image_size, stamp_ns, frame_id, f'{SESSION_SOURCE} {len(frames)} keyframes')
         self._commit(intrinsics, session.settings.image_size, stamp_ns, frame_id)
 
     def _serve(self, intrinsics: Intrinsics, size: tuple[int, int], stamp_ns: int, frame_id: str, source: str) -> None:
@@ -399,11 +405,16 @@ class SelfCalibrationNode(ConfiguredNode):
                 self.session.reset()
                 if self.source == 'image':  # the next image sets the size: a new lens may come with a new one
                     self.session, self.image_size = None, None
-            size = self.image_size or (0, 0)
-            self.served = None
-        self._publish_camera_info(camera_info(BACKEND, self.get_clock().now().nanoseconds, self.frame_id, None, size))
+        self._serve_uncalibrated(self.get_clock().now().nanoseconds)
         response.success, response.message = True, 'self-calibration restarted; camera_info is uncalibrated until a new one'
         return response
+
+    def _serve_uncalibrated(self, stamp_ns: int) -> None:
+        """camera_info with K = 0 (camera_info_manager's 'uncalibrated'), latched: the last one no longer stands."""
+        with self.lock:
+            size = self.image_size or (0, 0)
+            self.served = None
+        self._publish_camera_info(camera_info(BACKEND, stamp_ns, self.frame_id, None, size))
 
     def _publish_diagnostics(self) -> None:
         session = self.session

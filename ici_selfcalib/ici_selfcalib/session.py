@@ -13,15 +13,31 @@ otherwise the reason is kept for diagnostics.
 ``assess`` is pure (it reads a snapshot of keyframes), so a node can run it
 off the executor thread and ``record`` the outcome afterwards; ``generation``
 changes on ``reset`` so that a calibration of the old lens is discarded.
+
+Constant intrinsics are tested twice. Within a window, the bundle adjustment
+frees each keyframe's focal length (:func:`ici_selfcalib.bundle.focal_variation`).
+Across the session, ``record`` compares each accepted calibration with those
+accepted before it (:class:`SessionConstancy`): a window of a slowly zooming
+camera can pass the first test, its calibration fitting the window's average
+focal length, yet disagree with an earlier window's. Then the intrinsics are
+not constant over the session, the served calibration is withdrawn, and a new
+one is served only after ``reset`` or once calibrations from four disjoint
+windows of keyframes agree again: a lens that changed and then held still. A
+zoom drifts instead, and over four windows it drifts beyond the test (the
+walk bag: about 1.7 % a window).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
-from ici_geometry.errors import IciError, InvalidInput
+from ici_geometry.errors import IciError, InvalidInput, Refuted
+from ici_geometry.least_squares import chi_square_quantile
+from ici_selfcalib.bundle import CONSTANCY_SIGNIFICANCE
 from ici_selfcalib.calibration import Calibration
 from ici_selfcalib.images import build_tracks, detect, gray_image, match
 from ici_selfcalib.tracks import calibrate_from_tracks
@@ -50,6 +66,101 @@ def track_hash(ids: np.ndarray) -> np.ndarray:
     return (np.asarray(ids, dtype=np.uint64) * np.uint64(2654435761)) & np.uint64(0xFFFFFFFF)
 
 
+INTRINSICS = ('fx', 'fy', 'u0', 'v0')
+CONSTANCY_LIMIT = chi_square_quantile(1.0 - CONSTANCY_SIGNIFICANCE, len(INTRINSICS))
+
+
+@dataclass(frozen=True)
+class WindowCalibration:
+    """An accepted calibration and the stamps of the first and last keyframe behind it."""
+
+    calibration: Calibration
+    first_ns: int
+    last_ns: int
+
+    def describe(self) -> str:
+        c = self.calibration
+        return f'fx {c.fx:.1f} +- {c.std["fx"]:.1f}, fy {c.fy:.1f} +- {c.std["fy"]:.1f} px (keyframes {self.first_ns}-{self.last_ns} ns)'
+
+
+def disagreement(a: Calibration, b: Calibration, max_focal_variation: float) -> float | None:
+    """The chi-square (4 dof) of two calibrations' difference if it refutes one camera, else None.
+
+    Refuted when it exceeds its 1 - CONSTANCY_SIGNIFICANCE quantile and a focal length differs by
+    more than ``max_focal_variation`` (relative): the stds of real calibrations are somewhat
+    optimistic, so a difference must be both improbable and large, as in the window's own test. The
+    variances are summed as if the two were independent; overlapping windows share data and
+    correlate positively, so the true variance is smaller and the test errs towards accepting.
+    """
+    chi_square = sum((getattr(a, k) - getattr(b, k)) ** 2 / max(a.std[k] ** 2 + b.std[k] ** 2, 1e-24) for k in INTRINSICS)
+    relative = max(abs(a.fx / b.fx - 1.0), abs(a.fy / b.fy - 1.0))
+    return chi_square if chi_square > CONSTANCY_LIMIT and relative > max_focal_variation else None
+
+
+@dataclass
+class SessionConstancy:
+    """Whether the calibrations accepted over a session describe one camera (module docstring).
+
+    Each accepted calibration is compared with two since the start or the last change: the
+    first (``anchor``: a slow drift builds up against it) and the latest of the chain of
+    windows that follow one another without sharing a keyframe (``chain``: a step shows at
+    once). Two tests per window keep the false-alarm rate of a constant camera near twice
+    CONSTANCY_SIGNIFICANCE per window. ``settled``: the calibrations may be served (before
+    any change, or once the chain after one is ``CONFIRMING_WINDOWS`` long).
+    """
+
+    anchor: WindowCalibration | None = None
+    chain: WindowCalibration | None = None
+    disjoint: int = 0  # windows in the chain
+    settled: bool = True
+    changes: int = 0
+    CONFIRMING_WINDOWS = 4
+
+    def summary(self) -> str:
+        """Why nothing is served while unsettled."""
+        return (f'intrinsics not constant over the session ({self.changes} change(s): a zoom, a focus or a lens change); '
+                f'no calibration until {self.CONFIRMING_WINDOWS} disjoint windows of keyframes agree (or ~/reset)')
+
+    def refuted(self) -> None:
+        """A window's own test refuted constant intrinsics: what agreed before no longer stands."""
+        self.anchor, self.chain, self.disjoint = None, None, 0
+        self.settled, self.changes = False, self.changes + 1
+
+    def admit(self, window: WindowCalibration, max_focal_variation: float | None) -> str:
+        """'' if ``window`` may be served; otherwise why not (None: no limit on the variation). Updates the state."""
+        for earlier in (self.anchor, self.chain):
+            if earlier is None:
+                continue
+            chi_square = disagreement(window.calibration, earlier.calibration, max_focal_variation or math.inf)
+            if chi_square is not None:
+                self.refuted()  # the next window starts the chain: this one may be the outlier
+                return (f'intrinsics not constant over the session: {earlier.describe()}, then {window.describe()} '
+                        f'(chi-square {chi_square:.0f} > {CONSTANCY_LIMIT:.0f}): a zoom, a focus or a lens change; no '
+                        f'calibration until {self.CONFIRMING_WINDOWS} disjoint windows of keyframes agree again (or ~/reset)')
+        self._add(window)
+        if not self.settled and self.disjoint >= self.CONFIRMING_WINDOWS:
+            self.settled = True
+        if self.settled:
+            return ''
+        return (f'the intrinsics changed {self.changes} time(s) in this session; {window.describe()} is window '
+                f'{self.disjoint} of the {self.CONFIRMING_WINDOWS} disjoint ones that agree to confirm a new lens')
+
+    def _add(self, window: WindowCalibration) -> None:
+        if self.anchor is None:
+            self.anchor = window
+        if self.chain is None or window.first_ns > self.chain.last_ns:
+            self.chain, self.disjoint = window, self.disjoint + 1
+
+
+@dataclass(frozen=True)
+class Assessment:
+    """A window's calibration if trustworthy, else why not (``refuted``: its data refute constant intrinsics)."""
+
+    calibration: Calibration | None
+    reason: str
+    refuted: bool = False
+
+
 @dataclass
 class TrackSession:
     settings: SessionSettings
@@ -61,12 +172,21 @@ class TrackSession:
     last_reason: str = 'no keyframes yet'
     calibrated_keyframes: int = 0  # keyframes behind ``last``
     generation: int = 0
+    constancy: SessionConstancy = field(default_factory=SessionConstancy)
 
     def reset(self) -> None:
         self.keyframes.clear()
         self.stamps.clear()
         self.last, self.last_reason, self.calibrated_keyframes = None, 'reset: no keyframes yet', 0
+        self.constancy = SessionConstancy()
         self.generation += 1
+
+    def update_settings(self, **changes: Any) -> None:
+        """New limits for the next assessment; a new ``max_focal_variation`` also starts the session's
+        constancy test afresh (its verdicts were by the old limit)."""
+        if 'max_focal_variation' in changes and changes['max_focal_variation'] != self.settings.max_focal_variation:
+            self.constancy = SessionConstancy()
+        self.settings = replace(self.settings, **changes)
 
     def add_frame(self, stamp_ns: int, ids: np.ndarray, pixels: np.ndarray) -> bool:
         """True if the frame became a keyframe."""
@@ -95,33 +215,45 @@ class TrackSession:
 
     def calibrate(self) -> Calibration | None:
         """Recalibrate from the keyframes; None (and ``last_reason``) if the result is not trustworthy."""
-        frames = list(self.keyframes)
-        return self.record(frames, *self.assess(frames))
+        frames, stamps = list(self.keyframes), list(self.stamps)
+        return self.record(frames, self.assess(frames), stamps=stamps)
 
-    def assess(self, frames: list[dict[int, tuple[float, float]]]) -> tuple[Calibration | None, str]:
-        """Calibrate from ``frames``: (calibration, '') if trustworthy, else (None, why not). No state changes."""
+    def assess(self, frames: list[dict[int, tuple[float, float]]]) -> Assessment:
+        """Calibrate from ``frames``: the calibration if trustworthy, else why not. No state changes."""
         if len(frames) < 3:
-            return None, f'{len(frames)} keyframes; self-calibration needs 3'
+            return Assessment(None, f'{len(frames)} keyframes; self-calibration needs 3')
         try:
             calibration = calibrate_from_tracks(
                 frames, self.settings.image_size, refine=self.settings.refine, skew=self.settings.skew,
                 max_focal_variation=self.settings.max_focal_variation,
             )
         except IciError as exc:  # refused with a reason (degenerate, too little data, ...)
-            return None, str(exc)
+            return Assessment(None, str(exc), refuted=isinstance(exc, Refuted))
         relative = {k: calibration.std[k] / max(abs(getattr(calibration, k)), 1.0) for k in ('fx', 'fy')}
         relative.update({k: calibration.std[k] / max(self.settings.image_size) for k in ('u0', 'v0')})
         worst = max(relative, key=relative.get)
         if not relative[worst] <= self.settings.max_relative_std:
-            return None, (f'ill-conditioned: std of {worst} is {100 * relative[worst]:.1f}% '
-                          f'(limit {100 * self.settings.max_relative_std:.0f}%)')
-        return calibration, ''
+            return Assessment(None, f'ill-conditioned: std of {worst} is {100 * relative[worst]:.1f}% '
+                                    f'(limit {100 * self.settings.max_relative_std:.0f}%)')
+        return Assessment(calibration, '')
 
-    def record(self, frames, calibration: Calibration | None, reason: str) -> Calibration | None:
+    def record(self, frames, assessment: Assessment, *, stamps: list[int]) -> Calibration | None:
+        """Take the outcome of :meth:`assess` on ``frames`` (keyframes stamped ``stamps``); the calibration
+        to serve, or None: ``last_reason`` says why, and ``last`` is None if the served one is withdrawn."""
         if len(frames) >= 3:
             self.calibrations += 1
+        calibration = assessment.calibration
+        if assessment.refuted:  # a window that is not one camera: the session is not either
+            self.constancy.refuted()
+            self.last, self.last_reason, self.calibrated_keyframes = None, assessment.reason, 0
+            return None
         if calibration is None:
-            self.last_reason = reason
+            self.last_reason = assessment.reason if self.constancy.settled else \
+                f'{self.constancy.summary()}; latest window: {assessment.reason}'
+            return None
+        refusal = self.constancy.admit(WindowCalibration(calibration, stamps[0], stamps[-1]), self.settings.max_focal_variation)
+        if refusal:
+            self.last, self.last_reason, self.calibrated_keyframes = None, refusal, 0
             return None
         self.last, self.last_reason, self.calibrated_keyframes = calibration, '', len(frames)
         return calibration

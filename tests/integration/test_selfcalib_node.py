@@ -213,6 +213,42 @@ def test_a_zooming_camera_is_refused_with_the_reason_not_calibrated(rclpy_contex
         node.destroy_node()
 
 
+def test_a_calibration_the_session_refutes_later_is_withdrawn(rclpy_context, monkeypatch) -> None:
+    """kruppa_tracks is calibrated and served; then a window refutes constant intrinsics (a zoom): the
+    served camera_info is replaced by an uncalibrated one (K = 0, latched) and diagnostics say why,
+    instead of the old K standing while the lens moves."""
+    from rclpy.serialization import serialize_message
+
+    from ici_msgs_shim import RclpyBackend, observations_from_cloud, observations_to_cloud
+    from ici_msgs_shim.bagio import read_messages
+    from ici_msgs_shim.poses import is_uncalibrated
+    from ici_selfcalib.session import Assessment
+
+    node = start_selfcalib(rclpy_context, image_width=640, image_height=480)
+    published = []
+    monkeypatch.setattr(node.camera_info_publisher, 'publish', published.append)
+    try:
+        for _, _, msg in read_messages(BAGS / 'kruppa_tracks', ['/landmarks']):
+            node._on_landmarks(serialize_message(observations_to_cloud(RclpyBackend(), observations_from_cloud(msg))))
+        assert node.worker.wait_idle(120.0)
+        node.worker.request()
+        assert node.worker.wait_idle(60.0) and published and not is_uncalibrated(published[-1])
+        assert node.served[0].startswith('calibrated from')
+        refuted = Assessment(None, 'intrinsics not constant: planted', refuted=True)
+        monkeypatch.setattr(node.session, 'assess', lambda frames: refuted)
+        node.worker.request()
+        assert node.worker.wait_idle(60.0)
+        assert is_uncalibrated(published[-1]) and node.served is None and node.session.last is None
+        statuses = []
+        monkeypatch.setattr(node.diagnostics_publisher, 'publish', statuses.append)
+        node._publish_diagnostics()
+        status = statuses[-1].status[0]
+        assert status.message == 'no calibration: intrinsics not constant: planted'
+        assert {v.key: v.value for v in status.values}['serving'] == 'uncalibrated'
+    finally:
+        node.destroy_node()
+
+
 def test_a_slow_image_does_not_block_reset_or_diagnostics(rclpy_context, monkeypatch) -> None:
     """Feature extraction runs on the tracker thread: while it works, reset answers at once; images
     arriving meanwhile wait, image_queue_depth of them (here 1), the older ones dropped and counted."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ici_selfcalib.session import ImageSession, SessionSettings, TrackSession
+from ici_selfcalib.session import ImageSession, SessionConstancy, SessionSettings, TrackSession
 
 
 def texture(rng, shape=(240, 320)) -> np.ndarray:
@@ -39,10 +39,10 @@ def test_image_keyframes_need_parallax_and_chain_features_into_tracks() -> None:
 def test_assess_is_pure_and_record_keeps_the_outcome() -> None:
     session = TrackSession(SessionSettings(image_size=(640, 480)))
     frames = [{1: (0.0, 0.0)}] * 2
-    calibration, reason = session.assess(frames)
-    assert calibration is None and '2 keyframes' in reason and session.last_reason == 'no keyframes yet'
-    session.record(frames, calibration, reason)
-    assert session.last_reason == reason and session.calibrations == 0
+    assessment = session.assess(frames)
+    assert assessment.calibration is None and '2 keyframes' in assessment.reason and session.last_reason == 'no keyframes yet'
+    session.record(frames, assessment, stamps=[0, 1])
+    assert session.last_reason == assessment.reason and session.calibrations == 0
 
 
 def test_tracks_beyond_the_cap_are_subsampled_consistently_across_frames() -> None:
@@ -56,3 +56,77 @@ def test_tracks_beyond_the_cap_are_subsampled_consistently_across_frames() -> No
         assert session.add_frame(k, ids[order], pixels[order])
     kept = [set(frame) for frame in session.keyframes]
     assert all(len(k) == 500 for k in kept) and kept[0] == kept[1] == kept[2]
+
+
+# --- constant intrinsics across the session -------------------------------------------------------
+# Calibrations of sliding windows of 12 keyframes drawn around a (possibly changing) focal length with a
+# relative std of 0.7 % (the walk bag's windows: 4-5 px at 600 px), fy = 1.02 fx. Independent draws are the
+# hard case for false alarms: real overlapping windows share data and correlate.
+WINDOW, STD = 12, 0.007
+
+
+def window_calibration(rng, focal: float, k: int):
+    from ici_selfcalib.calibration import Calibration
+    from ici_selfcalib.session import WindowCalibration
+
+    fx, fy = focal * (1 + STD * rng.normal()), 1.02 * focal * (1 + STD * rng.normal())
+    u0, v0 = 320 + 3 * rng.normal(), 240 + 3 * rng.normal()
+    std = {'fx': STD * focal, 'fy': STD * 1.02 * focal, 'u0': 3.0, 'v0': 3.0}
+    calibration = Calibration(fx, fy, u0, v0, np.pi / 2, np.array([[fx, 0, u0], [0, fy, v0], [0, 0, 1]]), std, 0.5,
+                              np.empty(0), 'svd+bundle adjustment', 5)
+    return WindowCalibration(calibration, k, k + WINDOW - 1)  # keyframe k .. k + 11 (stamps: keyframe numbers)
+
+
+def served_over(focal_of_keyframe, n_windows: int, seed: int = 0):
+    """(served? per window, the SessionConstancy) for windows starting at keyframes 0, 1, 2, ..."""
+    from ici_selfcalib.session import SessionConstancy
+
+    rng, constancy = np.random.default_rng(seed), SessionConstancy()
+    served = [constancy.admit(window_calibration(rng, focal_of_keyframe(k + WINDOW / 2), k), 0.02) == ''
+              for k in range(n_windows)]
+    return served, constancy
+
+
+def test_a_constant_camera_keeps_its_calibration_over_a_long_session() -> None:
+    """Two tests per window at 1e-3 each, and the 2 % gate on top: over 300 windows about 0.35 false
+    changes happen (40 seeds: 0.35 on average, at most 3); more than 3 has a Poisson probability below 1e-3."""
+    served, constancy = served_over(lambda k: 600.0, 300)
+    withheld = constancy.changes * SessionConstancy.CONFIRMING_WINDOWS * WINDOW  # at most, after each false change
+    assert constancy.changes <= 3 and sum(served) >= 300 - withheld
+
+
+def test_a_zoom_is_withdrawn_and_not_served_again() -> None:
+    """The walk bag's zoom: 1.7 % per window of keyframes. The first windows are served (nothing refutes
+    them yet); once the drift passes the test nothing is: four disjoint windows span 5 % of zoom, far
+    beyond the test (40 seeds: the first change after 2-27 windows, nothing served after it)."""
+    served, constancy = served_over(lambda k: 450.0 * 1.017 ** (k / WINDOW), 300)
+    first_change = served.index(False)
+    assert 0 < first_change < 3 * WINDOW and constancy.changes >= 1
+    assert not any(served[first_change:])
+
+
+def test_a_lens_change_is_served_again_once_four_disjoint_windows_agree() -> None:
+    """600 px for 100 keyframes, then 800 px: refuted by the first window of the new lens; the next starts
+    a chain, served from the fourth disjoint window on (3 windows of 12 keyframes later), not before."""
+    served, constancy = served_over(lambda k: 600.0 if k < 100 else 800.0, 200)
+    step = served.index(False)
+    assert step == 100 - WINDOW // 2 and constancy.changes == 1  # the first window centred on the new lens
+    again = served.index(True, step)
+    assert again == step + 1 + (SessionConstancy.CONFIRMING_WINDOWS - 1) * WINDOW and all(served[again:])
+
+
+def test_a_refuted_window_withdraws_the_calibration_until_reset() -> None:
+    from ici_selfcalib.session import Assessment
+
+    rng = np.random.default_rng(1)
+    session = TrackSession(SessionSettings(image_size=(640, 480)))
+    frames = [{}] * WINDOW
+    first = window_calibration(rng, 600.0, 0).calibration
+    assert session.record(frames, Assessment(first, ''), stamps=list(range(WINDOW))) is first and session.last is first
+    refusal = Assessment(None, 'intrinsics not constant: ...', refuted=True)
+    assert session.record(frames, refusal, stamps=list(range(1, WINDOW + 1))) is None and session.last is None
+    again = window_calibration(rng, 600.0, 2).calibration  # agrees, but one window does not confirm a new lens
+    assert session.record(frames, Assessment(again, ''), stamps=list(range(2, WINDOW + 2))) is None
+    assert session.last is None and session.last_reason.startswith('the intrinsics changed 1 time(s)')
+    session.reset()  # the user says: a new lens
+    assert session.record(frames, Assessment(again, ''), stamps=list(range(3, WINDOW + 3))) is again

@@ -128,7 +128,8 @@ def test_a_session_reports_refusals_and_lets_bugs_through(monkeypatch) -> None:
         raise ValueError('operands could not be broadcast together')
 
     monkeypatch.setattr(session_module, 'calibrate_from_tracks', refuse)
-    assert session.assess(frames) == (None, 'degenerate: planted')
+    assessment = session.assess(frames)
+    assert (assessment.calibration, assessment.reason, assessment.refuted) == (None, 'degenerate: planted', False)
     monkeypatch.setattr(session_module, 'calibrate_from_tracks', broken)
     with pytest.raises(ValueError, match='operands could not be broadcast'):
         session.assess(frames)
