@@ -35,10 +35,10 @@ interfaces: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/python scripts/demo.py
 
+# The numerics on every core, then the live-graph tests alone, then the localizer's tests that the
+# compiled-kernel switch changes once more on the Python path (scripts/run_tests.py says how).
 test: $(STAMP)
-	$(BIN)/python -m pytest
-	@# the localizer's tests once more on the Python path, the compiled kernels' oracle
-	ICI_COMPILED=0 $(BIN)/python -m pytest -q tests/localizer
+	$(BIN)/python scripts/run_tests.py
 
 # Benchmarks: install the pinned benchmark-only extra, then print and record the tables in bench/.
 bench: $(STAMP)

@@ -82,3 +82,44 @@ def make_node(rclpy_context: object) -> Iterator[object]:
     yield factory
     for node in nodes:
         node.destroy_node()
+
+
+# --- which tests the compiled-kernel switch can change -------------------------------------------
+# `make test` runs the localizer's tests twice: with the numba kernels, then on the Python path
+# (ICI_COMPILED=0), the kernels' oracle. A test that never asks the switch runs the same code both
+# times, so the first run records the tests that asked it (in ICI_SWITCH_RECORD, a directory: a file
+# per pytest process) and the second runs those. A read in a fixture is the reading test's (tests/localizer
+# has function-scoped fixtures only: a module-scoped one would be recorded for its first test alone).
+_SWITCH_RECORD = os.environ.get('ICI_SWITCH_RECORD')
+_switch_readers: set[str] = set()
+_current_test: list[str] = ['']
+
+
+def _record_switch_reads() -> None:
+    import ici_localizer.compiled as compiled
+
+    original = compiled.compiled_path_enabled
+
+    def recording(requested: bool | None = None) -> bool:
+        if _current_test[0]:
+            _switch_readers.add(_current_test[0])
+        return original(requested)
+
+    compiled.compiled_path_enabled = recording
+    for module in list(sys.modules.values()):  # modules that imported the name before this ran
+        if getattr(module, 'compiled_path_enabled', None) is original:
+            module.compiled_path_enabled = recording
+
+
+if _SWITCH_RECORD:
+    _record_switch_reads()
+
+    @pytest.hookimpl(tryfirst=True)
+    def pytest_runtest_setup(item: pytest.Item) -> None:
+        _current_test[0] = item.nodeid
+
+    def pytest_sessionfinish(session: pytest.Session) -> None:
+        directory = Path(_SWITCH_RECORD)
+        directory.mkdir(parents=True, exist_ok=True)
+        worker = os.environ.get('PYTEST_XDIST_WORKER', 'main')
+        (directory / f'{worker}.txt').write_text(''.join(f'{name}\n' for name in sorted(_switch_readers)))

@@ -115,6 +115,24 @@ def test_replay_rejects_a_non_positive_rate(make_node) -> None:
         BagReplayer(make_node('bad_rate'), BAGS / 'merton1', rate=0.0)
 
 
+def test_subscriber_counts_per_topic_and_a_history_deeper_than_recorded(make_node) -> None:
+    """--min-subscribers N (every topic) and TOPIC=N (one), checked against the bag; --depth deepens each
+    publisher's history (a reliable keep-last writer drops its oldest message when a subscriber lags)."""
+    from ici_geometry.errors import InvalidInput
+    from ici_msgs_shim.replay import subscriber_counts
+
+    topics = ['/landmarks', '/ground_truth/pose']
+    assert subscriber_counts([], topics) == {'/landmarks': 1, '/ground_truth/pose': 1}
+    assert subscriber_counts(['/landmarks=2'], topics) == {'/landmarks': 2, '/ground_truth/pose': 1}
+    assert subscriber_counts(['/landmarks=3', '0'], topics) == {'/landmarks': 3, '/ground_truth/pose': 0}
+    for bad in (['/image=1'], ['-1'], ['/landmarks=two'], ['=']):
+        with pytest.raises(InvalidInput, match='--min-subscribers'):
+            subscriber_counts(bad, topics)
+    replayer = BagReplayer(make_node('deep'), BAGS / 'merton1', rate=100.0, min_depth=500)
+    assert {q.depth for q in replayer.qos.values()} == {500}
+    assert replayer.unmatched_topics({'/landmarks': 0}) == sorted(set(replayer.publishers) - {'/landmarks'})
+
+
 def test_replay_cli_and_listener_cli_talk_over_the_graph(make_node, rclpy_context) -> None:
     """Two processes: ici-listen subscribes, ici-replay publishes; a probe here sees it too."""
     bag = BAGS / 'synthetic_zoom'

@@ -28,3 +28,15 @@ def test_no_poses_reports_nan_not_a_crash() -> None:
     comparison.truth = {1: (np.eye(3), np.zeros(3))}
     assert comparison.summary()['poses'] == 0
     assert 'nan' in comparison.format()
+
+
+def test_what_did_not_arrive_is_named() -> None:
+    """The report fails a replay whose frames did not all reach the nodes, or whose poses did not all reach it."""
+    comparison = PoseComparison()
+    comparison.estimates = {1: (np.eye(3), np.zeros(3)), 2: (np.eye(3), np.zeros(3))}
+    assert comparison.missing(4) == ['no diagnostics from ici_localizer']
+    comparison.localizer_frames, comparison.localizer_poses = 4, 2
+    assert comparison.missing(4) == [] and comparison.missing(None) == []
+    comparison.localizer_poses, comparison.selfcalib_frames = 3, 1
+    assert comparison.missing(4) == ['ici_selfcalib took in 1 of the 4 frames replayed',
+                                     'received 2 of the 3 poses ici_localizer published']
