@@ -10,7 +10,16 @@ Conventions (the README's Architecture section; every package follows them):
 Failures raise the types of :mod:`ici_geometry.errors` (all ValueError).
 """
 
-from ici_geometry.camera import Intrinsics, decompose_projection, implausibility, project, projection_matrix
+from ici_geometry.camera import (
+    Camera,
+    CameraKnowledge,
+    Intrinsics,
+    decompose_projection,
+    implausibility,
+    project,
+    projection_matrix,
+)
+from ici_geometry.distortion import Distortion
 from ici_geometry.errors import Degenerate, IciError, InvalidInput, NoSolution, Refuted
 from ici_geometry.rotations import (
     look_at,
@@ -22,6 +31,9 @@ from ici_geometry.rotations import (
 )
 
 __all__ = [
+    'Camera',
+    'CameraKnowledge',
+    'Distortion',
     'Degenerate',
     'IciError',
     'Intrinsics',

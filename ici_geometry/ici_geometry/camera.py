@@ -1,13 +1,22 @@
-"""The pinhole camera: intrinsics, projection and decomposition of P = K [R | t]."""
+"""The camera model: pinhole intrinsics, lens distortion, projection and decomposition of P = K [R | t].
+
+:class:`Camera` is the one camera every ici path uses: :class:`Intrinsics`
+(fx, fy, u0, v0), a :class:`~ici_geometry.distortion.Distortion` (the models
+``CameraInfo`` names) and the image size. :class:`CameraKnowledge` says, for
+each of its parameters, whether a solver is to take it as known, estimate it
+(free), or estimate it under a Gaussian prior, as COLMAP's cameras carry refine
+flags and PoseLib's ``Camera`` travels with its ``BundleOptions``.
+"""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ici_geometry.distortion import Distortion
 from ici_geometry.errors import Degenerate, InvalidInput
 
 
@@ -51,6 +60,117 @@ class Intrinsics:
             (self.v0 + 0.5) * factor - 0.5,
             self.skew * factor,
         )
+
+
+INTRINSIC_NAMES = ('fx', 'fy', 'u0', 'v0')
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole intrinsics, lens distortion and the image size (``None``: unknown)."""
+
+    intrinsics: Intrinsics
+    distortion: Distortion = field(default_factory=Distortion.none)
+    image_size: tuple[int, int] | None = None
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        return INTRINSIC_NAMES + self.distortion.names
+
+    @property
+    def parameters(self) -> NDArray[np.float64]:
+        k = self.intrinsics
+        return np.array([k.fx, k.fy, k.u0, k.v0, *self.distortion.coefficients])
+
+    def with_parameters(self, values: ArrayLike) -> Camera:
+        """The same model with these values, in :attr:`parameter_names` order."""
+        v = [float(x) for x in np.asarray(values, dtype=np.float64).ravel()]
+        if len(v) != len(self.parameter_names):
+            raise InvalidInput(f'{len(self.parameter_names)} camera parameters {self.parameter_names}, got {len(v)}')
+        return replace(self, intrinsics=Intrinsics(*v[:4], self.intrinsics.skew),
+                       distortion=Distortion(self.distortion.model, tuple(v[4:])))
+
+    def project(self, points_camera: ArrayLike) -> NDArray[np.float64]:
+        """Pixels (n, 2) of points (n, 3) in the camera frame (NaN behind the camera)."""
+        return self.projection(points_camera)[0]
+
+    def projection(self, points_camera: ArrayLike):
+        """(pixels (n, 2), d pixels / d point (n, 2, 3), d pixels / d parameters (n, 2, 4 + m)).
+
+        Points at or behind the camera (Z <= 0) give NaN pixels and Jacobians.
+        """
+        X = np.asarray(points_camera, dtype=np.float64).reshape(-1, 3)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            z = np.where(X[:, 2] > 0, X[:, 2], np.nan)
+            xy = X[:, :2] / z[:, None]
+        distorted, d_xy, d_coefficients = self.distortion.jacobians(xy)
+        k = self.intrinsics
+        pixels = np.stack([k.fx * distorted[:, 0] + k.skew * distorted[:, 1] + k.u0, k.fy * distorted[:, 1] + k.v0], axis=1)
+        scale = np.array([[k.fx, k.skew], [0.0, k.fy]])
+        d_pixels_d_xy = scale @ d_xy  # (n, 2, 2)
+        d_xy_d_point = np.zeros((len(X), 2, 3))
+        d_xy_d_point[:, 0, 0] = d_xy_d_point[:, 1, 1] = 1.0 / z
+        d_xy_d_point[:, :, 2] = -xy / z[:, None]
+        d_parameters = np.zeros((len(X), 2, 4 + len(self.distortion.names)))
+        d_parameters[:, 0, 0], d_parameters[:, 1, 1] = distorted[:, 0], distorted[:, 1]
+        d_parameters[:, 0, 2] = d_parameters[:, 1, 3] = 1.0
+        d_parameters[:, :, 4:] = scale @ d_coefficients
+        return pixels, d_pixels_d_xy @ d_xy_d_point, d_parameters
+
+    def normalized(self, pixels: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """Ideal normalised coordinates (x, y) = (X / Z, Y / Z) of pixels, and which are valid (undistortion converged
+        inside the model's valid radius); invalid ones are NaN."""
+        uv = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+        k = self.intrinsics
+        y = (uv[:, 1] - k.v0) / k.fy
+        x = (uv[:, 0] - k.u0 - k.skew * y) / k.fx
+        return self.distortion.undistort(np.stack([x, y], axis=1))
+
+    def undistort_pixels(self, pixels: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """Where an ideal pinhole with the same K would see the points of these pixels (and which are valid)."""
+        xy, valid = self.normalized(pixels)
+        k = self.intrinsics
+        return np.stack([k.fx * xy[:, 0] + k.skew * xy[:, 1] + k.u0, k.fy * xy[:, 1] + k.v0], axis=1), valid
+
+    def max_image_radius_px(self) -> float:
+        """How far from the principal point the model is valid, in pixels along the shorter focal length."""
+        return self.distortion.max_radius() * min(self.intrinsics.fx, self.intrinsics.fy)
+
+
+@dataclass(frozen=True)
+class CameraKnowledge:
+    """What a solver is told about a camera: the values, and which of them it is to estimate.
+
+    ``camera`` holds every parameter's value: the known ones, and the start of the others.
+    ``free``: the names (:attr:`Camera.parameter_names`, and ``f`` for fx = fy estimated as one)
+    a solver estimates; every other parameter is known. ``prior``: for some free parameters a
+    Gaussian prior, (names, mean, covariance), that the estimate is a MAP fit under.
+    """
+
+    camera: Camera
+    free: frozenset[str] = frozenset(INTRINSIC_NAMES)
+    prior: tuple[tuple[str, ...], NDArray[np.float64], NDArray[np.float64]] | None = None
+
+    def __post_init__(self) -> None:
+        free = frozenset(self.free)
+        allowed = set(self.camera.parameter_names) | {'f'}
+        if not free <= allowed:
+            raise InvalidInput(f'cannot estimate {sorted(free - allowed)} of a {self.camera.distortion.model} camera '
+                               f'(it has {self.camera.parameter_names})')
+        if 'f' in free and free & {'fx', 'fy'}:
+            raise InvalidInput("free 'f' (fx = fy) excludes free 'fx' or 'fy'")
+        object.__setattr__(self, 'free', free)
+        if self.prior is not None:
+            names, mean, covariance = self.prior
+            mean, covariance = np.asarray(mean, dtype=np.float64), np.asarray(covariance, dtype=np.float64)
+            if mean.shape != (len(names),) or covariance.shape != (len(names), len(names)) or not set(names) <= free:
+                raise InvalidInput(f'a prior needs a mean and covariance over free parameters, got {names}')
+            object.__setattr__(self, 'prior', (tuple(names), mean, covariance))
+
+    @property
+    def free_distortion(self) -> tuple[str, ...]:
+        """The distortion coefficients to estimate, in the model's order."""
+        return tuple(n for n in self.camera.distortion.names if n in self.free)
 
 
 def projection_matrix(K: ArrayLike, R: ArrayLike, t: ArrayLike) -> NDArray[np.float64]:  # noqa: N803

@@ -17,7 +17,13 @@ from ici_msgs_shim.landmark_map import (
 )
 from ici_msgs_shim.layout import MAP_LAYOUT, OBSERVATION_LAYOUT, LayoutError
 from ici_msgs_shim.observations import Observations, observations_from_cloud, observations_to_cloud
-from ici_msgs_shim.poses import camera_info, intrinsics_from_camera_info, pose_from_pose_stamped, pose_stamped
+from ici_msgs_shim.poses import (
+    camera_from_camera_info,
+    camera_info,
+    intrinsics_from_camera_info,
+    pose_from_pose_stamped,
+    pose_stamped,
+)
 
 __all__ = [
     'MAP_LAYOUT',
@@ -28,6 +34,7 @@ __all__ = [
     'Observations',
     'RclpyBackend',
     'RosbagsBackend',
+    'camera_from_camera_info',
     'camera_info',
     'combined_map',
     'intrinsics_from_camera_info',

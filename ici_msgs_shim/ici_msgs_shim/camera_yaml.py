@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ici_geometry import Intrinsics
+from ici_geometry import Camera, Distortion, Intrinsics
 from ici_geometry.errors import InvalidInput
 
 
@@ -16,35 +16,47 @@ def _matrix(rows: int, cols: int, values) -> str:
     return f'\n  rows: {rows}\n  cols: {cols}\n  data: [{data}]'
 
 
-def camera_yaml(camera_name: str, intrinsics: Intrinsics, image_size: tuple[int, int]) -> str:
+def camera_yaml(camera_name: str, intrinsics: Intrinsics, image_size: tuple[int, int],
+                distortion: Distortion | None = None) -> str:
     K = intrinsics.K
+    distortion = distortion or Distortion.none()
     width, height = image_size
     return (
         f'image_width: {int(width)}\nimage_height: {int(height)}\ncamera_name: {camera_name}\n'
-        f'camera_matrix:{_matrix(3, 3, K)}\ndistortion_model: plumb_bob\n'
-        f'distortion_coefficients:{_matrix(1, 5, np.zeros(5))}\n'
+        f'camera_matrix:{_matrix(3, 3, K)}\ndistortion_model: {distortion.model}\n'
+        f'distortion_coefficients:{_matrix(1, len(distortion.coefficients), distortion.coefficients)}\n'
         f'rectification_matrix:{_matrix(3, 3, np.eye(3))}\n'
         f'projection_matrix:{_matrix(3, 4, np.hstack([K, np.zeros((3, 1))]))}\n'
     )
 
 
-def write_camera_yaml(path: str | Path, camera_name: str, intrinsics: Intrinsics, image_size: tuple[int, int]) -> None:
+def write_camera_yaml(path: str | Path, camera_name: str, intrinsics: Intrinsics, image_size: tuple[int, int],
+                      distortion: Distortion | None = None) -> None:
     """Write atomically (a temporary file renamed), so a reader never sees half a calibration."""
     path = Path(path)
     temporary = path.with_name(path.name + '.tmp')
-    temporary.write_text(camera_yaml(camera_name, intrinsics, image_size))
+    temporary.write_text(camera_yaml(camera_name, intrinsics, image_size, distortion))
     temporary.replace(path)
 
 
 def read_camera_yaml(path: str | Path) -> tuple[str, Intrinsics, tuple[int, int]]:
     """(camera_name, intrinsics, (width, height)) of a calibration YAML; InvalidInput if it is not one."""
+    name, camera = read_camera(path)
+    return name, camera.intrinsics, camera.image_size
+
+
+def read_camera(path: str | Path) -> tuple[str, Camera]:
+    """(camera_name, the camera: K, distortion and image size) of a calibration YAML; InvalidInput if it is not one."""
     path = Path(path)
     try:
         document = yaml.safe_load(path.read_text())
         K = np.asarray(document['camera_matrix']['data'], dtype=np.float64).reshape(3, 3)
         size = (int(document['image_width']), int(document['image_height']))
-        return str(document.get('camera_name', '')), Intrinsics.from_matrix(K), size
-    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:  # ValueError: shapes, InvalidInput
+        coefficients = document.get('distortion_coefficients') or {}
+        distortion = Distortion(str(document.get('distortion_model') or 'plumb_bob'),
+                                tuple(float(v) for v in coefficients.get('data') or ()))
+        return str(document.get('camera_name', '')), Camera(Intrinsics.from_matrix(K), distortion, size)
+    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError, AttributeError) as exc:  # ValueError: shapes, InvalidInput
         raise InvalidInput(f'{path}: not a camera calibration YAML: {exc}') from None
 
 

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ici_geometry import Intrinsics, quaternion_xyzw_from_rotation, rotation_from_quaternion_xyzw
+from ici_geometry import Camera, Distortion, Intrinsics, quaternion_xyzw_from_rotation, rotation_from_quaternion_xyzw
 from ici_geometry.errors import InvalidInput
 from ici_msgs_shim.backends import MessageBackend
 from ici_msgs_shim.stamps import header, stamp_ns_of
@@ -52,20 +52,24 @@ def camera_info(
     frame_id: str,
     intrinsics: Intrinsics | None,
     image_size: tuple[int, int],
+    distortion: Distortion | None = None,
 ) -> Any:
-    """CameraInfo of an undistorted pinhole camera: D = 0 (plumb_bob), R = I, P = [K | 0].
+    """CameraInfo of a monocular camera: K, the distortion (D = 0, plumb_bob, if None), R = I, P = [K | 0].
 
     ``intrinsics`` None: an uncalibrated camera, as sensor_msgs/CameraInfo defines it (K, R, P zero).
+    P = [K | 0] says the rectified image keeps K (``image_proc`` then undistorts onto the same
+    pinhole; camera_calibration may choose a tighter K' there, which a consumer reads from P).
     """
     K = intrinsics.K if intrinsics is not None else np.zeros((3, 3))
+    distortion = distortion or Distortion.none()
     width, height = image_size
     return backend.new(
         'sensor_msgs/msg/CameraInfo',
         header=header(backend, stamp_ns, frame_id),
         height=int(height),
         width=int(width),
-        distortion_model='plumb_bob',
-        d=backend.float64_array(np.zeros(5)),
+        distortion_model=distortion.model,
+        d=backend.float64_array(np.array(distortion.coefficients)),
         k=backend.float64_array(K.ravel()),
         r=backend.float64_array((np.eye(3) if intrinsics is not None else np.zeros((3, 3))).ravel()),
         p=backend.float64_array(np.hstack([K, np.zeros((3, 1))]).ravel()),
@@ -86,6 +90,20 @@ def intrinsics_from_camera_info(msg: Any) -> tuple[int, str, Intrinsics, tuple[i
     """(stamp_ns, frame_id, intrinsics from K, (width, height)); InvalidInput for an uncalibrated one."""
     K = np.asarray(msg.k, dtype=np.float64).reshape(3, 3)
     return stamp_ns_of(msg.header), str(msg.header.frame_id), Intrinsics.from_matrix(K), (int(msg.width), int(msg.height))
+
+
+def camera_from_camera_info(msg: Any) -> tuple[int, str, Camera]:
+    """(stamp_ns, frame_id, the camera of the raw image: K, D and its model, the image size).
+
+    InvalidInput for an uncalibrated CameraInfo (K = 0) and for a distortion model ici does not
+    know (``plumb_bob``, ``rational_polynomial``, ``equidistant``; an empty one with no
+    coefficients is a pinhole).
+    """
+    stamp_ns, frame_id, intrinsics, size = intrinsics_from_camera_info(msg)
+    model, coefficients = str(msg.distortion_model), tuple(float(v) for v in msg.d)
+    if not model and not any(coefficients):
+        model = 'plumb_bob'
+    return stamp_ns, frame_id, Camera(intrinsics, Distortion(model, coefficients), size if all(size) else None)
 
 
 def pose_with_covariance_stamped(

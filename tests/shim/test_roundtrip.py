@@ -133,3 +133,41 @@ def test_camera_info_round_trips_and_follows_ros_conventions() -> None:
         np.testing.assert_array_equal(np.reshape(decoded.k, (3, 3)), intrinsics.K)  # row-major
         np.testing.assert_array_equal(np.reshape(decoded.p, (3, 4))[:, :3], intrinsics.K)
         np.testing.assert_array_equal(np.reshape(decoded.p, (3, 4))[:, 3], 0.0)
+
+
+@pytest.mark.parametrize(('model', 'coefficients'), [
+    ('plumb_bob', (-0.2805, 0.1043, -0.00056, 0.0013, -0.0237)),
+    ('rational_polynomial', (-0.2, 0.05, 0.001, 0.001, 0.0, 0.1, 0.02, 0.001)),
+    ('equidistant', (0.05, -0.01, 0.002, -0.0005)),
+])
+def test_camera_info_carries_the_distortion_both_ways(model: str, coefficients: tuple, tmp_path) -> None:
+    """D and distortion_model as CameraInfo defines them, through both libraries and through the YAML
+    camera_info_manager reads; the values are float64 on the wire and in the YAML (repr): exact."""
+    from ici_geometry import Camera, Distortion
+    from ici_msgs_shim import camera_from_camera_info
+    from ici_msgs_shim.camera_yaml import read_camera, write_camera_yaml
+
+    camera = Camera(Intrinsics(542.35, 541.62, 328.32, 246.95), Distortion(model, coefficients), (640, 480))
+    typename = 'sensor_msgs/msg/CameraInfo'
+    message = camera_info(RCLPY, STAMP, 'cam', camera.intrinsics, camera.image_size, camera.distortion)
+    as_bags, cdr_a = via_rclpy_to_rosbags(message, typename)
+    as_rclpy, cdr_b = via_rosbags_to_rclpy(camera_info(BAGS, STAMP, 'cam', camera.intrinsics, (640, 480), camera.distortion),
+                                           typename)
+    assert cdr_a == cdr_b
+    for decoded in (as_bags, as_rclpy):
+        assert decoded.distortion_model == model and list(decoded.d) == list(coefficients)
+        assert camera_from_camera_info(decoded) == (STAMP, 'cam', camera)
+    write_camera_yaml(tmp_path / 'cam.yaml', 'cam', camera.intrinsics, camera.image_size, camera.distortion)
+    assert read_camera(tmp_path / 'cam.yaml') == ('cam', camera)
+
+
+def test_an_unknown_distortion_model_is_refused_not_ignored() -> None:
+    from ici_geometry.errors import InvalidInput
+    from ici_msgs_shim import camera_from_camera_info
+
+    message = camera_info(RCLPY, STAMP, 'cam', Intrinsics(500, 500, 320, 240), (640, 480))
+    message.distortion_model = 'kannala_brandt_6'
+    with pytest.raises(InvalidInput, match='kannala_brandt_6'):
+        camera_from_camera_info(message)
+    message.distortion_model, message.d = '', []  # some drivers leave both empty: a pinhole
+    assert camera_from_camera_info(message)[2].distortion.is_identity
