@@ -83,6 +83,32 @@ def test_reprojection_residuals_over_pose_and_each_intrinsics_option(option: str
     assert close(J, numeric(residuals, model.dof + intrinsics.count, 1e-5))
 
 
+@pytest.mark.parametrize(('lens', 'free'), [
+    (('plumb_bob', (-0.28, 0.1, 0.001, -0.002, -0.02)), (0, 1)),  # k1, k2 estimated, the rest held
+    (('plumb_bob', (-0.1, 0.0, 0.0, 0.0, 0.0)), (0, 1, 2, 3, 4)),
+    (('rational_polynomial', (-0.2, 0.05, 0.001, 0.001, 0.0, 0.1, 0.02, 0.001)), (0, 5)),
+    (('equidistant', (0.05, -0.01, 0.002, -0.0005)), (0, 1, 2, 3)),
+])
+@pytest.mark.parametrize('option', ['fx fy u0 v0', 'f'])
+def test_lens_reprojection_residuals_over_pose_intrinsics_and_coefficients(lens, free, option: str) -> None:
+    from ici_geometry import Distortion
+    from ici_localizer.residuals import lens_reprojection_residuals
+
+    model, state, problem = state_for('general', np.random.default_rng(7))
+    k_true, distortion = problem.intrinsics, Distortion(*lens)
+    intrinsics = intrinsics_model(option, (k_true.u0, k_true.v0) if option == 'f' else None)
+    k = intrinsics.initial(k_true) * 1.01
+    d = np.array([distortion.coefficients[i] for i in free]) * 1.1 + 0.001
+
+    def residuals(delta):
+        p, m = model.dof, model.dof + intrinsics.count
+        moved = (model.retract(state, delta[:p]), k + delta[p:m], d + delta[m:])
+        return lens_reprojection_residuals(model, intrinsics, distortion, free, moved, problem.world, problem.pixels)[0]
+
+    _, J = lens_reprojection_residuals(model, intrinsics, distortion, free, (state, k, d), problem.world, problem.pixels)
+    assert close(J, numeric(residuals, model.dof + intrinsics.count + len(free), 1e-6))
+
+
 def test_sampson_distance_derivative() -> None:
     from ici_selfcalib.fundamental import sampson_residuals
 

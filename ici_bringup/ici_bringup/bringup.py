@@ -48,6 +48,7 @@ from ici_geometry.errors import InvalidInput
 NODES = {'ici_localizer': 'ici_localizer.node', 'ici_selfcalib': 'ici_selfcalib.node'}
 WILDCARDS = {'*', '**'}
 STOP_TIMEOUT_S = 10.0  # per transition of the managed stop, before the signal takes over
+EXIT_TIMEOUT_S = 10.0  # after SIGINT, before a node is killed
 
 
 def node_paths(document: Any, prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
@@ -188,11 +189,15 @@ def main(argv: list[str] | None = None) -> int:
         for child in children:
             if child.poll() is None:
                 child.send_signal(signal.SIGINT)  # the nodes shut down as on Ctrl-C
-        deadline = time.monotonic() + 10.0
-        for child in children:
+        deadline = time.monotonic() + EXIT_TIMEOUT_S
+        for name, child in zip(names, children, strict=True):
             try:
                 child.wait(timeout=max(deadline - time.monotonic(), 0.1))
-            except subprocess.TimeoutExpired:
+            except subprocess.TimeoutExpired:  # a hang: its threads' stacks to stderr (runner's faulthandler), then kill
+                print(f'ici-bringup: {name} (pid {child.pid}) did not exit within {EXIT_TIMEOUT_S:g} s of SIGINT; '
+                      'its threads follow, then it is killed', file=sys.stderr, flush=True)
+                child.send_signal(signal.SIGUSR1)
+                time.sleep(1.0)
                 child.kill()
                 child.wait()
         for s, handler in previous.items():

@@ -6,12 +6,14 @@ can be regenerated with the same meaning, and a test can rebuild the truth.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ici_geometry.camera import Intrinsics, project
+from ici_geometry.camera import Camera, Intrinsics, project
+from ici_geometry.distortion import Distortion
 from ici_geometry.errors import InvalidInput
 from ici_geometry.rotations import look_at
 
@@ -27,6 +29,7 @@ class SceneFrame:
     ids: NDArray[np.uint32]  # landmarks in view, ascending
     pixels: NDArray[np.float64]  # (len(ids), 2), noisy
     true_pixels: NDArray[np.float64]  # (len(ids), 2), noise-free
+    distortion: Distortion | None = None  # the lens the pixels were seen through (None: an ideal pinhole)
 
     @property
     def camera_center(self) -> NDArray[np.float64]:
@@ -50,15 +53,25 @@ def visible_observations(
     points: NDArray[np.float64],
     image_size: tuple[int, int],
     min_depth: float = 0.1,
+    distortion: Distortion | None = None,
 ) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
     """Mask of points in front of the camera and inside the image, and all their pixels.
 
-    The image spans [-0.5, w - 0.5) x [-0.5, h - 0.5): pixel centres are integers.
+    The image spans [-0.5, w - 0.5) x [-0.5, h - 0.5): pixel centres are integers. Through a
+    lens (``distortion``) a point is seen only within the lens model's valid radius.
     """
-    pixels, depth = project(intrinsics.K, R, t, points)
+    points_camera = np.asarray(points, float).reshape(-1, 3) @ np.asarray(R, float).T + np.reshape(t, (1, 3))
+    depth = points_camera[:, 2]
+    valid = depth > min_depth
+    if distortion is None or distortion.is_identity:
+        pixels, _ = project(intrinsics.K, R, t, points)
+    else:
+        with np.errstate(divide='ignore', invalid='ignore'):
+            pixels = Camera(intrinsics, distortion).project(points_camera)
+            valid &= np.hypot(points_camera[:, 0], points_camera[:, 1]) / depth < distortion.max_radius()
     width, height = image_size
     inside = (
-        (depth > min_depth)
+        valid
         & (pixels[:, 0] >= -0.5)
         & (pixels[:, 0] < width - 0.5)
         & (pixels[:, 1] >= -0.5)
@@ -80,6 +93,7 @@ def zoom_sequence(
     focus_jitter: float = 0.004,
     principal_drift_px: float = 6.0,
     start_ns: int = 1_700_000_000_000_000_000,
+    lens: Distortion | Callable[[float], Distortion] | None = None,
 ) -> SyntheticSequence:
     """A camera orbiting a landmark field while zooming, with focus breathing.
 
@@ -93,7 +107,8 @@ def zoom_sequence(
       fy = aspect * fx; the principal point drifts linearly by
       ``principal_drift_px`` along the zoom and jitters by 0.5 px.
     * Observations: landmarks in view, with i.i.d. Gaussian pixel noise of
-      ``noise_px`` on u and v.
+      ``noise_px`` on u and v, through ``lens`` if given: a fixed distortion, or one
+      of the frame's focal length (:func:`zoom_lens`: a zoom lens).
     """
     if n_frames < 1 or n_landmarks < 1:
         raise InvalidInput('need at least one frame and one landmark')
@@ -125,8 +140,9 @@ def zoom_sequence(
             u0=float((width - 1) / 2.0 + principal_drift_px * s[k] + rng.normal(0.0, 0.5)),
             v0=float((height - 1) / 2.0 - 0.5 * principal_drift_px * s[k] + rng.normal(0.0, 0.5)),
         )
+        distortion = lens(intrinsics.fx) if callable(lens) else lens
         frames.append(observed_frame(start_ns + round(k * 1e9 / rate_hz), R, t, intrinsics, landmark_ids, landmarks,
-                                     image_size, noise_px, rng))
+                                     image_size, noise_px, rng, distortion=distortion))
     return SyntheticSequence(
         landmark_ids=landmark_ids,
         landmarks=landmarks,
@@ -139,14 +155,31 @@ def zoom_sequence(
 
 def observed_frame(stamp_ns: int, R: NDArray[np.float64], t: NDArray[np.float64], intrinsics: Intrinsics,  # noqa: N803
                    landmark_ids: NDArray[np.uint32], landmarks: NDArray[np.float64], image_size: tuple[int, int],
-                   noise_px: float, rng: np.random.Generator, keep: NDArray[np.bool_] | None = None) -> SceneFrame:
-    """What a tracker reports of ``landmarks`` (those in view, and ``keep``), with Gaussian pixel noise."""
-    inside, pixels = visible_observations(intrinsics, R, t, landmarks, image_size)
+                   noise_px: float, rng: np.random.Generator, keep: NDArray[np.bool_] | None = None,
+                   distortion: Distortion | None = None) -> SceneFrame:
+    """What a tracker reports of ``landmarks`` (those in view, and ``keep``), with Gaussian pixel noise,
+    through the lens ``distortion`` if given."""
+    inside, pixels = visible_observations(intrinsics, R, t, landmarks, image_size, distortion=distortion)
     if keep is not None:
         inside &= keep
     true_pixels = pixels[inside]
     return SceneFrame(stamp_ns=stamp_ns, R=R, t=t, intrinsics=intrinsics, ids=landmark_ids[inside],
-                      pixels=true_pixels + rng.normal(0.0, noise_px, size=true_pixels.shape), true_pixels=true_pixels)
+                      pixels=true_pixels + rng.normal(0.0, noise_px, size=true_pixels.shape), true_pixels=true_pixels,
+                      distortion=distortion)
+
+
+def zoom_lens(focal_px: float, focal_range: tuple[float, float], k1_range: tuple[float, float] = (-0.25, -0.02),
+              k2_per_k1_squared: float = 1.1) -> Distortion:
+    """A zoom lens's distortion at ``focal_px``: barrel at the wide end, nearly none at the long end.
+
+    k1 goes linearly in log focal length over ``k1_range`` (a zoom lens's radial distortion falls as
+    it zooms in, typically from -0.2..-0.3 to near zero), and k2 = ``k2_per_k1_squared`` k1^2, as real
+    lenses pair them: a positive k2 tempering a negative k1 (chessboard_right: -0.28 with +0.10,
+    EuRoC: -0.28 with +0.07, ratios 1.3 and 0.9).
+    """
+    s = float(np.clip(np.log(focal_px / focal_range[0]) / np.log(focal_range[1] / focal_range[0]), 0.0, 1.0))
+    k1 = k1_range[0] + s * (k1_range[1] - k1_range[0])
+    return Distortion('plumb_bob', (k1, k2_per_k1_squared * k1 * k1))
 
 
 @dataclass(frozen=True)

@@ -21,10 +21,11 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from ici_geometry import Intrinsics, implausibility
+from ici_geometry import Camera, CameraKnowledge, Distortion, Intrinsics, implausibility
 from ici_geometry.errors import IciError, InvalidInput
 from ici_geometry.least_squares import FIT_TEST_SIGNIFICANCE, chi_square_quantile, explained_by_noise
 from ici_localizer.intrinsics import OPTIONS
+from ici_localizer.lens import RADIAL, lens_evidence
 from ici_localizer.motion import MOTION_DOF
 from ici_localizer.pose import PoseEstimate, estimate_pose, required_landmarks
 from ici_localizer.residuals import landmark_whitened_costs
@@ -32,6 +33,10 @@ from ici_localizer.residuals import landmark_whitened_costs
 # A RANSAC consensus must be at least twice the 5-point sample: random pixels give a 5-point sample
 # plus a chance inlier or two (measured: 6 of 300), never ten
 MIN_RANSAC_CONSENSUS = 10
+# How the lens is modelled: 'auto' holds a known lens at its focal length and otherwise fits a pinhole,
+# switching to estimated k1, k2 on a frame whose pixels refute the pinhole (lens_evidence); 'none' fits a
+# pinhole and refuses such a frame; 'known' holds the given lens; 'estimate' fits k1, k2 on every frame
+DISTORTION_OPTIONS = ('auto', 'none', 'known', 'estimate')
 
 
 @dataclass(frozen=True)
@@ -47,6 +52,10 @@ class LocalizerSettings:
     pixel_noise_px: float = 1.0  # the tracker's noise (std per coordinate) the fit must be explained by
     image_size: tuple[int, int] | None = None  # for the plausibility of the intrinsics, if known
     tracking: bool = True  # with RANSAC, try the previous frame's pose before sampling
+    distortion: str = 'auto'  # DISTORTION_OPTIONS: how the lens is modelled
+    lens: Distortion | None = None  # a known lens (CameraInfo's D, or the parameters); None: unknown
+    lens_focal_px: float | None = None  # the focal length (fx) the known lens was calibrated at, if known
+    lens_focal_tolerance: float = 0.05  # a frame's focal length further from it than this: the known D does not apply
 
     def validate(self, *, complete: bool = True) -> LocalizerSettings:
         """Raise InvalidInput naming the first invalid setting.
@@ -75,6 +84,8 @@ class LocalizerSettings:
             raise InvalidInput(f'min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio}')
         if not (np.isfinite(self.pixel_noise_px) and self.pixel_noise_px > 0):
             raise InvalidInput(f'pixel_noise_px must be positive, got {self.pixel_noise_px}')
+        if self.distortion not in DISTORTION_OPTIONS:
+            raise InvalidInput(f'distortion must be one of {list(DISTORTION_OPTIONS)}, got {self.distortion!r}')
         needed = required_landmarks(self.motion, self.unknown_intrinsics)
         if self.min_landmarks < needed:
             raise InvalidInput(
@@ -92,7 +103,21 @@ class LocalizerSettings:
         if self.unknown_intrinsics == 'none' and self.known_intrinsics is None:
             return ("unknown_intrinsics 'none' needs the camera's intrinsics: parameter camera_intrinsics "
                     '[fx, fy, u0, v0] or a calibrated CameraInfo on camera_info')
+        if self.distortion == 'known' and self.lens is None:
+            return ("distortion 'known' needs the lens: parameters distortion_model and distortion_coefficients, or a "
+                    'calibrated CameraInfo on camera_info')
         return None
+
+    def knowledge(self, lens: str) -> CameraKnowledge:
+        """What a frame's fit is told about the camera: the intrinsics option, and the lens ``lens`` says
+        ('pinhole', 'known': the settings' lens held, 'radial': k1 and k2 estimated)."""
+        k = self.known_intrinsics or (0.0, 0.0) + tuple(self.principal_point or (0.0, 0.0))
+        free = {'fx fy u0 v0': {'fx', 'fy', 'u0', 'v0'}, 'f u0 v0': {'f', 'u0', 'v0'}, 'f': {'f'}, 'none': set()}
+        intrinsics = Intrinsics(k[0] or 1.0, k[1] or 1.0, k[2], k[3])
+        if lens == 'known':
+            return CameraKnowledge(Camera(intrinsics, self.lens), frozenset(free[self.unknown_intrinsics]))
+        extra = set(RADIAL) if lens == 'radial' else set()
+        return CameraKnowledge(Camera(intrinsics), frozenset(free[self.unknown_intrinsics] | extra))
 
     def ignored(self) -> str | None:
         """A setting that has no effect with the others (for diagnostics), or None."""
@@ -208,16 +233,11 @@ def localize_frame(
         )
     counts = {'known': n_known, 'unknown': n_unknown, 'dropped_non_finite': dropped}
     try:
-        estimate = estimate_pose(
-            points, pixels[known],
-            motion=settings.motion, unknown_intrinsics=settings.unknown_intrinsics,
-            principal_point=settings.principal_point if settings.unknown_intrinsics == 'f' else None,
-            known_intrinsics=Intrinsics(*settings.known_intrinsics) if settings.unknown_intrinsics == 'none' else None,
-            ransac_threshold_px=settings.ransac_threshold_px, rng=rng, planar_height=settings.planar_height,
-            min_inlier_ratio=settings.min_inlier_ratio, prior=prior if settings.tracking else None,
-        )
+        estimate = _estimate_through_the_lens(points, pixels[known], settings, rng, prior if settings.tracking else None)
     except IciError as exc:  # only the solver's own verdicts; any other exception is a bug and propagates
         return rejected(exc.kind, str(exc), **counts)
+    except LensRefutesPinhole as exc:
+        return rejected('lens_distortion', str(exc), **counts)
     covariances = landmark_map.lookup_covariances(ids) if hasattr(landmark_map, 'lookup_covariances') else None
     whitened, inflation = None, None
     if covariances is not None and np.any(covariances[estimate.inliers]):
@@ -234,6 +254,37 @@ def localize_frame(
         # added by the learner (LandmarkLearner.shared_uncertainty), not here.
         estimate = replace(estimate, covariance=estimate.covariance * float(np.mean(inflation)))
     return FrameOutcome(estimate, 'pose', '', **counts)
+
+
+class LensRefutesPinhole(Exception):  # noqa: N818 - a verdict, caught in localize_frame
+    """distortion 'none', and the frame's pixels refute the pinhole."""
+
+
+def _estimate_through_the_lens(points, pixels, settings: LocalizerSettings, rng, prior) -> PoseEstimate:
+    """The frame's pose with the lens modelled as ``settings.distortion`` says (DISTORTION_OPTIONS)."""
+    options = dict(motion=settings.motion, ransac_threshold_px=settings.ransac_threshold_px, rng=rng,
+                   planar_height=settings.planar_height, min_inlier_ratio=settings.min_inlier_ratio, prior=prior)
+    mode = settings.distortion
+    if mode == 'estimate':
+        return estimate_pose(points, pixels, camera=settings.knowledge('radial'), **options)
+    if settings.lens is not None and mode in ('auto', 'known'):
+        estimate = estimate_pose(points, pixels, camera=settings.knowledge('known'), **options)
+        if settings.lens_focal_px is None or abs(estimate.fx / settings.lens_focal_px - 1) <= settings.lens_focal_tolerance:
+            return estimate
+        # the lens was calibrated at another focal length: a zoom lens's distortion changes with it
+        return estimate_pose(points, pixels, camera=settings.knowledge('radial'), **options)
+    estimate = estimate_pose(points, pixels, camera=settings.knowledge('pinhole'), **options)
+    evidence = lens_evidence(points, pixels, estimate, settings.knowledge('pinhole'), settings.pixel_noise_px,
+                             motion=settings.motion, planar_height=settings.planar_height)
+    if not evidence.refutes_pinhole:
+        return estimate
+    if mode == 'none':
+        k1, k2 = evidence.lens.get('k1'), evidence.lens.get('k2')
+        raise LensRefutesPinhole(
+            f'a lens with k1 {k1:+.3f}, k2 {k2:+.3f} explains the pixels better than the pinhole distortion: none '
+            f'assumes (likelihood ratio {evidence.statistic:.0f} > {evidence.limit:.1f} at pixel_noise_px '
+            f'{settings.pixel_noise_px:g}): its pose would be biased; set distortion to auto or estimate, or give the lens')
+    return estimate_pose(points, pixels, camera=settings.knowledge('radial'), **options)
 
 
 def evidence_against(estimate: PoseEstimate, n_known: int, settings: LocalizerSettings,

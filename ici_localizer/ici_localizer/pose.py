@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ici_geometry import Intrinsics, project
+from ici_geometry import Camera, CameraKnowledge, Distortion, Intrinsics, project
 from ici_geometry.errors import Degenerate, InvalidInput, NoSolution
 from ici_geometry.least_squares import Fit, levenberg_marquardt, parameter_covariance
 from ici_geometry.ransac import RansacOptions, RansacStats
@@ -66,6 +66,8 @@ class PoseEstimate:
     dof: int = 0  # redundancy of the fit: its cost / sigma_px^2 is chi-square with dof degrees if the model holds
     ransac: RansacStats | None = None  # how the RANSAC search went (None without RANSAC; iterations 0: the prior held)
     converged: bool = True  # False: the fit was stopped by its iteration cap, not at a minimum (covariance meaningless)
+    distortion: Distortion | None = None  # the lens the pose was fitted through (None: an ideal pinhole)
+    free_distortion: tuple[str, ...] = ()  # its coefficients this fit estimated
 
     @property
     def camera_center(self) -> NDArray[np.float64]:
@@ -74,6 +76,11 @@ class PoseEstimate:
     @property
     def intrinsics(self) -> Intrinsics:
         return Intrinsics(self.fx, self.fy, self.u0, self.v0)
+
+    @property
+    def camera(self) -> Camera:
+        """The camera of this frame: its intrinsics and the lens (a pinhole if none)."""
+        return Camera(self.intrinsics, self.distortion or Distortion.none())
 
 
 def required_landmarks(motion: str, unknown_intrinsics: str) -> int:
@@ -402,6 +409,7 @@ def estimate_pose(
     min_inlier_ratio: float = 0.0,
     prior: PoseEstimate | None = None,
     compiled: bool | None = None,
+    camera: CameraKnowledge | None = None,
 ) -> PoseEstimate:
     """Pose of a camera with unknown, per-frame intrinsics from n known landmarks.
 
@@ -432,6 +440,11 @@ def estimate_pose(
         compiled: use the compiled kernels (:mod:`ici_localizer.kernels`) for general motion with
             unknown fx, fy, u0, v0: True, False, or None for the default (on when numba imports,
             unless the environment sets ICI_COMPILED=0). The result is the same to rounding.
+        camera: what is known of the camera, as one value (:class:`~ici_geometry.camera.CameraKnowledge`:
+            the intrinsics and the lens, and which of them to estimate); it replaces
+            ``unknown_intrinsics``, ``principal_point`` and ``known_intrinsics``, which are its shortcuts
+            for a pinhole. With a lens (known distortion, or coefficients to estimate) the pose is
+            fitted through it (:mod:`ici_localizer.lens`), and the result carries its ``distortion``.
 
     Raises:
         InvalidInput, Degenerate, NoSolution (all ValueError): malformed input (shapes, NaN,
@@ -442,6 +455,20 @@ def estimate_pose(
         ransac = RansacOptions(threshold=float(ransac_threshold_px), min_inlier_ratio=min_inlier_ratio)
     if ransac is not None and not isinstance(ransac, RansacOptions):
         raise InvalidInput(f'ransac must be a RansacOptions (or None), got {type(ransac).__name__}')
+    if camera is not None:
+        from ici_localizer.lens import estimate_pose_with_lens, pinhole_arguments
+
+        if not isinstance(camera, CameraKnowledge):
+            raise InvalidInput(f'camera must be a CameraKnowledge, got {type(camera).__name__}')
+        if (unknown_intrinsics, principal_point, known_intrinsics) != ('fx fy u0 v0', None, None):
+            raise InvalidInput('camera replaces unknown_intrinsics, principal_point and known_intrinsics: give one or the other')
+        if camera.free_distortion or not camera.camera.distortion.is_identity:
+            return estimate_pose_with_lens(world_points, pixels, camera, motion=motion, planar_height=planar_height,
+                                           ransac=ransac, rng=rng, prior=prior, prior_sigma_px=prior_sigma_px,
+                                           min_inlier_ratio=min_inlier_ratio, compiled=compiled)
+        arguments = pinhole_arguments(camera)
+        unknown_intrinsics = arguments['unknown_intrinsics']
+        principal_point, known_intrinsics = arguments.get('principal_point'), arguments.get('known_intrinsics')
     if (motion == 'general' and unknown_intrinsics == 'fx fy u0 v0' and principal_point is None and known_intrinsics is None
             and compiled_path_enabled(compiled)):
         estimate = estimate_pose_compiled(world_points, pixels, ransac, rng, prior, prior_sigma_px)

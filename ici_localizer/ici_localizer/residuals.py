@@ -7,6 +7,9 @@
   over pose and the unknown intrinsics: maximum likelihood under Gaussian
   pixel noise. Used for the reduced intrinsics options (where it is what the
   invariants of a smaller group reduce to) and as the benchmark's reference.
+* :func:`lens_reprojection_residuals` - the same through a lens (a distortion
+  model of :mod:`ici_geometry.distortion`), over the pose, the unknown
+  intrinsics and the distortion coefficients that are estimated.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from ici_geometry.distortion import Distortion
 from ici_localizer.intrinsics import IntrinsicsModel
 from ici_localizer.invariants import InvariantSystem
 from ici_localizer.motion import CameraState, MotionModel
@@ -54,6 +58,46 @@ def reprojection_residuals(
     d_full[n:, 1], d_full[n:, 3] = c[n:], 1.0
     jacobian = np.hstack([focal[:, None] * dc, d_full @ intrinsics.expand])
     return residuals, jacobian
+
+
+def lens_reprojection_residuals(
+    model: MotionModel,
+    intrinsics: IntrinsicsModel,
+    distortion: Distortion,
+    free: tuple[int, ...],
+    state: tuple[CameraState, NDArray[np.float64], NDArray[np.float64]],
+    world: NDArray[np.float64],
+    pixels: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """Predicted minus observed pixels (u's then v's) through a lens, over (theta, k, d).
+
+    ``distortion`` gives the model and the coefficients held fixed; ``free`` the indices (in its
+    coefficient order) of those estimated, whose current values are ``d``. The pinhole's
+    normalised coordinates are distorted (:meth:`~ici_geometry.distortion.Distortion.jacobians`),
+    then scaled and shifted by the intrinsics.
+    """
+    camera, k, d = state
+    coordinates = model.normalized_coordinates(camera, world)
+    if coordinates is None:
+        return None
+    c, dc = coordinates
+    n = len(world)
+    values = list(distortion.coefficients)
+    for index, value in zip(free, d):
+        values[index] = float(value)
+    lens = Distortion(distortion.model, tuple(values))
+    distorted, d_xy, d_coefficients = lens.jacobians(np.stack([c[:n], c[n:]], axis=1))
+    fx, fy, u0, v0 = intrinsics.expand @ k + intrinsics.offset
+    residuals = np.concatenate([fx * distorted[:, 0] + u0 - pixels[:, 0], fy * distorted[:, 1] + v0 - pixels[:, 1]])
+    # d(x', y')/dtheta = d_xy @ d(x, y)/dtheta, per point
+    dx, dy = dc[:n], dc[n:]
+    d_theta = np.vstack([fx * (d_xy[:, 0, 0, None] * dx + d_xy[:, 0, 1, None] * dy),
+                         fy * (d_xy[:, 1, 0, None] * dx + d_xy[:, 1, 1, None] * dy)])
+    d_full = np.zeros((2 * n, 4))  # d(u, v)/d(fx, fy, u0, v0)
+    d_full[:n, 0], d_full[:n, 2] = distorted[:, 0], 1.0
+    d_full[n:, 1], d_full[n:, 3] = distorted[:, 1], 1.0
+    d_lens = np.vstack([fx * d_coefficients[:, 0, list(free)], fy * d_coefficients[:, 1, list(free)]])
+    return residuals, np.hstack([d_theta, d_full @ intrinsics.expand, d_lens])
 
 
 def landmark_whitened_costs(

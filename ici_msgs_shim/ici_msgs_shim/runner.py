@@ -112,6 +112,7 @@ def run_nodes(
     their own options first; otherwise ``argv`` must hold ROS arguments only,
     or ``-h`` / ``--help``, which prints ``description`` and exits.
     """
+    _dump_stacks_on_sigusr1()
     try:
         if ros_argv is None:
             own, ros_argv = split_command_line(argv)
@@ -139,6 +140,15 @@ def run_nodes(
     except Exception as exc:  # noqa: BLE001 - malformed --ros-args and rcl initialisation errors
         return report_failure(program, exc)
     return 0
+
+
+def _dump_stacks_on_sigusr1() -> None:
+    """SIGUSR1 prints every thread's stack to stderr (ici-bringup sends it to a node that hangs on exit)."""
+    import faulthandler
+    import signal
+
+    if hasattr(signal, 'SIGUSR1'):
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
 
 
 def _interrupted() -> bool:

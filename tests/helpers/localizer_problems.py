@@ -37,3 +37,25 @@ def random_problem(rng: np.random.Generator, n: int, sigma: float = 0.0, square:
     world = np.array(world)
     true_pixels, _ = project(intrinsics.K, R, t, world)
     return Problem(intrinsics, R, t, world, true_pixels + rng.normal(0, sigma, true_pixels.shape) if sigma else true_pixels, true_pixels)
+
+
+@dataclass(frozen=True)
+class LensProblem(Problem):
+    distortion: object = None  # ici_geometry.Distortion
+
+
+def lens_problem(rng: np.random.Generator, n: int, distortion, sigma: float = 0.0, focal: float = 500.0) -> LensProblem:
+    """n landmarks 4-8 m ahead of a camera (f ~ ``focal``, 640x480) seen through ``distortion``, inside the image
+    and within the lens model's valid radius (ici_geometry.scene.visible_observations)."""
+    from ici_geometry.scene import visible_observations
+
+    intrinsics = Intrinsics(focal, focal * rng.uniform(0.98, 1.02), 319.5 + rng.uniform(-10, 10), 239.5 + rng.uniform(-10, 10))
+    R = rotation_from_rotvec(rng.normal(size=3) * 0.5)
+    t = -R @ rng.normal(size=3)
+    local = np.column_stack([rng.uniform(-4, 4, 8 * n), rng.uniform(-3, 3, 8 * n), rng.uniform(4, 8, 8 * n)])
+    world = (local - t) @ R  # R^T (local - t), row-wise
+    inside, pixels = visible_observations(intrinsics, R, t, world, (640, 480), distortion=distortion)
+    world, true_pixels = world[inside][:n], pixels[inside][:n]
+    assert len(world) == n, 'the lens left too few landmarks in view'
+    noisy = true_pixels + rng.normal(0, sigma, true_pixels.shape) if sigma else true_pixels
+    return LensProblem(intrinsics, R, t, world, noisy, true_pixels, distortion)
