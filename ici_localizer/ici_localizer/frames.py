@@ -232,17 +232,18 @@ def localize_frame(
             known=n_known, unknown=n_unknown, dropped_non_finite=dropped,
         )
     counts = {'known': n_known, 'unknown': n_unknown, 'dropped_non_finite': dropped}
+    covariances = landmark_map.lookup_covariances(ids) if hasattr(landmark_map, 'lookup_covariances') else None
     try:
-        estimate = _estimate_through_the_lens(points, pixels[known], settings, rng, prior if settings.tracking else None)
+        estimate = _estimate_through_the_lens(points, pixels[known], settings, rng, prior if settings.tracking else None,
+                                              covariances)
     except IciError as exc:  # only the solver's own verdicts; any other exception is a bug and propagates
         return rejected(exc.kind, str(exc), **counts)
     except LensRefutesPinhole as exc:
         return rejected('lens_distortion', str(exc), **counts)
-    covariances = landmark_map.lookup_covariances(ids) if hasattr(landmark_map, 'lookup_covariances') else None
     whitened, inflation = None, None
     if covariances is not None and np.any(covariances[estimate.inliers]):
         inliers = estimate.inliers
-        costs, inflation = landmark_whitened_costs(estimate.R, estimate.t, estimate.intrinsics, points[inliers],
+        costs, inflation = landmark_whitened_costs(estimate.R, estimate.t, estimate.camera, points[inliers],
                                                    pixels[known][inliers], covariances[inliers], settings.pixel_noise_px)
         whitened = float(costs.sum())
     if (evidence := evidence_against(estimate, n_known, settings, whitened)) is not None:
@@ -260,8 +261,12 @@ class LensRefutesPinhole(Exception):  # noqa: N818 - a verdict, caught in locali
     """distortion 'none', and the frame's pixels refute the pinhole."""
 
 
-def _estimate_through_the_lens(points, pixels, settings: LocalizerSettings, rng, prior) -> PoseEstimate:
-    """The frame's pose with the lens modelled as ``settings.distortion`` says (DISTORTION_OPTIONS)."""
+def _estimate_through_the_lens(points, pixels, settings: LocalizerSettings, rng, prior, covariances=None) -> PoseEstimate:
+    """The frame's pose with the lens modelled as ``settings.distortion`` says (DISTORTION_OPTIONS).
+
+    ``covariances``: of the landmarks (learned ones are uncertain), so that the lens test weighs each
+    landmark's residual by the noise it has, not only the tracker's.
+    """
     options = dict(motion=settings.motion, ransac_threshold_px=settings.ransac_threshold_px, rng=rng,
                    planar_height=settings.planar_height, min_inlier_ratio=settings.min_inlier_ratio, prior=prior)
     mode = settings.distortion
@@ -274,8 +279,12 @@ def _estimate_through_the_lens(points, pixels, settings: LocalizerSettings, rng,
         # the lens was calibrated at another focal length: a zoom lens's distortion changes with it
         return estimate_pose(points, pixels, camera=settings.knowledge('radial'), **options)
     estimate = estimate_pose(points, pixels, camera=settings.knowledge('pinhole'), **options)
+    inflation = None
+    if covariances is not None and np.any(covariances[estimate.inliers]):
+        _, inflation = landmark_whitened_costs(estimate.R, estimate.t, estimate.camera, points[estimate.inliers],
+                                               pixels[estimate.inliers], covariances[estimate.inliers], settings.pixel_noise_px)
     evidence = lens_evidence(points, pixels, estimate, settings.knowledge('pinhole'), settings.pixel_noise_px,
-                             motion=settings.motion, planar_height=settings.planar_height)
+                             motion=settings.motion, planar_height=settings.planar_height, inflation=inflation)
     if not evidence.refutes_pinhole:
         return estimate
     if mode == 'none':

@@ -306,6 +306,10 @@ def learn_from_frame(learner: LandmarkLearner, estimate: PoseEstimate, ids: NDAr
     """
     known, _ = landmark_map.lookup(ids)
     estimate = learner.shared_uncertainty(estimate, ids[known][estimate.inliers])
+    if estimate.distortion is not None and not estimate.distortion.is_identity:
+        # the learner triangulates pinhole rays: what an ideal lens with the frame's K would have seen
+        pixels, valid = estimate.camera.undistort_pixels(pixels)
+        ids, pixels = ids[valid], pixels[valid]
     in_survey, survey_points = survey.lookup(ids)
     learner.observe(estimate, ids, pixels, in_survey, survey_points)
     return estimate

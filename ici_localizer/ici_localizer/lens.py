@@ -199,7 +199,7 @@ class LensEvidence:
 
 def lens_evidence(world: NDArray[np.float64], pixels: NDArray[np.float64], estimate, knowledge: CameraKnowledge,
                   sigma_px: float, *, motion: str = 'general', planar_height: float = 0.0,
-                  terms: tuple[str, ...] = RADIAL) -> LensEvidence:
+                  terms: tuple[str, ...] = RADIAL, inflation: NDArray[np.float64] | None = None) -> LensEvidence:
     """Whether a pinhole ``estimate`` is refuted by a lens with radial ``terms``, on its inliers.
 
     The likelihood-ratio statistic of the two models in the raw pixels, to first order: from the
@@ -209,7 +209,9 @@ def lens_evidence(world: NDArray[np.float64], pixels: NDArray[np.float64], estim
     four free intrinsics absorb much of a lens into residuals that look like noise (the issue's
     measurement: 0.5 px residuals, a pose 12-55 d^2 off), but they cannot absorb it here. The step
     from the estimate (not from each model's minimum) makes it a score test, asymptotically the
-    likelihood ratio, at the price of one Jacobian instead of two fits.
+    likelihood ratio, at the price of one Jacobian instead of two fits. ``inflation``: per inlier, how
+    much its landmark's own uncertainty inflates the noise variance (learned landmarks,
+    :func:`~ici_localizer.residuals.landmark_whitened_costs`); its residuals are weighed down by it.
     """
     from ici_geometry.least_squares import chi_square_quantile
 
@@ -230,6 +232,9 @@ def lens_evidence(world: NDArray[np.float64], pixels: NDArray[np.float64], estim
     if evaluated is None:
         raise NoSolution('the pose puts landmarks behind the camera')
     residuals, jacobian = evaluated
+    if inflation is not None:
+        weights = np.tile(1.0 / np.sqrt(np.asarray(inflation, dtype=np.float64)), 2)  # the u rows, then the v rows
+        residuals, jacobian = residuals * weights, jacobian * weights[:, None]
     reductions, steps = [], []
     for columns in (pinhole_columns, jacobian.shape[1]):
         J = jacobian[:, :columns] / np.maximum(np.linalg.norm(jacobian[:, :columns], axis=0), 1e-300)  # equilibrated

@@ -46,9 +46,10 @@ from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
+from ici_geometry.distortion import COEFFICIENTS, Distortion
 from ici_geometry.errors import InvalidInput
 from ici_localizer.compiled import compiled_path_enabled, warm_up
-from ici_localizer.frames import LocalizerSettings, LocalizerStats, localize_frame, rejected
+from ici_localizer.frames import DISTORTION_OPTIONS, LocalizerSettings, LocalizerStats, localize_frame, rejected
 from ici_localizer.intrinsics import OPTIONS
 from ici_localizer.learning import LandmarkLearner, LearningOptions, learn_from_frame
 from ici_localizer.motion import MOTION_DOF
@@ -56,9 +57,9 @@ from ici_msgs_shim import (
     LandmarkMap,
     LayoutError,
     RclpyBackend,
+    camera_from_camera_info,
     camera_info,
     combined_map,
-    intrinsics_from_camera_info,
     landmark_map_from_cloud,
     landmark_map_to_cloud,
     load_landmark_map,
@@ -116,6 +117,17 @@ class LocalizerNode(ConfiguredNode):
         self.declare_parameter('tracking', True, descriptor("with RANSAC, start from the previous frame's pose and sample "
                                                             'only if it does not explain the frame', P.PARAMETER_BOOL))
         self.declare_parameter('planar_height', 0.0, descriptor("camera centre Y for motion 'planar'", P.PARAMETER_DOUBLE))
+        self.declare_parameter('distortion', 'auto', descriptor(
+            f'how the lens is modelled, one of {list(DISTORTION_OPTIONS)}: auto holds a known lens (the distortion_* '
+            'parameters, or a calibrated camera_info with D) at its focal length, and otherwise estimates k1, k2 on '
+            'frames whose pixels refute a pinhole; none refuses those frames; known holds the lens; estimate fits k1, k2 '
+            'on every frame', P.PARAMETER_STRING))
+        self.declare_parameter('distortion_model', 'plumb_bob', descriptor(
+            f'model of distortion_coefficients: one of {sorted(COEFFICIENTS)}', P.PARAMETER_STRING))
+        self.declare_parameter('distortion_coefficients', Parameter.Type.DOUBLE_ARRAY, descriptor(
+            "the lens's D in CameraInfo order (plumb_bob: k1 k2 p1 p2 k3); unset: from a calibrated camera_info, "
+            'whose K gives the focal length it holds at (for these parameters: camera_intrinsics, if set)',
+            P.PARAMETER_DOUBLE_ARRAY))
         self.declare_parameter('image_width', 0, descriptor('for estimated_camera_info (0: unknown)', P.PARAMETER_INTEGER,
                                                             integer=(0, 100000)))
         self.declare_parameter('image_height', 0, descriptor('for estimated_camera_info (0: unknown)', P.PARAMETER_INTEGER,
@@ -138,6 +150,7 @@ class LocalizerNode(ConfiguredNode):
         """Settings, the map, the kernels, then the topics, services, diagnostics and parameter callbacks."""
         self.stats = LocalizerStats()
         self._camera_info_intrinsics: tuple[float, float, float, float] | None = None  # latest calibrated camera_info
+        self._camera_info_lens: Distortion | None = None  # its D, unless zero
         self._rng = np.random.default_rng(self.get_parameter('ransac_seed').value)
         self.settings = self._settings_from({}, complete=True)  # a start-up combination must be usable
         if (note := self.settings.ignored()) is not None:
@@ -306,8 +319,15 @@ class LocalizerNode(ConfiguredNode):
         principal_point = self._value('principal_point', overrides)
         if principal_point is not None and len(principal_point) == 0:
             principal_point = None
-        known = self._value('camera_intrinsics', overrides)
-        known = tuple(float(c) for c in known) if known is not None and len(known) > 0 else self._camera_info_intrinsics
+        given = self._value('camera_intrinsics', overrides)
+        given = tuple(float(c) for c in given) if given is not None and len(given) > 0 else None
+        known = given or self._camera_info_intrinsics
+        coefficients = self._value('distortion_coefficients', overrides)
+        if coefficients is not None and len(coefficients) > 0:
+            lens, lens_focal = Distortion(self._value('distortion_model', overrides), tuple(coefficients)), None
+            lens_focal = given[0] if given else None
+        else:
+            lens, lens_focal = self._camera_info_lens, (self._camera_info_intrinsics or (None,))[0]
         threshold = float(self._value('ransac_threshold_px', overrides))
         width, height = int(self._value('image_width', overrides)), int(self._value('image_height', overrides))
         return LocalizerSettings(
@@ -322,6 +342,7 @@ class LocalizerNode(ConfiguredNode):
             pixel_noise_px=float(self._value('pixel_noise_px', overrides)),
             image_size=(width, height) if width > 0 and height > 0 else None,
             tracking=bool(self._value('tracking', overrides)),
+            distortion=self._value('distortion', overrides), lens=lens, lens_focal_px=lens_focal,
         ).validate(complete=complete)
 
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
@@ -370,23 +391,31 @@ class LocalizerNode(ConfiguredNode):
             self.get_logger().warning(f'ignoring landmark_map: {exc}')
 
     def _on_camera_info(self, data: bytes) -> None:
-        """The camera's calibration for unknown_intrinsics 'none' (unless camera_intrinsics is set)."""
+        """The camera's calibration: K for unknown_intrinsics 'none' (unless camera_intrinsics is set), and
+        the lens, D with its model, for distortion auto and known (unless distortion_coefficients is set).
+
+        A D of zeros is not taken as a known ideal lens: drivers send it for rectified images and when
+        they know nothing; auto then tests each frame as without it.
+        """
         try:
-            _, _, intrinsics, _ = intrinsics_from_camera_info(deserialize_message(data, CameraInfo))
+            _, _, camera = camera_from_camera_info(deserialize_message(data, CameraInfo))
+            intrinsics = camera.intrinsics
             if abs(intrinsics.skew) > 1e-9 * intrinsics.fx:
                 raise InvalidInput(f'K has skew {intrinsics.skew:g}: this version models zero skew')
         except Exception as exc:  # noqa: BLE001 - an uncalibrated or malformed CameraInfo is reported, never fatal
-            if self.settings.unknown_intrinsics == 'none':
+            if self.settings.unknown_intrinsics == 'none' or self.settings.distortion == 'known':
                 self.get_logger().warning(f'ignoring camera_info: {exc}', throttle_duration_sec=10.0)
             return
         known = (intrinsics.fx, intrinsics.fy, intrinsics.u0, intrinsics.v0)
-        if known == self._camera_info_intrinsics:
+        lens = None if camera.distortion.is_identity else camera.distortion
+        if known == self._camera_info_intrinsics and lens == self._camera_info_lens:
             return
-        previous, self._camera_info_intrinsics = self._camera_info_intrinsics, known
+        previous = self._camera_info_intrinsics, self._camera_info_lens
+        self._camera_info_intrinsics, self._camera_info_lens = known, lens
         try:  # the settings' own check (finite, positive focal lengths) decides whether this K is usable
             self.settings = self._settings_from({})
         except InvalidInput as exc:
-            self._camera_info_intrinsics = previous
+            self._camera_info_intrinsics, self._camera_info_lens = previous
             if self.settings.unknown_intrinsics == 'none':
                 self.get_logger().warning(f'ignoring camera_info: {exc}', throttle_duration_sec=10.0)
 
@@ -450,7 +479,8 @@ class LocalizerNode(ConfiguredNode):
             self.get_logger().error(f'internal error publishing the transforms:\n{traceback.format_exc()}')
             self.transforms.counts['tf_errors'] += 1
         size = (self.get_parameter('image_width').value, self.get_parameter('image_height').value)
-        self.camera_info_publisher.publish(camera_info(BACKEND, stamp, observations.frame_id, estimate.intrinsics, size))
+        self.camera_info_publisher.publish(camera_info(BACKEND, stamp, observations.frame_id, estimate.intrinsics, size,
+                                                       estimate.distortion))
         self._last_estimate = estimate
         if self.get_parameter('publish_markers').value:
             self._publish_markers(stamp, frame, observations, estimate, landmark_map, size)
@@ -503,6 +533,7 @@ class LocalizerNode(ConfiguredNode):
                            'candidate_landmarks': self.learner.candidates, 'learning_errors': self.stats.learning_errors})
             values.update({f'learning_{k}': v for k, v in sorted(self.learner.counts.items())})
         values.update({f'rejected_{k}': v for k, v in sorted(stats.rejected.items())})
+        values['lens'] = self._lens_summary(estimate)
         if estimate is not None:
             values.update({
                 'last_inliers': int(estimate.inliers.sum()), 'last_rms_px': f'{estimate.rms_px:.3f}',
@@ -513,6 +544,17 @@ class LocalizerNode(ConfiguredNode):
         self.diagnostics_publisher.publish(
             self.diagnostics.array(BACKEND, self.get_clock().now().nanoseconds, 'pose', level, message, values),
         )
+
+
+    def _lens_summary(self, estimate) -> str:
+        """How the last frame's lens was modelled, for diagnostics."""
+        mode = self.settings.distortion
+        if estimate is None or estimate.distortion is None:
+            return f'{mode}: pinhole'
+        lens = estimate.distortion
+        values = ' '.join(f'{n} {lens.get(n):+.4f}' for n in lens.names if lens.get(n))
+        how = 'estimated' if estimate.free_distortion else 'held'
+        return f'{mode}: {lens.model} {how} ({values or "zero"})'
 
 
 def main(argv: list[str] | None = None) -> int:

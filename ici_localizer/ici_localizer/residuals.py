@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from ici_geometry import Camera, Intrinsics
 from ici_geometry.distortion import Distortion
 from ici_localizer.intrinsics import IntrinsicsModel
 from ici_localizer.invariants import InvariantSystem
@@ -103,7 +104,7 @@ def lens_reprojection_residuals(
 def landmark_whitened_costs(
     R: NDArray[np.float64],  # noqa: N803
     t: NDArray[np.float64],
-    intrinsics,
+    camera: Camera | Intrinsics,
     world: NDArray[np.float64],
     pixels: NDArray[np.float64],
     covariances: NDArray[np.float64],
@@ -114,16 +115,12 @@ def landmark_whitened_costs(
     The reprojection residual r whitened by the pixel noise and by the landmark's own uncertainty
     (a triangulated or learned landmark, Sec. 5.1): chi-square with 2 degrees per landmark, less the
     fit's unknowns, if the model holds. The second value is how much the landmark inflates the noise.
+    ``camera``: the frame's camera (through its lens), or its pinhole intrinsics.
     """
-    xc = world @ R.T + t
-    z = xc[:, 2]
-    a, b = xc[:, 0] / z, xc[:, 1] / z
-    fx, fy = intrinsics.fx, intrinsics.fy
-    residuals = np.column_stack([fx * a + intrinsics.u0, fy * b + intrinsics.v0]) - pixels
-    jac = np.zeros((len(z), 2, 3))
-    jac[:, 0, 0], jac[:, 0, 2] = fx / z, -fx * a / z
-    jac[:, 1, 1], jac[:, 1, 2] = fy / z, -fy * b / z
-    jac = jac @ R
+    lens = camera if isinstance(camera, Camera) else Camera(camera)
+    projected, d_point, _ = lens.projection(world @ R.T + t)
+    residuals = projected - pixels
+    jac = d_point @ R
     total = sigma_px**2 * np.eye(2) + np.matmul(np.matmul(jac, covariances), jac.transpose(0, 2, 1))
     costs = np.einsum('na,nab,nb->n', residuals, np.linalg.inv(total), residuals)
     return costs, np.trace(total, axis1=1, axis2=2) / (2 * sigma_px**2)

@@ -147,8 +147,12 @@ def _dump_stacks_on_sigusr1() -> None:
     import faulthandler
     import signal
 
-    if hasattr(signal, 'SIGUSR1'):
+    if not hasattr(signal, 'SIGUSR1'):
+        return
+    try:
         faulthandler.register(signal.SIGUSR1, all_threads=True)
+    except (AttributeError, OSError, ValueError):  # stderr is not a file (a test capturing it): nothing to dump to
+        return
 
 
 def _interrupted() -> bool:
