@@ -94,6 +94,7 @@ def zoom_sequence(
     principal_drift_px: float = 6.0,
     start_ns: int = 1_700_000_000_000_000_000,
     lens: Distortion | Callable[[float], Distortion] | None = None,
+    principal_jitter_px: float = 0.5,
 ) -> SyntheticSequence:
     """A camera orbiting a landmark field while zooming, with focus breathing.
 
@@ -105,7 +106,8 @@ def zoom_sequence(
     * Intrinsics, new every frame, zero skew: a geometric zoom ramp over
       ``focal_range``, multiplied by 1 + N(0, focus_jitter) (focus breathing);
       fy = aspect * fx; the principal point drifts linearly by
-      ``principal_drift_px`` along the zoom and jitters by 0.5 px.
+      ``principal_drift_px`` along the zoom and jitters by ``principal_jitter_px``
+      (with the jitters, drift and zoom at zero the intrinsics are constant).
     * Observations: landmarks in view, with i.i.d. Gaussian pixel noise of
       ``noise_px`` on u and v, through ``lens`` if given: a fixed distortion, or one
       of the frame's focal length (:func:`zoom_lens`: a zoom lens).
@@ -137,8 +139,8 @@ def zoom_sequence(
         intrinsics = Intrinsics(
             fx=float(fx),
             fy=float(aspect * fx),
-            u0=float((width - 1) / 2.0 + principal_drift_px * s[k] + rng.normal(0.0, 0.5)),
-            v0=float((height - 1) / 2.0 - 0.5 * principal_drift_px * s[k] + rng.normal(0.0, 0.5)),
+            u0=float((width - 1) / 2.0 + principal_drift_px * s[k] + rng.normal(0.0, principal_jitter_px)),
+            v0=float((height - 1) / 2.0 - 0.5 * principal_drift_px * s[k] + rng.normal(0.0, principal_jitter_px)),
         )
         distortion = lens(intrinsics.fx) if callable(lens) else lens
         frames.append(observed_frame(start_ns + round(k * 1e9 / rate_hz), R, t, intrinsics, landmark_ids, landmarks,

@@ -342,5 +342,8 @@ class ManagedNode(LifecycleNodeMixin):
                 self.get_logger().debug(f'shutdown transition not possible:\n{traceback.format_exc()}')
         super().destroy_node()  # type: ignore[misc] - ConfiguredNode's: releases if still configured
         # rclpy leaves the state machine (which holds the node and its lifecycle services) to the garbage
-        # collector: until then the node stays on the graph with services nobody answers
-        self._state_machine.destroy_when_not_in_use()
+        # collector: until then the node stays on the graph with services nobody answers. Once the context is
+        # shut down (Ctrl-C, the process ending) nobody can call them, and destroying it then was seen to block
+        # for over 10 s on a loaded machine (2 of 45 exits under ici-bringup): the context's end takes it along.
+        if self.context.ok():
+            self._state_machine.destroy_when_not_in_use()

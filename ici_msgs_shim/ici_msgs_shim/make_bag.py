@@ -13,13 +13,18 @@ from __future__ import annotations
 
 import argparse
 import sys
+from functools import partial
 from pathlib import Path
 
+from ici_geometry.distortion import Distortion
 from ici_geometry.errors import IciError
-from ici_geometry.scene import kruppa_sequence, walk_sequence, zoom_sequence
+from ici_geometry.scene import kruppa_sequence, walk_sequence, zoom_lens, zoom_sequence
 from ici_msgs_shim.landmark_map import LandmarkMap
 from ici_msgs_shim.recording import invocation, prepare_output, write_ici_bag
 from ici_msgs_shim.topics import MAP_FRAME
+
+
+WIDE_LENS = Distortion('plumb_bob', (-0.28, 0.10))  # chessboard_right's lens, radial part (its calibration)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -38,6 +43,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--rate-hz', type=float, default=10.0)
     parser.add_argument('--focal-min', type=float, default=None, help='default 600 (walk: 450)')
     parser.add_argument('--focal-max', type=float, default=None, help='default 1100 (walk: 700)')
+    parser.add_argument('--lens', choices=['pinhole', 'wide', 'zoom'], default='pinhole',
+                        help="zoom scene: an ideal pinhole; a fixed wide lens (plumb_bob k1 -0.28, k2 +0.10, the "
+                        "chessboard_right webcam's radial part); or a zoom lens whose distortion follows the focal "
+                        "length (ici_geometry.scene.zoom_lens). The ground-truth camera_info carries each frame's D")
+    parser.add_argument('--constant-intrinsics', action='store_true',
+                        help='zoom scene: one camera throughout (fx = --focal-min, no focus breathing, no principal '
+                        'point drift or jitter), as self-calibration assumes')
     parser.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
     parser.add_argument('--force', action='store_true', help='replace an existing bag')
     return parser
@@ -59,8 +71,11 @@ def main(argv: list[str] | None = None) -> int:
                                      rate_hz=args.rate_hz, focal_range=focal_range)
             surveyed = sequence.mapped  # the map covers the walk's start only
         else:
+            lens = {'pinhole': None, 'wide': WIDE_LENS, 'zoom': partial(zoom_lens, focal_range=focal_range)}[args.lens]
+            constant = {'focal_range': (focal_range[0], focal_range[0]), 'focus_jitter': 0.0, 'principal_drift_px': 0.0,
+                        'principal_jitter_px': 0.0} if args.constant_intrinsics else {'focal_range': focal_range}
             sequence = zoom_sequence(seed=args.seed, n_frames=frames, n_landmarks=landmarks, noise_px=args.noise_px,
-                                     rate_hz=args.rate_hz, focal_range=focal_range)
+                                     rate_hz=args.rate_hz, lens=lens, **constant)
         ids, points = sequence.landmark_ids, sequence.landmarks
         if surveyed is not None:
             ids, points = ids[surveyed], points[surveyed]
@@ -77,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
                 'ici.image_size': f'{sequence.image_size[0]}x{sequence.image_size[1]}',
                 'ici.noise_px': repr(args.noise_px),
                 'ici.seed': str(args.seed),
+                **({'ici.lens': args.lens} if args.lens != 'pinhole' else {}),
             },
         )
     except (IciError, OSError) as exc:

@@ -86,7 +86,8 @@ def write_ici_bag(
             writer.write(
                 GROUND_TRUTH_CAMERA_INFO,
                 frame.stamp_ns,
-                camera_info(backend, frame.stamp_ns, CAMERA_FRAME, frame.intrinsics, image_size),
+                camera_info(backend, frame.stamp_ns, CAMERA_FRAME, frame.intrinsics, image_size,
+                            getattr(frame, 'distortion', None)),
             )
     map_path = map_yaml_path(path)
     save_landmark_map(landmark_map, map_path)

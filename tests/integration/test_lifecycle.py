@@ -95,7 +95,8 @@ def feeding(probe, topic: str, messages: list, period_s: float = 0.1) -> Iterato
     finally:
         stop.set()
         thread.join(timeout=5)
-        probe.destroy_publisher(publisher)
+        # not destroyed here: the probe is being spun, and destroying an entity from another thread than the
+        # executor's is the rclpy race the managed nodes guard against (ros2/rclpy#1284): it goes with the probe
 
 
 def landmark_frames(bag: str) -> list:
