@@ -291,12 +291,14 @@ def kruppa_sequence(
     rate_hz: float = 1.0,
     start_ns: int = 1_700_000_000_000_000_000,
     chained: bool = True,
+    lens: Distortion | None = None,
 ) -> SyntheticSequence:
     """Sec. 7.1: n random points seen by all views of a displaced camera with constant intrinsics.
 
     Depths are uniform in [20, 100] focal lengths (the translations of Table 1
     are in the same units, 840 per focal length), the points spread over the
-    reference image and kept only if every view sees them.
+    reference image and kept only if every view sees them (through ``lens``, if given,
+    which then bends every pixel: the scene of a real camera).
     """
     rng = np.random.default_rng(seed)
     cameras = displacement_sequence(motions, chained=chained)
@@ -305,16 +307,16 @@ def kruppa_sequence(
     while len(world) < n_points:
         pixel = rng.uniform([0, 0], image_size)
         X = np.linalg.solve(K, np.array([pixel[0], pixel[1], 1.0])) * rng.uniform(20, 100) * intrinsics.fx
-        inside = [visible_observations(intrinsics, R, t, X[None, :], image_size)[0][0] for R, t in cameras]
+        inside = [visible_observations(intrinsics, R, t, X[None, :], image_size, distortion=lens)[0][0] for R, t in cameras]
         if all(inside):
             world.append(X)
     landmarks = np.array(world)
     ids = np.arange(n_points, dtype=np.uint32)
     frames = []
     for k, (R, t) in enumerate(cameras):
-        true_pixels, _ = project(K, R, t, landmarks)
+        _, true_pixels = visible_observations(intrinsics, R, t, landmarks, image_size, distortion=lens)
         frames.append(SceneFrame(
             stamp_ns=start_ns + round(k * 1e9 / rate_hz), R=R, t=t, intrinsics=intrinsics, ids=ids,
-            pixels=true_pixels + rng.normal(0.0, noise_px, true_pixels.shape), true_pixels=true_pixels,
+            pixels=true_pixels + rng.normal(0.0, noise_px, true_pixels.shape), true_pixels=true_pixels, distortion=lens,
         ))
     return SyntheticSequence(ids, landmarks, tuple(frames), image_size, noise_px, seed)

@@ -22,9 +22,10 @@ from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from ici_geometry import rotation_from_rotvec
+from ici_geometry import Camera, Intrinsics, rotation_from_rotvec
+from ici_geometry.distortion import Distortion
 from ici_geometry.errors import NoSolution, Refuted
 from ici_geometry.least_squares import CAUCHY_SCALE, LMOptions, Nielsen, chi_square_quantile, levenberg_marquardt, robust_sigma
 from ici_selfcalib.calibration import Calibration
@@ -48,19 +49,34 @@ class Reconstruction:
     varying-focal model against which constant intrinsics are tested.
     """
 
-    def __init__(self, K: NDArray[np.float64], skew: bool = False) -> None:  # noqa: N803
+    def __init__(self, K: NDArray[np.float64], skew: bool = False, radial: ArrayLike = ()) -> None:  # noqa: N803
         self.K = K
         self.skew = skew
+        self.radial = np.asarray(radial, dtype=np.float64)  # k1[, k2] of plumb_bob when the lens is estimated too
         self.cameras: dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
         self.points: dict[int, NDArray[np.float64]] = {}
         self.focal_scales: dict[int, float] | None = None
 
+    @property
+    def layout(self) -> Layout:
+        return Layout(self.skew, len(self.radial))
+
+    @property
+    def distortion(self) -> Distortion:
+        return Distortion('plumb_bob', tuple(self.radial))
+
     def copy(self) -> Reconstruction:
-        other = Reconstruction(self.K.copy(), self.skew)
+        other = Reconstruction(self.K.copy(), self.skew, self.radial.copy())
         other.cameras = {f: (R.copy(), t.copy()) for f, (R, t) in self.cameras.items()}
         other.points = {k: X.copy() for k, X in self.points.items()}
         other.focal_scales = None if self.focal_scales is None else dict(self.focal_scales)
         return other
+
+    def ideal_pixels(self, pixels: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """What a pinhole with this K sees of raw ``pixels`` (undistorted by the estimated lens), and which are valid."""
+        if not len(self.radial):
+            return pixels, np.ones(len(pixels), dtype=bool)
+        return Camera(Intrinsics.from_matrix(self.K), self.distortion).undistort_pixels(pixels)
 
     def projection(self, frame: int) -> NDArray[np.float64]:
         R, t = self.cameras[frame]
@@ -74,6 +90,9 @@ class Reconstruction:
             return
         seen = np.array([[k in tracks[f] for f in frames] for k in ids])
         pixels = np.array([[tracks[f].get(k, (0.0, 0.0)) for f in frames] for k in ids], float)
+        if len(self.radial):  # triangulate the rays of the estimated lens, as a pinhole sees them
+            ideal, valid = self.ideal_pixels(pixels.reshape(-1, 2))
+            pixels, seen = ideal.reshape(pixels.shape), seen & valid.reshape(seen.shape)
         enough = seen.sum(axis=1) >= 2
         ids, seen, pixels = [k for k, e in zip(ids, enough) if e], seen[enough], pixels[enough]
         if not ids:
@@ -112,7 +131,8 @@ def initial_reconstruction(result, tracks, K=None, skew: bool = False) -> Recons
             continue
         object_points = np.array([reconstruction.points[k] for k in ids])
         image_points = np.array([tracks[frame][k] for k in ids], float)
-        ok, rvec, tvec, _ = cv2.solvePnPRansac(object_points, image_points, K, None, reprojectionError=4.0,
+        lens = np.array([*reconstruction.radial, 0.0, 0.0, 0.0][:4]) if len(reconstruction.radial) else None
+        ok, rvec, tvec, _ = cv2.solvePnPRansac(object_points, image_points, K, lens, reprojectionError=4.0,
                                                iterationsCount=500, flags=cv2.SOLVEPNP_ITERATIVE)
         if not ok:
             continue
@@ -145,7 +165,7 @@ def _unpack(reconstruction: Reconstruction, tracks):
     """
     frames, point_ids, cam, pt, uv = _observations(reconstruction, tracks)
     K = reconstruction.K
-    intr = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], *([K[0, 1]] if reconstruction.skew else [])])
+    intr = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], *([K[0, 1]] if reconstruction.skew else []), *reconstruction.radial])
     Rs = np.array([reconstruction.cameras[f][0] for f in frames])
     ts = np.array([reconstruction.cameras[f][1] for f in frames])
     X = np.array([reconstruction.points[p] for p in point_ids])
@@ -156,9 +176,28 @@ def _unpack(reconstruction: Reconstruction, tracks):
     return frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep, scales
 
 
-def intrinsic_matrix(intr: NDArray[np.float64]) -> NDArray[np.float64]:
-    """K from (fx, fy, u0, v0[, s])."""
-    skew = intr[4] if len(intr) == 5 else 0.0
+@dataclass(frozen=True)
+class Layout:
+    """The shared parameters of the adjustment: fx, fy, u0, v0, then the skew s if free, then ``radial`` lens terms."""
+
+    skew: bool = False
+    radial: int = 0
+
+    @property
+    def count(self) -> int:
+        return 4 + self.skew + self.radial
+
+    def skew_of(self, intr: NDArray[np.float64]) -> float:
+        return float(intr[4]) if self.skew else 0.0
+
+    def radial_of(self, intr: NDArray[np.float64]) -> NDArray[np.float64]:
+        return intr[4 + self.skew:]
+
+
+def intrinsic_matrix(intr: NDArray[np.float64], layout: Layout | None = None) -> NDArray[np.float64]:
+    """K from (fx, fy, u0, v0[, s][, k1, k2]); without a layout, a fifth value is the skew."""
+    layout = layout or Layout(skew=len(intr) == 5)
+    skew = layout.skew_of(intr)
     return np.array([[intr[0], skew, intr[2]], [0, intr[1], intr[3]], [0, 0, 1.0]])
 
 
@@ -172,50 +211,76 @@ class BundleFit:
     iterations: int  # Levenberg-Marquardt iterations (over every round, from adjust_from)
     focal_scales: NDArray[np.float64] | None = None  # varying-focal model: each camera's focal factor (first: 1)
     focal_scale_std: NDArray[np.float64] | None = None
+    inlier_cost: float = float('nan')  # sum of the inliers' squared residuals (px^2)
+    inliers: NDArray[np.bool_] | None = None  # per observation
+    residuals: NDArray[np.float64] | None = None  # (m, 2) per observation, px
 
 
-def _observation_intrinsics(intr, cam, scales):
+def _observation_intrinsics(intr, cam, scales, layout: Layout | None = None):
     """fx, fy and skew of each observation's camera: the shared ones, times its focal scale if any."""
+    layout = layout or Layout(skew=len(intr) == 5)
     s = 1.0 if scales is None else scales[cam]
-    skew = intr[4] if len(intr) == 5 else 0.0
-    return intr[0] * s, intr[1] * s, skew * s
+    return intr[0] * s, intr[1] * s, layout.skew_of(intr) * s
 
 
-def _project(intr, Rs, ts, X, cam, pt, uv, scales=None):
+def _lens(a, b, coefficients):
+    """Radial distortion of normalised coordinates: (a', b', g, dg / d rho) with a' = a g, g = 1 + k1 rho + k2 rho^2."""
+    rho = a * a + b * b
+    g = 1.0 + sum(k * rho ** (i + 1) for i, k in enumerate(coefficients))
+    dg = sum((i + 1) * k * rho**i for i, k in enumerate(coefficients)) + 0.0 * rho
+    return a * g, b * g, g, dg, rho
+
+
+def _project(intr, Rs, ts, X, cam, pt, uv, scales=None, layout: Layout | None = None):
     """Reprojection residuals (m, 2), camera-frame points and which observations are behind."""
+    layout = layout or Layout(skew=len(intr) == 5)
     xc = (Rs[cam] @ X[pt][:, :, None])[:, :, 0] + ts[cam]
     # an observation whose point is (nearly) behind its camera cannot veto a step: it gets a
     # fixed residual far out in the Cauchy tail and no gradient
     behind = xc[:, 2] <= 1e-6 * np.maximum(np.linalg.norm(xc, axis=1), 1e-12)
     z = np.where(behind, 1.0, xc[:, 2])
-    fx, fy, skew = _observation_intrinsics(intr, cam, scales)
-    a, b = xc[:, 0] / z, xc[:, 1] / z
+    fx, fy, skew = _observation_intrinsics(intr, cam, scales, layout)
+    a, b, *_ = _lens(xc[:, 0] / z, xc[:, 1] / z, layout.radial_of(intr))
     r = np.column_stack([fx * a + skew * b + intr[2] - uv[:, 0], fy * b + intr[3] - uv[:, 1]])
     r[behind] = BEHIND_RESIDUAL_PX
     return r, xc, z, behind
 
 
-def _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales=None):
-    """Per observation: d r / d(fx, fy, u0, v0[, s], w, t[, focal scale]) (m, 2, q + c) and d r / d X (m, 2, 3)."""
+def _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales=None, layout: Layout | None = None):
+    """Per observation: d r / d(fx, fy, u0, v0[, s][, k], w, t[, focal scale]) (m, 2, q + c) and d r / d X (m, 2, 3)."""
+    layout = layout or Layout(skew=len(intr) == 5)
     m, q, c = len(cam), len(intr), 6 if scales is None else 7
     s = np.ones(m) if scales is None else scales[cam]
-    fx, fy, skew = _observation_intrinsics(intr, cam, scales)
-    a, b = xc[:, 0] / z, xc[:, 1] / z
-    d_proj = np.zeros((m, 2, 3))  # d(u, v)/d(x_c)
-    d_proj[:, 0, 0], d_proj[:, 0, 1], d_proj[:, 0, 2] = fx / z, skew / z, -(fx * a + skew * b) / z
-    d_proj[:, 1, 1], d_proj[:, 1, 2] = fy / z, -fy * b / z
+    fx, fy, skew = _observation_intrinsics(intr, cam, scales, layout)
+    ideal_a, ideal_b = xc[:, 0] / z, xc[:, 1] / z
+    a, b, g, dg, rho = _lens(ideal_a, ideal_b, layout.radial_of(intr))
+    # d(a', b')/d(a, b), then d(a, b)/d(x_c): the lens between the pinhole and the pixels
+    d_lens = np.empty((m, 2, 2))
+    d_lens[:, 0, 0] = g + 2 * ideal_a * ideal_a * dg
+    d_lens[:, 0, 1] = d_lens[:, 1, 0] = 2 * ideal_a * ideal_b * dg
+    d_lens[:, 1, 1] = g + 2 * ideal_b * ideal_b * dg
+    d_ab = np.zeros((m, 2, 3))
+    d_ab[:, 0, 0], d_ab[:, 0, 2] = 1.0 / z, -ideal_a / z
+    d_ab[:, 1, 1], d_ab[:, 1, 2] = 1.0 / z, -ideal_b / z
+    pixel_scale = np.zeros((m, 2, 2))
+    pixel_scale[:, 0, 0], pixel_scale[:, 0, 1], pixel_scale[:, 1, 1] = fx, skew, fy
+    d_proj = pixel_scale @ d_lens @ d_ab  # d(u, v)/d(x_c)
     RX = xc - ts[cam]
     rotation_part = np.zeros((m, 3, 3))  # -[R X]x: d x_c / d w for R <- exp([w]x) R
     rotation_part[:, 0, 1], rotation_part[:, 0, 2], rotation_part[:, 1, 2] = RX[:, 2], -RX[:, 1], RX[:, 0]
     rotation_part[:, 1, 0], rotation_part[:, 2, 0], rotation_part[:, 2, 1] = -RX[:, 2], RX[:, 1], -RX[:, 0]
     J_cam = np.zeros((m, 2, q + c))
     J_cam[:, 0, 0], J_cam[:, 0, 2], J_cam[:, 1, 1], J_cam[:, 1, 3] = a * s, 1.0, b * s, 1.0
-    if q == 5:
+    if layout.skew:
         J_cam[:, 0, 4] = b * s
+    for i in range(layout.radial):  # d(a', b')/dk_i = (a, b) rho^(i + 1)
+        column = 4 + layout.skew + i
+        J_cam[:, 0, column] = (fx * ideal_a + skew * ideal_b) * rho ** (i + 1)
+        J_cam[:, 1, column] = fy * ideal_b * rho ** (i + 1)
     J_cam[:, :, q:q + 3] = d_proj @ rotation_part
     J_cam[:, :, q + 3:q + 6] = d_proj
     if c == 7:  # d r / d s of this camera's focal scale
-        J_cam[:, 0, q + 6] = intr[0] * a + (intr[4] if q == 5 else 0.0) * b
+        J_cam[:, 0, q + 6] = intr[0] * a + layout.skew_of(intr) * b
         J_cam[:, 1, q + 6] = intr[1] * b
     J_point = d_proj @ Rs[cam]
     J_cam[behind], J_point[behind] = 0.0, 0.0
@@ -303,6 +368,7 @@ class _BundleProblem:
     q: int  # shared intrinsics
     c: int  # parameters per camera
     c_scale: float  # Cauchy scale (px)
+    layout: Layout = Layout()
 
     def linearize(self, state) -> _BundleLinearization:
         return _BundleLinearization(self, state)
@@ -322,7 +388,8 @@ class _BundleLinearization:
     def __init__(self, problem: _BundleProblem, state) -> None:
         self.problem, self.state = problem, state
         intr, Rs, ts, X, scales = state
-        self.r, self.xc, self.z, self.behind = _project(intr, Rs, ts, X, problem.cam, problem.pt, problem.uv, scales)
+        self.r, self.xc, self.z, self.behind = _project(intr, Rs, ts, X, problem.cam, problem.pt, problem.uv, scales,
+                                                        problem.layout)
         c2 = problem.c_scale**2
         self.cost = float(np.sum(c2 * np.log1p(np.sum(self.r**2, axis=1) / c2)))
         self._normal: _NormalEquations | None = None
@@ -331,7 +398,7 @@ class _BundleLinearization:
         if self._normal is None:
             p = self.problem
             intr, Rs, ts, X, scales = self.state
-            J_cam, J_point = _jacobians(intr, Rs, ts, X, p.cam, p.pt, self.xc, self.z, self.behind, scales)
+            J_cam, J_point = _jacobians(intr, Rs, ts, X, p.cam, p.pt, self.xc, self.z, self.behind, scales, p.layout)
             weights = 1.0 / (1.0 + np.sum(self.r**2, axis=1) / p.c_scale**2)  # Cauchy
             self._normal = _NormalEquations(self.r, J_cam, J_point, weights, p.cam, p.pt, p.n_cams, p.n_pts, p.keep, p.q)
         return self._normal
@@ -361,12 +428,13 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep, scales = _unpack(reconstruction, tracks)
     n_cams, n_pts, q = len(frames), len(point_ids), len(intr)
     c = 6 if scales is None else 7
+    layout = reconstruction.layout
 
-    r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv, scales)
+    r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv, scales, layout)
     # Cauchy scale from the robust spread of the starting residuals (2-D per observation)
     c_scale = CAUCHY_SCALE * (robust_sigma(np.linalg.norm(r, axis=1), 2) + 1e-6)
 
-    problem = _BundleProblem(cam, pt, uv, keep, n_cams, n_pts, q, c, c_scale)
+    problem = _BundleProblem(cam, pt, uv, keep, n_cams, n_pts, q, c, c_scale, layout)
     # Nielsen's damping update: on this ill-conditioned problem (depth and baseline trade off) the
     # classic x10 / /10 rule zig-zags. A cost ~0 is noise-free data fitted to 1e-9 px RMS.
     options = LMOptions(max_iterations=max_iterations, relative_tolerance=RELATIVE_COST_TOLERANCE,
@@ -379,7 +447,7 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     # covariance of the intrinsics: sigma^2 (S^-1)[:4, :4] of the undamped reduced system of the
     # inliers, unweighted: the Cauchy weights (< 1 even on clean residuals) would inflate it ~10 %
     inliers = np.linalg.norm(r, axis=1) < 3 * c_scale
-    J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales)
+    J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales, layout)
     S, _, _ = _NormalEquations(r, J_cam, J_point, inliers.astype(float), cam, pt, n_cams, n_pts, keep, q).reduced(0.0)
     dof = max(2 * int(inliers.sum()) - (len(keep) + 3 * n_pts), 1)
     sigma_px = math.sqrt(float(np.sum(r[inliers] ** 2)) / dof)
@@ -396,9 +464,11 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
         reconstruction.cameras[f] = (Rs[k], ts[k])
     for k, p in enumerate(point_ids):
         reconstruction.points[p] = X[k]
-    reconstruction.K = intrinsic_matrix(intr)
+    reconstruction.K = intrinsic_matrix(intr, layout)
+    reconstruction.radial = layout.radial_of(intr).copy()
     median_px = float(np.median(np.linalg.norm(r, axis=1)))
-    return BundleFit(intr, covariance, sigma_px, float(inliers.mean()), median_px, iteration, scales, scale_std)
+    return BundleFit(intr, covariance, sigma_px, float(inliers.mean()), median_px, iteration, scales, scale_std,
+                     float(np.sum(r[inliers] ** 2)), inliers, r)
 
 
 def intrinsics_covariance(reconstruction: Reconstruction, tracks, sigma_px: float) -> NDArray[np.float64]:
@@ -408,8 +478,9 @@ def intrinsics_covariance(reconstruction: Reconstruction, tracks, sigma_px: floa
     adjustment: no unbiased self-calibration from these tracks does better.
     """
     frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep, scales = _unpack(reconstruction, tracks)
-    r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv, scales)
-    J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales)
+    layout = reconstruction.layout
+    r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv, scales, layout)
+    J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales, layout)
     S, _, _ = _NormalEquations(r, J_cam, J_point, np.ones(len(cam)), cam, pt, len(frames), len(point_ids), keep,
                                len(intr)).reduced(0.0)
     return sigma_px**2 * np.linalg.pinv(S)[:len(intr), :len(intr)]
@@ -432,6 +503,11 @@ def adjust_from(result, tracks, K: NDArray[np.float64], skew: bool = False) -> t
     reconstruction = initial_reconstruction(result, tracks, K, skew)
     if len(reconstruction.cameras) < 2 or len(reconstruction.points) < MIN_POINTS:
         return None
+    return adjust_rounds(reconstruction, tracks)
+
+
+def adjust_rounds(reconstruction: Reconstruction, tracks) -> tuple[Reconstruction, BundleFit]:
+    """Rounds of triangulation and bundle adjustment until the shared parameters settle (:func:`adjust_from`)."""
     previous, iterations = None, 0
     for _ in range(MAX_ROUNDS):
         reconstruction.triangulate_tracks(tracks)
@@ -483,7 +559,7 @@ def focal_variation(reconstruction: Reconstruction, tracks) -> FocalVariation:
 
 def refine_calibration(
     result, tracks: Sequence[Mapping[int, tuple[float, float]]], image_size: tuple[int, int], *, skew: bool = False,
-    max_focal_variation: float | None = MAX_FOCAL_VARIATION,
+    max_focal_variation: float | None = MAX_FOCAL_VARIATION, radial: int = 2,
 ) -> Calibration:
     """The Kruppa calibration refined by bundle adjustment over the tracks (with the skew if ``skew``).
 
@@ -491,7 +567,11 @@ def refine_calibration(
     and iterations are the bundle adjustment's; ``initial`` is the Kruppa
     calibration it started from (with that stage's pair weights).
 
-    Constant intrinsics are then tested (:func:`focal_variation`): if freeing
+    With ``radial`` (1 or 2, 0: none) the lens's radial terms are then estimated too and kept if the
+    tracks need them (:func:`lens_evidence`); the result carries them in ``distortion``.
+
+    Constant intrinsics are then tested (:func:`focal_variation`), with the lens as chosen (so an
+    unmodelled lens is not taken for a zoom): if freeing
     each keyframe's focal length changes them by more than ``max_focal_variation``
     and beyond their noise, the calibration is refused (:class:`Refuted`) - a
     zooming camera's "constant K" is some average with a small, wrong std.
@@ -532,6 +612,11 @@ def refine_calibration(
     if best is None:
         raise NoSolution('bundle adjustment: too little of the scene could be reconstructed')
     reconstruction, fit = best
+    lens = None
+    if radial:
+        lens = lens_evidence(result, reconstruction, tracks, radial)
+        if lens.significant:
+            reconstruction, fit = lens.reconstruction, lens.fit
     if max_focal_variation is not None and len(reconstruction.cameras) >= 3:
         variation = focal_variation(reconstruction, tracks)
         if variation.chi_square > variation.limit and variation.spread > max_focal_variation:
@@ -539,18 +624,21 @@ def refine_calibration(
             raise Refuted(
                 f'intrinsics not constant: with a focal length of its own per keyframe the bundle adjustment finds '
                 f'{low:.0f}-{high:.0f} px ({100 * variation.spread:.0f}% apart; chi-square {variation.chi_square:.0f} > '
-                f'{variation.limit:.0f}) and {variation.sigma_px:.2f} px RMS instead of {fit.sigma_px:.2f}; for a zooming '
-                "camera use ici_localizer's per-frame intrinsics",
+                f'{variation.limit:.0f}) and {variation.sigma_px:.2f} px RMS instead of {fit.sigma_px:.2f}, '
+                f'{lens.describe() if lens is not None else "with no lens modelled"}: a zoom or a focus change, not '
+                "the lens; for a zooming camera use ici_localizer's per-frame intrinsics",
             )
     fx, fy, u0, v0 = (float(v) for v in fit.intrinsics[:4])
     std = np.sqrt(np.maximum(np.diag(fit.covariance), 0.0))
     stds = {'fx': float(std[0]), 'fy': float(std[1]), 'u0': float(std[2]), 'v0': float(std[3])}
+    layout = reconstruction.layout
+    stds.update({name: float(std[4 + layout.skew + i]) for i, name in enumerate(('k1', 'k2')[:layout.radial])})
     skew_angle = math.pi / 2
     if skew:
         # K[0, 1] = s = -fx cot(theta) (Sec. 2): theta = atan2(fx, -s), its std by first-order propagation
         s = float(fit.intrinsics[4])
         skew_angle = math.atan2(fx, -s)
-        gradient = np.zeros(5)
+        gradient = np.zeros(len(fit.intrinsics))
         gradient[0], gradient[4] = -s / (fx**2 + s**2), fx / (fx**2 + s**2)
         stds['skew_angle'] = float(math.sqrt(max(gradient @ fit.covariance @ gradient, 0.0)))
     kruppa = result.calibration
@@ -558,4 +646,71 @@ def refine_calibration(
         fx=fx, fy=fy, u0=u0, v0=v0, skew_angle=skew_angle, K=reconstruction.K.copy(), std=stds,
         residual=fit.sigma_px, pair_weights=np.ones(0), method=kruppa.method + '+bundle adjustment',
         iterations=fit.iterations, initial=kruppa,
+        distortion=reconstruction.distortion if layout.radial else None,
+        lens_statistic=lens.statistic if lens is not None else float('nan'),
     )
+
+
+LENS_SIGNIFICANCE = 1e-3
+# the lens fit starts from the pinhole's reconstruction and from fresh ones with its focal lengths scaled by
+# these: a lens trades off with the focal length, and on the Sec. 7.1 scene with k1 = +0.1 the pinhole's start
+# settled at fx -4 % (0.545 px RMS) in 2 of 4 trials where a start 5-10 % longer reached the truth's basin (0.503)
+LENS_FOCAL_STARTS = (1.08, 0.92)
+
+
+@dataclass(frozen=True)
+class LensEvidence:
+    """The bundle adjustment with radial lens terms beside the pinhole's, on the same points and observations."""
+
+    reconstruction: Reconstruction  # with the lens
+    fit: BundleFit
+    statistic: float  # (pinhole cost - lens cost) / sigma^2 over the lens fit's inliers: chi-square(terms) for a pinhole
+    limit: float
+
+    @property
+    def significant(self) -> bool:
+        return self.statistic > self.limit
+
+    def describe(self) -> str:
+        k = ', '.join(f'k{i + 1} {v:+.4f}' for i, v in enumerate(self.reconstruction.radial))
+        verdict = 'kept' if self.significant else 'not needed'
+        return f'with a radial lens tested ({k}: likelihood ratio {self.statistic:.0f}, limit {self.limit:.0f}; {verdict})'
+
+
+def lens_evidence(result, reconstruction: Reconstruction, tracks, terms: int = 2) -> LensEvidence:
+    """Free ``terms`` radial coefficients (k1[, k2], COLMAP's SIMPLE_RADIAL / RADIAL) and test them.
+
+    From the pinhole solution the lens model is adjusted in rounds (the tracks are triangulated
+    through the lens as it is estimated, so the image's outer parts, beyond the pinhole's reach,
+    come in), from the pinhole's reconstruction and fresh ones at LENS_FOCAL_STARTS (``result``: the Kruppa
+    stage's, whose pairs start them), keeping the fit of smallest median residual; then the pinhole is adjusted again on exactly those points and observations. The
+    cost it gains over the lens fit's inliers, in units of the lens fit's own noise variance (the
+    larger model's, as in a nested F-test), is chi-square with a degree per term if the lens is an
+    ideal pinhole: beyond its 1 - LENS_SIGNIFICANCE quantile the terms are kept.
+    """
+    starts = [reconstruction.copy()]
+    for scale in LENS_FOCAL_STARTS:  # fresh reconstructions: the pinhole's points and poses can hold the lens fit
+        K = reconstruction.K.copy()
+        K[0, 0] *= scale
+        K[1, 1] *= scale
+        fresh = initial_reconstruction(result, tracks, K, reconstruction.skew)
+        if len(fresh.cameras) >= 2 and len(fresh.points) >= MIN_POINTS:
+            starts.append(fresh)
+    best = None
+    for start in starts:
+        start.radial = np.zeros(terms)
+        try:
+            adjusted = adjust_rounds(start, tracks)
+        except NoSolution:
+            continue
+        if best is None or adjusted[1].median_px < best[1].median_px:
+            best = adjusted
+    if best is None:
+        raise NoSolution('bundle adjustment with a radial lens: too little of the scene could be reconstructed')
+    lens, lens_fit = best
+    pinhole = lens.copy()
+    pinhole.radial = np.zeros(0)
+    pinhole_fit = bundle_adjust(pinhole, tracks)
+    mask = lens_fit.inliers
+    statistic = float(np.sum(pinhole_fit.residuals[mask] ** 2) - lens_fit.inlier_cost) / lens_fit.sigma_px**2
+    return LensEvidence(lens, lens_fit, statistic, chi_square_quantile(1.0 - LENS_SIGNIFICANCE, terms))

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ici_geometry.camera import implausibility
+from ici_geometry.distortion import Distortion
 from ici_geometry.errors import Degenerate, InvalidInput, NoSolution
 from ici_geometry.least_squares import CAUCHY_SCALE, levenberg_marquardt, robust_sigma
 from ici_selfcalib.kruppa import (
@@ -53,6 +54,8 @@ class Calibration:
     method: str  # 'svd', 'zf', or 'svd+bundle adjustment'
     iterations: int  # Levenberg-Marquardt iterations of this stage
     initial: Calibration | None = None  # a refinement: the Kruppa calibration it started from
+    distortion: Distortion | None = None  # the lens's radial terms when the bundle adjustment kept them (plumb_bob)
+    lens_statistic: float = float('nan')  # the likelihood ratio that decided it (bundle.lens_evidence), if tested
 
     @property
     def dropped_pairs(self) -> list[int]:

@@ -41,10 +41,10 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from sensor_msgs.srv import SetCameraInfo
 from std_srvs.srv import Trigger
 
-from ici_geometry import Intrinsics, implausibility
+from ici_geometry import Camera, Distortion, Intrinsics, implausibility
 from ici_geometry.errors import InvalidInput
-from ici_msgs_shim import LayoutError, RclpyBackend, camera_info, intrinsics_from_camera_info, observations_from_cloud
-from ici_msgs_shim.camera_yaml import read_camera_yaml, resolve_camera_info_url, write_camera_yaml
+from ici_msgs_shim import LayoutError, RclpyBackend, camera_from_camera_info, camera_info, observations_from_cloud
+from ici_msgs_shim.camera_yaml import read_camera, resolve_camera_info_url, write_camera_yaml
 from ici_msgs_shim.diagnostics import ERROR, OK, WARN
 from ici_msgs_shim.images import image_from_msg
 from ici_msgs_shim.lifecycle import ConfiguredNode
@@ -129,7 +129,7 @@ class SelfCalibrationNode(ConfiguredNode):
         self.rejected_messages = 0
         self.frame_id = ''
         self.output_error = ''  # why output_yaml could not be written, until it can
-        self.served: tuple[str, Intrinsics] | None = None  # (where from, intrinsics) of the latched camera_info
+        self.served: tuple[str, Camera] | None = None  # (where from, camera) of the latched camera_info
         self.lock = threading.Lock()  # the session is shared with the workers
         self.closing = False
         self._latest_camera_info: Any = None  # the latched output's latest message (republished on activation)
@@ -230,7 +230,8 @@ class SelfCalibrationNode(ConfiguredNode):
         if output is None or not output.exists():
             return
         try:
-            _, intrinsics, size = read_camera_yaml(output)
+            _, saved = read_camera(output)
+            intrinsics, size, lens = saved.intrinsics, saved.image_size, saved.distortion
         except InvalidInput as exc:
             self.get_logger().warning(f'not serving the saved calibration: {exc}')
             return
@@ -238,8 +239,9 @@ class SelfCalibrationNode(ConfiguredNode):
             self.get_logger().warning(f'not serving {output}: it is for {size[0]}x{size[1]}, the images are '
                                       f'{image_size[0]}x{image_size[1]}')
             return
-        self._publish_camera_info(camera_info(BACKEND, self.get_clock().now().nanoseconds, self.frame_id, intrinsics, image_size))
-        self.served = (f'saved in {output}', intrinsics)
+        self._publish_camera_info(camera_info(BACKEND, self.get_clock().now().nanoseconds, self.frame_id, intrinsics, image_size,
+                                              lens))
+        self.served = (f'saved in {output}', Camera(intrinsics, lens, size))
         self.get_logger().info(f'serving the calibration saved in {output} until a new one is made')
 
     def _reject(self, reason: str) -> None:
@@ -327,14 +329,16 @@ class SelfCalibrationNode(ConfiguredNode):
                 self.get_logger().warning(f'calibration withdrawn: {session.last_reason}')
                 self._serve_uncalibrated(stamp_ns)
             return
-        intrinsics = Intrinsics(accepted.fx, accepted.fy, accepted.u0, accepted.v0)
-        self._serve(intrinsics, session.settings.image_size, stamp_ns, frame_id, f'{SESSION_SOURCE} {len(frames)} keyframes')
-        self._commit(intrinsics, session.settings.image_size, stamp_ns, frame_id)
+        camera = Camera(Intrinsics(accepted.fx, accepted.fy, accepted.u0, accepted.v0),
+                        accepted.distortion or Distortion.none(), session.settings.image_size)
+        self._serve(camera, stamp_ns, frame_id, f'{SESSION_SOURCE} {len(frames)} keyframes')
+        self._commit(camera, stamp_ns, frame_id)
 
-    def _serve(self, intrinsics: Intrinsics, size: tuple[int, int], stamp_ns: int, frame_id: str, source: str) -> None:
+    def _serve(self, camera: Camera, stamp_ns: int, frame_id: str, source: str) -> None:
         """Publish a calibration (latched), remember it, and write it where calibrations are kept."""
-        self._publish_camera_info(camera_info(BACKEND, stamp_ns, frame_id, intrinsics, size))
-        self.served = (source, intrinsics)
+        intrinsics, size = camera.intrinsics, camera.image_size
+        self._publish_camera_info(camera_info(BACKEND, stamp_ns, frame_id, intrinsics, size, camera.distortion))
+        self.served = (source, camera)
         try:
             output = self._calibration_path()
         except InvalidInput as exc:
@@ -345,14 +349,14 @@ class SelfCalibrationNode(ConfiguredNode):
             try:
                 if by_url:  # as camera_info_manager: ${ROS_HOME}/camera_info may not exist yet
                     output.parent.mkdir(parents=True, exist_ok=True)
-                write_camera_yaml(output, self.get_parameter('camera_name').value, intrinsics, size)
+                write_camera_yaml(output, self.get_parameter('camera_name').value, intrinsics, size, camera.distortion)
                 self.output_error = ''
             except OSError as exc:
                 which = 'camera_info_url' if by_url else 'output_yaml'
                 self.output_error = f'cannot write {which} {output}: {exc.strerror or exc}'
                 self.get_logger().error(self.output_error)
 
-    def _commit(self, intrinsics: Intrinsics, size: tuple[int, int], stamp_ns: int, frame_id: str) -> None:
+    def _commit(self, camera: Camera, stamp_ns: int, frame_id: str) -> None:
         """Send an accepted calibration to the driver's set_camera_info (commit_service), as camera_calibration does."""
         service = self.get_parameter('commit_service').value
         if not service:
@@ -364,7 +368,7 @@ class SelfCalibrationNode(ConfiguredNode):
             self.get_logger().warning(self.commit_status, throttle_duration_sec=10.0)
             return
         request = SetCameraInfo.Request()
-        request.camera_info = camera_info(BACKEND, stamp_ns, frame_id, intrinsics, size)
+        request.camera_info = camera_info(BACKEND, stamp_ns, frame_id, camera.intrinsics, camera.image_size, camera.distortion)
         self.commit_status = f'pending on {service}'
         client.call_async(request).add_done_callback(lambda future: self._committed(service, future))
 
@@ -381,7 +385,8 @@ class SelfCalibrationNode(ConfiguredNode):
     def _on_set_camera_info(self, request: SetCameraInfo.Request, response: SetCameraInfo.Response) -> SetCameraInfo.Response:
         """Serve a calibration set from outside (a calibration tool, an operator) as camera_info_manager does."""
         try:
-            _, frame_id, intrinsics, size = intrinsics_from_camera_info(request.camera_info)
+            _, frame_id, given = camera_from_camera_info(request.camera_info)
+            intrinsics, size = given.intrinsics, given.image_size or (0, 0)
             if intrinsics is None or size[0] <= 0 or size[1] <= 0:
                 raise InvalidInput('the CameraInfo must be calibrated (K set) and give the image size')
             if self.image_size is not None and tuple(size) != tuple(self.image_size):
@@ -392,7 +397,7 @@ class SelfCalibrationNode(ConfiguredNode):
             response.success, response.status_message = False, f'not set: {exc}'
             return response
         now = self.get_clock().now().nanoseconds
-        self._serve(intrinsics, tuple(size), now, frame_id or self.frame_id, 'set by set_camera_info')
+        self._serve(given, now, frame_id or self.frame_id, 'set by set_camera_info')
         response.success = not self.output_error
         response.status_message = self.output_error or 'served' + (f' and stored in {self._calibration_path()}'
                                                                    if self._calibration_path() else '')
@@ -455,6 +460,10 @@ class SelfCalibrationNode(ConfiguredNode):
             values.update({f'std_{k}': f'{v:.3f}' for k, v in calibration.std.items()})
             values.update({'residual': f'{calibration.residual:.4g}', 'method': calibration.method,
                            'dropped_pairs': str(calibration.dropped_pairs)})
+            lens = calibration.distortion
+            values['lens'] = (f'{lens.model} k1 {lens.get("k1"):+.4f} k2 {lens.get("k2"):+.4f}' if lens is not None
+                              else 'pinhole (a radial lens was not needed)' if calibration.lens_statistic == calibration.lens_statistic
+                              else 'pinhole (not tested)')
         self.diagnostics_publisher.publish(
             self.diagnostics.array(BACKEND, self.get_clock().now().nanoseconds, 'intrinsics', level, message, values),
         )

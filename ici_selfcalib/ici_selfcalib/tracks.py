@@ -47,6 +47,7 @@ class SelfCalibrationOptions:
     skew: bool = False  # estimate the angle between the image axes too
     refine: bool = True  # bundle adjustment after the Kruppa stage
     max_focal_variation: float | None = 0.02  # constancy test of the intrinsics (None: no test)
+    radial_terms: int = 2  # lens terms the bundle adjustment tries (k1, k2: COLMAP's RADIAL) and keeps if needed; 0: none
     features: str = 'sift'  # from images: 'sift' or 'orb'
     max_features: int = 4000
     ratio: float = 0.8  # Lowe's ratio test of the matches
@@ -60,6 +61,8 @@ class SelfCalibrationOptions:
             raise InvalidInput(f'max_focal_variation must be positive or None, got {self.max_focal_variation}')
         if not 0.0 < self.ratio <= 1.0:
             raise InvalidInput(f'ratio must be in (0, 1], got {self.ratio}')
+        if self.radial_terms not in (0, 1, 2):
+            raise InvalidInput(f'radial_terms must be 0, 1 or 2, got {self.radial_terms}')
         if self.max_features < 8:
             raise InvalidInput(f'max_features must be at least 8, got {self.max_features}')
 
@@ -203,7 +206,8 @@ def calibrate_from_tracks(
         return result.calibration
     from ici_selfcalib.bundle import refine_calibration
 
-    return refine_calibration(result, tracks, image_size, skew=options.skew, max_focal_variation=options.max_focal_variation)
+    return refine_calibration(result, tracks, image_size, skew=options.skew, max_focal_variation=options.max_focal_variation,
+                              radial=options.radial_terms)
 
 
 __all__ = ['SelfCalibrationOptions', 'calibrate_from_tracks', 'calibrate_tracks', 'critical_motion']

@@ -439,8 +439,9 @@ def test_an_accepted_calibration_is_committed_to_the_driver(rclpy_context, make_
     """commit_service: the driver's set_camera_info receives the calibration, as camera_calibration sends it."""
     from sensor_msgs.srv import SetCameraInfo
 
-    from ici_geometry import Intrinsics
+    from ici_geometry import Camera, Distortion, Intrinsics
 
+    CAMERA = Camera(Intrinsics(800.0, 790.0, 320.0, 240.0), Distortion('plumb_bob', (-0.1, 0.01)), (640, 480))  # noqa: N806
     received = []
 
     def driver_set_camera_info(request, response):
@@ -457,15 +458,16 @@ def test_an_accepted_calibration_is_committed_to_the_driver(rclpy_context, make_
             deadline = time.monotonic() + 10
             client = node._commit_clients.get('/fake_camera/set_camera_info')
             while (client is None or not client.service_is_ready()) and time.monotonic() < deadline:
-                node._commit(Intrinsics(800.0, 790.0, 320.0, 240.0), (640, 480), 1, 'cam')  # creates the client, retries
+                node._commit(CAMERA, 1, 'cam')  # creates the client, retries
                 client = node._commit_clients['/fake_camera/set_camera_info']
                 time.sleep(0.05)
             while not received and time.monotonic() < deadline:
                 time.sleep(0.02)
             while node.commit_status.startswith('pending') and time.monotonic() < deadline:
                 time.sleep(0.02)
-            absent._commit(Intrinsics(800.0, 790.0, 320.0, 240.0), (640, 480), 1, 'cam')
+            absent._commit(CAMERA, 1, 'cam')
         assert received and intrinsics_from_camera_info(received[-1])[2].fx == pytest.approx(800.0)
+        assert list(received[-1].d) == [-0.1, 0.01, 0.0, 0.0, 0.0]  # the lens is committed with K
         assert received[-1].width == 640 and received[-1].height == 480
         assert node.commit_status == 'committed to /fake_camera/set_camera_info'
         assert 'is not available' in absent.commit_status

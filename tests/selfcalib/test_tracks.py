@@ -135,11 +135,13 @@ def test_a_session_reports_refusals_and_lets_bugs_through(monkeypatch) -> None:
         session.assess(frames)
 
 
-@pytest.mark.parametrize(('skew', 'varying'), [(False, False), (True, False), (False, True), (True, True)])
-def test_bundle_jacobians_match_finite_differences(skew, varying) -> None:
-    """d r / d(intrinsics, w, t[, focal scale]) and d r / d X against central differences.
+@pytest.mark.parametrize(('skew', 'varying', 'radial'), [(False, False, ()), (True, False, ()), (False, True, ()),
+                                                    (True, True, ()), (False, False, (-0.2, 0.05)), (True, True, (-0.2,))])
+def test_bundle_jacobians_match_finite_differences(skew, varying, radial) -> None:
+    """d r / d(intrinsics[, lens], w, t[, focal scale]) and d r / d X against central differences.
 
-    With and without the skew, for constant intrinsics and for the varying-focal model.
+    With and without the skew, for constant intrinsics and for the varying-focal model, with and
+    without radial lens terms.
     """
     from ici_geometry import Intrinsics, rotation_from_rotvec
     from ici_geometry.scene import kruppa_sequence
@@ -147,16 +149,18 @@ def test_bundle_jacobians_match_finite_differences(skew, varying) -> None:
 
     K = Intrinsics(840.0, 770.0, 310.0, 270.0, skew=-25.0 if skew else 0.0).K
     sequence = kruppa_sequence(seed=4, noise_px=1.0, n_points=20, intrinsics=Intrinsics.from_matrix(K))
-    reconstruction = bundle.Reconstruction(K, skew)
+    reconstruction = bundle.Reconstruction(K, skew, radial)
+    layout = reconstruction.layout
     reconstruction.cameras = {k: (f.R, f.t) for k, f in enumerate(sequence.frames)}
     reconstruction.points = dict(enumerate(sequence.landmarks))
     if varying:
         reconstruction.focal_scales = {k: 1.0 + 0.05 * k for k in reconstruction.cameras}
     tracks = [dict(zip(f.ids.tolist(), map(tuple, f.pixels))) for f in sequence.frames]
     _, _, cam, pt, uv, intr, Rs, ts, X, _, scales = bundle._unpack(reconstruction, tracks)
-    r, xc, z, behind = bundle._project(intr, Rs, ts, X, cam, pt, uv, scales)
-    J_cam, J_point = bundle._jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales)
+    r, xc, z, behind = bundle._project(intr, Rs, ts, X, cam, pt, uv, scales, layout)
+    J_cam, J_point = bundle._jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales, layout)
     q, c = len(intr), 7 if varying else 6
+    assert q == 4 + skew + len(radial)
     assert J_cam.shape == (len(cam), 2, q + c) and not behind.any()
 
     def residuals(d_intr=None, d_pose=None, d_point=None, d_scale=0.0):
@@ -164,7 +168,7 @@ def test_bundle_jacobians_match_finite_differences(skew, varying) -> None:
         ts2 = ts if d_pose is None else ts + d_pose[3:]
         return bundle._project(intr if d_intr is None else intr + d_intr, Rs2, ts2,
                                X if d_point is None else X + d_point, cam, pt, uv,
-                               None if scales is None else scales + d_scale)[0]
+                               None if scales is None else scales + d_scale, layout)[0]
 
     # steps ~1e-6 of each quantity's scale: central differences good to ~1e-8 relative here
     for k, h in enumerate([1e-3] * q):
