@@ -13,7 +13,7 @@ PACKAGES := ici_geometry ici_msgs_shim ici_localizer ici_selfcalib ici_bringup
 SHARED_DATA ?= ../shared/data
 INTERFACES := $(wildcard ros2_ws/interfaces/tf2_msgs/*.* ros2_ws/interfaces/tf2_msgs/*/*)
 
-.PHONY: setup interfaces demo test report bags bench bench-selfcalib bench-structure bench-learning bench-memory bench-load fuzz colcon clean
+.PHONY: setup interfaces demo test report bags bench bench-selfcalib bench-structure bench-learning bench-distortion bench-memory bench-load fuzz colcon clean
 
 setup: $(STAMP)
 
@@ -60,6 +60,10 @@ bench-learning: $(STAMP)
 report: $(STAMP)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements/bench.txt
 	$(BIN)/python bench/report.py
+
+# Pose through real lenses (synthetic lenses and chessboard_right) beside OpenCV; tables in bench/distortion.md.
+bench-distortion: $(STAMP)
+	$(BIN)/python bench/distortion.py
 
 bench-memory: $(STAMP)
 	$(BIN)/python bench/memory.py

@@ -11,6 +11,11 @@ ici_localizer:
     min_inlier_ratio: 0.5        # inliers / known landmarks below this: no pose
     pixel_noise_px: 1.0          # tracker noise; a fit it cannot explain (chi-square, p < 0.001) gives no pose
     planar_height: 0.0
+    # the lens: auto holds a known one (below, or a calibrated camera_info's D) near the focal length it was
+    # calibrated at, else estimates k1, k2 on frames whose pixels refute a pinhole; none | known | estimate
+    distortion: auto
+    distortion_model: plumb_bob  # plumb_bob | rational_polynomial | equidistant
+    # distortion_coefficients: [-0.28, 0.10, 0.0, 0.0, -0.02]   # CameraInfo's D order; unset: from camera_info
     image_width: 0
     image_height: 0
     diagnostic_updater:

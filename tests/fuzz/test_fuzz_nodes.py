@@ -194,7 +194,7 @@ def random_parameter_value(rng, name: str):
     return choices[int(rng.integers(len(choices)))]()
 
 
-UNSET_ARRAYS = ('principal_point', 'camera_intrinsics')  # array parameters without a default
+UNSET_ARRAYS = ('principal_point', 'camera_intrinsics', 'distortion_coefficients')  # array parameters without a default
 
 
 def test_random_parameter_changes_never_break_the_localizer(localizer) -> None:

@@ -1,0 +1,177 @@
+"""Pose through real lenses: ici's lens models beside OpenCV with and without D, on synthetic and real views.
+
+``make bench-distortion`` (or ``bench/distortion.py [--frames N]``) prints and records bench/distortion.md:
+
+1. **Synthetic** (Issue 21's setting): 640x480, f 500 px, 0.5 px noise, 20-200 landmarks 4-8 m ahead,
+   plumb_bob k1 from -0.35 to +0.1 with k2 = 1.1 k1^2 (as real lenses pair them). Per lens and method:
+   frames published, the median rotation error, and how many published poses lie beyond the chi^2(3)
+   0.1 % limit (16.3) of their own covariance (the camera centre's d^2; for OpenCV, which reports no
+   covariance, not applicable). ici runs ``localize_frame`` (the node's function) with ``distortion``
+   auto (the default), none (a pinhole, refusing a frame a lens explains), estimate (k1, k2 always), and
+   known (the true D held: the maximum-likelihood fit given the lens); OpenCV's ``solvePnP`` (SQPnP, then
+   its Levenberg-Marquardt) is given the true K, with and without D.
+2. **Real** (``../shared/data/chessboard_right``: OpenCV's right-camera chessboard, a strongly distorting
+   lens, 13 views of 54 corners; the board's corners are the map): the reference is ``cv2.calibrateCamera``
+   on all views (K, D and every view's pose). Per view: ici with the focal length and k1, k2 estimated
+   (the principal point at the image centre), ici with the D and K that ``cv2.calibrateCamera`` gives
+   from the *other* 12 views held, and OpenCV ``solvePnP`` with that K and D and with that K alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / 'tests' / 'helpers'))
+CHESSBOARD = REPO.parent / 'shared' / 'data' / 'chessboard_right'
+LIMIT = 16.27  # chi-square(3) 0.999 quantile
+LENSES = (-0.35, -0.25, -0.15, -0.05, 0.0, 0.05, 0.1)
+
+
+def rotation_error_deg(R, R_true) -> float:
+    from ici_geometry import rotation_angle_deg
+
+    return rotation_angle_deg(R, R_true)
+
+
+def synthetic(frames: int) -> list[str]:
+    import cv2
+    from localizer_problems import lens_problem
+
+    from ici_geometry import Distortion
+    from ici_localizer.frames import LocalizerSettings, localize_frame
+    from ici_msgs_shim import LandmarkMap
+
+    modes = ('auto', 'none', 'estimate', 'known')
+    lines = ['| k1, k2 | ' + ' | '.join(f'ici {m}' for m in modes) + ' | OpenCV, K and D | OpenCV, K only |',
+             '|---|' + '---|' * (len(modes) + 2)]
+    for k1 in LENSES:
+        lens = Distortion('plumb_bob', (k1, 1.1 * k1 * k1))
+        rng = np.random.default_rng(int(1000 * (k1 + 1)))
+        results = {m: [] for m in (*modes, 'cv D', 'cv')}
+        refused = dict.fromkeys(modes, 0)
+        for _ in range(frames):
+            problem = lens_problem(rng, int(rng.integers(20, 200)), lens, sigma=0.5)
+            ids = np.arange(len(problem.world), dtype=np.uint32)
+            landmark_map = LandmarkMap('map', ids, problem.world)
+            centre = -problem.R.T @ problem.t
+            for mode in modes:
+                settings = LocalizerSettings(pixel_noise_px=0.5, image_size=(640, 480), distortion=mode,
+                                             lens=lens if mode == 'known' else None)
+                outcome = localize_frame(ids, problem.pixels, landmark_map, settings)
+                if outcome.estimate is None:
+                    refused[mode] += 1
+                    continue
+                e = outcome.estimate.camera_center - centre
+                d2 = float(e @ np.linalg.solve(outcome.estimate.covariance[:3, :3], e))
+                results[mode].append((rotation_error_deg(outcome.estimate.R, problem.R), d2))
+            for name, D in (('cv D', np.array(lens.coefficients)), ('cv', None)):
+                ok, rvec, tvec = cv2.solvePnP(problem.world, problem.pixels, problem.intrinsics.K, D, flags=cv2.SOLVEPNP_SQPNP)
+                rvec, tvec = cv2.solvePnPRefineLM(problem.world, problem.pixels, problem.intrinsics.K, D, rvec, tvec)
+                results[name].append((rotation_error_deg(cv2.Rodrigues(rvec)[0], problem.R), float('nan')))
+        cells = []
+        for mode in modes:
+            r = np.array(results[mode]).reshape(-1, 2)
+            beyond = int(np.sum(r[:, 1] > LIMIT))
+            cells.append(f'{len(r)}/{frames} posed, {np.median(r[:, 0]):.3f}°, {beyond} beyond' if len(r) else f'0/{frames} posed')
+        for name in ('cv D', 'cv'):
+            cells.append(f'{np.median(np.array(results[name])[:, 0]):.3f}°')
+        lines.append(f'| {k1:+.2f}, {1.1 * k1 * k1:+.3f} | ' + ' | '.join(cells) + ' |')
+        print(lines[-1], flush=True)
+    return lines
+
+
+def chessboard_views():
+    """(object points (54, 3), [(name, corners (54, 2))], image size) of the views where OpenCV finds the board."""
+    import cv2
+
+    pattern, square = (9, 6), 25.0
+    board = np.zeros((54, 3))
+    board[:, :2] = np.mgrid[0:9, 0:6].T.reshape(-1, 2) * square
+    views = []
+    for path in sorted(CHESSBOARD.glob('right*.jpg')):
+        gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        found, corners = cv2.findChessboardCorners(gray, pattern)
+        if not found:
+            continue
+        corners = cv2.cornerSubPix(gray, corners, (11, 11), (-1, -1),
+                                   (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3))
+        views.append((path.name, corners.reshape(-1, 2).astype(np.float64)))
+    return board, views, gray.shape[::-1]
+
+
+def real(out_lines: list[str]) -> list[str]:
+    import cv2
+
+    from ici_geometry import Camera, CameraKnowledge, Distortion, Intrinsics
+    from ici_localizer import estimate_pose
+
+    board, views, size = chessboard_views()
+    objects = [board.astype(np.float32)] * len(views)
+    images = [c.astype(np.float32) for _, c in views]
+    rms, K, D, rvecs, tvecs = cv2.calibrateCamera(objects, images, size, None, None)
+    reference = [cv2.Rodrigues(r)[0] for r in rvecs]
+    errors = {name: [] for name in ('ici f k1 k2', 'ici, D of the other views', 'OpenCV K D', 'OpenCV K only')}
+    # (all methods except the first are given the other views' calibration, leave-one-out)
+    covered = {name: [] for name in errors}
+    for index, (_, corners) in enumerate(views):
+        centre = -reference[index].T @ tvecs[index].ravel()
+        start = Camera(Intrinsics(500.0, 500.0, (size[0] - 1) / 2, (size[1] - 1) / 2))
+        others = [k for k in range(len(views)) if k != index]
+        _, K_o, D_o, _, _ = cv2.calibrateCamera([objects[k] for k in others], [images[k] for k in others], size, None, None)
+        held = Camera(Intrinsics(K_o[0, 0], K_o[1, 1], K_o[0, 2], K_o[1, 2]), Distortion('plumb_bob', tuple(D_o.ravel())))
+        for name, knowledge in (('ici f k1 k2', CameraKnowledge(start, frozenset({'f', 'k1', 'k2'}))),
+                                ('ici, D of the other views', CameraKnowledge(held, frozenset({'f'})))):
+            try:
+                estimate = estimate_pose(board, corners, camera=knowledge)
+            except ValueError as exc:
+                print(f'  {views[index][0]} {name}: {exc}')
+                continue
+            errors[name].append(rotation_error_deg(estimate.R, reference[index]))
+            e = estimate.camera_center - centre
+            covered[name].append(float(e @ np.linalg.solve(estimate.covariance[:3, :3], e)))
+        for name, dist in (('OpenCV K D', D_o), ('OpenCV K only', None)):  # calibrated on the other views, as ici's
+            ok, rvec, tvec = cv2.solvePnP(board, corners, K_o, dist)
+            errors[name].append(rotation_error_deg(cv2.Rodrigues(rvec)[0], reference[index]))
+    lines = [f'Reference: cv2.calibrateCamera on all {len(views)} views: fx {K[0, 0]:.2f}, fy {K[1, 1]:.2f}, '
+             f'cx {K[0, 2]:.2f}, cy {K[1, 2]:.2f}, D {np.round(D.ravel(), 4).tolist()}, RMS {rms:.2f} px.', '',
+             '| method | views posed | rotation error median (deg) | max | centre d^2 beyond 16.3 |', '|---|---|---|---|---|']
+    for name, values in errors.items():
+        values = np.array(values)
+        beyond = f'{int(np.sum(np.array(covered[name]) > LIMIT))} of {len(covered[name])}' if covered[name] else 'n/a'
+        lines.append(f'| {name} | {len(values)}/{len(views)} | {np.median(values):.3f} | {values.max():.3f} | {beyond} |')
+        print(lines[-1], flush=True)
+    return lines
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--frames', type=int, default=200, help='synthetic frames per lens (default 200)')
+    parser.add_argument('--output', type=Path, default=REPO / 'bench' / 'distortion.md')
+    args = parser.parse_args()
+    start = time.monotonic()
+    synthetic_lines = synthetic(args.frames)
+    real_lines = real([]) if CHESSBOARD.is_dir() else ['(chessboard_right not found beside the clone: not run)']
+    text = '\n'.join([
+        '# Pose through real lenses', '',
+        f'`bench/distortion.py --frames {args.frames}` on {platform.processor() or platform.machine()}, '
+        f'{time.strftime("%Y-%m-%d")}, {time.monotonic() - start:.0f} s. {__doc__.split(chr(10), 2)[2].strip()}', '',
+        '## Synthetic', '',
+        'Each cell: frames published of those given, the median rotation error, and how many published poses '
+        'lie beyond the 0.1 % limit of their own covariance. OpenCV cells: the median rotation error.', '',
+        *synthetic_lines, '', '## Real: chessboard_right', '', *real_lines, '',
+    ])
+    args.output.write_text(text)
+    print(f'wrote {args.output}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
