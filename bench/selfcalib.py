@@ -181,7 +181,7 @@ def run_trial(seed: int, sigma: float, chained: bool = True):
     try:
         kruppa, stages['F + Kruppa (calibrate_tracks)'] = timed(lambda: calibrate_tracks(tracks, KRUPPA_IMAGE_SIZE))
         reconstruction, stages['metric reconstruction (E, PnP, triangulation)'] = timed(
-            lambda: bundle.initial_reconstruction(kruppa, tracks))
+            lambda: bundle.initial_reconstruction(kruppa.pairs, tracks, kruppa.calibration.K))
         _, stages['one bundle adjustment (from the Kruppa K)'] = timed(lambda: bundle.bundle_adjust(reconstruction, tracks))
         _, stages['refinement (all rounds and starts)'] = timed(
             lambda: bundle.refine_calibration(kruppa, tracks, KRUPPA_IMAGE_SIZE))

@@ -75,6 +75,9 @@ def ros_graph(ros_argv: Sequence[str]) -> Iterator[None]:
         rclpy.try_shutdown()
 
 
+SPIN_WAKE_S = 0.5  # the executor's longest wait, so that Ctrl-C is seen within it
+
+
 def spin_until_shutdown(nodes: Sequence[Any], *, threads: int = 1) -> None:
     """Spin ``nodes`` until Ctrl-C or an external shutdown, then destroy them."""
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
@@ -82,8 +85,14 @@ def spin_until_shutdown(nodes: Sequence[Any], *, threads: int = 1) -> None:
     executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
     for node in nodes:
         executor.add_node(node)
+    context = nodes[0].context
     try:
-        executor.spin()
+        # not executor.spin(): its wait has no timeout, and a managed node cleaned up has no timer left to end
+        # it; rclpy's SIGINT guard condition was seen not to wake it (2 of 26 exits under ici-bringup on a
+        # loaded machine, 10 s in the wait). Each wait ending within SPIN_WAKE_S lets the interpreter raise
+        # the pending KeyboardInterrupt whatever the guard condition does.
+        while context.ok():
+            executor.spin_once(timeout_sec=SPIN_WAKE_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:

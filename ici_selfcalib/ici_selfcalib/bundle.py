@@ -109,14 +109,17 @@ class Reconstruction:
             self.points[int(k)] = X_k
 
 
-def initial_reconstruction(result, tracks, K=None, skew: bool = False) -> Reconstruction:
-    K = result.calibration.K if K is None else K
-    used = [p for p in result.pairs if p.estimate is not None and not p.reason]
+def initial_reconstruction(pairs, tracks, K: NDArray[np.float64], skew: bool = False,  # noqa: N803
+                           radial: ArrayLike = ()) -> Reconstruction:
+    """Step 1 of the module docstring from the frame ``pairs`` (tracks.PairEstimate), through ``radial`` if given."""
+    used = [p for p in pairs if p.estimate is not None and not p.reason]
+    if not used:
+        raise NoSolution('no frame pair with a fundamental matrix to start a reconstruction from')
     best = max(used, key=lambda p: int(p.estimate.inliers.sum()))
     i, j = best.frames
     inl = best.estimate.inliers
     motion = motion_from_fundamental(best.estimate.F, K, best.pts1[inl], best.pts2[inl])
-    reconstruction = Reconstruction(K, skew)
+    reconstruction = Reconstruction(K, skew, radial)
     reconstruction.cameras[i] = (np.eye(3), np.zeros(3))
     reconstruction.cameras[j] = (motion.R, motion.t)
     reconstruction.triangulate_tracks(tracks)
@@ -413,8 +416,12 @@ class _BundleLinearization:
         return self.normal().predicted_reduction(damping, *step)
 
 
-def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int = 50) -> BundleFit:
+def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int = 50,
+                  hold_intrinsics: bool = False) -> BundleFit:
     """Refine intrinsics, poses and points in place (Levenberg-Marquardt, Cauchy loss by IRLS).
+
+    ``hold_intrinsics``: the intrinsics (and lens) stay as they are, only poses and points move;
+    the fit's covariance of the intrinsics is then zero.
 
     The shared :func:`~ici_geometry.least_squares.levenberg_marquardt` with the Schur complement
     (:class:`_NormalEquations`) as its linear algebra and Nielsen's damping. The gauge (a
@@ -429,6 +436,8 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     n_cams, n_pts, q = len(frames), len(point_ids), len(intr)
     c = 6 if scales is None else 7
     layout = reconstruction.layout
+    if hold_intrinsics:
+        keep = keep[keep >= q]
 
     r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv, scales, layout)
     # Cauchy scale from the robust spread of the starting residuals (2-D per observation)
@@ -452,7 +461,8 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     dof = max(2 * int(inliers.sum()) - (len(keep) + 3 * n_pts), 1)
     sigma_px = math.sqrt(float(np.sum(r[inliers] ** 2)) / dof)
     full_covariance = sigma_px**2 * np.linalg.pinv(S)
-    covariance = full_covariance[:q, :q]  # the gauge columns come after the intrinsics
+    # the gauge columns come after the intrinsics; held intrinsics are not in the system at all
+    covariance = np.zeros((q, q)) if hold_intrinsics else full_covariance[:q, :q]
     scale_std = None
     if scales is not None:
         position = {int(k): i for i, k in enumerate(keep)}
@@ -500,7 +510,7 @@ def adjust_from(result, tracks, K: NDArray[np.float64], skew: bool = False) -> t
     The intrinsics have settled when a round moves each by less than a tenth
     of its standard deviation: further change is statistically irrelevant.
     """
-    reconstruction = initial_reconstruction(result, tracks, K, skew)
+    reconstruction = initial_reconstruction(result.pairs, tracks, K, skew)
     if len(reconstruction.cameras) < 2 or len(reconstruction.points) < MIN_POINTS:
         return None
     return adjust_rounds(reconstruction, tracks)
@@ -628,26 +638,31 @@ def refine_calibration(
                 f'{lens.describe() if lens is not None else "with no lens modelled"}: a zoom or a focus change, not '
                 "the lens; for a zooming camera use ici_localizer's per-frame intrinsics",
             )
+    kruppa = result.calibration
+    return calibration_from_fit(reconstruction, fit, kruppa.method + '+bundle adjustment', initial=kruppa,
+                                lens_statistic=lens.statistic if lens is not None else float('nan'))
+
+
+def calibration_from_fit(reconstruction: Reconstruction, fit: BundleFit, method: str, *, initial: Calibration | None = None,
+                         lens_statistic: float = float('nan')) -> Calibration:
+    """The Calibration a bundle adjustment's intrinsics (and their covariance) describe."""
     fx, fy, u0, v0 = (float(v) for v in fit.intrinsics[:4])
     std = np.sqrt(np.maximum(np.diag(fit.covariance), 0.0))
     stds = {'fx': float(std[0]), 'fy': float(std[1]), 'u0': float(std[2]), 'v0': float(std[3])}
     layout = reconstruction.layout
     stds.update({name: float(std[4 + layout.skew + i]) for i, name in enumerate(('k1', 'k2')[:layout.radial])})
     skew_angle = math.pi / 2
-    if skew:
+    if layout.skew:
         # K[0, 1] = s = -fx cot(theta) (Sec. 2): theta = atan2(fx, -s), its std by first-order propagation
         s = float(fit.intrinsics[4])
         skew_angle = math.atan2(fx, -s)
         gradient = np.zeros(len(fit.intrinsics))
         gradient[0], gradient[4] = -s / (fx**2 + s**2), fx / (fx**2 + s**2)
         stds['skew_angle'] = float(math.sqrt(max(gradient @ fit.covariance @ gradient, 0.0)))
-    kruppa = result.calibration
     return Calibration(
         fx=fx, fy=fy, u0=u0, v0=v0, skew_angle=skew_angle, K=reconstruction.K.copy(), std=stds,
-        residual=fit.sigma_px, pair_weights=np.ones(0), method=kruppa.method + '+bundle adjustment',
-        iterations=fit.iterations, initial=kruppa,
-        distortion=reconstruction.distortion if layout.radial else None,
-        lens_statistic=lens.statistic if lens is not None else float('nan'),
+        residual=fit.sigma_px, pair_weights=np.ones(0), method=method, iterations=fit.iterations, initial=initial,
+        distortion=reconstruction.distortion if layout.radial else None, lens_statistic=lens_statistic,
     )
 
 
@@ -693,7 +708,7 @@ def lens_evidence(result, reconstruction: Reconstruction, tracks, terms: int = 2
         K = reconstruction.K.copy()
         K[0, 0] *= scale
         K[1, 1] *= scale
-        fresh = initial_reconstruction(result, tracks, K, reconstruction.skew)
+        fresh = initial_reconstruction(result.pairs, tracks, K, reconstruction.skew)
         if len(fresh.cameras) >= 2 and len(fresh.points) >= MIN_POINTS:
             starts.append(fresh)
     best = None

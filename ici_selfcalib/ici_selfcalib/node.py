@@ -316,8 +316,8 @@ class SelfCalibrationNode(ConfiguredNode):
             if session is None or not session.stamps:
                 return  # reset before the worker got here
             frames, stamps, generation = list(session.keyframes), list(session.stamps), session.generation
-            stamp_ns, frame_id = stamps[-1], self.frame_id
-        assessment = session.assess(frames)
+            stamp_ns, frame_id, served = stamps[-1], self.frame_id, session.last
+        assessment = session.assess(frames, served)
         with self.lock:
             if session is not self.session or generation != session.generation or self.closing:
                 return  # reset meanwhile: this calibration belongs to the old lens (or the node is going)

@@ -24,7 +24,10 @@ not constant over the session, the served calibration is withdrawn, and a new
 one is served only after ``reset`` or once calibrations from four disjoint
 windows of keyframes agree again: a lens that changed and then held still. A
 zoom drifts instead, and over four windows it drifts beyond the test (the
-walk bag: about 1.7 % a window).
+walk bag: about 1.7 % a window). A window that cannot calibrate the camera
+(a critical motion, say) is still tested against the calibration being served
+(:mod:`ici_selfcalib.verify`), so a served calibration does not outlive the
+camera it describes because later motions happen to be critical.
 """
 
 from __future__ import annotations
@@ -40,7 +43,8 @@ from ici_geometry.least_squares import chi_square_quantile
 from ici_selfcalib.bundle import CONSTANCY_SIGNIFICANCE
 from ici_selfcalib.calibration import Calibration
 from ici_selfcalib.images import build_tracks, detect, gray_image, match
-from ici_selfcalib.tracks import calibrate_from_tracks
+from ici_selfcalib.tracks import SelfCalibrationOptions, calibrate_from_tracks
+from ici_selfcalib.verify import served_evidence
 
 
 @dataclass(frozen=True)
@@ -216,26 +220,44 @@ class TrackSession:
     def calibrate(self) -> Calibration | None:
         """Recalibrate from the keyframes; None (and ``last_reason``) if the result is not trustworthy."""
         frames, stamps = list(self.keyframes), list(self.stamps)
-        return self.record(frames, self.assess(frames), stamps=stamps)
+        return self.record(frames, self.assess(frames, self.last), stamps=stamps)
 
-    def assess(self, frames: list[dict[int, tuple[float, float]]]) -> Assessment:
-        """Calibrate from ``frames``: the calibration if trustworthy, else why not. No state changes."""
+    def assess(self, frames: list[dict[int, tuple[float, float]]], served: Calibration | None = None) -> Assessment:
+        """Calibrate from ``frames``: the calibration if trustworthy, else why not. No state changes.
+
+        ``served``: the calibration being served (``last``, snapshotted with the frames). A window that
+        cannot calibrate the camera itself is still tested against it (:mod:`ici_selfcalib.verify`):
+        data that refute it withdraw it, as a refuting window does.
+        """
         if len(frames) < 3:
             return Assessment(None, f'{len(frames)} keyframes; self-calibration needs 3')
+        options = SelfCalibrationOptions(refine=self.settings.refine, skew=self.settings.skew,
+                                         max_focal_variation=self.settings.max_focal_variation)
         try:
-            calibration = calibrate_from_tracks(
-                frames, self.settings.image_size, refine=self.settings.refine, skew=self.settings.skew,
-                max_focal_variation=self.settings.max_focal_variation,
-            )
+            calibration = calibrate_from_tracks(frames, self.settings.image_size, options=options)
+        except Refuted as exc:
+            return Assessment(None, str(exc), refuted=True)
         except IciError as exc:  # refused with a reason (degenerate, too little data, ...)
-            return Assessment(None, str(exc), refuted=isinstance(exc, Refuted))
+            return self._against_served(Assessment(None, str(exc)), served, frames, options)
         relative = {k: calibration.std[k] / max(abs(getattr(calibration, k)), 1.0) for k in ('fx', 'fy')}
         relative.update({k: calibration.std[k] / max(self.settings.image_size) for k in ('u0', 'v0')})
         worst = max(relative, key=relative.get)
         if not relative[worst] <= self.settings.max_relative_std:
-            return Assessment(None, f'ill-conditioned: std of {worst} is {100 * relative[worst]:.1f}% '
-                                    f'(limit {100 * self.settings.max_relative_std:.0f}%)')
+            return self._against_served(Assessment(None, f'ill-conditioned: std of {worst} is {100 * relative[worst]:.1f}% '
+                                                         f'(limit {100 * self.settings.max_relative_std:.0f}%)'),
+                                        served, frames, options)
         return Assessment(calibration, '')
+
+    def _against_served(self, assessment: Assessment, served: Calibration | None, frames, options) -> Assessment:
+        """``assessment`` (a window with no calibration to serve), refuted if its data refute ``served``."""
+        if served is None:
+            return assessment
+        evidence = served_evidence(served, frames, self.settings.max_focal_variation, options)
+        if evidence is None or not evidence.refutes:
+            return assessment
+        return Assessment(None, f'intrinsics not constant over the session: the served fx {served.fx:.1f} fy {served.fy:.1f} '
+                                f'px, then a window that cannot calibrate the camera itself ({assessment.reason}) but '
+                                f'refutes it: {evidence.describe()}: a zoom, a focus or a lens change', refuted=True)
 
     def record(self, frames, assessment: Assessment, *, stamps: list[int]) -> Calibration | None:
         """Take the outcome of :meth:`assess` on ``frames`` (keyframes stamped ``stamps``); the calibration

@@ -302,9 +302,12 @@ def test_managed_selfcalib_through_every_transition(make_node, rclpy_context, tm
             assert level == 1 and message.startswith('inactive') and int(values['dropped_while_inactive']) >= 10
 
             assert lifecycle.change('activate')  # and again: messages count once more
+            calibrations = node.session.calibrations
             with feeding(probe, '/landmarks', frames[:1]):
                 assert wait_until(lambda: node.session.frames_seen > 4)
-            assert node.worker.wait_idle(120.0)  # a recalibration it started (the workers stop at cleanup)
+            # the recalibration the new keyframe asks for (requested after the frame is counted: wait for it to
+            # be done, not merely for an idle worker, or cleanup finds it running on a loaded machine)
+            assert wait_until(lambda: node.session.calibrations > calibrations, 120.0) and node.worker.wait_idle(120.0)
 
             # cleanup: topics and services leave the graph, the workers stop, the session is forgotten
             assert lifecycle.change('deactivate') and lifecycle.change('cleanup') and lifecycle.state == 'unconfigured'

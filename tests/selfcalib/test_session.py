@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ici_selfcalib.session import ImageSession, SessionConstancy, SessionSettings, TrackSession
+from ici_geometry.scene import KRUPPA_TABLE_1 as KRUPPA_MOTIONS
+from ici_selfcalib.session import Assessment, ImageSession, SessionConstancy, SessionSettings, TrackSession
 
 
 def texture(rng, shape=(240, 320)) -> np.ndarray:
@@ -116,8 +117,6 @@ def test_a_lens_change_is_served_again_once_four_disjoint_windows_agree() -> Non
 
 
 def test_a_refuted_window_withdraws_the_calibration_until_reset() -> None:
-    from ici_selfcalib.session import Assessment
-
     rng = np.random.default_rng(1)
     session = TrackSession(SessionSettings(image_size=(640, 480)))
     frames = [{}] * WINDOW
@@ -130,3 +129,39 @@ def test_a_refuted_window_withdraws_the_calibration_until_reset() -> None:
     assert session.last is None and session.last_reason.startswith('the intrinsics changed 1 time(s)')
     session.reset()  # the user says: a new lens
     assert session.record(frames, Assessment(again, ''), stamps=list(range(3, WINDOW + 3))) is again
+
+
+def test_a_window_that_cannot_calibrate_the_camera_still_refutes_a_served_calibration_it_excludes() -> None:
+    """A turntable-like window (every rotation about the image's y axis, Sec. 7.1's scene otherwise) is
+    critical: it cannot give a calibration, but it can refute one (:mod:`ici_selfcalib.verify`). Measured
+    on 3 seeds at 0.5 px: the truth's likelihood ratio is 0.0, focal lengths 15 % long give 1360-1870,
+    against a limit of 26 (chi-square(8) at 1e-3). A served fy 15 % long alone lies on the motion's
+    critical family (the aspect ratio about the rotation axis is what it leaves undetermined): 0.0,
+    not refuted - the window does not judge what it cannot see."""
+    from dataclasses import replace
+
+    from ici_geometry.scene import kruppa_sequence
+
+    def frames_of(sequence):
+        return [{int(i): (float(u), float(v)) for i, (u, v) in zip(f.ids, f.pixels)} for f in sequence.frames]
+
+    def scaled(calibration, fx: float, fy: float):
+        K = calibration.K.copy()
+        K[0, 0], K[1, 1] = K[0, 0] * fx, K[1, 1] * fy
+        return replace(calibration, fx=calibration.fx * fx, fy=calibration.fy * fy, K=K)
+
+    axis = (0.0, 1.0, 0.0)
+    critical = frames_of(kruppa_sequence(seed=1, noise_px=0.5, motions=tuple((t, axis, a) for t, _, a in KRUPPA_MOTIONS)))
+    session = TrackSession(SessionSettings(image_size=(640, 480)))
+    served = session.assess(frames_of(kruppa_sequence(seed=11, noise_px=0.5))).calibration
+    assert served is not None
+    alone = session.assess(critical)
+    assert alone.calibration is None and not alone.refuted and 'rotation axes parallel' in alone.reason
+    assert not session.assess(critical, served).refuted
+    assert not session.assess(critical, scaled(served, 1.0, 1.15)).refuted
+    zoomed = session.assess(critical, scaled(served, 1.15, 1.15))
+    assert zoomed.refuted and 'cannot calibrate the camera itself' in zoomed.reason
+    # in the session: the served calibration is withdrawn, as by any refuting window
+    frames = [{}] * WINDOW
+    assert session.record(frames, Assessment(served, ''), stamps=list(range(WINDOW))) is served
+    assert session.record(frames, zoomed, stamps=list(range(1, WINDOW + 1))) is None and session.last is None
