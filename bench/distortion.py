@@ -12,9 +12,12 @@
    its Levenberg-Marquardt) is given the true K, with and without D.
 2. **Real** (``../shared/data/chessboard_right``: OpenCV's right-camera chessboard, a strongly distorting
    lens, 13 views of 54 corners; the board's corners are the map): the reference is ``cv2.calibrateCamera``
-   on all views (K, D and every view's pose). Per view: ici with the focal length and k1, k2 estimated
-   (the principal point at the image centre), ici with the D and K that ``cv2.calibrateCamera`` gives
-   from the *other* 12 views held, and OpenCV ``solvePnP`` with that K and D and with that K alone.
+   on all views (K, D and every view's pose, with the stds ``cv2.calibrateCameraExtended`` gives them: a
+   pose's d^2 is taken against the sum of its covariance and the reference's). Per view: ici with the focal length and k1, k2 estimated
+   (the principal point assumed at the image centre: held exact, or held with a std of 2 % of the width,
+   which the covariance then carries), ici with the D and K that ``cv2.calibrateCamera`` gives from the
+   *other* 12 views held (exact, or with the stds ``cv2.calibrateCameraExtended`` reports), and OpenCV
+   ``solvePnP`` with that K and D and with that K alone.
 """
 
 from __future__ import annotations
@@ -107,6 +110,19 @@ def chessboard_views():
     return board, views, gray.shape[::-1]
 
 
+def centre_covariance(rvec, tvec, std, samples: int = 2000) -> np.ndarray:
+    """Covariance of the camera centre -R^T t of a view whose rvec, tvec have these stds (independent),
+    by sampling (cv2.calibrateCameraExtended reports only the stds)."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    centres = []
+    for _ in range(samples):
+        R = cv2.Rodrigues(np.ravel(rvec) + rng.normal(0.0, std[:3]))[0]
+        centres.append(-R.T @ (np.ravel(tvec) + rng.normal(0.0, std[3:])))
+    return np.cov(np.array(centres).T)
+
+
 def real(out_lines: list[str]) -> list[str]:
     import cv2
 
@@ -116,19 +132,31 @@ def real(out_lines: list[str]) -> list[str]:
     board, views, size = chessboard_views()
     objects = [board.astype(np.float32)] * len(views)
     images = [c.astype(np.float32) for _, c in views]
-    rms, K, D, rvecs, tvecs = cv2.calibrateCamera(objects, images, size, None, None)
+    rms, K, D, rvecs, tvecs, _, extrinsic_std, _ = cv2.calibrateCameraExtended(objects, images, size, None, None)
     reference = [cv2.Rodrigues(r)[0] for r in rvecs]
-    errors = {name: [] for name in ('ici f k1 k2', 'ici, D of the other views', 'OpenCV K D', 'OpenCV K only')}
-    # (all methods except the first are given the other views' calibration, leave-one-out)
+    reference_cov = [centre_covariance(rvecs[k], tvecs[k], extrinsic_std.ravel()[6 * k:6 * k + 6]) for k in range(len(views))]
+    names = ('ici f k1 k2, centre held exact', 'ici f k1 k2, centre +- 2 %', 'ici, K D of the other views held exact',
+             'ici, K D of the other views +- their std', 'OpenCV K D', 'OpenCV K only')
+    errors = {name: [] for name in names}
+    # (all methods but ici's first two are given the other views' calibration, leave-one-out)
     covered = {name: [] for name in errors}
+    centre_std = 0.02 * size[0]  # a principal point assumed at the centre: real lenses' are within ~2 % of the width
     for index, (_, corners) in enumerate(views):
         centre = -reference[index].T @ tvecs[index].ravel()
         start = Camera(Intrinsics(500.0, 500.0, (size[0] - 1) / 2, (size[1] - 1) / 2))
         others = [k for k in range(len(views)) if k != index]
-        _, K_o, D_o, _, _ = cv2.calibrateCamera([objects[k] for k in others], [images[k] for k in others], size, None, None)
+        _, K_o, D_o, _, _, std_o, _, _ = cv2.calibrateCameraExtended(
+            [objects[k] for k in others], [images[k] for k in others], size, None, None)
         held = Camera(Intrinsics(K_o[0, 0], K_o[1, 1], K_o[0, 2], K_o[1, 2]), Distortion('plumb_bob', tuple(D_o.ravel())))
-        for name, knowledge in (('ici f k1 k2', CameraKnowledge(start, frozenset({'f', 'k1', 'k2'}))),
-                                ('ici, D of the other views', CameraKnowledge(held, frozenset({'f'})))):
+        held_std = dict(zip(('u0', 'v0', 'k1', 'k2', 'p1', 'p2', 'k3'), std_o.ravel()[2:9]))
+        knowledges = (
+            ('ici f k1 k2, centre held exact', CameraKnowledge(start, frozenset({'f', 'k1', 'k2'}))),
+            ('ici f k1 k2, centre +- 2 %', CameraKnowledge(start, frozenset({'f', 'k1', 'k2'}),
+                                                           known_std={'u0': centre_std, 'v0': centre_std})),
+            ('ici, K D of the other views held exact', CameraKnowledge(held, frozenset({'f'}))),
+            ('ici, K D of the other views +- their std', CameraKnowledge(held, frozenset({'f'}), known_std=held_std)),
+        )
+        for name, knowledge in knowledges:
             try:
                 estimate = estimate_pose(board, corners, camera=knowledge)
             except ValueError as exc:
@@ -136,7 +164,8 @@ def real(out_lines: list[str]) -> list[str]:
                 continue
             errors[name].append(rotation_error_deg(estimate.R, reference[index]))
             e = estimate.camera_center - centre
-            covered[name].append(float(e @ np.linalg.solve(estimate.covariance[:3, :3], e)))
+            # the reference is a fit too: the difference's covariance is the sum (its share: 10-40 % in std)
+            covered[name].append(float(e @ np.linalg.solve(estimate.covariance[:3, :3] + reference_cov[index], e)))
         for name, dist in (('OpenCV K D', D_o), ('OpenCV K only', None)):  # calibrated on the other views, as ici's
             ok, rvec, tvec = cv2.solvePnP(board, corners, K_o, dist)
             errors[name].append(rotation_error_deg(cv2.Rodrigues(rvec)[0], reference[index]))

@@ -11,6 +11,7 @@ flags and PoseLib's ``Camera`` travels with its ``BundleOptions``.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -145,11 +146,16 @@ class CameraKnowledge:
     ``free``: the names (:attr:`Camera.parameter_names`, and ``f`` for fx = fy estimated as one)
     a solver estimates; every other parameter is known. ``prior``: for some free parameters a
     Gaussian prior, (names, mean, covariance), that the estimate is a MAP fit under.
+    ``known_std``: for some known parameters, how far their values may be off (one standard
+    deviation): a principal point assumed at the image centre, coefficients from a calibration.
+    They stay held, and their uncertainty enters the estimate's covariance (first order, as
+    "consider" parameters), so that a value known only roughly does not make it overconfident.
     """
 
     camera: Camera
     free: frozenset[str] = frozenset(INTRINSIC_NAMES)
     prior: tuple[tuple[str, ...], NDArray[np.float64], NDArray[np.float64]] | None = None
+    known_std: Mapping[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         free = frozenset(self.free)
@@ -166,6 +172,13 @@ class CameraKnowledge:
             if mean.shape != (len(names),) or covariance.shape != (len(names), len(names)) or not set(names) <= free:
                 raise InvalidInput(f'a prior needs a mean and covariance over free parameters, got {names}')
             object.__setattr__(self, 'prior', (tuple(names), mean, covariance))
+        known_std = {str(name): float(std) for name, std in dict(self.known_std).items() if float(std) != 0.0}
+        unknown = set(known_std) - set(self.camera.parameter_names)
+        estimated = free | ({'fx', 'fy'} if 'f' in free else set())
+        if unknown or set(known_std) & estimated or not all(math.isfinite(v) and v > 0 for v in known_std.values()):
+            raise InvalidInput(f'known_std needs positive, finite stds of known parameters of the camera '
+                               f'{self.camera.parameter_names} (free: {sorted(free)}), got {dict(self.known_std)}')
+        object.__setattr__(self, 'known_std', known_std)
 
     @property
     def free_distortion(self) -> tuple[str, ...]:

@@ -5,6 +5,7 @@ ici_localizer:
     map_frame: ""                 # frame_id of the poses; empty: the map's own frame_id
     motion: general              # general | planar | rotation_z | rotation_y
     unknown_intrinsics: "fx fy u0 v0"   # or "f u0 v0" (square pixels) or "f" (+ principal_point)
+    principal_point_std_px: 0.0  # with "f": how far principal_point may be off (one std, px); the pose covariance carries it
     ransac_threshold_px: 0.0     # > 0 enables 5-point RANSAC with this inlier threshold
     ransac_seed: 0               # RANSAC sampling is seeded, so a replayed bag gives the same poses
     min_landmarks: 6             # known landmarks (and inliers) a frame needs

@@ -14,6 +14,8 @@ frame from becoming a confident, wrong pose.
 
 from __future__ import annotations
 
+import math
+
 import time
 from collections import Counter, deque
 from dataclasses import dataclass, field, replace
@@ -44,6 +46,7 @@ class LocalizerSettings:
     motion: str = 'general'
     unknown_intrinsics: str = 'fx fy u0 v0'
     principal_point: tuple[float, float] | None = None  # used with unknown_intrinsics 'f' only
+    principal_point_std_px: float = 0.0  # how far principal_point may be off (e.g. assumed at the centre); 0: exact
     known_intrinsics: tuple[float, float, float, float] | None = None  # (fx, fy, u0, v0), used with 'none' only
     ransac_threshold_px: float | None = None
     min_landmarks: int = 6
@@ -72,6 +75,8 @@ class LocalizerSettings:
             len(self.principal_point) == 2 and all(np.isfinite(c) for c in self.principal_point)
         ):
             raise InvalidInput(f'principal_point must be two finite numbers [u0, v0], got {list(self.principal_point)}')
+        if not (math.isfinite(self.principal_point_std_px) and self.principal_point_std_px >= 0):
+            raise InvalidInput(f'principal_point_std_px must be finite and >= 0, got {self.principal_point_std_px}')
         if self.known_intrinsics is not None and not (
             len(self.known_intrinsics) == 4 and all(np.isfinite(c) for c in self.known_intrinsics)
             and self.known_intrinsics[0] > 0 and self.known_intrinsics[1] > 0
@@ -114,10 +119,12 @@ class LocalizerSettings:
         k = self.known_intrinsics or (0.0, 0.0) + tuple(self.principal_point or (0.0, 0.0))
         free = {'fx fy u0 v0': {'fx', 'fy', 'u0', 'v0'}, 'f u0 v0': {'f', 'u0', 'v0'}, 'f': {'f'}, 'none': set()}
         intrinsics = Intrinsics(k[0] or 1.0, k[1] or 1.0, k[2], k[3])
+        rough = {'u0': self.principal_point_std_px, 'v0': self.principal_point_std_px} \
+            if self.unknown_intrinsics == 'f' and self.principal_point_std_px > 0 else {}
         if lens == 'known':
-            return CameraKnowledge(Camera(intrinsics, self.lens), frozenset(free[self.unknown_intrinsics]))
+            return CameraKnowledge(Camera(intrinsics, self.lens), frozenset(free[self.unknown_intrinsics]), known_std=rough)
         extra = set(RADIAL) if lens == 'radial' else set()
-        return CameraKnowledge(Camera(intrinsics), frozenset(free[self.unknown_intrinsics] | extra))
+        return CameraKnowledge(Camera(intrinsics), frozenset(free[self.unknown_intrinsics] | extra), known_std=rough)
 
     def ignored(self) -> str | None:
         """A setting that has no effect with the others (for diagnostics), or None."""

@@ -91,6 +91,28 @@ def fit_lens(model: MotionModel, intrinsics: IntrinsicsModel, distortion: Distor
                    parameter_covariance(fit, 1.0)[:p, :p])
 
 
+def held_parameter_covariance(refined: LensFit, camera: Camera, known_std: dict[str, float],
+                              world: NDArray[np.float64], p: int) -> NDArray[np.float64]:
+    """The pose covariance (p x p) that the held parameters' stds add, to first order.
+
+    At the optimum the fitted parameters theta move with a held one h as d theta = A d h,
+    A = -(J^T J)^-1 J^T J_h (J, J_h: the residuals' Jacobians over theta and h), so a held h
+    with covariance C_h adds A C_h A^T ("consider" parameters): the pose's spread over the
+    values h may have, which no residual shows since h is not fitted.
+    """
+    if not known_std:
+        return np.zeros((p, p))
+    names = list(known_std)
+    state = refined.camera
+    _, _, d_parameters = camera.projection(world @ state.R.T + state.t)
+    columns = [camera.parameter_names.index(name) for name in names]
+    J_held = np.vstack([d_parameters[:, 0, columns], d_parameters[:, 1, columns]])  # u's then v's, as the residuals
+    J = refined.fit.jacobian
+    A = -np.linalg.lstsq(J, J_held, rcond=None)[0]
+    C_held = np.diag([known_std[name] ** 2 for name in names])
+    return (A @ C_held @ A.T)[:p, :p]
+
+
 def lens_errors(state: CameraState, camera: Camera, world, pixels) -> NDArray[np.float64]:
     """Per-landmark pixel distance through the lens; infinite behind the camera or beyond the lens's fold."""
     points = world @ state.R.T + state.t
@@ -165,9 +187,11 @@ def estimate_pose_with_lens(world: NDArray[np.float64], pixels: NDArray[np.float
     G = model.world_pose_jacobian(refined.camera)
     rms = float(np.sqrt(np.mean(lens_errors(refined.camera, camera, world[chosen], image[chosen]) ** 2)))
     k = refined.intrinsics
+    pose_covariance = sigma**2 * refined.pose_covariance_unit + held_parameter_covariance(
+        refined, camera, knowledge.known_std, world[chosen], model.dof)
     return PoseEstimate(
         R=refined.camera.R, t=refined.camera.t, fx=k.fx, fy=k.fy, u0=k.u0, v0=k.v0,
-        covariance=sigma**2 * G @ refined.pose_covariance_unit @ G.T, inliers=chosen, rms_px=rms, motion=model.name,
+        covariance=G @ pose_covariance @ G.T, inliers=chosen, rms_px=rms, motion=model.name,
         unknown_intrinsics=intrinsics.name, iterations=fit.iterations, solutions=0, sigma_px=sigma,
         dof=max(redundancy, 0), ransac=start.ransac, converged=fit.converged,
         distortion=refined.distortion, free_distortion=knowledge.free_distortion,

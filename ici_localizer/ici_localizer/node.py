@@ -99,6 +99,9 @@ class LocalizerNode(ConfiguredNode):
         self.declare_parameter('unknown_intrinsics', 'fx fy u0 v0', descriptor(f'one of {list(OPTIONS)}', P.PARAMETER_STRING))
         self.declare_parameter('principal_point', Parameter.Type.DOUBLE_ARRAY,
                                descriptor("[u0, v0] in pixels; required with unknown_intrinsics 'f'", P.PARAMETER_DOUBLE_ARRAY))
+        self.declare_parameter('principal_point_std_px', 0.0, descriptor(
+            "how far principal_point may be off, px (one std; e.g. 2 % of the width when it is assumed at the image "
+            'centre): it widens the pose covariance to first order; 0: exact', P.PARAMETER_DOUBLE, floating=(0.0, 10000.0)))
         self.declare_parameter('camera_intrinsics', Parameter.Type.DOUBLE_ARRAY,
                                descriptor("[fx, fy, u0, v0] in pixels for unknown_intrinsics 'none'; unset: from the "
                                           'camera_info topic', P.PARAMETER_DOUBLE_ARRAY))
@@ -334,6 +337,7 @@ class LocalizerNode(ConfiguredNode):
             motion=self._value('motion', overrides),
             unknown_intrinsics=self._value('unknown_intrinsics', overrides),
             principal_point=tuple(float(c) for c in principal_point) if principal_point is not None else None,
+            principal_point_std_px=float(self._value('principal_point_std_px', overrides)),
             known_intrinsics=known,
             ransac_threshold_px=threshold if threshold > 0 else None,
             min_landmarks=int(self._value('min_landmarks', overrides)),

@@ -462,7 +462,7 @@ def estimate_pose(
             raise InvalidInput(f'camera must be a CameraKnowledge, got {type(camera).__name__}')
         if (unknown_intrinsics, principal_point, known_intrinsics) != ('fx fy u0 v0', None, None):
             raise InvalidInput('camera replaces unknown_intrinsics, principal_point and known_intrinsics: give one or the other')
-        if camera.free_distortion or not camera.camera.distortion.is_identity:
+        if camera.free_distortion or not camera.camera.distortion.is_identity or camera.known_std:
             return estimate_pose_with_lens(world_points, pixels, camera, motion=motion, planar_height=planar_height,
                                            ransac=ransac, rng=rng, prior=prior, prior_sigma_px=prior_sigma_px,
                                            min_inlier_ratio=min_inlier_ratio, compiled=compiled)

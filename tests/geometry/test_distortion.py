@@ -133,3 +133,9 @@ def test_camera_knowledge_names_what_a_solver_estimates() -> None:
         CameraKnowledge(camera, frozenset({'f', 'fx'}))
     with pytest.raises(InvalidInput, match='prior'):
         CameraKnowledge(camera, frozenset({'fx'}), prior=(('fy',), np.zeros(1), np.eye(1)))
+    # known_std: stds of held parameters only, positive and finite (a zero is 'exact' and dropped)
+    rough = CameraKnowledge(camera, frozenset({'f'}), known_std={'u0': 12.8, 'v0': 12.8, 'k3': 0.0})
+    assert rough.known_std == {'u0': 12.8, 'v0': 12.8}
+    for bad in ({'fx': 1.0}, {'k1': 0.01, 'k9': 1.0}, {'u0': float('nan')}, {'u0': -1.0}):
+        with pytest.raises(InvalidInput, match='known_std'):
+            CameraKnowledge(camera, frozenset({'f', 'k1'}), known_std=bad)

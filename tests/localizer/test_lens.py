@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from localizer_problems import lens_problem
 
-from ici_geometry import Camera, CameraKnowledge, Distortion, Intrinsics, rotation_angle_deg
+from ici_geometry import Camera, CameraKnowledge, Distortion, Intrinsics, rotation_angle_deg, rotation_from_rotvec
 from ici_geometry.errors import NoSolution
 from ici_localizer import estimate_pose
 from ici_localizer.frames import LocalizerSettings, localize_frame
@@ -134,3 +134,54 @@ def test_landmarks_beyond_a_known_lens_fold_are_no_solution() -> None:
     pixels = Camera(START.intrinsics).project(world)  # far out: no lens of this model maps them here
     with pytest.raises(NoSolution):
         estimate_pose(world, pixels, camera=CameraKnowledge(Camera(START.intrinsics, lens), frozenset()))
+
+
+def test_a_principal_point_known_only_roughly_widens_the_covariance_to_cover_its_error() -> None:
+    """A camera whose principal point is 10.5 px off the image centre, posed with only f estimated and
+    the principal point assumed at the centre (what a planar target forces: chessboard_right's is 9 px
+    off). Held exactly, the covariance ignores the assumption and misses the error; held with
+    known_std 12.8 px (2 % of the image width) it enters the covariance to first order and covers it.
+    40 frames, 20-200 landmarks 4-8 m ahead, 0.5 px noise: measured 36 of 40 beyond the 0.1 % limit
+    (16.3) when held exactly, none when held with its std (the limit allows 1 in 1000)."""
+    from ici_geometry.scene import visible_observations
+
+    rng = np.random.default_rng(7)
+    truth = Intrinsics(500.0, 500.0, 330.0, 250.0)
+    assumed = Camera(Intrinsics(500.0, 500.0, 319.5, 239.5))
+    exact = CameraKnowledge(assumed, frozenset({'f'}))
+    rough = CameraKnowledge(assumed, frozenset({'f'}), known_std={'u0': 12.8, 'v0': 12.8})
+    beyond = {'exact': 0, 'rough': 0}
+    for _ in range(40):
+        n = int(rng.integers(20, 200))
+        R = rotation_from_rotvec(rng.normal(size=3) * 0.5)
+        t = -R @ rng.normal(size=3)
+        local = np.column_stack([rng.uniform(-4, 4, 8 * n), rng.uniform(-3, 3, 8 * n), rng.uniform(4, 8, 8 * n)])
+        world = (local - t) @ R
+        inside, pixels = visible_observations(truth, R, t, world, (640, 480))
+        world, pixels = world[inside][:n], pixels[inside][:n] + rng.normal(0, 0.5, (min(n, int(inside.sum())), 2))
+        centre = -R.T @ t
+        for name, knowledge in (('exact', exact), ('rough', rough)):
+            estimate = estimate_pose(world, pixels, camera=knowledge)
+            error = estimate.camera_center - centre
+            beyond[name] += float(error @ np.linalg.solve(estimate.covariance[:3, :3], error)) > 16.3
+    assert beyond['exact'] >= 20  # the premise: an exactly held wrong principal point is confidently wrong
+    assert beyond['rough'] <= 1
+
+
+def test_known_std_first_order_matches_a_refit_with_the_held_value_moved() -> None:
+    """The consider covariance rests on d theta = A d h: move the held u0 by 2 px, refit, and the pose
+    moves as A predicts (to second order: 5 % of the move, at 2 px against a 500 px focal length)."""
+    from ici_localizer.lens import held_parameter_covariance  # noqa: F401 - the function under test
+
+    problem = lens_problem(np.random.default_rng(8), 80, WEBCAM)
+    camera = Camera(problem.intrinsics, WEBCAM)
+    base = estimate_pose(problem.world, problem.pixels, camera=CameraKnowledge(camera, frozenset({'f'})))
+    k = problem.intrinsics
+    moved = Camera(Intrinsics(k.fx, k.fy, k.u0 + 2.0, k.v0), WEBCAM)
+    refit = estimate_pose(problem.world, problem.pixels, camera=CameraKnowledge(moved, frozenset({'f'})))
+    one_px = estimate_pose(problem.world, problem.pixels, camera=CameraKnowledge(camera, frozenset({'f'}), known_std={'u0': 1.0}))
+    # the added covariance is (A e_u0)(A e_u0)^T for a 1 px std: its centre block's square root along the move
+    shift = refit.camera_center - base.camera_center
+    added = one_px.covariance[:3, :3] - base.covariance[:3, :3]
+    predicted_sq = float(shift @ added @ shift) / float(shift @ shift)  # (A e_u0 . direction)^2 per px^2
+    assert np.sqrt(predicted_sq) * 2.0 == pytest.approx(np.linalg.norm(shift), rel=0.05)
