@@ -292,3 +292,23 @@ def test_options_reach_every_stage_and_validate_themselves() -> None:
         SelfCalibrationOptions(ratio=1.5)
     with pytest.raises(InvalidInput, match='unknown self-calibration options'):
         SelfCalibrationOptions().updated(threshold=1.0)
+
+
+def test_held_intrinsics_stay_put_and_cost_more_than_free_ones() -> None:
+    """bundle_adjust(hold_intrinsics=True) moves only poses and points (the served-calibration test holds the
+    served K so): from a K 5 % long, K is unchanged (no step touches it: equal to rounding) and its covariance
+    is zero; freeing it then lowers the cost far beyond chi-square(4) at 1e-3 (18.5) in units of the noise."""
+    from ici_selfcalib import bundle
+
+    _, _, pixels = section_7_1_tracks(np.random.default_rng(5), sigma=0.5)
+    tracks = as_tracks(pixels)
+    result = calibrate_tracks(tracks, IMAGE_SIZE)
+    long_K = result.calibration.K * np.array([[1.05, 0, 1], [0, 1.05, 1], [0, 0, 1]])
+    held = bundle.initial_reconstruction(result.pairs, tracks, long_K.copy())
+    held_fit = bundle.bundle_adjust(held, tracks, hold_intrinsics=True)
+    np.testing.assert_allclose(held.K, long_K, rtol=1e-12)
+    assert not np.any(held_fit.covariance)  # none is computed for held parameters
+    free = held.copy()
+    free_fit = bundle.bundle_adjust(free, tracks)
+    gain = (np.sum(held_fit.residuals[free_fit.inliers] ** 2) - free_fit.inlier_cost) / free_fit.sigma_px**2
+    assert gain > 18.5 and abs(free.K[0, 0] / long_K[0, 0] - 1) > 0.02

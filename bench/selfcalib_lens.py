@@ -1,0 +1,122 @@
+"""Benchmark: self-calibration through real lenses, the Sec. 7.1 scene (issue 21's targets).
+
+    make bench-selfcalib-lens     # or: .venv/bin/python bench/selfcalib_lens.py [--trials N] [--output FILE]
+
+Scene: Lourakis & Deriche Sec. 7.1 (ici_geometry.scene.kruppa_sequence: 640x480, alpha_u 840,
+alpha_v 770, principal point (310, 270), Table 1's motions, 300 points), every pixel bent by a
+plumb_bob lens with k1 from -0.3 to +0.1 and k2 = 1.1 k1^2 (as real lenses pair them), 0.5 px noise.
+Per lens, ``calibrate_from_tracks`` (the node's pipeline: F per pair, Kruppa, bundle adjustment with
+the radial terms tried and kept if the likelihood-ratio test says so) on independent trials.
+
+Reported per lens: trials calibrated (the rest refused, with the reasons); the focal lengths' mean
+|error| (%) and how many trials have both within 2 of their own std (the target: 95 %); the k1
+error; how often the lens was kept; and the CameraInfo check: the calibration goes through
+``ici_msgs_shim.camera_info`` (K, D as published) into ``cv2.undistortPoints`` on a 21 x 16 grid
+over the image, against the true K and D. Two numbers: the lens correction (each pixel's
+displacement by the undistortion, with P = its own K) differing from the true one (max px; the
+target: 0.5), and the rectified pixel itself (P = the true K for both: the K error included).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+
+LENSES = (-0.3, -0.15, -0.05, 0.0, 0.1)
+SIGMA_PX = 0.5
+
+
+def grid(size: tuple[int, int]) -> np.ndarray:
+    u, v = np.meshgrid(np.linspace(0, size[0] - 1, 21), np.linspace(0, size[1] - 1, 16))
+    return np.column_stack([u.ravel(), v.ravel()])
+
+
+def rectification_errors(info, K_true: np.ndarray, D_true: np.ndarray, size) -> tuple[float, float]:  # noqa: N803
+    """(max difference of the lens correction, max difference of the rectified pixel), px, over the grid."""
+    import cv2
+
+    K, D = np.reshape(info.k, (3, 3)), np.asarray(info.d, dtype=np.float64)
+    points = grid(size).reshape(-1, 1, 2)
+    own = cv2.undistortPoints(points, K, D, P=K).reshape(-1, 2)
+    truth = cv2.undistortPoints(points, K_true, D_true, P=K_true).reshape(-1, 2)
+    flat = points.reshape(-1, 2)
+    correction = np.linalg.norm((own - flat) - (truth - flat), axis=1).max()
+    rectified = np.linalg.norm(cv2.undistortPoints(points, K, D, P=K_true).reshape(-1, 2) - truth, axis=1).max()
+    return float(correction), float(rectified)
+
+
+def run(trials: int) -> list[str]:
+    from ici_geometry import Distortion, Intrinsics
+    from ici_geometry.scene import KRUPPA_IMAGE_SIZE, KRUPPA_INTRINSICS, kruppa_sequence
+    from ici_msgs_shim import RclpyBackend, camera_info
+    from ici_selfcalib.tracks import calibrate_from_tracks
+
+    backend = RclpyBackend()
+    truth = KRUPPA_INTRINSICS
+    lines = ['| k1, k2 | calibrated | fx, fy mean abs error | both within 2 std | k1 error (mean abs) | lens kept | '
+             'lens correction vs truth, max px (worst trial) | rectified pixel vs truth, max px | s per trial |',
+             '|---|---|---|---|---|---|---|---|---|']
+    for k1 in LENSES:
+        lens = Distortion('plumb_bob', (k1, 1.1 * k1**2)) if k1 else None
+        D_true = np.array([k1, 1.1 * k1**2, 0.0, 0.0, 0.0])
+        errors, within, k1_errors, kept, corrections, rectified, refusals, seconds = [], 0, [], 0, [], [], [], []
+        for trial in range(trials):
+            sequence = kruppa_sequence(seed=1000 * trial + 7, noise_px=SIGMA_PX, lens=lens)
+            tracks = [{int(i): (float(u), float(v)) for i, (u, v) in zip(f.ids, f.pixels)} for f in sequence.frames]
+            start = time.monotonic()
+            try:
+                c = calibrate_from_tracks(tracks, KRUPPA_IMAGE_SIZE)
+            except ValueError as exc:
+                refusals.append(str(exc).split(':')[0])
+                continue
+            seconds.append(time.monotonic() - start)
+            error = np.array([c.fx / truth.fx - 1, c.fy / truth.fy - 1])
+            errors.append(np.abs(error) * 100)
+            within += abs(c.fx - truth.fx) <= 2 * c.std['fx'] and abs(c.fy - truth.fy) <= 2 * c.std['fy']
+            estimated = c.distortion.coefficients[0] if c.distortion is not None else 0.0
+            k1_errors.append(abs(estimated - k1))
+            kept += c.distortion is not None
+            info = camera_info(backend, 0, 'camera', Intrinsics(c.fx, c.fy, c.u0, c.v0), KRUPPA_IMAGE_SIZE, c.distortion)
+            correction, pixel = rectification_errors(info, truth.K, D_true, KRUPPA_IMAGE_SIZE)
+            corrections.append(correction)
+            rectified.append(pixel)
+        n = len(errors)
+        label = f'{k1:+.2f}, {1.1 * k1**2:+.3f}'
+        if not n:
+            lines.append(f'| {label} | 0/{trials} ({"; ".join(sorted(set(refusals)))}) | | | | | | | |')
+        else:
+            mean = np.mean(errors, axis=0)
+            refused = f' (refused: {"; ".join(sorted(set(refusals)))})' if refusals else ''
+            lines.append(f'| {label} | {n}/{trials}{refused} | {mean[0]:.2f} %, {mean[1]:.2f} % | {within}/{n} | '
+                         f'{np.mean(k1_errors):.4f} | {kept}/{n} | {max(corrections):.2f} | {max(rectified):.2f} | '
+                         f'{np.median(seconds):.1f} |')
+        print(lines[-1], flush=True)
+    return lines
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--trials', type=int, default=10, help='trials per lens (default 10)')
+    parser.add_argument('--output', type=Path, default=REPO / 'bench' / 'selfcalib_lens.md')
+    args = parser.parse_args()
+    start = time.monotonic()
+    lines = run(args.trials)
+    args.output.write_text('\n'.join([
+        '# Self-calibration through real lenses', '',
+        f'`bench/selfcalib_lens.py --trials {args.trials}` on {platform.processor() or platform.machine()}, '
+        f'{time.strftime("%Y-%m-%d")}, {time.monotonic() - start:.0f} s. {__doc__.split(chr(10), 2)[2].strip()}', '',
+        *lines, '',
+    ]))
+    print(f'wrote {args.output}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
