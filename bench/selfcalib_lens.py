@@ -44,11 +44,16 @@ def rectification_errors(info, K_true: np.ndarray, D_true: np.ndarray, size) -> 
 
     K, D = np.reshape(info.k, (3, 3)), np.asarray(info.d, dtype=np.float64)
     points = grid(size).reshape(-1, 1, 2)
-    own = cv2.undistortPoints(points, K, D, P=K).reshape(-1, 2)
-    truth = cv2.undistortPoints(points, K_true, D_true, P=K_true).reshape(-1, 2)
+    # undistortPoints' default 5 iterations leave pixels off by several px at a strong lens's corners
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+
+    def undistorted(K_, D_, P):  # noqa: N803
+        return cv2.undistortPoints(points, K_, D_, R=np.eye(3), P=P, criteria=criteria).reshape(-1, 2)
+
+    own, truth = undistorted(K, D, K), undistorted(K_true, D_true, K_true)
     flat = points.reshape(-1, 2)
     correction = np.linalg.norm((own - flat) - (truth - flat), axis=1).max()
-    rectified = np.linalg.norm(cv2.undistortPoints(points, K, D, P=K_true).reshape(-1, 2) - truth, axis=1).max()
+    rectified = np.linalg.norm(undistorted(K, D, K_true) - truth, axis=1).max()
     return float(correction), float(rectified)
 
 

@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ici_geometry import Camera, Intrinsics, rotation_from_rotvec
 from ici_geometry.distortion import Distortion
-from ici_geometry.errors import NoSolution, Refuted
+from ici_geometry.errors import Degenerate, InvalidInput, NoSolution, Refuted
 from ici_geometry.least_squares import CAUCHY_SCALE, LMOptions, Nielsen, chi_square_quantile, levenberg_marquardt, robust_sigma
 from ici_selfcalib.calibration import Calibration
 from ici_selfcalib.essential import motion_from_fundamental, triangulate_views
@@ -624,7 +624,7 @@ def refine_calibration(
     reconstruction, fit = best
     lens = None
     if radial:
-        lens = lens_evidence(result, reconstruction, tracks, radial)
+        lens = lens_evidence(result, reconstruction, tracks, radial, image_size)
         if lens.significant:
             reconstruction, fit = lens.reconstruction, lens.fit
     if max_focal_variation is not None and len(reconstruction.cameras) >= 3:
@@ -692,7 +692,40 @@ class LensEvidence:
         return f'with a radial lens tested ({k}: likelihood ratio {self.statistic:.0f}, limit {self.limit:.0f}; {verdict})'
 
 
-def lens_evidence(result, reconstruction: Reconstruction, tracks, terms: int = 2) -> LensEvidence:
+def _from_undistorted_tracks(lens: Reconstruction, tracks, image_size: tuple[int, int]):
+    """The lens fit started afresh from the tracks undistorted by ``lens``: F, Kruppa and the first
+    reconstruction then see nearly a pinhole. From the raw tracks of a strong lens (k1 -0.3) the fundamental
+    matrices are biased enough that the Kruppa K is 75 % long and every reconstruction from it settles in
+    one wrong minimum (Sec. 7.1, 1 trial in 6: fx +22 %, 0.84 px RMS at 0.5 px noise, then taken for a zoom);
+    the undistorted tracks start it in the truth's basin. None if they give no calibration."""
+    from ici_selfcalib.tracks import calibrate_tracks
+
+    camera = Camera(Intrinsics.from_matrix(lens.K), lens.distortion)
+    corner = (np.array([[0.0, 0.0]]) - lens.K[:2, 2]) / np.diag(lens.K)[:2]
+    if np.linalg.norm(camera.distortion.distort(corner) - corner) * lens.K[0, 0] < UNDISTORTED_RESTART_PX:
+        return None  # the lens barely bends the image: the raw tracks' start stands
+    undistorted = []
+    for frame in tracks:
+        ids = list(frame)
+        pixels, valid = camera.undistort_pixels(np.array([frame[k] for k in ids], float).reshape(-1, 2))
+        undistorted.append({k: (float(u), float(v)) for k, (u, v), ok in zip(ids, pixels, valid) if ok})
+    try:
+        kruppa = calibrate_tracks(undistorted, image_size)
+        start = initial_reconstruction(kruppa.pairs, tracks, kruppa.calibration.K * _ZERO_SKEW if not lens.skew
+                                       else kruppa.calibration.K, lens.skew, lens.radial.copy())
+        if len(start.cameras) < 2 or len(start.points) < MIN_POINTS:
+            return None
+        return adjust_rounds(start, tracks)
+    except (NoSolution, Degenerate, InvalidInput):
+        return None
+
+
+UNDISTORTED_RESTART_PX = 2.0  # a lens moving the image corner less than this gets no restart from undistorted tracks
+_ZERO_SKEW = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]])
+
+
+def lens_evidence(result, reconstruction: Reconstruction, tracks, terms: int = 2,
+                  image_size: tuple[int, int] | None = None) -> LensEvidence:
     """Free ``terms`` radial coefficients (k1[, k2], COLMAP's SIMPLE_RADIAL / RADIAL) and test them.
 
     From the pinhole solution the lens model is adjusted in rounds (the tracks are triangulated
@@ -722,6 +755,9 @@ def lens_evidence(result, reconstruction: Reconstruction, tracks, terms: int = 2
             best = adjusted
     if best is None:
         raise NoSolution('bundle adjustment with a radial lens: too little of the scene could be reconstructed')
+    if image_size is not None and (again := _from_undistorted_tracks(best[0], tracks, image_size)) is not None:
+        if again[1].median_px < best[1].median_px:
+            best = again
     lens, lens_fit = best
     pinhole = lens.copy()
     pinhole.radial = np.zeros(0)
