@@ -60,3 +60,17 @@ def test_fountain_images_calibrate_within_two_percent_focal_and_five_percent_pri
     c = calibrate_from_images(images)
     assert abs(c.fx / truth.fx - 1) < 0.02 and abs(c.fy / truth.fy - 1) < 0.02
     assert abs(c.u0 - truth.u0) < 0.05 * 768 and abs(c.v0 - truth.v0) < 0.05 * 512
+
+
+def test_euroc_images_through_a_strong_lens_are_refused_with_the_reason(shared_data) -> None:
+    """euroc_lcd: four views of cam0 (official D moves the corners ~165 px) in two pairs that see different
+    parts of the room: too few independent pairs for four intrinsics, so a refusal that says so - never a K."""
+    import cv2
+
+    from ici_geometry.errors import IciError
+    from ici_selfcalib.images import calibrate_from_images
+
+    folder = shared_data / 'euroc_lcd'
+    images = [cv2.imread(str(folder / f'left_img_{k}.png'), cv2.IMREAD_GRAYSCALE) for k in range(4)]
+    with pytest.raises(IciError, match='do not constrain every intrinsic parameter'):
+        calibrate_from_images(images)
