@@ -9,11 +9,14 @@
    covariance, not applicable). ici runs ``localize_frame`` (the node's function) with ``distortion``
    auto (the default), none (a pinhole, refusing a frame a lens explains), estimate (k1, k2 always), and
    known (the true D held: the maximum-likelihood fit given the lens); OpenCV's ``solvePnP`` (SQPnP, then
-   its Levenberg-Marquardt) is given the true K, with and without D.
+   its Levenberg-Marquardt) is given the true K, with and without D; PoseLib (requirements/bench.txt, if
+   installed) the true K and D (its OPENCV camera, LO-RANSAC and refinement), and its 1-D radial camera,
+   which needs only the principal point (the rotation is compared).
 2. **Real** (``../shared/data/chessboard_right``: OpenCV's right-camera chessboard, a strongly distorting
    lens, 13 views of 54 corners; the board's corners are the map): the reference is ``cv2.calibrateCamera``
    on all views (K, D and every view's pose, with the stds ``cv2.calibrateCameraExtended`` gives them: a
-   pose's d^2 is taken against the sum of its covariance and the reference's). Per view: ici with the focal length and k1, k2 estimated
+   pose's d^2 is taken against the sum of its covariance and the reference's). Per view: ici with the
+   focal length and k1, k2 estimated
    (the principal point assumed at the image centre: held exact, or held with a std of 2 % of the width,
    which the covariance then carries), ici with the D and K that ``cv2.calibrateCamera`` gives from the
    *other* 12 views held (exact, or with the stds ``cv2.calibrateCameraExtended`` reports), and OpenCV
@@ -44,7 +47,19 @@ def rotation_error_deg(R, R_true) -> float:
     return rotation_angle_deg(R, R_true)
 
 
-def synthetic(frames: int) -> list[str]:
+MODES = ('auto', 'none', 'estimate', 'known')  # ici's distortion settings
+PEERS = ('OpenCV, K and D', 'OpenCV, K only', 'PoseLib, K and D', 'PoseLib 1-D radial')
+
+
+def installed(name: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(name) is not None
+
+
+def synthetic_errors(frames: int, lenses=LENSES) -> dict[float, dict[str, list[tuple[float, float]]]]:
+    """Per k1 and method, (rotation error deg, centre d^2 or NaN) of each published frame; PoseLib's
+    methods only if it is installed (requirements/bench.txt). The frames ici refused are those missing."""
     import cv2
     from localizer_problems import lens_problem
 
@@ -52,39 +67,55 @@ def synthetic(frames: int) -> list[str]:
     from ici_localizer.frames import LocalizerSettings, localize_frame
     from ici_msgs_shim import LandmarkMap
 
-    modes = ('auto', 'none', 'estimate', 'known')
-    lines = ['| k1, k2 | ' + ' | '.join(f'ici {m}' for m in modes) + ' | OpenCV, K and D | OpenCV, K only |',
-             '|---|' + '---|' * (len(modes) + 2)]
-    for k1 in LENSES:
+    poselib = __import__('poselib') if installed('poselib') else None
+    out = {}
+    for k1 in lenses:
         lens = Distortion('plumb_bob', (k1, 1.1 * k1 * k1))
         rng = np.random.default_rng(int(1000 * (k1 + 1)))
-        results = {m: [] for m in (*modes, 'cv D', 'cv')}
-        refused = dict.fromkeys(modes, 0)
+        results = {m: [] for m in (*MODES, *PEERS)}
         for _ in range(frames):
             problem = lens_problem(rng, int(rng.integers(20, 200)), lens, sigma=0.5)
             ids = np.arange(len(problem.world), dtype=np.uint32)
             landmark_map = LandmarkMap('map', ids, problem.world)
             centre = -problem.R.T @ problem.t
-            for mode in modes:
+            for mode in MODES:
                 settings = LocalizerSettings(pixel_noise_px=0.5, image_size=(640, 480), distortion=mode,
                                              lens=lens if mode == 'known' else None)
                 outcome = localize_frame(ids, problem.pixels, landmark_map, settings)
                 if outcome.estimate is None:
-                    refused[mode] += 1
                     continue
                 e = outcome.estimate.camera_center - centre
                 d2 = float(e @ np.linalg.solve(outcome.estimate.covariance[:3, :3], e))
                 results[mode].append((rotation_error_deg(outcome.estimate.R, problem.R), d2))
-            for name, D in (('cv D', np.array(lens.coefficients)), ('cv', None)):
-                ok, rvec, tvec = cv2.solvePnP(problem.world, problem.pixels, problem.intrinsics.K, D, flags=cv2.SOLVEPNP_SQPNP)
-                rvec, tvec = cv2.solvePnPRefineLM(problem.world, problem.pixels, problem.intrinsics.K, D, rvec, tvec)
+            k = problem.intrinsics
+            for name, D in (('OpenCV, K and D', np.array(lens.coefficients)), ('OpenCV, K only', None)):
+                ok, rvec, tvec = cv2.solvePnP(problem.world, problem.pixels, k.K, D, flags=cv2.SOLVEPNP_SQPNP)
+                rvec, tvec = cv2.solvePnPRefineLM(problem.world, problem.pixels, k.K, D, rvec, tvec)
                 results[name].append((rotation_error_deg(cv2.Rodrigues(rvec)[0], problem.R), float('nan')))
+            if poselib is not None:
+                d = [*lens.coefficients, 0.0, 0.0][:4]
+                camera = {'model': 'OPENCV', 'width': 640, 'height': 480, 'params': [k.fx, k.fy, k.u0, k.v0, *d]}
+                pose, _ = poselib.estimate_absolute_pose(problem.pixels, problem.world, camera, {'max_reproj_error': 3.0}, {})
+                results['PoseLib, K and D'].append((rotation_error_deg(pose.R, problem.R), float('nan')))
+                # the 1-D radial camera needs neither focal length nor distortion, only the principal point
+                pose, _ = poselib.estimate_1D_radial_absolute_pose(problem.pixels - [k.u0, k.v0], problem.world,
+                                                                    {'max_reproj_error': 3.0}, {})
+                results['PoseLib 1-D radial'].append((rotation_error_deg(pose.R, problem.R), float('nan')))
+        out[k1] = results
+    return out
+
+
+def synthetic(frames: int) -> list[str]:
+    peers = [p for p in PEERS if installed('poselib') or not p.startswith('PoseLib')]
+    lines = ['| k1, k2 | ' + ' | '.join(f'ici {m}' for m in MODES) + ' | ' + ' | '.join(peers) + ' |',
+             '|---|' + '---|' * (len(MODES) + len(peers))]
+    for k1, results in synthetic_errors(frames).items():
         cells = []
-        for mode in modes:
+        for mode in MODES:
             r = np.array(results[mode]).reshape(-1, 2)
             beyond = int(np.sum(r[:, 1] > LIMIT))
             cells.append(f'{len(r)}/{frames} posed, {np.median(r[:, 0]):.3f}°, {beyond} beyond' if len(r) else f'0/{frames} posed')
-        for name in ('cv D', 'cv'):
+        for name in peers:
             cells.append(f'{np.median(np.array(results[name])[:, 0]):.3f}°')
         lines.append(f'| {k1:+.2f}, {1.1 * k1 * k1:+.3f} | ' + ' | '.join(cells) + ' |')
         print(lines[-1], flush=True)

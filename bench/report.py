@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report_parts.common import REPO, Context, machine, stopwatch  # noqa: E402
 
 # in the report's order: the invariant paper, its noise analysis, the self-calibration paper, the anchors
-SECTIONS = ['invariant_tables', 'noise', 'selfcalib_figures', 'anchors', 'trajectory']
+SECTIONS = ['invariant_tables', 'noise', 'selfcalib_figures', 'anchors', 'trajectory', 'lenses']
 
 
 def available_sections() -> list[str]:
