@@ -12,9 +12,10 @@ Reported per lens: trials calibrated (the rest refused, with the reasons); the f
 |error| (%) and how many trials have both within 2 of their own std (the target: 95 %); the k1
 error; how often the lens was kept; and the CameraInfo check: the calibration goes through
 ``ici_msgs_shim.camera_info`` (K, D as published) into ``cv2.undistortPoints`` on a 21 x 16 grid
-over the image, against the true K and D. Two numbers: the lens correction (each pixel's
-displacement by the undistortion, with P = its own K) differing from the true one (max px; the
-target: 0.5), and the rectified pixel itself (P = the true K for both: the K error included).
+over the image, against the true K and D. The lens correction (each pixel's displacement by the
+undistortion, with P = its own K) differing from the true one (max px; the target: 0.5), over the
+whole image and within the radius the tracks reach (beyond it the lens is extrapolated), and the
+rectified pixel itself (P = the true K for both: the K error included).
 """
 
 from __future__ import annotations
@@ -38,8 +39,10 @@ def grid(size: tuple[int, int]) -> np.ndarray:
     return np.column_stack([u.ravel(), v.ravel()])
 
 
-def rectification_errors(info, K_true: np.ndarray, D_true: np.ndarray, size) -> tuple[float, float]:  # noqa: N803
-    """(max difference of the lens correction, max difference of the rectified pixel), px, over the grid."""
+def rectification_errors(info, K_true: np.ndarray, D_true: np.ndarray, size,  # noqa: N803
+                          tracked_radius: float = np.inf) -> tuple[float, float, float]:
+    """(max difference of the lens correction over the grid, the same within ``tracked_radius`` of the
+    principal point, max difference of the rectified pixel), px."""
     import cv2
 
     K, D = np.reshape(info.k, (3, 3)), np.asarray(info.d, dtype=np.float64)
@@ -52,9 +55,10 @@ def rectification_errors(info, K_true: np.ndarray, D_true: np.ndarray, size) -> 
 
     own, truth = undistorted(K, D, K), undistorted(K_true, D_true, K_true)
     flat = points.reshape(-1, 2)
-    correction = np.linalg.norm((own - flat) - (truth - flat), axis=1).max()
+    difference = np.linalg.norm((own - flat) - (truth - flat), axis=1)
+    inside = np.linalg.norm(flat - K_true[:2, 2], axis=1) <= tracked_radius
     rectified = np.linalg.norm(undistorted(K, D, K_true) - truth, axis=1).max()
-    return float(correction), float(rectified)
+    return float(difference.max()), float(difference[inside].max(initial=0.0)), float(rectified)
 
 
 def run(trials: int) -> list[str]:
@@ -66,12 +70,13 @@ def run(trials: int) -> list[str]:
     backend = RclpyBackend()
     truth = KRUPPA_INTRINSICS
     lines = ['| k1, k2 | calibrated | fx, fy mean abs error | both within 2 std | k1 error (mean abs) | lens kept | '
-             'lens correction vs truth, max px (worst trial) | rectified pixel vs truth, max px | s per trial |',
-             '|---|---|---|---|---|---|---|---|---|']
+             'lens correction vs truth, max px over the image (worst trial) | the same within the tracked radius | '
+             'rectified pixel vs truth, max px | s per trial |',
+             '|---|---|---|---|---|---|---|---|---|---|']
     for k1 in LENSES:
         lens = Distortion('plumb_bob', (k1, 1.1 * k1**2)) if k1 else None
         D_true = np.array([k1, 1.1 * k1**2, 0.0, 0.0, 0.0])
-        errors, within, k1_errors, kept, corrections, rectified, refusals, seconds = [], 0, [], 0, [], [], [], []
+        errors, within, k1_errors, kept, corrections, inside, rectified, refusals, seconds = [], 0, [], 0, [], [], [], [], []
         for trial in range(trials):
             sequence = kruppa_sequence(seed=1000 * trial + 7, noise_px=SIGMA_PX, lens=lens)
             tracks = [{int(i): (float(u), float(v)) for i, (u, v) in zip(f.ids, f.pixels)} for f in sequence.frames]
@@ -89,18 +94,20 @@ def run(trials: int) -> list[str]:
             k1_errors.append(abs(estimated - k1))
             kept += c.distortion is not None
             info = camera_info(backend, 0, 'camera', Intrinsics(c.fx, c.fy, c.u0, c.v0), KRUPPA_IMAGE_SIZE, c.distortion)
-            correction, pixel = rectification_errors(info, truth.K, D_true, KRUPPA_IMAGE_SIZE)
+            radius = max(np.linalg.norm(f.pixels - truth.K[:2, 2], axis=1).max() for f in sequence.frames)
+            correction, tracked, pixel = rectification_errors(info, truth.K, D_true, KRUPPA_IMAGE_SIZE, radius)
             corrections.append(correction)
+            inside.append(tracked)
             rectified.append(pixel)
         n = len(errors)
         label = f'{k1:+.2f}, {1.1 * k1**2:+.3f}'
         if not n:
-            lines.append(f'| {label} | 0/{trials} ({"; ".join(sorted(set(refusals)))}) | | | | | | | |')
+            lines.append(f'| {label} | 0/{trials} ({"; ".join(sorted(set(refusals)))}) | | | | | | | | |')
         else:
             mean = np.mean(errors, axis=0)
             refused = f' (refused: {"; ".join(sorted(set(refusals)))})' if refusals else ''
             lines.append(f'| {label} | {n}/{trials}{refused} | {mean[0]:.2f} %, {mean[1]:.2f} % | {within}/{n} | '
-                         f'{np.mean(k1_errors):.4f} | {kept}/{n} | {max(corrections):.2f} | {max(rectified):.2f} | '
+                         f'{np.mean(k1_errors):.4f} | {kept}/{n} | {max(corrections):.2f} | {max(inside):.2f} | {max(rectified):.2f} | '
                          f'{np.median(seconds):.1f} |')
         print(lines[-1], flush=True)
     return lines
