@@ -9,7 +9,9 @@ length.
 
 Data that cannot *determine* the intrinsics can still *refute* them, by a likelihood ratio: the
 window is reconstructed from the served K and lens (E = K^T F K of its best pair, PnP,
-triangulation) and bundle-adjusted twice, with the intrinsics held and with them free. Along the
+triangulation) and bundle-adjusted with the intrinsics free (rounds of triangulation and
+adjustment, every track it explains), then on the same points and observations with them held
+at the served values. Along the
 directions a critical motion leaves undetermined the cost is flat, so a served K on the critical
 family costs nothing, while a focal length the window's data exclude does; a Wald test on the free
 fit would not do: along the flat directions it wanders (to fy = 2350 px from 766 on a turntable
