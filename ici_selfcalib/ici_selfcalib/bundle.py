@@ -681,15 +681,35 @@ class LensEvidence:
     fit: BundleFit
     statistic: float  # (pinhole cost - lens cost) / sigma^2 over the lens fit's inliers: chi-square(terms) for a pinhole
     limit: float
+    shift: float = 0.0  # how far the pinhole's intrinsics are from the lens fit's (chi-square(4) for a pinhole)
+    shift_limit: float = math.inf
 
     @property
     def significant(self) -> bool:
-        return self.statistic > self.limit
+        return self.statistic > self.limit or self.shift > self.shift_limit
 
     def describe(self) -> str:
         k = ', '.join(f'k{i + 1} {v:+.4f}' for i, v in enumerate(self.reconstruction.radial))
         verdict = 'kept' if self.significant else 'not needed'
-        return f'with a radial lens tested ({k}: likelihood ratio {self.statistic:.0f}, limit {self.limit:.0f}; {verdict})'
+        return (f'with a radial lens tested ({k}: likelihood ratio {self.statistic:.0f}, limit {self.limit:.0f}; '
+                f'intrinsics shift {self.shift:.0f}, limit {self.shift_limit:.0f}; {verdict})')
+
+
+def intrinsics_shift(lens_fit: BundleFit, pinhole_fit: BundleFit) -> float:
+    """Hausman's test of the pinhole: d^T (C_lens - C_pinhole)^+ d over (fx, fy, u0, v0), d their difference.
+
+    If the lens is a pinhole both fits are consistent, the pinhole's the efficient one, and the
+    difference's covariance is the difference of theirs: chi-square(4). A lens too weak for the
+    likelihood ratio can still pull the pinhole's focal length far (Sec. 7.1, k1 -0.05: a trial at
+    likelihood ratio 12 of 13.8 had the pinhole's fx +7 %, 13 of its stds off); that shows here.
+    The difference's covariance is taken on its positive eigenvalues (the two are estimated, so it
+    need not be exactly semidefinite).
+    """
+    d = lens_fit.intrinsics[:4] - pinhole_fit.intrinsics[:4]
+    values, vectors = np.linalg.eigh(lens_fit.covariance[:4, :4] - pinhole_fit.covariance[:4, :4])
+    keep = values > 1e-9 * max(float(values.max(initial=0.0)), 1e-300)
+    projected = vectors[:, keep].T @ d
+    return float(np.sum(projected**2 / values[keep]))
 
 
 def _from_undistorted_tracks(lens: Reconstruction, tracks, image_size: tuple[int, int]):
@@ -764,4 +784,5 @@ def lens_evidence(result, reconstruction: Reconstruction, tracks, terms: int = 2
     pinhole_fit = bundle_adjust(pinhole, tracks)
     mask = lens_fit.inliers
     statistic = float(np.sum(pinhole_fit.residuals[mask] ** 2) - lens_fit.inlier_cost) / lens_fit.sigma_px**2
-    return LensEvidence(lens, lens_fit, statistic, chi_square_quantile(1.0 - LENS_SIGNIFICANCE, terms))
+    return LensEvidence(lens, lens_fit, statistic, chi_square_quantile(1.0 - LENS_SIGNIFICANCE, terms),
+                        intrinsics_shift(lens_fit, pinhole_fit), chi_square_quantile(1.0 - LENS_SIGNIFICANCE, 4))

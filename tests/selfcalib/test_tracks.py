@@ -314,16 +314,19 @@ def test_held_intrinsics_stay_put_and_cost_more_than_free_ones() -> None:
     assert gain > 18.5 and abs(free.K[0, 0] / long_K[0, 0] - 1) > 0.02
 
 
-def test_a_strong_lens_is_estimated_not_taken_for_a_zoom() -> None:
-    """Sec. 7.1 through plumb_bob k1 -0.3, k2 +0.099 at 0.5 px (the trial that, from the raw tracks' start,
-    settled at fx +22 % and was refused as a zoom): the radial terms are kept, the focal lengths lie within
-    4 of their own std of the truth (measured: fx 839.2, fy 775.9 for 840, 770) and k1 within 0.02 (-0.294)."""
+@pytest.mark.parametrize(('k1', 'seed'), [(-0.3, 7), (-0.05, 5007)])
+def test_a_lens_is_estimated_not_taken_for_a_zoom_nor_absorbed_into_the_focal_length(k1, seed) -> None:
+    """Sec. 7.1 through plumb_bob (k1, 1.1 k1^2) at 0.5 px, two trials that went wrong: k1 -0.3, from the raw
+    tracks' start, settled at fx +22 % and was refused as a zoom; k1 -0.05 passed the likelihood ratio (12 of
+    13.8) and the pinhole's fx +7 % was served 13 of its stds off. Now the radial terms are kept (restart from
+    undistorted tracks; the intrinsics' shift test), the focal lengths lie within 4 of their own std of the
+    truth (measured 0.1-0.9) and so does k1."""
     from ici_geometry import Distortion
     from ici_geometry.scene import KRUPPA_INTRINSICS, kruppa_sequence
 
-    sequence = kruppa_sequence(seed=7, noise_px=0.5, lens=Distortion('plumb_bob', (-0.3, 0.099)))
+    sequence = kruppa_sequence(seed=seed, noise_px=0.5, lens=Distortion('plumb_bob', (k1, 1.1 * k1**2)))
     calibration = calibrate_from_tracks(as_tracks([f.pixels for f in sequence.frames]), IMAGE_SIZE)
     assert calibration.distortion is not None
     assert abs(calibration.fx - KRUPPA_INTRINSICS.fx) < 4 * calibration.std['fx']
     assert abs(calibration.fy - KRUPPA_INTRINSICS.fy) < 4 * calibration.std['fy']
-    assert calibration.distortion.coefficients[0] == pytest.approx(-0.3, abs=0.02)
+    assert abs(calibration.distortion.coefficients[0] - k1) < 4 * calibration.std['k1']
