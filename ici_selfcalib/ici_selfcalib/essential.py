@@ -44,16 +44,20 @@ def triangulate_views(
 
     ``projections`` (V, 3, 4), ``points`` (n, V, 2) in the projections' image
     coordinates, ``seen`` (n, V) which views observe each point: an unseen view
-    contributes zero rows, which leave the null vector unchanged.
+    contributes zero rows, which leave the null vector unchanged (whatever its pixel holds: NaN
+    for a pixel a lens could not undistort). A point with a non-finite row left is NaN.
     """
     P = np.asarray(projections, float)
     x = np.asarray(points, float)
-    rows = np.concatenate([x[:, :, :1] * P[None, :, 2] - P[None, :, 0],
-                           x[:, :, 1:2] * P[None, :, 2] - P[None, :, 1]], axis=1)  # (n, 2V, 4)
+    with np.errstate(invalid='ignore'):
+        rows = np.concatenate([x[:, :, :1] * P[None, :, 2] - P[None, :, 0],
+                               x[:, :, 1:2] * P[None, :, 2] - P[None, :, 1]], axis=1)  # (n, 2V, 4)
     if seen is not None:
-        rows = rows * np.concatenate([seen, seen], axis=1)[:, :, None]
-    _, _, vt = np.linalg.svd(rows)
-    X = vt[:, -1, :]
+        rows = np.where(np.concatenate([seen, seen], axis=1)[:, :, None], rows, 0.0)
+    X = np.full((len(rows), 4), np.nan)
+    finite = np.isfinite(rows).all(axis=(1, 2))
+    if finite.any():
+        X[finite] = np.linalg.svd(rows[finite])[2][:, -1, :]
     with np.errstate(divide='ignore', invalid='ignore'):
         return X[:, :3] / X[:, 3:4]
 

@@ -290,3 +290,23 @@ def test_eight_point_memory_is_linear_in_the_points() -> None:
     assert np.allclose(estimate, F, atol=1e-6)  # unnormalised pixels: conditioning costs a few digits
     few = eight_point(h1[:8], h2[:8])
     assert np.max(np.abs(np.einsum('ni,ij,nj->n', h2[:8], few, h1[:8]))) < 1e-6 * np.linalg.norm(few) * 640**2
+
+
+def test_triangulation_ignores_what_unseen_views_hold_and_refuses_non_finite_rows() -> None:
+    """An unseen view's pixel may be NaN (a lens that could not undistort it): the point comes from the
+    views that see it (exactly, noise-free: to 1e-9 of its scale); a point whose seen rows are not finite is
+    NaN, not a LinAlgError (seen as 4 internal errors in 10 demos on synthetic_zoom_lens)."""
+    from ici_selfcalib.essential import triangulate_views
+
+    K = np.array([[800.0, 0, 320], [0, 800, 240], [0, 0, 1]])
+    cameras = [np.hstack([np.eye(3), np.zeros((3, 1))]), np.hstack([np.eye(3), [[-1.0], [0], [0]]]),
+               np.hstack([np.eye(3), [[0.0], [-1], [0]]])]
+    P = np.array([K @ c for c in cameras])
+    X = np.array([[0.3, -0.2, 6.0], [-0.5, 0.4, 8.0]])
+    pixels = np.stack([(P[v] @ np.append(x, 1.0))[:2] / (P[v] @ np.append(x, 1.0))[2] for x in X for v in range(3)]).reshape(2, 3, 2)
+    pixels[0, 2] = np.nan  # point 0 is not seen by view 2
+    seen = np.array([[True, True, False], [True, True, True]])
+    np.testing.assert_allclose(triangulate_views(P, pixels, seen), X, atol=1e-9 * 8.0)
+    pixels[1, 0] = np.nan  # a seen view with a non-finite pixel
+    result = triangulate_views(P, pixels, seen)
+    assert np.all(np.isfinite(result[0])) and np.all(np.isnan(result[1]))
