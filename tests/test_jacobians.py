@@ -17,22 +17,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from finite_differences import numeric
 from localizer_problems import random_problem
 
 from ici_localizer.intrinsics import OPTIONS, intrinsics_model
 from ici_localizer.invariants import InvariantSystem
 from ici_localizer.motion import motion_model
 from ici_localizer.residuals import invariant_residuals, reprojection_residuals
-
-
-def numeric(f, dim: int, step: float) -> np.ndarray:
-    """d f / d delta at delta = 0 by central differences, one column per coordinate."""
-    columns = []
-    for k in range(dim):
-        e = np.zeros(dim)
-        e[k] = step
-        columns.append((np.asarray(f(e)) - np.asarray(f(-e))) / (2 * step))
-    return np.stack(columns, axis=-1)
 
 
 def close(analytic: np.ndarray, numerical: np.ndarray, rtol: float = 1e-6) -> bool:

@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 import pytest
+from finite_differences import numeric
 
 from ici_geometry import Camera, CameraKnowledge, Distortion, Intrinsics
 from ici_geometry.errors import InvalidInput
@@ -73,16 +74,10 @@ def test_distortion_jacobians_match_finite_differences(model: str) -> None:
     xy = points_in_view(np.random.default_rng(2), 20)
     xy = xy[:, :2] / xy[:, 2:]
     _, d_xy, d_k = lens.jacobians(xy)
-    for axis in range(2):
-        delta = np.zeros(2)
-        delta[axis] = step
-        numeric = (lens.distort(xy + delta) - lens.distort(xy - delta)) / (2 * step)
-        np.testing.assert_allclose(d_xy[:, :, axis], numeric, rtol=1e-6, atol=1e-8)
-    for index, name in enumerate(lens.names):
-        value = lens.get(name)
-        plus, minus = lens.with_values(**{name: value + step}), lens.with_values(**{name: value - step})
-        numeric = (plus.distort(xy) - minus.distort(xy)) / (2 * step)
-        np.testing.assert_allclose(d_k[:, :, index], numeric, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(d_xy, numeric(lambda e: lens.distort(xy + e), 2, step), rtol=1e-6, atol=1e-8)
+    values = np.array([lens.get(name) for name in lens.names])
+    moved = numeric(lambda e: lens.with_values(**dict(zip(lens.names, values + e))).distort(xy), len(values), step)
+    np.testing.assert_allclose(d_k, moved, rtol=1e-6, atol=1e-8)
 
 
 @pytest.mark.parametrize('model', sorted(LENSES))
@@ -90,17 +85,9 @@ def test_camera_projection_jacobians_match_finite_differences(model: str) -> Non
     camera, step = Camera(K, LENSES[model]), 1e-6
     X = points_in_view(np.random.default_rng(3), 20)
     _, d_point, d_parameters = camera.projection(X)
-    for axis in range(3):
-        delta = np.zeros(3)
-        delta[axis] = step
-        numeric = (camera.project(X + delta) - camera.project(X - delta)) / (2 * step)
-        np.testing.assert_allclose(d_point[:, :, axis], numeric, rtol=1e-6, atol=1e-6)
-    for index in range(len(camera.parameter_names)):
-        delta = np.zeros(len(camera.parameter_names))
-        delta[index] = step
-        numeric = (camera.with_parameters(camera.parameters + delta).project(X)
-                   - camera.with_parameters(camera.parameters - delta).project(X)) / (2 * step)
-        np.testing.assert_allclose(d_parameters[:, :, index], numeric, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(d_point, numeric(lambda e: camera.project(X + e), 3, step), rtol=1e-6, atol=1e-6)
+    moved = numeric(lambda e: camera.with_parameters(camera.parameters + e).project(X), len(camera.parameter_names), step)
+    np.testing.assert_allclose(d_parameters, moved, rtol=1e-6, atol=1e-6)
 
 
 def test_an_equidistant_point_on_the_axis_is_regular() -> None:
