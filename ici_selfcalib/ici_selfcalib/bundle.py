@@ -567,6 +567,14 @@ def focal_variation(reconstruction: Reconstruction, tracks) -> FocalVariation:
                           chi_square_quantile(1.0 - CONSTANCY_SIGNIFICANCE, len(scales) - 1), fit.sigma_px)
 
 
+def start_K(calibration: Calibration, skew: bool) -> NDArray[np.float64]:  # noqa: N802
+    """A Kruppa calibration's K as a bundle adjustment's start: its skew zeroed unless the skew is estimated."""
+    K = calibration.K.copy()
+    if not skew:
+        K[0, 1] = 0.0
+    return K
+
+
 def refine_calibration(
     result, tracks: Sequence[Mapping[int, tuple[float, float]]], image_size: tuple[int, int], *, skew: bool = False,
     max_focal_variation: float | None = MAX_FOCAL_VARIATION, radial: int = 2,
@@ -599,9 +607,7 @@ def refine_calibration(
     focal lengths scaled by ``FOCAL_RETRIES``.
     """
     noise = float(np.median([p.estimate.sigma_px for p in result.pairs if p.estimate is not None and not p.reason]))
-    kruppa_K = result.calibration.K.copy()
-    if not skew:
-        kruppa_K[0, 1] = 0.0
+    kruppa_K = start_K(result.calibration, skew)
     centred_K = kruppa_K.copy()
     centred_K[:2, 2] = ImageFrame.for_image(image_size).center
     starts = [kruppa_K]
@@ -731,8 +737,8 @@ def _from_undistorted_tracks(lens: Reconstruction, tracks, image_size: tuple[int
         undistorted.append({k: (float(u), float(v)) for k, (u, v), ok in zip(ids, pixels, valid) if ok})
     try:
         kruppa = calibrate_tracks(undistorted, image_size)
-        start = initial_reconstruction(kruppa.pairs, tracks, kruppa.calibration.K * _ZERO_SKEW if not lens.skew
-                                       else kruppa.calibration.K, lens.skew, lens.radial.copy())
+        start = initial_reconstruction(kruppa.pairs, tracks, start_K(kruppa.calibration, lens.skew), lens.skew,
+                                       lens.radial.copy())
         if len(start.cameras) < 2 or len(start.points) < MIN_POINTS:
             return None
         return adjust_rounds(start, tracks)
@@ -741,7 +747,6 @@ def _from_undistorted_tracks(lens: Reconstruction, tracks, image_size: tuple[int
 
 
 UNDISTORTED_RESTART_PX = 2.0  # a lens moving the image corner less than this gets no restart from undistorted tracks
-_ZERO_SKEW = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]])
 
 
 def lens_evidence(result, reconstruction: Reconstruction, tracks, terms: int = 2,
@@ -754,7 +759,10 @@ def lens_evidence(result, reconstruction: Reconstruction, tracks, terms: int = 2
     stage's, whose pairs start them), keeping the fit of smallest median residual; then the pinhole is adjusted again on exactly those points and observations. The
     cost it gains over the lens fit's inliers, in units of the lens fit's own noise variance (the
     larger model's, as in a nested F-test), is chi-square with a degree per term if the lens is an
-    ideal pinhole: beyond its 1 - LENS_SIGNIFICANCE quantile the terms are kept.
+    ideal pinhole: beyond its 1 - LENS_SIGNIFICANCE quantile the terms are kept, and also when the
+    pinhole's intrinsics lie beyond the lens fit's (:func:`intrinsics_shift`). With ``image_size``, a
+    lens that bends the image corner visibly is fitted once more from the tracks it undistorts
+    (:func:`_from_undistorted_tracks`).
     """
     starts = [reconstruction.copy()]
     for scale in LENS_FOCAL_STARTS:  # fresh reconstructions: the pinhole's points and poses can hold the lens fit
