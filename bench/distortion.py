@@ -18,9 +18,14 @@
    pose's d^2 is taken against the sum of its covariance and the reference's). Per view: ici with the
    focal length and k1, k2 estimated
    (the principal point assumed at the image centre: held exact, or held with a std of 2 % of the width,
-   which the covariance then carries), ici with the D and K that ``cv2.calibrateCamera`` gives from the
-   *other* 12 views held (exact, or with the stds ``cv2.calibrateCameraExtended`` reports), and OpenCV
-   ``solvePnP`` with that K and D and with that K alone.
+   which the covariance then carries); ici with the K that ``cv2.calibrateCamera`` gives from the
+   *other* 12 views held and k1, k2 estimated (the distortion per frame); ici with that K and D held
+   and the focal length free (exact, or with the stds ``cv2.calibrateCameraExtended`` reports) or
+   nothing free; and OpenCV ``solvePnP`` with that K and D and with that K alone. Each row's bound is
+   the Cramer-Rao bound of its knowledge (``rotation_bound_deg``): a plane seen in one view
+   determines the focal length only through its tilt, and the principal point not at all, so what
+   a method may leave free sets how close to OpenCV it can come. The reference poses are fitted to
+   the same corners, so an error against them can fall below the bound (OpenCV's does).
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ import math
 import platform
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -154,6 +160,54 @@ def centre_covariance(rvec, tvec, std, samples: int = 2000) -> np.ndarray:
     return np.cov(np.array(centres).T)
 
 
+def rotation_bound_deg(board, rvec, tvec, K, D, sigma_px: float, free: tuple[str, ...],
+                       prior_std: dict[str, float] | None = None, samples: int = 4000) -> float:
+    """The median rotation error an efficient estimator would have on this view (the Cramer-Rao bound).
+
+    The view is projected through the reference camera (K, D) at its reference pose; the parameters
+    are the rotation (a left perturbation, so the error angle is the perturbation's norm), the
+    translation, and those of fx fy cx cy k1 k2 p1 p2 k3 named in ``free`` ('f': fx and fy scaled
+    together); ``prior_std`` adds a Gaussian prior on some of them (what a std of a held value says).
+    The rotation block of the inverse information, sampled, gives the median angle.
+    """
+    import cv2
+
+    from ici_geometry.rotations import rotation_from_rotvec
+
+    names = ('fx', 'fy', 'cx', 'cy', 'k1', 'k2', 'p1', 'p2', 'k3')
+    R0 = cv2.Rodrigues(np.ravel(rvec))[0]
+    base = np.concatenate([np.zeros(3), np.ravel(tvec), [K[0, 0], K[1, 1], K[0, 2], K[1, 2]], np.ravel(D)[:5]])
+
+    def project(theta):
+        Kt = np.array([[theta[6], 0, theta[8]], [0, theta[7], theta[9]], [0, 0, 1]])
+        r = cv2.Rodrigues(rotation_from_rotvec(theta[:3]) @ R0)[0]
+        return cv2.projectPoints(board, r, theta[3:6], Kt, theta[10:])[0].ravel()
+
+    steps = np.concatenate([np.full(3, 1e-6), np.full(3, 1e-6 * np.linalg.norm(tvec)), np.full(4, 1e-3), np.full(5, 1e-6)])
+    J = np.empty((2 * len(board), base.size))
+    for j, h in enumerate(steps):
+        e = np.zeros_like(base)
+        e[j] = h
+        J[:, j] = (project(base + e) - project(base - e)) / (2 * h)
+    columns = [J[:, :6]]
+    prior_std = prior_std or {}
+    for name in free:
+        columns.append((J[:, 6] * base[6] + J[:, 7] * base[7])[:, None] if name == 'f' else J[:, [6 + names.index(name)]])
+    held_with_std = [n for n in prior_std if n not in free]
+    for name in held_with_std:  # a held value with a std is, for the bound, a free one with that prior
+        columns.append(J[:, [6 + names.index(name)]])
+    A = np.hstack(columns)
+    information = A.T @ A / sigma_px ** 2
+    for k, name in enumerate(held_with_std):
+        information[6 + len(free) + k, 6 + len(free) + k] += 1.0 / prior_std[name] ** 2
+    for k, name in enumerate(free):
+        if name in prior_std:
+            information[6 + k, 6 + k] += 1.0 / prior_std[name] ** 2
+    C = np.linalg.inv(information)[:3, :3]
+    draws = np.random.default_rng(0).multivariate_normal(np.zeros(3), C, size=samples)
+    return math.degrees(float(np.median(np.linalg.norm(draws, axis=1))))
+
+
 def real(out_lines: list[str]) -> list[str]:
     import cv2
 
@@ -166,8 +220,11 @@ def real(out_lines: list[str]) -> list[str]:
     rms, K, D, rvecs, tvecs, _, extrinsic_std, _ = cv2.calibrateCameraExtended(objects, images, size, None, None)
     reference = [cv2.Rodrigues(r)[0] for r in rvecs]
     reference_cov = [centre_covariance(rvecs[k], tvecs[k], extrinsic_std.ravel()[6 * k:6 * k + 6]) for k in range(len(views))]
-    names = ('ici f k1 k2, centre held exact', 'ici f k1 k2, centre +- 2 %', 'ici, K D of the other views held exact',
-             'ici, K D of the other views +- their std', 'OpenCV K D', 'OpenCV K only')
+    names = ('ici f k1 k2, centre held exact', 'ici f k1 k2, centre +- 2 %', 'ici k1 k2, K of the other views held',
+             'ici f, K D of the other views held exact', 'ici f, K D of the other views +- their std',
+             'ici, K D of the other views held', 'OpenCV K D', 'OpenCV K only')
+    sigma_px = rms / math.sqrt(2.0)  # calibrateCamera's RMS is per corner (both coordinates)
+    bounds = {name: [] for name in names}
     errors = {name: [] for name in names}
     # (all methods but ici's first two are given the other views' calibration, leave-one-out)
     covered = {name: [] for name in errors}
@@ -184,9 +241,22 @@ def real(out_lines: list[str]) -> list[str]:
             ('ici f k1 k2, centre held exact', CameraKnowledge(start, frozenset({'f', 'k1', 'k2'}))),
             ('ici f k1 k2, centre +- 2 %', CameraKnowledge(start, frozenset({'f', 'k1', 'k2'}),
                                                            known_std={'u0': centre_std, 'v0': centre_std})),
-            ('ici, K D of the other views held exact', CameraKnowledge(held, frozenset({'f'}))),
-            ('ici, K D of the other views +- their std', CameraKnowledge(held, frozenset({'f'}), known_std=held_std)),
+            ('ici k1 k2, K of the other views held', CameraKnowledge(replace(held, distortion=Distortion.none()),
+                                                                      frozenset({'k1', 'k2'}))),
+            ('ici f, K D of the other views held exact', CameraKnowledge(held, frozenset({'f'}))),
+            ('ici f, K D of the other views +- their std', CameraKnowledge(held, frozenset({'f'}), known_std=held_std)),
+            ('ici, K D of the other views held', CameraKnowledge(held, frozenset())),
         )
+        # what each method's knowledge allows at best (the truth's K and D, its free parameters; priors as stds)
+        opencv_std = {('cx' if n == 'u0' else 'cy' if n == 'v0' else n): v for n, v in held_std.items()}
+        for name, free, prior in (
+                ('ici f k1 k2, centre held exact', ('f', 'k1', 'k2'), None),
+                ('ici f k1 k2, centre +- 2 %', ('f', 'k1', 'k2'), {'cx': centre_std, 'cy': centre_std}),
+                ('ici k1 k2, K of the other views held', ('k1', 'k2'), None),
+                ('ici f, K D of the other views held exact', ('f',), None),
+                ('ici f, K D of the other views +- their std', ('f',), opencv_std),
+                ('ici, K D of the other views held', (), None), ('OpenCV K D', (), None), ('OpenCV K only', (), None)):
+            bounds[name].append(rotation_bound_deg(board, rvecs[index], tvecs[index], K, D, sigma_px, free, prior))
         for name, knowledge in knowledges:
             try:
                 estimate = estimate_pose(board, corners, camera=knowledge)
@@ -202,11 +272,19 @@ def real(out_lines: list[str]) -> list[str]:
             errors[name].append(rotation_error_deg(cv2.Rodrigues(rvec)[0], reference[index]))
     lines = [f'Reference: cv2.calibrateCamera on all {len(views)} views: fx {K[0, 0]:.2f}, fy {K[1, 1]:.2f}, '
              f'cx {K[0, 2]:.2f}, cy {K[1, 2]:.2f}, D {np.round(D.ravel(), 4).tolist()}, RMS {rms:.2f} px.', '',
-             '| method | views posed | rotation error median (deg) | max | centre d^2 beyond 16.3 |', '|---|---|---|---|---|']
+             f'The bound: the median rotation error an efficient estimator with that knowledge would have (the '
+             f'Cramer-Rao bound at the reference camera and pose, {sigma_px:.2f} px per coordinate; a held value '
+             'with a std enters as a prior), the median over the views. A fitted value held exactly (the centre '
+             'at the image centre, the other views\' K) adds its bias, which no bound shows.', '',
+             '| method | views posed | rotation error median (deg) | max | x OpenCV K D | bound (deg) | x bound '
+             '| centre d^2 beyond 16.3 |', '|---|---|---|---|---|---|---|---|']
+    reference_median = float(np.median(errors['OpenCV K D']))
     for name, values in errors.items():
         values = np.array(values)
         beyond = f'{int(np.sum(np.array(covered[name]) > LIMIT))} of {len(covered[name])}' if covered[name] else 'n/a'
-        lines.append(f'| {name} | {len(values)}/{len(views)} | {np.median(values):.3f} | {values.max():.3f} | {beyond} |')
+        bound = float(np.median(bounds[name]))
+        lines.append(f'| {name} | {len(values)}/{len(views)} | {np.median(values):.3f} | {values.max():.3f} | '
+                     f'{np.median(values) / reference_median:.1f} | {bound:.3f} | {np.median(values) / bound:.1f} | {beyond} |')
         print(lines[-1], flush=True)
     return lines
 

@@ -15,7 +15,11 @@ error; how often the lens was kept; and the CameraInfo check: the calibration go
 over the image, against the true K and D. The lens correction (each pixel's displacement by the
 undistortion, with P = its own K) differing from the true one (max px; the target: 0.5), over the
 whole image and within the radius the tracks reach (beyond it the lens is extrapolated), and the
-rectified pixel itself (P = the true K for both: the K error included).
+rectified pixel itself (P = the true K for both: the K error included). And what the calibration
+says of its own correction: its covariance of (fx, fy, u0, v0, k1, k2) propagated to first order
+(``correction_sigmas``) gives each grid point's predicted std (the largest over the image is
+reported) and the worst ratio of a point's error to it within the tracked radius (sqrt of d^2 with
+two degrees of freedom: beyond 3.7, the 0.1 % limit, the calibration would be confidently wrong).
 """
 
 from __future__ import annotations
@@ -61,6 +65,41 @@ def rectification_errors(info, K_true: np.ndarray, D_true: np.ndarray, size,  # 
     return float(difference.max()), float(difference[inside].max(initial=0.0)), float(rectified)
 
 
+def correction_sigmas(c, K_true: np.ndarray, D_true: np.ndarray, size,  # noqa: N803
+                      tracked_radius: float = np.inf) -> tuple[float, float]:
+    """(the largest predicted std of the lens correction over the image, px; the worst ratio of the
+    correction's error to its predicted std within ``tracked_radius``): the calibration's covariance
+    of (fx, fy, u0, v0, k1, k2) propagated to first order through the correction (central differences)."""
+    import cv2
+
+    names = c.covariance_names
+    if c.covariance is None or 'k1' not in names:
+        return 0.0, 0.0
+    points = grid(size).reshape(-1, 1, 2)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+
+    def correction(values: dict) -> np.ndarray:
+        K = np.array([[values['fx'], values.get('skew', 0.0), values['u0']], [0, values['fy'], values['v0']], [0, 0, 1.0]])
+        D = np.array([values['k1'], values['k2'], 0.0, 0.0, 0.0])
+        return (cv2.undistortPoints(points, K, D, R=np.eye(3), P=K, criteria=criteria).reshape(-1, 2)
+                - points.reshape(-1, 2)).ravel()
+
+    values = {'fx': c.fx, 'fy': c.fy, 'u0': c.u0, 'v0': c.v0, 'skew': c.K[0, 1], 'k1': c.distortion.coefficients[0],
+              'k2': c.distortion.coefficients[1]}
+    J = np.empty((points.size, len(names)))
+    for j, name in enumerate(names):
+        h = 1e-3 if name in ('fx', 'fy', 'u0', 'v0', 'skew') else 1e-6
+        J[:, j] = (correction({**values, name: values[name] + h}) - correction({**values, name: values[name] - h})) / (2 * h)
+    truth = (cv2.undistortPoints(points, K_true, D_true, R=np.eye(3), P=K_true, criteria=criteria).reshape(-1, 2)
+             - points.reshape(-1, 2))
+    error = correction(values).reshape(-1, 2) - truth
+    covariance = np.einsum('pij,jk,plk->pil', J.reshape(-1, 2, len(names)), c.covariance, J.reshape(-1, 2, len(names)))
+    sigma = np.sqrt(np.maximum(np.trace(covariance, axis1=1, axis2=2), 0.0))
+    d2 = np.einsum('pi,pij,pj->p', error, np.linalg.inv(covariance + 1e-12 * np.eye(2)), error)
+    inside = np.linalg.norm(points.reshape(-1, 2) - K_true[:2, 2], axis=1) <= tracked_radius
+    return float(sigma.max()), float(np.sqrt(d2[inside].max(initial=0.0)))
+
+
 def run(trials: int) -> list[str]:
     from ici_geometry import Distortion, Intrinsics
     from ici_geometry.scene import KRUPPA_IMAGE_SIZE, KRUPPA_INTRINSICS, kruppa_sequence
@@ -71,12 +110,14 @@ def run(trials: int) -> list[str]:
     truth = KRUPPA_INTRINSICS
     lines = ['| k1, k2 | calibrated | fx, fy mean abs error | both within 2 std | k1 error (mean abs) | lens kept | '
              'lens correction vs truth, max px over the image (worst trial) | the same within the tracked radius | '
-             'rectified pixel vs truth, max px | s per trial |',
-             '|---|---|---|---|---|---|---|---|---|---|']
+             'rectified pixel vs truth, max px | predicted std of the correction, max px | '
+             'error / predicted std, worst point within the tracked radius | s per trial |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|']
     for k1 in LENSES:
         lens = Distortion('plumb_bob', (k1, 1.1 * k1**2)) if k1 else None
         D_true = np.array([k1, 1.1 * k1**2, 0.0, 0.0, 0.0])
         errors, within, k1_errors, kept, corrections, inside, rectified, refusals, seconds = [], 0, [], 0, [], [], [], [], []
+        sigmas, ratios = [], []
         for trial in range(trials):
             sequence = kruppa_sequence(seed=1000 * trial + 7, noise_px=SIGMA_PX, lens=lens)
             tracks = [{int(i): (float(u), float(v)) for i, (u, v) in zip(f.ids, f.pixels)} for f in sequence.frames]
@@ -96,19 +137,22 @@ def run(trials: int) -> list[str]:
             info = camera_info(backend, 0, 'camera', Intrinsics(c.fx, c.fy, c.u0, c.v0), KRUPPA_IMAGE_SIZE, c.distortion)
             radius = max(np.linalg.norm(f.pixels - truth.K[:2, 2], axis=1).max() for f in sequence.frames)
             correction, tracked, pixel = rectification_errors(info, truth.K, D_true, KRUPPA_IMAGE_SIZE, radius)
+            predicted, ratio = correction_sigmas(c, truth.K, D_true, KRUPPA_IMAGE_SIZE, radius)
+            sigmas.append(predicted)
+            ratios.append(ratio)
             corrections.append(correction)
             inside.append(tracked)
             rectified.append(pixel)
         n = len(errors)
         label = f'{k1:+.2f}, {1.1 * k1**2:+.3f}'
         if not n:
-            lines.append(f'| {label} | 0/{trials} ({"; ".join(sorted(set(refusals)))}) | | | | | | | | |')
+            lines.append(f'| {label} | 0/{trials} ({"; ".join(sorted(set(refusals)))}) | | | | | | | | | | |')
         else:
             mean = np.mean(errors, axis=0)
             refused = f' (refused: {"; ".join(sorted(set(refusals)))})' if refusals else ''
             lines.append(f'| {label} | {n}/{trials}{refused} | {mean[0]:.2f} %, {mean[1]:.2f} % | {within}/{n} | '
                          f'{np.mean(k1_errors):.4f} | {kept}/{n} | {max(corrections):.2f} | {max(inside):.2f} | {max(rectified):.2f} | '
-                         f'{np.median(seconds):.1f} |')
+                         f'{max(sigmas):.2f} | {max(ratios):.1f} | {np.median(seconds):.1f} |')
         print(lines[-1], flush=True)
     return lines
 

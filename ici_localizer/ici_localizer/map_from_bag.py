@@ -15,6 +15,12 @@ Without a known distance the unit is the bootstrap's (its second camera's larges
 held); the learner's distances are then set from the scene: keyframes every 1/14 and a largest
 landmark sigma of 1/70 of the median landmark depth (0.5 m and 0.1 m at 7 m, the node's defaults).
 
+Through a distorting lens, ``--calibration CAMERA.yaml`` (camera_info_manager's format, e.g. what
+``ici_selfcalib`` writes) undistorts every track first: the tracks become those of an ideal pinhole
+with the calibration's K, and the per-frame intrinsics stay unknown. That holds while the lens keeps
+the calibration's focal length (a zoom lens's distortion follows its focal length: map it with each
+segment's own calibration). Without one, tracks a lens bends are refused by the bootstrap's noise test.
+
 Writes the map YAML the node reads (``map_file``; learned landmarks with their covariances) and,
 with ``--trajectory``, a CSV of the posed frames: stamp_ns, the camera centre x, y, z and its
 orientation qx, qy, qz, qw (camera to map), fx, fy, u0, v0. Progress goes to stderr.
@@ -31,13 +37,14 @@ from typing import Any
 
 import numpy as np
 
-from ici_geometry import quaternion_xyzw_from_rotation
+from ici_geometry import Camera, quaternion_xyzw_from_rotation
 from ici_geometry.errors import Degenerate, IciError, InvalidInput
 from ici_localizer.frames import FrameOutcome, LocalizerSettings, localize_frame
 from ici_localizer.learning import LandmarkLearner, LearningOptions, learn_from_frame
 from ici_localizer.pose_and_structure import Reconstruction, pose_and_structure
 from ici_msgs_shim import LandmarkMap, Observations, combined_map, observations_from_cloud, save_landmark_map
 from ici_msgs_shim.bagio import BagError, read_messages
+from ici_msgs_shim.camera_yaml import read_camera
 from ici_msgs_shim.topics import LANDMARKS
 
 DEPTH_PER_KEYFRAME = 14.0  # the node's 0.5 m keyframes at 7 m
@@ -78,6 +85,17 @@ def read_tracks(bag: str | Path) -> list[Observations]:
     if not frames:
         raise InvalidInput(f'{bag}: no {LANDMARKS} frames')
     return frames
+
+
+def undistorted(frames: list[Observations], camera: Camera) -> tuple[list[Observations], int]:
+    """The frames as an ideal pinhole with ``camera``'s K would have seen them, and how many pixels were dropped
+    (outside the lens model's valid radius, or not converging)."""
+    result, dropped = [], 0
+    for frame in frames:
+        pixels, valid = camera.undistort_pixels(frame.pixels)
+        dropped += int(np.count_nonzero(~valid))
+        result.append(Observations(frame.stamp_ns, frame.frame_id, frame.ids[valid], pixels[valid]))
+    return result, dropped
 
 
 def _common(frames: list[Observations], chosen: list[int]) -> set[int]:
@@ -192,6 +210,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--known-distance', nargs=3, metavar=('ID1', 'ID2', 'METRES'),
                         help='two landmarks of the bootstrap and their distance: a metric map')
     parser.add_argument('--trajectory', type=Path, help='CSV of the posed frames')
+    parser.add_argument('--calibration', type=Path, metavar='CAMERA.yaml',
+                        help="the lens's calibration (camera_info_manager YAML): its K and D undistort the tracks first")
     parser.add_argument('--views', type=int, default=10, help='bootstrap frames (Sec. 6.2 needs 10 to be unambiguous)')
     parser.add_argument('--min-common', type=int, default=20, help='landmarks the bootstrap frames must all see')
     parser.add_argument('--pixel-noise-px', type=float, default=1.0, help='the tracks\' noise (std per coordinate)')
@@ -213,6 +233,12 @@ def main(argv: list[str] | None = None) -> int:
             except ValueError:
                 raise InvalidInput(f'--known-distance takes two landmark ids and metres, got {args.known_distance}') from None
         frames = read_tracks(args.bag)
+        if args.calibration is not None:
+            _, camera = read_camera(args.calibration)
+            if not camera.distortion.is_identity:
+                frames, dropped = undistorted(frames, camera)
+                print(f'ici-map-from-bag: undistorted the tracks with {args.calibration} ({camera.distortion.model}); '
+                      f'{dropped} pixels outside its valid radius dropped', file=sys.stderr)
         result = map_from_tracks(frames, views=args.views, min_common=args.min_common, known_distance=known,
                                  sigma_px=args.pixel_noise_px, ransac_threshold_px=args.ransac_threshold_px,
                                  max_relative_sigma=args.max_relative_sigma,

@@ -351,7 +351,8 @@ def pose_and_structure(
     sigma, dof = fit_noise(best, problem, sigma_px)
     if not explained_by_noise(best.cost, dof, sigma_px):
         raise Refuted(f'the best reconstruction leaves {sigma:.2f} px noise, more than sigma_px {sigma_px:g} explains '
-                      f'(chi-square, {dof} dof): these tracks are not views of one rigid scene by zero-skew cameras')
+                      f'(chi-square, {dof} dof): these tracks are not views of one rigid scene by zero-skew pinhole cameras '
+                      '(a distorting lens bends them: undistort them with its calibration first)')
     for other, _ in fits[1:]:
         if other.cost <= best.cost + max(9.0 * sigma**2, 1e-9 * m) and \
                 abs(other.state.k[0, 0] / best.state.k[0, 0] - 1) > AMBIGUITY_FOCAL_GAP:

@@ -657,6 +657,7 @@ def calibration_from_fit(reconstruction: Reconstruction, fit: BundleFit, method:
     stds = {'fx': float(std[0]), 'fy': float(std[1]), 'u0': float(std[2]), 'v0': float(std[3])}
     layout = reconstruction.layout
     stds.update({name: float(std[4 + layout.skew + i]) for i, name in enumerate(('k1', 'k2')[:layout.radial])})
+    names = ('fx', 'fy', 'u0', 'v0') + ('skew',) * layout.skew + ('k1', 'k2')[:layout.radial]
     skew_angle = math.pi / 2
     if layout.skew:
         # K[0, 1] = s = -fx cot(theta) (Sec. 2): theta = atan2(fx, -s), its std by first-order propagation
@@ -669,6 +670,7 @@ def calibration_from_fit(reconstruction: Reconstruction, fit: BundleFit, method:
         fx=fx, fy=fy, u0=u0, v0=v0, skew_angle=skew_angle, K=reconstruction.K.copy(), std=stds,
         residual=fit.sigma_px, pair_weights=np.ones(0), method=method, iterations=fit.iterations, initial=initial,
         distortion=reconstruction.distortion if layout.radial else None, lens_statistic=lens_statistic,
+        covariance=fit.covariance[:len(names), :len(names)].copy(), covariance_names=names,
     )
 
 

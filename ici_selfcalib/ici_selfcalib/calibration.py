@@ -56,6 +56,8 @@ class Calibration:
     initial: Calibration | None = None  # a refinement: the Kruppa calibration it started from
     distortion: Distortion | None = None  # the lens's radial terms when the bundle adjustment kept them (plumb_bob)
     lens_statistic: float = float('nan')  # the likelihood ratio that decided it (bundle.lens_evidence), if tested
+    covariance: NDArray[np.float64] | None = None  # joint covariance of ``covariance_names`` (a bundle adjustment's)
+    covariance_names: tuple[str, ...] = ()  # e.g. ('fx', 'fy', 'u0', 'v0', 'k1', 'k2'); 'skew' is K[0, 1]
 
     @property
     def dropped_pairs(self) -> list[int]:

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ici_geometry import Intrinsics, look_at, project
+from ici_geometry import Camera, Intrinsics, look_at, project
 
 
 @dataclass(frozen=True)
@@ -18,7 +18,8 @@ class StructureScene:
 
 
 def structure_scene(rng: np.random.Generator, n_views: int = 4, n_points: int = 12, sigma: float = 0.0,
-                    arc_deg: float = 60.0, distance: float = 8.0, general: bool = False) -> StructureScene:
+                    arc_deg: float = 60.0, distance: float = 8.0, general: bool = False,
+                    camera: Camera | None = None) -> StructureScene:
     """Points in a 4 m box at the origin; cameras on an arc of ``arc_deg`` at ``distance`` m, looking at it.
 
     ``general``: cameras instead anywhere within 60 deg of the -z axis at 7-11 m, each looking at a
@@ -27,6 +28,7 @@ def structure_scene(rng: np.random.Generator, n_views: int = 4, n_points: int = 
 
     Intrinsics per view as the localizer's benchmark draws them (fx 500-1200, aspect 0.9-1.1, principal
     point within 40 px of the centre of a 640 x 480 image); every point is seen in every view.
+    ``camera``: one camera for every view instead, its lens distortion included.
     """
     world = rng.uniform(-2.0, 2.0, (n_points, 3))
     poses, intrinsics, observations = [], [], []
@@ -45,6 +47,8 @@ def structure_scene(rng: np.random.Generator, n_views: int = 4, n_points: int = 
         K = Intrinsics(fx, fx * rng.uniform(0.9, 1.1), 319.5 + rng.uniform(-40, 40), 239.5 + rng.uniform(-40, 40))
         pixels, depth = project(K.K, R, t, world)
         assert np.all(depth > 0)
+        if camera is not None:
+            K, pixels = camera.intrinsics, camera.project(world @ R.T + t)
         pixels = pixels + rng.normal(0, sigma, pixels.shape) if sigma else pixels
         poses.append((R, t))
         intrinsics.append(K)

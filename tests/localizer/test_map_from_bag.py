@@ -14,17 +14,20 @@ from pathlib import Path
 import numpy as np
 from structure_scenes import structure_scene
 
+from ici_geometry import Camera, Intrinsics
+from ici_geometry.distortion import Distortion
 from ici_geometry.least_squares import chi_square_quantile
 from ici_geometry.scene import SceneFrame
 from ici_localizer.map_from_bag import main
 from ici_msgs_shim import LandmarkMap, load_landmark_map
+from ici_msgs_shim.camera_yaml import write_camera_yaml
 from ici_msgs_shim.recording import write_ici_bag
 
 REPO = Path(__file__).resolve().parents[2]
 
 
-def general_views_bag(path: Path):
-    scene = structure_scene(np.random.default_rng(1), n_views=14, n_points=40, sigma=0.5, general=True)
+def general_views_bag(path: Path, camera: Camera | None = None):
+    scene = structure_scene(np.random.default_rng(1), n_views=14, n_points=40, sigma=0.5, general=True, camera=camera)
     ids = np.arange(40, dtype=np.uint32)
     frames = [SceneFrame(stamp_ns=10**18 + k * 10**8, R=R, t=t, intrinsics=k_true, ids=ids,
                          pixels=np.array([o[i] for i in range(40)]), true_pixels=np.array([o[i] for i in range(40)]))
@@ -50,6 +53,26 @@ def test_metric_map_and_trajectory_from_general_views(tmp_path: Path, capsys) ->
     assert rows[0] == 'stamp_ns,x,y,z,qx,qy,qz,qw,fx,fy,u0,v0' and len(rows) == 15  # every view posed
     first = np.array(rows[1].split(','), dtype=float)
     assert np.linalg.norm(first[1:4]) < 0.01 * distance  # the first camera is the origin (re-localized, so not exactly)
+
+
+def test_tracks_through_a_lens_are_refused_without_its_calibration_and_mapped_with_it(tmp_path: Path, capsys) -> None:
+    # a fixed camera with a webcam's barrel lens (chessboard_right's radial terms): the points move by up
+    # to ~10 px at the edge of the views, 20 times the noise; the pinhole bootstrap cannot explain that
+    lens = Camera(Intrinsics(800.0, 820.0, 330.0, 230.0), Distortion('plumb_bob', (-0.28, 0.10)), (640, 480))
+    scene = general_views_bag(tmp_path / 'views', lens)
+    distance = float(np.linalg.norm(scene.points[3] - scene.points[7]))
+    arguments = [str(tmp_path / 'views'), str(tmp_path / 'map.yaml'), '--known-distance', '3', '7', repr(distance),
+                 '--pixel-noise-px', '0.5', '--quiet']
+    assert main(arguments) == 2
+    assert 'distorting lens' in capsys.readouterr().err
+    assert not (tmp_path / 'map.yaml').exists()
+    write_camera_yaml(tmp_path / 'camera.yaml', 'camera', lens.intrinsics, lens.image_size, lens.distortion)
+    assert main([*arguments, '--calibration', str(tmp_path / 'camera.yaml')]) == 0, capsys.readouterr().err
+    learned = load_landmark_map(tmp_path / 'map.yaml')
+    R1, t1 = scene.poses[0]
+    errors = learned.points - np.array([R1 @ scene.points[int(i)] + t1 for i in learned.ids])
+    d2 = np.einsum('ni,nij,nj->n', errors, np.linalg.inv(learned.covariances), errors)
+    assert len(learned) == 40 and np.max(d2) < chi_square_quantile(1 - 1e-3 / 40, 3), f'worst d2 {np.max(d2):.1f}'
 
 
 def test_a_walk_that_only_pans_is_refused_not_mapped(tmp_path: Path, capsys) -> None:

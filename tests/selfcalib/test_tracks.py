@@ -330,3 +330,8 @@ def test_a_lens_is_estimated_not_taken_for_a_zoom_nor_absorbed_into_the_focal_le
     assert abs(calibration.fx - KRUPPA_INTRINSICS.fx) < 4 * calibration.std['fx']
     assert abs(calibration.fy - KRUPPA_INTRINSICS.fy) < 4 * calibration.std['fy']
     assert abs(calibration.distortion.coefficients[0] - k1) < 4 * calibration.std['k1']
+    # the joint covariance it reports is the one its stds come from (the bench propagates it through the lens)
+    assert calibration.covariance_names == ('fx', 'fy', 'u0', 'v0', 'k1', 'k2')
+    stds = np.array([calibration.std[name] for name in calibration.covariance_names])
+    assert np.allclose(np.sqrt(np.diag(calibration.covariance)), stds, rtol=1e-12)
+    assert np.all(np.linalg.eigvalsh(calibration.covariance) > 0)
