@@ -16,6 +16,10 @@ over, in d^2). Here the pinhole solution is only the start:
   solution of the raw pixels starts a fit of pose, intrinsics and coefficients
   in the raw pixels, :func:`~ici_localizer.residuals.lens_reprojection_residuals`.
 
+A prior in the knowledge (e.g. the focal length a calibration gave, with its covariance) makes the
+fit a MAP fit (:class:`ParameterPrior`): the same fit with the prior's rows added, so the
+published covariance shrinks only as far as the prior and the pixels together allow.
+
 With RANSAC, the pinhole's consensus (which misses the image's outer parts
 under a strong lens) only starts the lens fit: every landmark is classified
 again by the lens model, and the fit repeated until the set holds, as the
@@ -69,20 +73,65 @@ class LensFit:
     pose_covariance_unit: NDArray[np.float64]  # (p, p) for sigma = 1, the other parameters marginalised
 
 
+INTRINSICS_PARAMETERS = {'fx fy u0 v0': ('fx', 'fy', 'u0', 'v0'), 'f u0 v0': ('f', 'u0', 'v0'), 'f': ('f',), 'none': ()}
+
+
+@dataclass(frozen=True)
+class ParameterPrior:
+    """A Gaussian prior on some of a lens fit's free parameters, as residuals in pixel units.
+
+    ``columns``: their positions among the fit's free parameters (after the pose's); ``mean``; and
+    ``whitening`` W with W^T W = covariance^-1. The fit's pixel residuals are unweighted, so the prior's
+    rows are sigma W (x - mean), sigma the pixel noise: the cost over sigma^2 is then the negative log
+    posterior, and sigma^2 (J^T J)^-1 its covariance (a MAP fit).
+    """
+
+    columns: tuple[int, ...]
+    mean: NDArray[np.float64]
+    whitening: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, knowledge: CameraKnowledge, intrinsics: IntrinsicsModel) -> ParameterPrior | None:
+        """The knowledge's prior in the fit's order (intrinsics model's parameters, then the free coefficients)."""
+        if knowledge.prior is None:
+            return None
+        names, mean, covariance = knowledge.prior
+        order = INTRINSICS_PARAMETERS[intrinsics.name] + knowledge.free_distortion
+        missing = [name for name in names if name not in order]
+        if missing:  # e.g. a prior on fx while the fit estimates f
+            raise InvalidInput(f'a prior on {missing}: this fit estimates {list(order)}')
+        try:
+            whitening = np.linalg.cholesky(np.linalg.inv(covariance)).T
+        except np.linalg.LinAlgError:
+            raise InvalidInput('a prior needs a positive-definite covariance') from None
+        return cls(tuple(order.index(name) for name in names), mean, whitening)
+
+    def residuals(self, free_values: NDArray[np.float64], sigma: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(rows, their Jacobian over the free parameters)."""
+        jacobian = np.zeros((len(self.columns), len(free_values)))
+        jacobian[:, list(self.columns)] = sigma * self.whitening
+        return sigma * self.whitening @ (free_values[list(self.columns)] - self.mean), jacobian
+
+
 def fit_lens(model: MotionModel, intrinsics: IntrinsicsModel, distortion: Distortion, free: tuple[int, ...],
-             start: CameraState, k0: Intrinsics, world: NDArray[np.float64], pixels: NDArray[np.float64]) -> LensFit:
-    """Maximum likelihood pose (and free intrinsics and coefficients) in the raw pixels."""
+             start: CameraState, k0: Intrinsics, world: NDArray[np.float64], pixels: NDArray[np.float64],
+             prior: ParameterPrior | None = None, sigma_px: float = 1.0) -> LensFit:
+    """Maximum likelihood pose (and free intrinsics and coefficients) in the raw pixels; MAP under ``prior``."""
     p, m = model.dof, intrinsics.count
 
     def retract(state, delta):
         camera, k, d = state
         return model.retract(camera, delta[:p]), k + delta[p:p + m], d + delta[p + m:]
 
+    def residuals(state):
+        evaluated = lens_reprojection_residuals(model, intrinsics, distortion, free, state, world, pixels)
+        if evaluated is None or prior is None:
+            return evaluated
+        rows, jacobian = prior.residuals(np.concatenate([state[1], state[2]]), sigma_px)
+        return np.concatenate([evaluated[0], rows]), np.vstack([evaluated[1], np.hstack([np.zeros((len(rows), p)), jacobian])])
+
     d0 = np.array([distortion.coefficients[i] for i in free])
-    fit = levenberg_marquardt(
-        lambda s: lens_reprojection_residuals(model, intrinsics, distortion, free, s, world, pixels),
-        retract, (start, intrinsics.initial(k0), d0),
-    )
+    fit = levenberg_marquardt(residuals, retract, (start, intrinsics.initial(k0), d0))
     camera, k, d = fit.state
     values = list(distortion.coefficients)
     for index, value in zip(free, d):
@@ -138,6 +187,7 @@ def estimate_pose_with_lens(world: NDArray[np.float64], pixels: NDArray[np.float
                                   arguments.get('known_intrinsics'))
     distortion = knowledge.camera.distortion
     free = tuple(distortion.names.index(name) for name in knowledge.free_distortion)
+    parameter_prior = ParameterPrior.of(knowledge, intrinsics)
     pinhole_options = dict(motion=motion, planar_height=planar_height, ransac=ransac, rng=rng, prior=prior,
                            prior_sigma_px=prior_sigma_px, min_inlier_ratio=min_inlier_ratio, compiled=compiled)
 
@@ -163,7 +213,8 @@ def estimate_pose_with_lens(world: NDArray[np.float64], pixels: NDArray[np.float
 
     state = model.state_from_pose(start.R, start.t)
     chosen = start.inliers.copy()
-    refined = fit_lens(model, intrinsics, lens, free, state, start.intrinsics, world[chosen], image[chosen])
+    refined = fit_lens(model, intrinsics, lens, free, state, start.intrinsics, world[chosen], image[chosen],
+                       parameter_prior, prior_sigma_px)
     if ransac is not None:  # classify every landmark by the lens, refit until the set holds
         for factor in LOCAL_ROUNDS:
             errors = lens_errors(refined.camera, Camera(refined.intrinsics, refined.distortion), world, image)
@@ -176,7 +227,7 @@ def estimate_pose_with_lens(world: NDArray[np.float64], pixels: NDArray[np.float
                 continue
             chosen = again
             refined = fit_lens(model, intrinsics, refined.distortion, free, refined.camera, refined.intrinsics,
-                               world[chosen], image[chosen])
+                               world[chosen], image[chosen], parameter_prior, prior_sigma_px)
     camera = Camera(refined.intrinsics, refined.distortion)
     if not np.all(np.isfinite(lens_errors(refined.camera, camera, world[chosen], image[chosen]))):
         raise NoSolution(f'the fitted lens ({refined.distortion.model} {refined.distortion.coefficients}) folds back '

@@ -445,6 +445,8 @@ def estimate_pose(
             ``unknown_intrinsics``, ``principal_point`` and ``known_intrinsics``, which are its shortcuts
             for a pinhole. With a lens (known distortion, or coefficients to estimate) the pose is
             fitted through it (:mod:`ici_localizer.lens`), and the result carries its ``distortion``.
+            A ``prior`` in it (e.g. a calibration's intrinsics with their covariance) makes that fit
+            a MAP fit, its rows weighted with ``prior_sigma_px`` as the pixels' noise.
 
     Raises:
         InvalidInput, Degenerate, NoSolution (all ValueError): malformed input (shapes, NaN,
@@ -462,7 +464,7 @@ def estimate_pose(
             raise InvalidInput(f'camera must be a CameraKnowledge, got {type(camera).__name__}')
         if (unknown_intrinsics, principal_point, known_intrinsics) != ('fx fy u0 v0', None, None):
             raise InvalidInput('camera replaces unknown_intrinsics, principal_point and known_intrinsics: give one or the other')
-        if camera.free_distortion or not camera.camera.distortion.is_identity or camera.known_std:
+        if camera.free_distortion or not camera.camera.distortion.is_identity or camera.known_std or camera.prior is not None:
             return estimate_pose_with_lens(world_points, pixels, camera, motion=motion, planar_height=planar_height,
                                            ransac=ransac, rng=rng, prior=prior, prior_sigma_px=prior_sigma_px,
                                            min_inlier_ratio=min_inlier_ratio, compiled=compiled)

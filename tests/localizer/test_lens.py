@@ -185,3 +185,36 @@ def test_known_std_first_order_matches_a_refit_with_the_held_value_moved() -> No
     added = one_px.covariance[:3, :3] - base.covariance[:3, :3]
     predicted_sq = float(shift @ added @ shift) / float(shift @ shift)  # (A e_u0 . direction)^2 per px^2
     assert np.sqrt(predicted_sq) * 2.0 == pytest.approx(np.linalg.norm(shift), rel=0.05)
+
+
+def test_a_prior_on_the_intrinsics_makes_a_map_fit_between_free_and_known_intrinsics() -> None:
+    """The knowledge's prior (names, mean, covariance) adds sigma W (x - mean) rows to the fit. A prior
+    that says nothing (a 10^4 px std) leaves the maximum-likelihood fit; one that pins the intrinsics at
+    the truth (0.001 px) gives the calibrated camera's pose and covariance, which four free intrinsics
+    widen severalfold (the issue's 5-6x). Tolerances: both limits are exact up to the prior's residual
+    weight, (sigma / prior std)^2 against the pixels' information, below 1e-4 here."""
+    problem = lens_problem(np.random.default_rng(11), 60, WEBCAM, sigma=0.5)
+    held = Camera(START.intrinsics, WEBCAM)
+    names = ('fx', 'fy', 'u0', 'v0')
+    truth = np.array([problem.intrinsics.fx, problem.intrinsics.fy, problem.intrinsics.u0, problem.intrinsics.v0])
+
+    def fit(prior=None, free=FOUR, camera=held):
+        return estimate_pose(problem.world, problem.pixels, prior_sigma_px=0.5,
+                             camera=CameraKnowledge(camera, free, prior=prior))
+
+    free = fit()
+    loose = fit((names, truth + 3.0, np.eye(4) * 1e8))
+    assert [loose.fx, loose.fy, loose.u0, loose.v0] == pytest.approx([free.fx, free.fy, free.u0, free.v0], abs=1e-3)
+    known = fit(free=frozenset(), camera=Camera(problem.intrinsics, WEBCAM))
+    pinned = fit((names, truth, np.eye(4) * 1e-6))
+    rotation_std = np.sqrt(np.trace(known.covariance[3:, 3:]))
+    assert np.radians(rotation_angle_deg(pinned.R, known.R)) < 0.01 * rotation_std
+    assert np.trace(pinned.covariance) == pytest.approx(np.trace(known.covariance), rel=0.01)
+    assert np.trace(free.covariance) > 3 * np.trace(known.covariance)
+
+
+def test_a_prior_needs_a_positive_definite_covariance() -> None:
+    problem = lens_problem(np.random.default_rng(12), 30, WEBCAM)
+    knowledge = CameraKnowledge(Camera(START.intrinsics, WEBCAM), FOUR, prior=(('fx', 'fy'), [500.0, 500.0], np.zeros((2, 2))))
+    with pytest.raises(ValueError, match='positive-definite'):
+        estimate_pose(problem.world, problem.pixels, camera=knowledge)
