@@ -448,7 +448,9 @@ class SelfCalibrationNode(ConfiguredNode):
         elif calibration is None:
             level, message = (ERROR if session.frames_seen else WARN), f'no calibration: {session.last_reason}'
         elif session.last_reason:
-            level, message = WARN, f'holding the last calibration; latest update withheld: {session.last_reason}'
+            since = (f' (unconfirmed by the {session.unconfirmed_windows} windows since)'
+                     if session.unconfirmed_windows else '')
+            level, message = WARN, f'holding the last calibration{since}; latest update withheld: {session.last_reason}'
         else:
             level, message = OK, f'calibrated from {session.calibrated_keyframes} keyframes'
         values.update({
@@ -456,6 +458,8 @@ class SelfCalibrationNode(ConfiguredNode):
             'calibrated_keyframes': session.calibrated_keyframes, 'calibrating': self.worker.busy,
         })
         if calibration is not None:
+            values.update({'calibrated_until_ns': session.calibrated_until_ns,
+                           'unconfirmed_windows': session.unconfirmed_windows})
             values.update({f'{k}': f'{getattr(calibration, k):.2f}' for k in ('fx', 'fy', 'u0', 'v0')})
             values.update({f'std_{k}': f'{v:.3f}' for k, v in calibration.std.items()})
             values.update({'residual': f'{calibration.residual:.4g}', 'method': calibration.method,

@@ -175,6 +175,10 @@ class TrackSession:
     last: Calibration | None = None
     last_reason: str = 'no keyframes yet'
     calibrated_keyframes: int = 0  # keyframes behind ``last``
+    calibrated_until_ns: int = 0  # stamp of the last keyframe behind ``last``
+    # windows since ``last`` that could neither calibrate nor refute it: its support is that old (a planar
+    # robot's windows are all like that, a zoom's are too once its motion turns near-critical)
+    unconfirmed_windows: int = 0
     generation: int = 0
     constancy: SessionConstancy = field(default_factory=SessionConstancy)
 
@@ -270,6 +274,7 @@ class TrackSession:
             self.last, self.last_reason, self.calibrated_keyframes = None, assessment.reason, 0
             return None
         if calibration is None:
+            self.unconfirmed_windows += self.last is not None and len(frames) >= 3
             self.last_reason = assessment.reason if self.constancy.settled else \
                 f'{self.constancy.summary()}; latest window: {assessment.reason}'
             return None
@@ -278,6 +283,7 @@ class TrackSession:
             self.last, self.last_reason, self.calibrated_keyframes = None, refusal, 0
             return None
         self.last, self.last_reason, self.calibrated_keyframes = calibration, '', len(frames)
+        self.calibrated_until_ns, self.unconfirmed_windows = int(stamps[-1]), 0
         return calibration
 
 

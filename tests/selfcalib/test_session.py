@@ -161,7 +161,12 @@ def test_a_window_that_cannot_calibrate_the_camera_still_refutes_a_served_calibr
     assert not session.assess(critical, scaled(served, 1.0, 1.15)).refuted
     zoomed = session.assess(critical, scaled(served, 1.15, 1.15))
     assert zoomed.refuted and 'cannot calibrate the camera itself' in zoomed.reason
-    # in the session: the served calibration is withdrawn, as by any refuting window
+    # in the session: a window that neither calibrates nor refutes leaves the calibration served, counted as
+    # unconfirmed (the node's diagnostics say so); a refuting one withdraws it, as any refuting window does
     frames = [{}] * WINDOW
     assert session.record(frames, Assessment(served, ''), stamps=list(range(WINDOW))) is served
+    assert (session.calibrated_until_ns, session.unconfirmed_windows) == (WINDOW - 1, 0)
+    for _ in range(2):
+        assert session.record(frames, alone, stamps=list(range(1, WINDOW + 1))) is None and session.last is served
+    assert session.unconfirmed_windows == 2 and session.calibrated_until_ns == WINDOW - 1
     assert session.record(frames, zoomed, stamps=list(range(1, WINDOW + 1))) is None and session.last is None
