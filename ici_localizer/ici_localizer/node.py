@@ -499,7 +499,7 @@ class LocalizerNode(ConfiguredNode):
         depth = 0.25 * float(np.median(depths[depths > 0])) if np.any(depths > 0) else 1.0
         if size[0] <= 0 or size[1] <= 0:  # unknown image size: the one the principal point centres
             size = (round(2 * estimate.u0 + 1), round(2 * estimate.v0 + 1))
-        self.camera_marker_publisher.publish(frustum_marker(stamp, frame, estimate.R, estimate.t, estimate.intrinsics, size, depth))
+        self.camera_marker_publisher.publish(frustum_marker(stamp, frame, estimate.R, estimate.t, estimate.camera, size, depth))
 
     def _publish_diagnostics(self) -> None:
         """The state now (the last ``stats.window_s`` seconds of frames), then totals since start-up."""

@@ -6,8 +6,9 @@ Live outputs only, so built as rclpy messages (a Marker has some twenty fields; 
   landmarks (exact: no covariance) in blue and ``learned`` ones (with a covariance) in orange,
   each sphere 1 % of the map's extent across.
 * :func:`frustum_marker` - a LINE_LIST: the camera centre joined to the four image corners
-  back-projected with the frame's own intrinsics to ``depth`` (camera optical frame: z forward),
-  and the corners joined; drawn in the map frame, so it needs no TF.
+  back-projected through the frame's own camera (intrinsics and lens: a barrel lens sees wider
+  than its K alone says) to ``depth`` (camera optical frame: z forward), and the corners joined;
+  drawn in the map frame, so it needs no TF.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ici_geometry import Intrinsics
+from ici_geometry import Camera, Intrinsics
 from ici_msgs_shim.backends import rclpy_message_class
 from ici_msgs_shim.landmark_map import LandmarkMap
 from ici_msgs_shim.stamps import header
@@ -58,20 +59,28 @@ def landmark_markers(stamp_ns: int, landmark_map: LandmarkMap) -> Any:
     return array
 
 
-def frustum_corners(R: NDArray[np.float64], t: NDArray[np.float64], intrinsics: Intrinsics,  # noqa: N803
+def frustum_corners(R: NDArray[np.float64], t: NDArray[np.float64], camera: Camera | Intrinsics,  # noqa: N803
                     image_size: tuple[int, int], depth: float) -> NDArray[np.float64]:
-    """The image corners back-projected to ``depth`` along the optical axis, in the world frame (4, 3)."""
+    """The image corners back-projected to ``depth`` along the optical axis, in the world frame (4, 3).
+
+    A corner beyond the lens model's valid radius is drawn at that radius, in its direction."""
+    camera = camera if isinstance(camera, Camera) else Camera(camera)
     width, height = image_size
-    pixels = np.array([[0.0, 0.0, 1.0], [width - 1.0, 0.0, 1.0], [width - 1.0, height - 1.0, 1.0], [0.0, height - 1.0, 1.0]])
-    rays = np.linalg.solve(intrinsics.K, pixels.T).T * depth  # camera frame, z = depth
+    pixels = np.array([[0.0, 0.0], [width - 1.0, 0.0], [width - 1.0, height - 1.0], [0.0, height - 1.0]])
+    xy, valid = camera.normalized(pixels)
+    if not np.all(valid):
+        pinhole, _ = Camera(camera.intrinsics).normalized(pixels)
+        limit = camera.distortion.max_radius()
+        xy[~valid] = pinhole[~valid] * (limit / np.linalg.norm(pinhole[~valid], axis=1))[:, None]
+    rays = np.column_stack([xy, np.ones(4)]) * depth  # camera frame, z = depth
     return rays @ np.asarray(R) + (-np.asarray(R).T @ np.asarray(t))  # R^T x + C
 
 
 def frustum_marker(stamp_ns: int, frame_id: str, R: NDArray[np.float64], t: NDArray[np.float64],  # noqa: N803
-                   intrinsics: Intrinsics, image_size: tuple[int, int], depth: float) -> Any:
+                   camera: Camera | Intrinsics, image_size: tuple[int, int], depth: float) -> Any:
     """Marker (LINE_LIST) of the camera's field of view to ``depth``, in ``frame_id`` (the map's)."""
     centre = -np.asarray(R).T @ np.asarray(t)
-    corners = frustum_corners(R, t, intrinsics, image_size, depth)
+    corners = frustum_corners(R, t, camera, image_size, depth)
     segments = [point for corner in corners for point in (centre, corner)]
     segments += [point for k in range(4) for point in (corners[k], corners[(k + 1) % 4])]
     return _marker(stamp_ns, frame_id, 'camera', LINE_LIST, 0.02 * depth, FRUSTUM_RGBA, np.array(segments))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ici_geometry import Intrinsics, look_at, project
+from ici_geometry import Camera, Distortion, Intrinsics, look_at, project
 from ici_msgs_shim import LandmarkMap
 from ici_msgs_shim.markers import LEARNED_RGBA, SURVEYED_RGBA, frustum_corners, frustum_marker, landmark_markers
 
@@ -35,3 +35,17 @@ def test_frustum_corners_project_onto_the_image_corners() -> None:
     marker = frustum_marker(1, 'map', R, t, k, (640, 480), 3.0)
     assert marker.type == 5 and len(marker.points) == 16  # 4 rays and 4 edges, two points each
     assert (marker.points[0].x, marker.points[0].y, marker.points[0].z) == pytest.approx((1.0, 2.0, 0.5))
+
+
+def test_a_lens_frustum_reaches_the_image_corners_through_the_lens() -> None:
+    """Through a barrel lens the corners see wider than K alone says; the frustum projects through the
+    lens onto them (to the undistortion's tolerance), and a corner past the model's fold is clipped."""
+    k = Intrinsics(500.0, 500.0, 319.5, 239.5)
+    R, t = np.eye(3), np.zeros(3)
+    webcam = Camera(k, Distortion('plumb_bob', (-0.28, 0.10)))
+    corners = frustum_corners(R, t, webcam, (640, 480), 2.0)
+    np.testing.assert_allclose(webcam.project(corners), [[0, 0], [639, 0], [639, 479], [0, 479]], atol=1e-6)
+    assert np.all(np.abs(corners[:, :2]) > np.abs(frustum_corners(R, t, k, (640, 480), 2.0)[:, :2]))
+    folding = Camera(k, Distortion('plumb_bob', (-0.9,)))  # folds back at r = 1/sqrt(2.7), inside the corners
+    clipped = frustum_corners(R, t, folding, (640, 480), 1.0)
+    np.testing.assert_allclose(np.linalg.norm(clipped[:, :2], axis=1), folding.distortion.max_radius(), rtol=1e-9)
