@@ -109,20 +109,38 @@ class Reconstruction:
             self.points[int(k)] = X_k
 
 
+SEED_INLIER_SHARE = 0.8  # a seed pair needs this share of the best pair's inliers; among those, parallax decides
+
+
+def seed_pairs(pairs) -> list:
+    """The pairs to start a reconstruction from, best first: those with nearly the most inliers by parallax
+    (their median distance from the best homography's prediction), as COLMAP weighs its initial pair by
+    triangulation angle, then the others by inliers. Sec. 7.1 through a k1 -0.15 lens, every pair with
+    all 300 tracks: seeded from the first, frames 0-1 (the least parallax), the adjustment settled at v0
+    16 px off (0.55 px RMS at 0.5 px noise), from any other pair at the truth's minimum (0.50 px)."""
+    most = max(int(p.estimate.inliers.sum()) for p in pairs)
+    qualified = [p for p in pairs if p.estimate.inliers.sum() >= SEED_INLIER_SHARE * most]
+    rest = [p for p in pairs if p.estimate.inliers.sum() < SEED_INLIER_SHARE * most]
+    return (sorted(qualified, key=lambda p: -p.estimate.parallax_px)
+            + sorted(rest, key=lambda p: -int(p.estimate.inliers.sum())))
+
+
 def initial_reconstruction(pairs, tracks, K: NDArray[np.float64], skew: bool = False,  # noqa: N803
                            radial: ArrayLike = ()) -> Reconstruction:
     """Step 1 of the module docstring from the frame ``pairs`` (tracks.PairEstimate), through ``radial`` if given."""
     used = [p for p in pairs if p.estimate is not None and not p.reason]
     if not used:
         raise NoSolution('no frame pair with a fundamental matrix to start a reconstruction from')
-    best = max(used, key=lambda p: int(p.estimate.inliers.sum()))
-    i, j = best.frames
-    inl = best.estimate.inliers
-    motion = motion_from_fundamental(best.estimate.F, K, best.pts1[inl], best.pts2[inl])
-    reconstruction = Reconstruction(K, skew, radial)
-    reconstruction.cameras[i] = (np.eye(3), np.zeros(3))
-    reconstruction.cameras[j] = (motion.R, motion.t)
-    reconstruction.triangulate_tracks(tracks)
+    for seed in seed_pairs(used):  # the next seed where a K far from the truth leaves too few points in front
+        i, j = seed.frames
+        inl = seed.estimate.inliers
+        motion = motion_from_fundamental(seed.estimate.F, K, seed.pts1[inl], seed.pts2[inl])
+        reconstruction = Reconstruction(K, skew, radial)
+        reconstruction.cameras[i] = (np.eye(3), np.zeros(3))
+        reconstruction.cameras[j] = (motion.R, motion.t)
+        reconstruction.triangulate_tracks(tracks)
+        if len(reconstruction.points) >= MIN_POINTS:
+            break
     remaining = [f for f in range(len(tracks)) if f not in reconstruction.cameras]
     while remaining:
         def seen(f):
