@@ -74,3 +74,30 @@ def test_euroc_images_through_a_strong_lens_are_refused_with_the_reason(shared_d
     images = [cv2.imread(str(folder / f'left_img_{k}.png'), cv2.IMREAD_GRAYSCALE) for k in range(4)]
     with pytest.raises(IciError, match='do not constrain every intrinsic parameter'):
         calibrate_from_images(images)
+
+
+@pytest.mark.parametrize(('first', 'second'), [('left_img_0', 'left_img_1'), ('left_img_2', 'left_img_3'),
+                                               ('left_img_0', 'right_img_0')])
+def test_euroc_fundamental_matrices_keep_the_image_rim_as_the_official_undistortion_does(shared_data, first, second) -> None:
+    """F on raw pixels of a strong lens (corners moved ~165 px) does not lose the image's rim to the lens:
+    its inlier share beyond 330 px from the centre (measured on ici's mutual matches 0.94, 0.75, 0.89 at
+    3 px; 32-66 rim matches) is what F finds there on the same matches undistorted with the official K
+    and D (0.94, 0.72, 0.91). Where the rim's share is lower it is the matches' (blur, foreshortening),
+    not the model's. Tolerance: three binomial stds of the undistorted share (0.04-0.08)."""
+    import cv2
+
+    from ici_selfcalib.fundamental import estimate_fundamental
+    from ici_selfcalib.images import detect
+
+    folder = shared_data / 'euroc_lcd'
+    K = np.array([[458.654, 0, 367.215], [0, 457.296, 248.375], [0, 0, 1]])  # cam0's, as the README gives it
+    D = np.array([-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05, 0.0])  # (cam1's differs by < 0.3 %)
+    (p1, d1), (p2, d2) = (detect(cv2.imread(str(folder / f'{name}.png'), cv2.IMREAD_GRAYSCALE)) for name in (first, second))
+    i, j = np.array(match(d1, d2)).T
+    raw1, raw2 = p1[i], p2[j]
+    undistorted1, undistorted2 = (cv2.undistortPoints(p.reshape(-1, 1, 2), K, D, P=K).reshape(-1, 2) for p in (raw1, raw2))
+    rim = np.linalg.norm(raw1 - K[:2, 2], axis=1) > 330.0
+    raw_share = estimate_fundamental(raw1, raw2, threshold_px=3.0).inliers[rim].mean()
+    undistorted_share = estimate_fundamental(undistorted1, undistorted2, threshold_px=3.0).inliers[rim].mean()
+    std = np.sqrt(undistorted_share * (1 - undistorted_share) / rim.sum())
+    assert rim.sum() >= 20 and raw_share >= undistorted_share - 3 * std, (raw_share, undistorted_share, rim.sum())
