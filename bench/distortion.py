@@ -11,7 +11,11 @@
    known (the true D held: the maximum-likelihood fit given the lens); OpenCV's ``solvePnP`` (SQPnP, then
    its Levenberg-Marquardt) is given the true K, with and without D; PoseLib (requirements/bench.txt, if
    installed) the true K and D (its OPENCV camera, LO-RANSAC and refinement), and its 1-D radial camera,
-   which needs only the principal point (the rotation is compared).
+   which needs only the principal point (the rotation is compared). Three Cramer-Rao bounds of the
+   rotation (``rotation_bound_deg`` at the true pose, 0.5 px; median over the frames) say what each
+   knowledge allows: four intrinsics free with the true D (what ici known solves), k1 and k2 free too
+   (ici estimate), and K and D known (OpenCV's and PoseLib's K and D columns). A lens changes what
+   the frames see, so each lens is judged against its own bound, not against the pinhole row.
 2. **Real** (``../shared/data/chessboard_right``: OpenCV's right-camera chessboard, a strongly distorting
    lens, 13 views of 54 corners; the board's corners are the map): the reference is ``cv2.calibrateCamera``
    on all views (K, D and every view's pose, with the stds ``cv2.calibrateCameraExtended`` gives them: a
@@ -55,6 +59,9 @@ def rotation_error_deg(R, R_true) -> float:
 
 MODES = ('auto', 'none', 'estimate', 'known')  # ici's distortion settings
 PEERS = ('OpenCV, K and D', 'OpenCV, K only', 'PoseLib, K and D', 'PoseLib 1-D radial')
+# Cramer-Rao bounds of the rotation, per knowledge: what ici known, ici estimate and OpenCV K D solve for
+BOUNDS = {'bound: K free, D known': ('fx', 'fy', 'cx', 'cy'), 'bound: K, k1, k2 free': ('fx', 'fy', 'cx', 'cy', 'k1', 'k2'),
+          'bound: K and D known': ()}
 
 
 def installed(name: str) -> bool:
@@ -78,7 +85,7 @@ def synthetic_errors(frames: int, lenses=LENSES) -> dict[float, dict[str, list[t
     for k1 in lenses:
         lens = Distortion('plumb_bob', (k1, 1.1 * k1 * k1))
         rng = np.random.default_rng(int(1000 * (k1 + 1)))
-        results = {m: [] for m in (*MODES, *PEERS)}
+        results = {m: [] for m in (*MODES, *PEERS, *BOUNDS)}
         for _ in range(frames):
             problem = lens_problem(rng, int(rng.integers(20, 200)), lens, sigma=0.5)
             ids = np.arange(len(problem.world), dtype=np.uint32)
@@ -94,6 +101,10 @@ def synthetic_errors(frames: int, lenses=LENSES) -> dict[float, dict[str, list[t
                 d2 = float(e @ np.linalg.solve(outcome.estimate.covariance[:3, :3], e))
                 results[mode].append((rotation_error_deg(outcome.estimate.R, problem.R), d2))
             k = problem.intrinsics
+            rvec_true, D_true = cv2.Rodrigues(problem.R)[0], np.array([*lens.coefficients, 0.0, 0.0, 0.0])
+            for name, free in BOUNDS.items():
+                bound = rotation_bound_deg(problem.world, rvec_true, problem.t, k.K, D_true, 0.5, free, samples=1000)
+                results[name].append((bound, float('nan')))
             for name, D in (('OpenCV, K and D', np.array(lens.coefficients)), ('OpenCV, K only', None)):
                 ok, rvec, tvec = cv2.solvePnP(problem.world, problem.pixels, k.K, D, flags=cv2.SOLVEPNP_SQPNP)
                 rvec, tvec = cv2.solvePnPRefineLM(problem.world, problem.pixels, k.K, D, rvec, tvec)
@@ -112,7 +123,7 @@ def synthetic_errors(frames: int, lenses=LENSES) -> dict[float, dict[str, list[t
 
 
 def synthetic(frames: int) -> list[str]:
-    peers = [p for p in PEERS if installed('poselib') or not p.startswith('PoseLib')]
+    peers = [p for p in PEERS if installed('poselib') or not p.startswith('PoseLib')] + list(BOUNDS)
     lines = ['| k1, k2 | ' + ' | '.join(f'ici {m}' for m in MODES) + ' | ' + ' | '.join(peers) + ' |',
              '|---|' + '---|' * (len(MODES) + len(peers))]
     for k1, results in synthetic_errors(frames).items():
