@@ -95,6 +95,7 @@ def zoom_sequence(
     start_ns: int = 1_700_000_000_000_000_000,
     lens: Distortion | Callable[[float], Distortion] | None = None,
     principal_jitter_px: float = 0.5,
+    focal_profile: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None = None,
 ) -> SyntheticSequence:
     """A camera orbiting a landmark field while zooming, with focus breathing.
 
@@ -107,7 +108,8 @@ def zoom_sequence(
       ``focal_range``, multiplied by 1 + N(0, focus_jitter) (focus breathing);
       fy = aspect * fx; the principal point drifts linearly by
       ``principal_drift_px`` along the zoom and jitters by ``principal_jitter_px``
-      (with the jitters, drift and zoom at zero the intrinsics are constant).
+      (with the jitters, drift and zoom at zero the intrinsics are constant); ``focal_profile`` maps the
+      sequence's progress s in [0, 1] to fx instead (e.g. hold, zoom, hold).
     * Observations: landmarks in view, with i.i.d. Gaussian pixel noise of
       ``noise_px`` on u and v, through ``lens`` if given: a fixed distortion, or one
       of the frame's focal length (:func:`zoom_lens`: a zoom lens).
@@ -126,7 +128,7 @@ def zoom_sequence(
     s = np.linspace(0.0, 1.0, n_frames)
     azimuth = np.radians(-25.0 + 50.0 * s)
     radius = 12.0 - 3.0 * s
-    focal = focal_range[0] * (focal_range[1] / focal_range[0]) ** s
+    focal = focal_range[0] * (focal_range[1] / focal_range[0]) ** s if focal_profile is None else focal_profile(s)
     frames = []
     for k in range(n_frames):
         position = centre + np.array(
@@ -231,7 +233,7 @@ def walk_sequence(
     ])
     landmark_ids = np.sort(rng.choice(2**32, size=n_landmarks, replace=False)).astype(np.uint32)
     s = np.linspace(0.0, 1.0, n_frames)
-    focal = focal_range[0] * (focal_range[1] / focal_range[0]) ** s
+    focal = focal_range[0] * (focal_range[1] / focal_range[0]) ** s if focal_profile is None else focal_profile(s)
     frames = []
     for k in range(n_frames):
         position = np.array([length_m * s[k], 0.5 * np.sin(2 * np.pi * 3 * s[k]), 1.5])

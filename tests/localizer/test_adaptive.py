@@ -1,0 +1,94 @@
+"""Adaptive intrinsics (ici_localizer.adaptive): a still lens fused over frames, a zoom detected and followed.
+
+Scenes: ici_geometry.scene.zoom_sequence with the jitters and drifts off (a still lens, fx 700 px,
+fy = 1.03 fx) or a focal profile that holds, zooms 2 % a frame for 15 frames and holds again; 0.5 px.
+Tolerances: the change test's false-alarm rate is 1e-4 per frame (90 frames: below 1 % for any alarm);
+a 2 % step is 7-20 of the per-frame focal std at 300 landmarks (measured d^2 of the first zoomed
+frame: 200-290 against the limit of 23.5), so it is caught at once. The fused poses' centre d^2 is
+chi-square(3): over 40 frames its mean is 3 +- 0.4, so [2, 4] holds unless the covariance is off by
+a third.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ici_geometry import rotation_angle_deg
+from ici_geometry.errors import InvalidInput
+from ici_geometry.scene import zoom_sequence
+from ici_localizer.adaptive import AdaptiveOptions, IntrinsicsTracker, localize_adaptive
+from ici_localizer.frames import LocalizerSettings, localize_frame
+from ici_msgs_shim import LandmarkMap
+
+SETTINGS = LocalizerSettings(pixel_noise_px=0.5, image_size=(640, 480))
+
+
+def sequence(profile, n_landmarks: int = 300, frames: int = 90, seed: int = 5):
+    return zoom_sequence(seed=seed, n_frames=frames, n_landmarks=n_landmarks, noise_px=0.5, focus_jitter=0.0,
+                         principal_drift_px=0.0, principal_jitter_px=0.0, focal_profile=profile)
+
+
+def still(s):
+    return np.full_like(s, 700.0)
+
+
+def step(s):  # 90 frames: hold 0-30, zoom 2 % a frame on 31-45, hold
+    k = np.arange(len(s))
+    return 700.0 * 1.02 ** np.clip(k - 30, 0, 15)
+
+
+def run(seq, mode: str):
+    landmark_map = LandmarkMap('map', seq.landmark_ids, seq.landmarks)
+    tracker = IntrinsicsTracker(AdaptiveOptions(mode=mode))
+    rows = []
+    for frame in seq.frames:
+        estimate = localize_adaptive(frame.ids, frame.pixels, landmark_map, SETTINGS, tracker, stamp_ns=frame.stamp_ns).estimate
+        error = estimate.camera_center - (-frame.R.T @ frame.t)
+        rows.append((rotation_angle_deg(estimate.R, frame.R), float(error @ np.linalg.solve(estimate.covariance[:3, :3], error)),
+                     tracker.changes))
+    return np.array(rows), tracker
+
+
+def test_a_still_lens_is_fused_into_a_better_pose_with_an_honest_covariance_and_no_false_change() -> None:
+    seq = sequence(still)
+    per_frame, _ = run(seq, 'per_frame')
+    adaptive, tracker = run(seq, 'adaptive')
+    assert tracker.changes == 0 and tracker.state == 'holding'
+    settled = slice(20, 60)
+    # measured 0.018-0.025 deg against 0.067-0.082 per frame (the true-K oracle: 0.014-0.020)
+    assert np.median(adaptive[settled, 0]) < 0.5 * np.median(per_frame[settled, 0])
+    assert 2.0 <= np.mean(adaptive[settled, 1]) <= 4.0
+    assert np.sum(adaptive[:, 1] > 16.27) <= 1  # chi^2(3) 0.1 %: 0.09 expected in 90 frames
+    truth = np.array([700.0, 721.0, 319.5, 239.5])
+    assert np.all(np.abs(tracker.mean - truth) < 5 * np.sqrt(np.diag(tracker.covariance))), (tracker.mean, tracker.covariance)
+
+
+def test_a_zoom_is_detected_on_its_first_frame_and_the_estimate_restarts_after_it() -> None:
+    seq = sequence(step)
+    adaptive, tracker = run(seq, 'adaptive')
+    changes = adaptive[:, 2]
+    assert changes[30] == 0 and changes[31] == 1  # the first zoomed frame
+    assert changes[45] == 15 and changes[-1] == 15  # each zooming frame is its own camera; none once it holds
+    assert tracker.state == 'holding' and tracker.fused == 90 - 45
+    assert abs(tracker.mean[0] - 700.0 * 1.02**15) < 5 * np.sqrt(tracker.covariance[0, 0])
+
+
+def test_fixed_mode_never_restarts_and_per_frame_is_localize_frame() -> None:
+    seq = sequence(step, frames=40)
+    _, tracker = run(seq, 'fixed')
+    assert tracker.changes == 0
+    landmark_map = LandmarkMap('map', seq.landmark_ids, seq.landmarks)
+    frame = seq.frames[3]
+    tracker = IntrinsicsTracker(AdaptiveOptions(mode='per_frame'))
+    ours = localize_adaptive(frame.ids, frame.pixels, landmark_map, SETTINGS, tracker).estimate
+    theirs = localize_frame(frame.ids, frame.pixels, landmark_map, SETTINGS).estimate
+    np.testing.assert_allclose(ours.R, theirs.R, atol=1e-12)
+    assert tracker.mean is None
+
+
+def test_options_are_validated() -> None:
+    with pytest.raises(InvalidInput, match='intrinsics mode'):
+        AdaptiveOptions(mode='sometimes')
+    with pytest.raises(InvalidInput, match='change_significance'):
+        AdaptiveOptions(change_significance=0.0)
