@@ -233,7 +233,7 @@ def walk_sequence(
     ])
     landmark_ids = np.sort(rng.choice(2**32, size=n_landmarks, replace=False)).astype(np.uint32)
     s = np.linspace(0.0, 1.0, n_frames)
-    focal = focal_range[0] * (focal_range[1] / focal_range[0]) ** s if focal_profile is None else focal_profile(s)
+    focal = focal_range[0] * (focal_range[1] / focal_range[0]) ** s
     frames = []
     for k in range(n_frames):
         position = np.array([length_m * s[k], 0.5 * np.sin(2 * np.pi * 3 * s[k]), 1.5])

@@ -18,15 +18,23 @@ said: four free intrinsics cost the pose 4-6x the calibrated camera's error.
    and covariance are those of the pixels and the prior together, and the
    posterior becomes the new running estimate (a Kalman update with a random-walk
    model); with a change the per-frame solution is published and the running
-   estimate restarts from it.
+   estimate restarts from it. A lens that moves more than Q allows without a
+   change (focus breathing, a slow zoom) shows as innovations larger than their
+   chi-square(4) expectation; the prior's covariance is widened by as much
+   (:meth:`IntrinsicsTracker.fading`), so the pose is not held to a stale value.
 
 ``fixed`` mode is ``adaptive`` without the change test (a lens known not to move).
-Motion models other than general are solved per frame (their MAP fit is not built).
+Motion models other than general, other unknown_intrinsics and estimated distortion are solved per
+frame (their MAP fit is not built). Measured (bench/adaptive.md): a still lens's pose comes within
+1.3-1.9x of OpenCV given the true K (per frame: 5.4-6.4x), covariances calibrated; a 2 % a frame zoom
+is caught on its first frame. Not yet for a smoothly zooming, breathing lens: the random-walk model
+lags a ramp, and 5 of 450 poses lie beyond the 0.1 % limit there (a focal-length velocity model is
+the missing piece) - which is why the node's default is still ``per_frame``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,13 +42,14 @@ from numpy.typing import NDArray
 from ici_geometry import Camera, CameraKnowledge
 from ici_geometry.errors import IciError, InvalidInput
 from ici_geometry.least_squares import chi_square_quantile, parameter_covariance
-from ici_localizer.frames import FrameOutcome, LocalizerSettings, localize_frame
+from ici_localizer.frames import INTRINSICS_MODES, FrameOutcome, LocalizerSettings, localize_frame
 from ici_localizer.intrinsics import intrinsics_model
 from ici_localizer.lens import ParameterPrior, fit_lens
 from ici_localizer.motion import motion_model
 from ici_localizer.residuals import landmark_whitened_costs
 
-MODES = ('per_frame', 'adaptive', 'fixed')
+MODES = INTRINSICS_MODES
+FADING_WINDOW = 5  # frames whose innovations set the prior's fading factor
 NAMES = ('fx', 'fy', 'u0', 'v0')
 
 
@@ -71,6 +80,14 @@ class IntrinsicsTracker:
     changes: int = 0  # changes detected
     last_change_ns: int | None = None
     last_statistic: float = float('nan')  # the last frame's innovation d^2
+    recent: list[float] = field(default_factory=list)  # the innovations d^2 of the last FADING_WINDOW frames
+
+    def fading(self) -> float:
+        """lambda >= 1, the factor on the prior's covariance: the recent innovations' mean over their expectation
+        (4, chi-square(4)). A lens that moves more than Q says (focus breathing, a slow zoom) shows as innovations
+        larger than expected; weighting the prior down by as much keeps the MAP fit from holding a stale value
+        with a small covariance (an adaptive fading factor, as adaptive Kalman filters use)."""
+        return max(1.0, float(np.mean(self.recent)) / 4.0) if self.recent else 1.0
 
     @property
     def limit(self) -> float:
@@ -91,6 +108,7 @@ class IntrinsicsTracker:
     def restart(self, mean: NDArray[np.float64], covariance: NDArray[np.float64], stamp_ns: int | None,
                 changed: bool) -> None:
         self.mean, self.covariance, self.fused = np.asarray(mean, float), np.asarray(covariance, float), 1
+        self.recent = []
         if changed:
             self.changes += 1
             self.last_change_ns = stamp_ns
@@ -142,6 +160,8 @@ def localize_adaptive(ids, pixels, landmark_map, settings: LocalizerSettings, tr
         if tracker.options.mode == 'adaptive' and statistic > tracker.limit:
             tracker.restart(k_ml, C_ml, stamp_ns, changed=True)
             return outcome
+        tracker.recent = (tracker.recent + [statistic])[-FADING_WINDOW:]
+        covariance = covariance * tracker.fading()
         knowledge = CameraKnowledge(Camera(ml.intrinsics, estimate.camera.distortion), frozenset(NAMES),
                                     prior=(NAMES, mean, covariance))
         map_fit, map_covariance, _ = _refit(points, image, replace(estimate, R=ml.camera.R, t=ml.camera.t),

@@ -39,6 +39,9 @@ MIN_RANSAC_CONSENSUS = 10
 # switching to estimated k1, k2 on a frame whose pixels refute the pinhole (lens_evidence); 'none' fits a
 # pinhole and refuses such a frame; 'known' holds the given lens; 'estimate' fits k1, k2 on every frame
 DISTORTION_OPTIONS = ('auto', 'none', 'known', 'estimate')
+# How the intrinsics are carried between frames (ici_localizer.adaptive): solved afresh per frame (the paper's
+# premise), a running estimate of a lens that holds still with zooms detected, or that estimate never restarted
+INTRINSICS_MODES = ('per_frame', 'adaptive', 'fixed')
 
 
 @dataclass(frozen=True)
@@ -59,6 +62,7 @@ class LocalizerSettings:
     lens: Distortion | None = None  # a known lens (CameraInfo's D, or the parameters); None: unknown
     lens_focal_px: float | None = None  # the focal length (fx) the known lens was calibrated at, if known
     lens_focal_tolerance: float = 0.05  # a frame's focal length further from it than this: the known D does not apply
+    intrinsics_mode: str = 'per_frame'  # INTRINSICS_MODES: per-frame intrinsics, or a running estimate (ici_localizer.adaptive)
 
     def validate(self, *, complete: bool = True) -> LocalizerSettings:
         """Raise InvalidInput naming the first invalid setting.
@@ -89,6 +93,8 @@ class LocalizerSettings:
             raise InvalidInput(f'min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio}')
         if not (np.isfinite(self.pixel_noise_px) and self.pixel_noise_px > 0):
             raise InvalidInput(f'pixel_noise_px must be positive, got {self.pixel_noise_px}')
+        if self.intrinsics_mode not in INTRINSICS_MODES:
+            raise InvalidInput(f'intrinsics_mode must be one of {list(INTRINSICS_MODES)}, got {self.intrinsics_mode!r}')
         if self.distortion not in DISTORTION_OPTIONS:
             raise InvalidInput(f'distortion must be one of {list(DISTORTION_OPTIONS)}, got {self.distortion!r}')
         needed = required_landmarks(self.motion, self.unknown_intrinsics)

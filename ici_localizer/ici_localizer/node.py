@@ -1,8 +1,8 @@
 """The ``ici_localizer`` node: tracked landmark pixels in, camera pose out.
 
 A thin adapter: it declares and validates parameters, converts messages
-through :mod:`ici_msgs_shim`, calls :func:`ici_localizer.frames.localize_frame`
-and publishes. Topics (relative, so they remap and namespace as usual):
+through :mod:`ici_msgs_shim`, calls :func:`ici_localizer.adaptive.localize_adaptive`
+(:func:`~ici_localizer.frames.localize_frame` with the ``intrinsics_mode``) and publishes. Topics (relative, so they remap and namespace as usual):
 
 * subscribes ``landmarks`` (sensor_msgs/PointCloud2 id,u,v; sensor-data QoS, or reliable with
   ``landmarks_reliable`` to process every frame of a replay),
@@ -49,7 +49,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from ici_geometry.distortion import COEFFICIENTS, Distortion
 from ici_geometry.errors import InvalidInput
 from ici_localizer.compiled import compiled_path_enabled, warm_up
-from ici_localizer.frames import DISTORTION_OPTIONS, LocalizerSettings, LocalizerStats, localize_frame, rejected
+from ici_localizer.adaptive import AdaptiveOptions, IntrinsicsTracker, localize_adaptive
+from ici_localizer.frames import DISTORTION_OPTIONS, INTRINSICS_MODES, LocalizerSettings, LocalizerStats, rejected
 from ici_localizer.intrinsics import OPTIONS
 from ici_localizer.learning import LandmarkLearner, LearningOptions, learn_from_frame
 from ici_localizer.motion import MOTION_DOF
@@ -125,6 +126,11 @@ class LocalizerNode(ConfiguredNode):
             'parameters, or a calibrated camera_info with D) at its focal length, and otherwise estimates k1, k2 on '
             'frames whose pixels refute a pinhole; none refuses those frames; known holds the lens; estimate fits k1, k2 '
             'on every frame', P.PARAMETER_STRING))
+        self.declare_parameter('intrinsics_mode', 'per_frame', descriptor(
+            f'how the intrinsics are carried between frames, one of {list(INTRINSICS_MODES)}: per_frame solves them '
+            'afresh every frame; adaptive fuses a lens that holds still into a prior for each frame (MAP) and falls '
+            'back to per_frame the frame a zoom is detected; fixed never falls back. Not yet for a smoothly zooming, '
+            'breathing lens (bench/adaptive.md); changing it restarts the estimate', P.PARAMETER_STRING))
         self.declare_parameter('distortion_model', 'plumb_bob', descriptor(
             f'model of distortion_coefficients: one of {sorted(COEFFICIENTS)}', P.PARAMETER_STRING))
         self.declare_parameter('distortion_coefficients', Parameter.Type.DOUBLE_ARRAY, descriptor(
@@ -162,6 +168,7 @@ class LocalizerNode(ConfiguredNode):
         self._topic_map: LandmarkMap | None = None  # kept even while a file is used: clearing map_file falls back to it
         self._load_map_file(self.get_parameter('map_file').value)
         self._prior = None  # the previous frame's pose while frames keep being posed (tracking)
+        self._intrinsics = IntrinsicsTracker(AdaptiveOptions(mode=self.settings.intrinsics_mode))
         self._compile_kernels()
 
         output = self.create_output_publisher  # silent while a managed node is inactive
@@ -202,6 +209,7 @@ class LocalizerNode(ConfiguredNode):
         """The maps, the learner and the tracked pose (the next configure starts afresh)."""
         self._file_map = self._topic_map = self._learned_map = self._learned_from = None
         self.learner, self._prior, self._last_estimate, self._markers_for = None, None, None, None
+        self._intrinsics = IntrinsicsTracker(AdaptiveOptions(mode=self.settings.intrinsics_mode))
 
     # --- learning landmarks (Sec. 5) ----------------------------------------------
     def _declare_learning_parameters(self) -> None:
@@ -347,6 +355,7 @@ class LocalizerNode(ConfiguredNode):
             image_size=(width, height) if width > 0 and height > 0 else None,
             tracking=bool(self._value('tracking', overrides)),
             distortion=self._value('distortion', overrides), lens=lens, lens_focal_px=lens_focal,
+            intrinsics_mode=self._value('intrinsics_mode', overrides),
         ).validate(complete=complete)
 
     def _validate_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
@@ -368,6 +377,8 @@ class LocalizerNode(ConfiguredNode):
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         self.settings = self._settings_from({})
+        if self.settings.intrinsics_mode != self._intrinsics.options.mode:  # a new mode starts a new estimate
+            self._intrinsics = IntrinsicsTracker(AdaptiveOptions(mode=self.settings.intrinsics_mode))
         self.diagnostics.apply(parameters)
         for p in parameters:
             if p.name == 'map_file':
@@ -447,8 +458,8 @@ class LocalizerNode(ConfiguredNode):
         self.diagnostics.camera_frame = self.transforms.camera_frame or observations.frame_id or self.diagnostics.camera_frame
         landmark_map = self._map_for_frame()  # one map for the whole frame, whatever a parameter change does meanwhile
         try:
-            outcome = localize_frame(observations.ids, observations.pixels, landmark_map, self.settings, self._rng,
-                                     prior=self._prior)
+            outcome = localize_adaptive(observations.ids, observations.pixels, landmark_map, self.settings,
+                                        self._intrinsics, self._rng, prior=self._prior, stamp_ns=observations.stamp_ns)
         except Exception as exc:  # noqa: BLE001 - a bug: logged with its traceback and counted, never a pose
             self.get_logger().error(f'internal error on the frame at {observations.stamp_ns} ns:\n{traceback.format_exc()}')
             outcome = rejected('internal_error', f'internal error: {type(exc).__name__}: {exc}')
@@ -538,6 +549,11 @@ class LocalizerNode(ConfiguredNode):
             values.update({f'learning_{k}': v for k, v in sorted(self.learner.counts.items())})
         values.update({f'rejected_{k}': v for k, v in sorted(stats.rejected.items())})
         values['lens'] = self._lens_summary(estimate)
+        tracker = self._intrinsics
+        values.update({'intrinsics_mode': tracker.options.mode, 'intrinsics_state': tracker.state,
+                       'intrinsics_changes': tracker.changes, 'intrinsics_fused_frames': tracker.fused})
+        if tracker.last_change_ns is not None:
+            values['intrinsics_last_change_ns'] = tracker.last_change_ns
         if estimate is not None:
             values.update({
                 'last_inliers': int(estimate.inliers.sum()), 'last_rms_px': f'{estimate.rms_px:.3f}',

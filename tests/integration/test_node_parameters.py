@@ -30,6 +30,7 @@ LOCALIZER_DYNAMIC = {
     'min_landmarks', 'min_inlier_ratio', 'pixel_noise_px', 'planar_height', 'image_width', 'image_height',
     'diagnostic_updater.period', 'tracking', 'camera_intrinsics', 'hardware_id', 'input_min_rate_hz', 'input_max_rate_hz',
     'publish_markers', 'distortion', 'distortion_model', 'distortion_coefficients', 'principal_point_std_px',
+    'intrinsics_mode',
 }
 LOCALIZER_READ_ONLY = {
     'landmarks_reliable': True, 'landmarks_queue_depth': 50, 'learn_landmarks': True, 'learn_max_sigma_m': 0.2,
@@ -297,7 +298,7 @@ def test_an_internal_error_is_counted_apart_and_the_node_keeps_localizing(locali
     def broken(*_args, **_kwargs):
         raise ValueError('operands could not be broadcast together')  # what a numpy bug looks like
 
-    monkeypatch.setattr(node_module, 'localize_frame', broken)
+    monkeypatch.setattr(node_module, 'localize_adaptive', broken)
     assert localize(localizer, frame)[0] == 0
     assert localizer.stats.rejected['internal_error'] == 1 and 'ValueError' in localizer.stats.last_reason
     monkeypatch.undo()
