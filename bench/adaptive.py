@@ -88,7 +88,8 @@ def run_scene(parameters: dict, seed: int):
 
 def table(seeds: int) -> list[str]:
     lines = ['| scene | segment | per frame: rotation (deg), centre (m) | adaptive | oracle (true K) | '
-             'per frame / oracle | adaptive / oracle | adaptive d^2 mean, beyond 16.3 | changes declared | ms/frame per frame, adaptive |',
+             'per frame / oracle | adaptive / oracle | d^2 mean, beyond 16.3: per frame; adaptive | changes declared | '
+             'ms/frame per frame, adaptive |',
              '|---|---|---|---|---|---|---|---|---|---|']
     for name, parameters in SCENES.items():
         runs = [run_scene(parameters, seed) for seed in range(seeds)]
@@ -97,12 +98,13 @@ def table(seeds: int) -> list[str]:
         for segment, lo, hi in SEGMENTS.get(name, DEFAULT_SEGMENTS):
             stacked = {m: np.vstack([r[m][lo:hi] for r, _, _ in runs]) for m in ('per_frame', 'adaptive', 'oracle')}
             med = {m: (np.nanmedian(v[:, 0]), np.nanmedian(v[:, 1])) for m, v in stacked.items()}
-            d2 = stacked['adaptive'][:, 2]
+            d2, d2_per_frame = stacked['adaptive'][:, 2], stacked['per_frame'][:, 2]
             ratio = {m: (med[m][0] / med['oracle'][0], med[m][1] / med['oracle'][1]) for m in ('per_frame', 'adaptive')}
             lines.append(
                 f'| {name} | {segment} ({lo}-{hi - 1}) | {med["per_frame"][0]:.4f}, {med["per_frame"][1]:.4f} | '
                 f'{med["adaptive"][0]:.4f}, {med["adaptive"][1]:.4f} | {med["oracle"][0]:.4f}, {med["oracle"][1]:.4f} | '
                 f'{ratio["per_frame"][0]:.1f}x, {ratio["per_frame"][1]:.1f}x | {ratio["adaptive"][0]:.1f}x, {ratio["adaptive"][1]:.1f}x | '
+                f'{np.nanmean(d2_per_frame):.2f}, {int(np.sum(d2_per_frame > LIMIT))} of {int(np.sum(np.isfinite(d2_per_frame)))}; '
                 f'{np.nanmean(d2):.2f}, {int(np.sum(d2 > LIMIT))} of {int(np.sum(np.isfinite(d2)))} | '
                 f'{min(changes)}-{max(changes)} | {ms[0]:.1f}, {ms[1]:.1f} |')
             print(lines[-1], flush=True)

@@ -550,8 +550,9 @@ class LocalizerNode(ConfiguredNode):
         values.update({f'rejected_{k}': v for k, v in sorted(stats.rejected.items())})
         values['lens'] = self._lens_summary(estimate)
         tracker = self._intrinsics
-        values.update({'intrinsics_mode': tracker.options.mode, 'intrinsics_state': tracker.state,
-                       'intrinsics_changes': tracker.changes, 'intrinsics_fused_frames': tracker.fused})
+        values.update({'intrinsics_mode': tracker.options.mode, 'intrinsics_state': tracker.state_name,
+                       'intrinsics_changes': tracker.changes, 'intrinsics_fused_frames': tracker.fused,
+                       'intrinsics_zoom_rate': f'{tracker.rate:+.4f}'})
         if tracker.last_change_ns is not None:
             values['intrinsics_last_change_ns'] = tracker.last_change_ns
         if estimate is not None:

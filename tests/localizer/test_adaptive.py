@@ -54,7 +54,7 @@ def test_a_still_lens_is_fused_into_a_better_pose_with_an_honest_covariance_and_
     seq = sequence(still)
     per_frame, _ = run(seq, 'per_frame')
     adaptive, tracker = run(seq, 'adaptive')
-    assert tracker.changes == 0 and tracker.state == 'holding'
+    assert tracker.changes == 0 and tracker.state_name == 'holding'
     settled = slice(20, 60)
     # measured 0.018-0.025 deg against 0.067-0.082 per frame (the true-K oracle: 0.014-0.020)
     assert np.median(adaptive[settled, 0]) < 0.5 * np.median(per_frame[settled, 0])
@@ -64,13 +64,14 @@ def test_a_still_lens_is_fused_into_a_better_pose_with_an_honest_covariance_and_
     assert np.all(np.abs(tracker.mean - truth) < 5 * np.sqrt(np.diag(tracker.covariance))), (tracker.mean, tracker.covariance)
 
 
-def test_a_zoom_is_detected_on_its_first_frame_and_the_estimate_restarts_after_it() -> None:
+def test_a_zoom_is_detected_on_its_first_frame_followed_and_its_end_detected_too() -> None:
     seq = sequence(step)
     adaptive, tracker = run(seq, 'adaptive')
     changes = adaptive[:, 2]
     assert changes[30] == 0 and changes[31] == 1  # the first zoomed frame
-    assert changes[45] == 15 and changes[-1] == 15  # each zooming frame is its own camera; none once it holds
-    assert tracker.state == 'holding' and tracker.fused == 90 - 45
+    assert changes[45] == 1  # the filter learned the zoom's rate and followed it
+    assert changes[46] == 2 and changes[-1] == 2  # the first held frame refutes the zoom's continuation
+    assert tracker.state_name == 'holding' and tracker.fused == 90 - 46
     assert abs(tracker.mean[0] - 700.0 * 1.02**15) < 5 * np.sqrt(tracker.covariance[0, 0])
 
 
