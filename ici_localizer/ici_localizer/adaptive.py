@@ -4,21 +4,22 @@ Werman et al.'s premise is that every frame's intrinsics are unknown, and the
 per-frame solve (:func:`~ici_localizer.frames.localize_frame`) is what lets ici
 follow any zoom. While the lens holds still (or zooms steadily) it throws away
 what earlier frames said: four free intrinsics cost the pose 5-6x the calibrated
-camera's error. :class:`IntrinsicsTracker` keeps what they said, a Kalman filter
-over (fx, fy, u0, v0) and the zoom rate r (fx, fy grow by 1 + r a frame), and
-:func:`localize_adaptive` uses it:
+camera's error. :class:`IntrinsicsTracker` keeps what they said, two Kalman
+filters over (fx, fy, u0, v0) - a still lens's, and a zooming one's with a zoom
+rate r (fx, fy grow by 1 + r a frame) - the likelier of which predicts each
+frame, and :func:`localize_adaptive` uses it:
 
 1. the frame is solved per frame, as always (RANSAC, the lens, every gate);
 2. its maximum-likelihood intrinsics k (covariance C, from the fit refined once
-   more in the raw pixels) are tested against the filter's prediction (x, P):
-   the innovation d^2 = (k - x)^T (C + P)^-1 (k - x) beyond the chi-square(4)
+   more in the raw pixels) are tested against the filters' predictions (x, P):
+   the innovation d^2 = (k - x)^T (C + P)^-1 (k - x) of both beyond the chi-square(4)
    quantile at ``change_significance`` is a change (a zoom starting or stopping, a
    focus change, a swapped lens): the per-frame solution is published and the
-   filter restarts from it, its rate unknown;
+   filters restart from it, the rate unknown;
 3. otherwise the frame is fitted again as a MAP fit under the prediction
    (:class:`~ici_localizer.lens.ParameterPrior`): the published pose and
-   covariance are those of the pixels and the prediction together; the filter
-   takes k as its measurement. A lens that moves more than the model allows
+   covariance are those of the pixels and the prediction together; both filters
+   take k as their measurement. A lens that moves more than the model allows
    (focus breathing) shows as innovations larger than their chi-square(4)
    expectation; the prediction's covariance is widened by as much
    (:meth:`IntrinsicsTracker.fading`), so the pose is not held to a stale value.
@@ -28,13 +29,12 @@ Motion models other than general, other unknown_intrinsics and estimated distort
 frame (their MAP fit is not built). Measured (bench/adaptive.md): a still lens's rotation comes within
 1.3-1.9x of OpenCV given the true K (per frame: 5.4-6.4x), covariances calibrated; a 2 % a frame zoom
 is caught on its first frame, followed at 2.9x (per frame 6.5x), and its end caught on the first held
-frame; a smoothly zooming, breathing lens at 4.9x (per frame 6.4x) with 2 of 450 poses beyond the
-0.1 % limit, which is why the node's default is still ``per_frame``.
+frame; a smoothly zooming, breathing lens at 4.9x (per frame 6.4x), but with 4 of 450 poses beyond
+the 0.1 % limit (per frame: 1), which is why the node's default is still ``per_frame``.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -73,35 +73,83 @@ class AdaptiveOptions:
 
 
 @dataclass
-class IntrinsicsTracker:
-    """The running estimate: a Kalman filter over x = (fx, fy, u0, v0, r), r the zoom rate.
+class IntrinsicsFilter:
+    """A Kalman filter over x = (fx, fy, u0, v0, r), r the zoom rate: fx and fy grow by 1 + r a frame, u0 and
+    v0 hold. ``rate_std`` 0 (with ``rate_drift`` 0) makes it the model of a still lens: r stays 0."""
 
-    Between frames fx and fy grow by the factor 1 + r (a zoom is smooth: its rate changes little from one
-    frame to the next, ``rate_drift``), u0 and v0 hold; each frame's own maximum-likelihood intrinsics
-    are the measurement. A still lens has r = 0, and the filter learns that as it learns a zoom's rate.
+    focal_drift: float
+    centre_drift_px: float
+    rate_drift: float
+    rate_std: float
+    state: NDArray[np.float64] | None = None  # (5,)
+    covariance: NDArray[np.float64] | None = None  # (5, 5)
+
+    def predict(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        fx, fy, u0, v0, r = self.state
+        F = np.eye(5)
+        F[0, 0] = F[1, 1] = 1.0 + r
+        F[0, 4], F[1, 4] = fx, fy
+        x = np.array([fx * (1 + r), fy * (1 + r), u0, v0, r])
+        Q = np.diag([(self.focal_drift * x[0]) ** 2, (self.focal_drift * x[1]) ** 2, self.centre_drift_px**2,
+                     self.centre_drift_px**2, self.rate_drift**2])
+        return x, F @ self.covariance @ F.T + Q
+
+    def restart(self, k: NDArray[np.float64], C: NDArray[np.float64]) -> None:  # noqa: N803
+        self.state = np.concatenate([np.asarray(k, float), [0.0]])
+        self.covariance = np.zeros((5, 5))
+        self.covariance[:4, :4] = C
+        self.covariance[4, 4] = self.rate_std**2
+
+    def update(self, x, P, k, C) -> None:  # noqa: N803
+        """The Kalman update of the prediction (x, P) with the frame's intrinsics k (covariance C)."""
+        gain = np.linalg.solve(P[:4, :4] + C, P[:4, :]).T  # P H^T S^-1, H = [I 0]
+        self.state = x + gain @ (k - x[:4])
+        covariance = P - gain @ P[:4, :]
+        self.covariance = 0.5 * (covariance + covariance.T)
+
+
+@dataclass
+class IntrinsicsTracker:
+    """The running estimate: two Kalman filters over the intrinsics, a still lens's and a zooming one's.
+
+    Each frame's own maximum-likelihood intrinsics are both filters' measurement. The one whose recent
+    innovations are the likelier (summed log-likelihood over FADING_WINDOW frames) predicts the frame:
+    a still lens is predicted without a rate's uncertainty (measured: the zoom model alone costs a still
+    lens's centre 20 %), a steady zoom with its rate, so it is followed rather than restarted each frame.
     """
 
     options: AdaptiveOptions = AdaptiveOptions()
-    state: NDArray[np.float64] | None = None  # (5,)
-    state_covariance: NDArray[np.float64] | None = None  # (5, 5)
+    filters: dict[str, IntrinsicsFilter] = field(default_factory=dict)
+    model: str = 'still'  # the filter that predicted the last frame
     fused: int = 0  # frames behind the estimate since it (re)started
     changes: int = 0  # changes detected
     last_change_ns: int | None = None
-    last_statistic: float = float('nan')  # the last frame's innovation d^2
-    recent: list[float] = field(default_factory=list)  # the innovations d^2 of the last FADING_WINDOW frames
+    last_statistic: float = float('nan')  # the last frame's innovation d^2 (of the chosen filter)
+    recent: list[float] = field(default_factory=list)  # the chosen filter's innovations d^2, last FADING_WINDOW frames
+    likelihoods: dict[str, list[float]] = field(default_factory=dict)  # log-likelihoods per filter, same window
+
+    def __post_init__(self) -> None:
+        o = self.options
+        self.filters = {'still': IntrinsicsFilter(o.focal_drift, o.centre_drift_px, 0.0, 0.0),
+                        'zooming': IntrinsicsFilter(o.focal_drift, o.centre_drift_px, o.rate_drift, o.rate_std)}
+        self.likelihoods = {name: [] for name in self.filters}
+
+    @property
+    def chosen(self) -> IntrinsicsFilter:
+        return self.filters[self.model]
 
     @property
     def mean(self) -> NDArray[np.float64] | None:
         """(fx, fy, u0, v0) now."""
-        return None if self.state is None else self.state[:4]
+        return None if self.chosen.state is None else self.chosen.state[:4]
 
     @property
     def covariance(self) -> NDArray[np.float64] | None:
-        return None if self.state_covariance is None else self.state_covariance[:4, :4]
+        return None if self.chosen.covariance is None else self.chosen.covariance[:4, :4]
 
     @property
     def rate(self) -> float:
-        return 0.0 if self.state is None else float(self.state[4])
+        return 0.0 if self.chosen.state is None else float(self.chosen.state[4])
 
     def fading(self) -> float:
         """lambda >= 1, the factor on the prediction's covariance: the recent innovations' mean over their
@@ -114,50 +162,47 @@ class IntrinsicsTracker:
     def limit(self) -> float:
         return chi_square_quantile(1.0 - self.options.change_significance, 4)
 
-    def predict(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
-        """(x, P) for this frame before its pixels, or None before the first frame."""
-        if self.state is None:
+    def assess(self, k: NDArray[np.float64], C: NDArray[np.float64]):  # noqa: N803
+        """This frame's predictions against its intrinsics k (covariance C): (x, P, d^2) of the filter chosen,
+        and every filter's prediction; None before the first frame."""
+        if self.chosen.state is None:
             return None
-        fx, fy, u0, v0, r = self.state
-        F = np.eye(5)
-        F[0, 0] = F[1, 1] = 1.0 + r
-        F[0, 4], F[1, 4] = fx, fy
-        x = np.array([fx * (1 + r), fy * (1 + r), u0, v0, r])
-        o = self.options
-        Q = np.diag([(o.focal_drift * x[0]) ** 2, (o.focal_drift * x[1]) ** 2, o.centre_drift_px**2,
-                     o.centre_drift_px**2, o.rate_drift**2])
-        return x, F @ self.state_covariance @ F.T + Q
+        predictions, statistics = {}, {}
+        for name, f in self.filters.items():
+            x, P = f.predict()
+            S = P[:4, :4] + C
+            innovation = k - x[:4]
+            statistics[name] = float(innovation @ np.linalg.solve(S, innovation))
+            log_likelihood = -0.5 * (statistics[name] + float(np.linalg.slogdet(S)[1]))
+            self.likelihoods[name] = (self.likelihoods[name] + [log_likelihood])[-FADING_WINDOW:]
+            predictions[name] = (x, P)
+        self.model = max(self.filters, key=lambda name: sum(self.likelihoods[name]))
+        x, P = predictions[self.model]
+        self.last_statistic = statistics[self.model]
+        return x, P, min(statistics.values()), predictions
 
     def restart(self, k: NDArray[np.float64], C: NDArray[np.float64], stamp_ns: int | None, changed: bool) -> None:  # noqa: N803
         """Start again from one frame's intrinsics ``k`` (covariance ``C``), the zoom rate unknown."""
-        self.state = np.concatenate([np.asarray(k, float), [0.0]])
-        self.state_covariance = np.zeros((5, 5))
-        self.state_covariance[:4, :4] = C
-        self.state_covariance[4, 4] = self.options.rate_std**2
+        for f in self.filters.values():
+            f.restart(k, C)
         self.fused, self.recent = 1, []
+        self.likelihoods = {name: [] for name in self.filters}
         if changed:
             self.changes += 1
             self.last_change_ns = stamp_ns
 
-    def update(self, x: NDArray[np.float64], P: NDArray[np.float64], k: NDArray[np.float64],  # noqa: N803
-               C: NDArray[np.float64]) -> None:  # noqa: N803
-        """The Kalman update of the prediction (x, P) with the frame's intrinsics k (covariance C)."""
-        S = P[:4, :4] + C
-        gain = np.linalg.solve(S, P[:4, :]).T  # P H^T S^-1, H = [I 0]
-        self.state = x + gain @ (k - x[:4])
-        self.state_covariance = P - gain @ P[:4, :]
-        self.state_covariance = 0.5 * (self.state_covariance + self.state_covariance.T)
+    def update(self, predictions, k, C) -> None:  # noqa: N803
+        for name, f in self.filters.items():
+            f.update(*predictions[name], k, C)
         self.fused += 1
 
     @property
     def state_name(self) -> str:
         if self.options.mode == 'per_frame':
             return 'per_frame'
-        if self.state is None or self.fused < 2:
+        if self.chosen.state is None or self.fused < 2:
             return 'converging'
-        # a rate beyond 3 of its std: the filter follows a zoom
-        zooming = abs(self.state[4]) > 3.0 * math.sqrt(max(self.state_covariance[4, 4], 0.0))
-        return 'zooming' if zooming else 'holding'
+        return 'zooming' if self.model == 'zooming' else 'holding'
 
 
 def _refit(points, pixels, estimate, settings: LocalizerSettings, prior: ParameterPrior | None):
@@ -189,26 +234,25 @@ def localize_adaptive(ids, pixels, landmark_map, settings: LocalizerSettings, tr
         p = model.dof
         k_ml = np.array([ml.intrinsics.fx, ml.intrinsics.fy, ml.intrinsics.u0, ml.intrinsics.v0])
         C_ml = ml_covariance[p:p + 4, p:p + 4]
-        predicted = tracker.predict()
-        if predicted is None:
+        assessed = tracker.assess(k_ml, C_ml)
+        if assessed is None:
             tracker.restart(k_ml, C_ml, stamp_ns, changed=False)
             return outcome
-        x, P = predicted
-        innovation = k_ml - x[:4]
-        statistic = float(innovation @ np.linalg.solve(C_ml + P[:4, :4], innovation))
-        tracker.last_statistic = statistic
-        if tracker.options.mode == 'adaptive' and statistic > tracker.limit:
+        x, P, statistic, predictions = assessed
+        if tracker.options.mode == 'adaptive' and statistic > tracker.limit:  # no model predicted this frame
             tracker.restart(k_ml, C_ml, stamp_ns, changed=True)
             return outcome
-        tracker.recent = (tracker.recent + [statistic])[-FADING_WINDOW:]
-        P = P * tracker.fading()
+        tracker.recent = (tracker.recent + [tracker.last_statistic])[-FADING_WINDOW:]
+        fading = tracker.fading()
+        P = P * fading
+        predictions = {name: (x_f, P_f * fading) for name, (x_f, P_f) in predictions.items()}
         knowledge = CameraKnowledge(Camera(ml.intrinsics, estimate.camera.distortion), frozenset(NAMES),
                                     prior=(NAMES, x[:4], P[:4, :4]))
         map_fit, map_covariance, _ = _refit(points, image, replace(estimate, R=ml.camera.R, t=ml.camera.t),
                                             settings, ParameterPrior.of(knowledge, intrinsics_model('fx fy u0 v0', None)))
     except (IciError, np.linalg.LinAlgError):  # a refit that fails leaves the per-frame solution standing
         return outcome
-    tracker.update(x, P, k_ml, C_ml)
+    tracker.update(predictions, k_ml, C_ml)
     k = map_fit.intrinsics
     G = model.world_pose_jacobian(map_fit.camera)
     pose_covariance = G @ map_covariance[:p, :p] @ G.T

@@ -93,3 +93,19 @@ def test_options_are_validated() -> None:
         AdaptiveOptions(mode='sometimes')
     with pytest.raises(InvalidInput, match='change_significance'):
         AdaptiveOptions(change_significance=0.0)
+
+
+def test_the_zoom_filters_prediction_jacobian_matches_finite_differences() -> None:
+    from ici_localizer.adaptive import IntrinsicsFilter
+
+    state = np.array([812.0, 840.0, 321.0, 236.0, 0.013])
+    f = IntrinsicsFilter(0.0, 0.0, 0.0, 0.0, state=state, covariance=np.eye(5))
+    _, propagated = f.predict()  # F I F^T with no drift
+
+    def mean(x):
+        return IntrinsicsFilter(0.0, 0.0, 0.0, 0.0, state=x, covariance=np.eye(5)).predict()[0]
+
+    h = 1e-6 * np.maximum(np.abs(state), 1.0)
+    F = np.column_stack([(mean(state + h[j] * np.eye(5)[j]) - mean(state - h[j] * np.eye(5)[j])) / (2 * h[j])
+                         for j in range(5)])
+    np.testing.assert_allclose(propagated, F @ F.T, rtol=1e-7, atol=1e-6)
