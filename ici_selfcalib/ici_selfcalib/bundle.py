@@ -738,6 +738,14 @@ def intrinsics_shift(lens_fit: BundleFit, pinhole_fit: BundleFit) -> float:
     return float(np.sum(projected**2 / values[keep]))
 
 
+def corner_bend_px(lens: Reconstruction, image_size: tuple[int, int]) -> float:
+    """How far the reconstruction's lens moves the farthest image corner (px)."""
+    width, height = image_size
+    corners = np.array([[0.0, 0.0], [width - 1.0, 0.0], [0.0, height - 1.0], [width - 1.0, height - 1.0]])
+    normalized = (corners - lens.K[:2, 2]) / np.diag(lens.K)[:2]
+    return float(np.max(np.linalg.norm(lens.distortion.distort(normalized) - normalized, axis=1)) * lens.K[0, 0])
+
+
 def _from_undistorted_tracks(lens: Reconstruction, tracks, image_size: tuple[int, int]):
     """The lens fit started afresh from the tracks undistorted by ``lens``: F, Kruppa and the first
     reconstruction then see nearly a pinhole. From the raw tracks of a strong lens (k1 -0.3) the fundamental
@@ -747,8 +755,7 @@ def _from_undistorted_tracks(lens: Reconstruction, tracks, image_size: tuple[int
     from ici_selfcalib.tracks import calibrate_tracks
 
     camera = Camera(Intrinsics.from_matrix(lens.K), lens.distortion)
-    corner = (np.array([[0.0, 0.0]]) - lens.K[:2, 2]) / np.diag(lens.K)[:2]
-    if np.linalg.norm(camera.distortion.distort(corner) - corner) * lens.K[0, 0] < UNDISTORTED_RESTART_PX:
+    if corner_bend_px(lens, image_size) < UNDISTORTED_RESTART_PX:
         return None  # the lens barely bends the image: the raw tracks' start stands
     undistorted = []
     for frame in tracks:
@@ -784,7 +791,28 @@ def lens_evidence(result, reconstruction: Reconstruction, tracks, terms: int = 2
     lens that bends the image corner visibly is fitted once more from the tracks it undistorts
     (:func:`_from_undistorted_tracks`).
     """
-    starts = [reconstruction.copy()]
+    def evidence(lens: Reconstruction, lens_fit: BundleFit) -> LensEvidence:
+        pinhole = lens.copy()  # the pinhole on exactly the lens fit's points and observations
+        pinhole.radial = np.zeros(0)
+        pinhole_fit = bundle_adjust(pinhole, tracks)
+        mask = lens_fit.inliers
+        statistic = float(np.sum(pinhole_fit.residuals[mask] ** 2) - lens_fit.inlier_cost) / lens_fit.sigma_px**2
+        return LensEvidence(lens, lens_fit, statistic, chi_square_quantile(1.0 - LENS_SIGNIFICANCE, terms),
+                            intrinsics_shift(lens_fit, pinhole_fit), chi_square_quantile(1.0 - LENS_SIGNIFICANCE, 4))
+
+    first = reconstruction.copy()
+    first.radial = np.zeros(terms)
+    try:
+        adjusted = adjust_rounds(first, tracks)
+    except NoSolution:
+        adjusted = None
+    if adjusted is not None and image_size is not None:
+        found = evidence(*adjusted)
+        # no sign of a lens from the pinhole's own start: the other starts look for a real lens's basin, and a
+        # lens fit stuck in a wrong one still beats the pinhole by far (that is what brings them in)
+        if not found.significant and corner_bend_px(adjusted[0], image_size) < UNDISTORTED_RESTART_PX:
+            return found
+    starts = []
     for scale in LENS_FOCAL_STARTS:  # fresh reconstructions: the pinhole's points and poses can hold the lens fit
         K = reconstruction.K.copy()
         K[0, 0] *= scale
@@ -792,7 +820,7 @@ def lens_evidence(result, reconstruction: Reconstruction, tracks, terms: int = 2
         fresh = initial_reconstruction(result.pairs, tracks, K, reconstruction.skew)
         if len(fresh.cameras) >= 2 and len(fresh.points) >= MIN_POINTS:
             starts.append(fresh)
-    best = None
+    best = adjusted
     for start in starts:
         start.radial = np.zeros(terms)
         try:
@@ -806,11 +834,4 @@ def lens_evidence(result, reconstruction: Reconstruction, tracks, terms: int = 2
     if image_size is not None and (again := _from_undistorted_tracks(best[0], tracks, image_size)) is not None:
         if again[1].median_px < best[1].median_px:
             best = again
-    lens, lens_fit = best
-    pinhole = lens.copy()
-    pinhole.radial = np.zeros(0)
-    pinhole_fit = bundle_adjust(pinhole, tracks)
-    mask = lens_fit.inliers
-    statistic = float(np.sum(pinhole_fit.residuals[mask] ** 2) - lens_fit.inlier_cost) / lens_fit.sigma_px**2
-    return LensEvidence(lens, lens_fit, statistic, chi_square_quantile(1.0 - LENS_SIGNIFICANCE, terms),
-                        intrinsics_shift(lens_fit, pinhole_fit), chi_square_quantile(1.0 - LENS_SIGNIFICANCE, 4))
+    return evidence(*best)
