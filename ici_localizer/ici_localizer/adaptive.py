@@ -29,7 +29,7 @@ Motion models other than general, other unknown_intrinsics and estimated distort
 frame (their MAP fit is not built). Measured (bench/adaptive.md): a still lens's rotation comes within
 1.3-1.9x of OpenCV given the true K (per frame: 5.4-6.4x), covariances calibrated; a 2 % a frame zoom
 is caught on its first frame, followed at 2.9x (per frame 6.5x), and its end caught on the first held
-frame; a smoothly zooming, breathing lens at 4.9x (per frame 6.4x), but with 4 of 450 poses beyond
+frame; a smoothly zooming, breathing lens at 4.9x (per frame 6.4x), but with 5 of 450 poses beyond
 the 0.1 % limit (per frame: 1), which is why the node's default is still ``per_frame``.
 """
 
@@ -163,8 +163,9 @@ class IntrinsicsTracker:
         return chi_square_quantile(1.0 - self.options.change_significance, 4)
 
     def assess(self, k: NDArray[np.float64], C: NDArray[np.float64]):  # noqa: N803
-        """This frame's predictions against its intrinsics k (covariance C): (x, P, d^2) of the filter chosen,
-        and every filter's prediction; None before the first frame."""
+        """This frame's predictions against its intrinsics k (covariance C): (x, P) of the filter chosen, the
+        smallest d^2, every filter's prediction, and whether the chosen one's d^2 is beyond the limit; None
+        before the first frame."""
         if self.chosen.state is None:
             return None
         predictions, statistics = {}, {}
@@ -179,7 +180,7 @@ class IntrinsicsTracker:
         self.model = max(self.filters, key=lambda name: sum(self.likelihoods[name]))
         x, P = predictions[self.model]
         self.last_statistic = statistics[self.model]
-        return x, P, min(statistics.values()), predictions
+        return x, P, min(statistics.values()), predictions, statistics[self.model] > self.limit
 
     def restart(self, k: NDArray[np.float64], C: NDArray[np.float64], stamp_ns: int | None, changed: bool) -> None:  # noqa: N803
         """Start again from one frame's intrinsics ``k`` (covariance ``C``), the zoom rate unknown."""
@@ -238,9 +239,13 @@ def localize_adaptive(ids, pixels, landmark_map, settings: LocalizerSettings, tr
         if assessed is None:
             tracker.restart(k_ml, C_ml, stamp_ns, changed=False)
             return outcome
-        x, P, statistic, predictions = assessed
+        x, P, statistic, predictions, refuted = assessed
         if tracker.options.mode == 'adaptive' and statistic > tracker.limit:  # no model predicted this frame
             tracker.restart(k_ml, C_ml, stamp_ns, changed=True)
+            return outcome
+        if tracker.options.mode == 'adaptive' and refuted:
+            # the other model predicted it, the likelier so far did not: no prior this frame, both filters learn
+            tracker.update(predictions, k_ml, C_ml)
             return outcome
         tracker.recent = (tracker.recent + [tracker.last_statistic])[-FADING_WINDOW:]
         fading = tracker.fading()
