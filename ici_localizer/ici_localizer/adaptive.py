@@ -27,8 +27,8 @@ frame, and :func:`localize_adaptive` uses it:
 ``fixed`` mode is ``adaptive`` without the change test (a lens known not to move).
 Motion models other than general, other unknown_intrinsics and estimated distortion are solved per
 frame (their MAP fit is not built). Measured (bench/adaptive.md): a still lens's rotation comes within
-1.3-1.9x of OpenCV given the true K (per frame: 5.4-6.4x), covariances calibrated; a 2 % a frame zoom
-is caught on its first frame, followed at 2.9x (per frame 6.5x), and its end caught on the first held
+1.4-2.0x of OpenCV given the true K (per frame: 5.4-6.4x), covariances calibrated; a 2 % a frame zoom
+is caught on its first frame, followed at 3.0x (per frame 6.5x), and its end caught on the first held
 frame; a smoothly zooming, breathing lens at 4.9x (per frame 6.4x), but with 5 of 450 poses beyond
 the 0.1 % limit (per frame: 1), which is why the node's default is still ``per_frame``.
 """
@@ -213,9 +213,12 @@ def _refit(points, pixels, estimate, settings: LocalizerSettings, prior: Paramet
     distortion = estimate.camera.distortion
     state = model.state_from_pose(estimate.R, estimate.t)
     inliers = estimate.inliers
+    # the noise the frame's own fit estimated, as its per-frame covariance has it (the tracker's pixel_noise_px
+    # is an upper bound the fit test uses; on the wadham frame 0.19 px against 1 px, a 27x larger covariance)
+    sigma = estimate.sigma_px if estimate.dof >= 3 else settings.pixel_noise_px
     refined = fit_lens(model, intrinsics, distortion, (), state, estimate.intrinsics, points[inliers], pixels[inliers],
-                       prior, settings.pixel_noise_px)
-    covariance = parameter_covariance(refined.fit, settings.pixel_noise_px)
+                       prior, sigma)
+    covariance = parameter_covariance(refined.fit, sigma)
     return refined, covariance, model
 
 

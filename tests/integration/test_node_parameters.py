@@ -209,6 +209,24 @@ def test_tracking_starts_from_the_previous_pose_and_can_be_turned_off(localizer_
     assert set_one(localizer, 'ransac_threshold_px', 0.0).successful
 
 
+def test_intrinsics_mode_adaptive_fuses_frames_and_a_new_mode_restarts_it(localizer_graph) -> None:
+    localizer, _, _ = localizer_graph
+    frame = wadham_frame()
+    per_frame = localize(localizer, frame)[1]
+    assert localizer._intrinsics.state_name == 'per_frame'
+    assert set_one(localizer, 'intrinsics_mode', 'adaptive').successful
+    for _ in range(3):  # the first starts the estimate, the others are fitted under it
+        assert localize(localizer, frame)[0] == 1
+    tracker = localizer._intrinsics
+    assert tracker.state_name == 'holding' and tracker.changes == 0 and tracker.fused == 3
+    # the same pixels again: the prior adds what the earlier frames said, so the covariance shrinks
+    assert np.trace(localizer._last_estimate.covariance) < 0.9 * np.trace(per_frame.covariance)
+    refused = set_one(localizer, 'intrinsics_mode', 'sometimes')
+    assert not refused.successful and 'intrinsics_mode must be one of' in refused.reason
+    assert set_one(localizer, 'intrinsics_mode', 'per_frame').successful
+    assert localizer._intrinsics.state_name == 'per_frame' and localizer._intrinsics.fused == 0
+
+
 def test_a_calibrated_camera_from_parameters_or_from_camera_info(localizer_graph) -> None:
     from rclpy.parameter import Parameter
     from rclpy.serialization import serialize_message
