@@ -44,6 +44,7 @@ SCENES = {
                                      principal_jitter_px=0.0),
     'hold, zoom 2 %/frame x 15, hold (300)': dict(n_landmarks=300, focal_profile=step, focus_jitter=0.0,
                                                   principal_drift_px=0.0, principal_jitter_px=0.0),
+    'smooth zoom 600-1100 px (300)': dict(n_landmarks=300, focus_jitter=0.0, principal_jitter_px=0.0),
     'smooth zoom 600-1100 px, 0.4 % breathing (300)': dict(n_landmarks=300),
 }
 SEGMENTS = {'hold, zoom 2 %/frame x 15, hold (300)': (('before', 0, 31), ('zooming', 31, 46), ('after, 20-44 frames', 65, 90))}

@@ -1,36 +1,39 @@
-"""Adaptive intrinsics: a running estimate of the camera while the lens holds still or zooms smoothly.
+"""Adaptive intrinsics: a running estimate of the camera while the lens holds still, drifts or zooms.
 
 Werman et al.'s premise is that every frame's intrinsics are unknown, and the
 per-frame solve (:func:`~ici_localizer.frames.localize_frame`) is what lets ici
 follow any zoom. While the lens holds still (or zooms steadily) it throws away
 what earlier frames said: four free intrinsics cost the pose 5-6x the calibrated
-camera's error. :class:`IntrinsicsTracker` keeps what they said, two Kalman
-filters over (fx, fy, u0, v0) - a still lens's, and a zooming one's with a zoom
-rate r (fx, fy grow by 1 + r a frame) - the likelier of which predicts each
-frame, and :func:`localize_adaptive` uses it:
+camera's error. :class:`IntrinsicsTracker` keeps what they said in a
+multiple-model filter: five Kalman filters over (fx, fy, u0, v0) - a lens that
+holds still, one that drifts, one that breathes (white jitter about its trend),
+one that zooms steadily (a zoom rate r and a principal-point velocity) and one
+that zooms and breathes. The likeliest over the last few frames predicts each
+frame (with hysteresis: another model must gain ``switch_margin`` nats), and
+:func:`localize_adaptive` uses it:
 
 1. the frame is solved per frame, as always (RANSAC, the lens, every gate);
 2. its maximum-likelihood intrinsics k (covariance C, from the fit refined once
-   more in the raw pixels) are tested against the filters' predictions (x, P):
-   the innovation d^2 = (k - x)^T (C + P)^-1 (k - x) of both beyond the chi-square(4)
-   quantile at ``change_significance`` is a change (a zoom starting or stopping, a
-   focus change, a swapped lens): the per-frame solution is published and the
-   filters restart from it, the rate unknown;
-3. otherwise the frame is fitted again as a MAP fit under the prediction
-   (:class:`~ici_localizer.lens.ParameterPrior`): the published pose and
-   covariance are those of the pixels and the prediction together; both filters
-   take k as their measurement. A lens that moves more than the model allows
-   (focus breathing) shows as innovations larger than their chi-square(4)
-   expectation; the prediction's covariance is widened by as much
-   (:meth:`IntrinsicsTracker.fading`), so the pose is not held to a stale value.
+   more in the raw pixels) are tested against the filters' predictions (x, P, jitter J):
+   the innovation d^2 = (k - x)^T (C + P + J)^-1 (k - x) of every model beyond the
+   chi-square(4) quantile at ``change_significance`` is a change (a zoom starting or
+   stopping, a focus change, a swapped lens): the per-frame solution is published
+   and the filters restart from it, the rates unknown;
+3. otherwise the frame is fitted again as a MAP fit under the chosen prediction
+   (:class:`~ici_localizer.lens.ParameterPrior`, covariance P + J): the published pose
+   and covariance are those of the pixels and the prediction together; every filter
+   takes k as its measurement. A lens that moves more than every model allows shows as
+   innovations significantly larger than their chi-square(4) expectation; the
+   prediction's covariance is widened by as much (:meth:`IntrinsicsTracker.fading`),
+   so the pose is not held to a stale value.
 
 ``fixed`` mode is ``adaptive`` without the change test (a lens known not to move).
 Motion models other than general, other unknown_intrinsics and estimated distortion are solved per
-frame (their MAP fit is not built). Measured (bench/adaptive.md): a still lens's rotation comes within
-1.4-2.0x of OpenCV given the true K (per frame: 5.4-6.4x), covariances calibrated; a 2 % a frame zoom
-is caught on its first frame, followed at 3.0x (per frame 6.5x), and its end caught on the first held
-frame; a smoothly zooming, breathing lens at 4.9x (per frame 6.4x), but with 5 of 450 poses beyond
-the 0.1 % limit (per frame: 1), which is why the node's default is still ``per_frame``.
+frame (their MAP fit is not built). Measured (bench/adaptive.md, 5 sequences of 90 frames, ratios to
+OpenCV given each frame's true K after 20 frames): a still lens 1.2x rotation and 1.1x centre with 300
+landmarks, 1.6x and 1.1x with 40 (per frame 5.4-6.4x); a steady 600-1100 px zoom 2.0x (per frame 6.5x);
+a 2 % a frame zoom caught on its first frame and its end on the first held frame, 1.5x and 1.0x 20-44
+frames after it; a breathing zoom 3.6x; the centre's d^2 calibrated in every scene (mean 2.8-3.3).
 """
 
 from __future__ import annotations
@@ -58,51 +61,81 @@ NAMES = ('fx', 'fy', 'u0', 'v0')
 class AdaptiveOptions:
     mode: str = 'adaptive'
     change_significance: float = 1e-4  # per-frame false-alarm rate of the change test
-    focal_drift: float = 5e-4  # relative std per frame of fx, fy about the model's prediction (focus breathing)
-    centre_drift_px: float = 0.05  # std per frame of u0, v0 while the lens holds
+    still_focal_drift: float = 1e-5  # relative std per frame of fx, fy of a lens that holds still
+    still_centre_drift_px: float = 0.002  # std per frame of its u0, v0
+    focal_drift: float = 5e-4  # relative std per frame of fx, fy of a drifting or zooming lens
+    centre_drift_px: float = 0.05  # std per frame of its u0, v0
+    focal_jitter: float = 0.004  # relative std of a breathing lens's fx, fy about their trend, each frame
+    centre_jitter_px: float = 0.5  # std of its u0, v0 about theirs
+    switch_margin: float = 3.0  # log-likelihood (nats, over FADING_WINDOW frames) another model must gain to predict
+    fading_significance: float = 0.01  # the recent innovations' excess must be this unlikely to widen the prior
     rate_drift: float = 2e-4  # std per frame of the zoom rate (relative focal change per frame)
     rate_std: float = 0.05  # the zoom rate's std when the estimate (re)starts: 5 % a frame
+    centre_rate_drift_px: float = 0.005  # std per frame of the principal point's velocity along a zoom
+    centre_rate_std_px: float = 0.5  # its std (px a frame) when the estimate (re)starts
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise InvalidInput(f'intrinsics mode must be one of {MODES}, got {self.mode!r}')
         if not 0.0 < self.change_significance < 1.0:
             raise InvalidInput(f'change_significance must be in (0, 1), got {self.change_significance}')
-        if not (self.focal_drift >= 0.0 and self.centre_drift_px >= 0.0 and self.rate_drift >= 0.0 and self.rate_std > 0.0):
-            raise InvalidInput('the drifts must be non-negative and rate_std positive')
+        drifts = (self.still_focal_drift, self.still_centre_drift_px, self.focal_drift, self.centre_drift_px,
+                  self.rate_drift, self.focal_jitter, self.centre_jitter_px, self.centre_rate_drift_px)
+        if not (all(d >= 0.0 for d in drifts) and self.rate_std > 0.0 and self.centre_rate_std_px >= 0.0):
+            raise InvalidInput('the drifts and centre_rate_std_px must be non-negative and rate_std positive')
+        if not 0.0 < self.fading_significance < 1.0:
+            raise InvalidInput(f'fading_significance must be in (0, 1), got {self.fading_significance}')
 
 
 @dataclass
 class IntrinsicsFilter:
-    """A Kalman filter over x = (fx, fy, u0, v0, r), r the zoom rate: fx and fy grow by 1 + r a frame, u0 and
-    v0 hold. ``rate_std`` 0 (with ``rate_drift`` 0) makes it the model of a still lens: r stays 0."""
+    """A Kalman filter over x = (fx, fy, u0, v0, r, du, dv): fx and fy grow by 1 + r a frame (r the zoom rate),
+    u0 and v0 by du, dv (the principal point moving along a zoom), each with a random-walk drift; each frame's
+    intrinsics are x's plus a white jitter (focus breathing: relative ``focal_jitter`` on fx, fy,
+    ``centre_jitter_px`` on u0, v0). ``rate_std`` and ``centre_rate_std`` 0 (with their drifts 0) keep the
+    rates at 0: a lens that holds or drifts."""
 
     focal_drift: float
     centre_drift_px: float
-    rate_drift: float
-    rate_std: float
-    state: NDArray[np.float64] | None = None  # (5,)
-    covariance: NDArray[np.float64] | None = None  # (5, 5)
+    rate_drift: float = 0.0
+    rate_std: float = 0.0
+    centre_rate_drift_px: float = 0.0
+    centre_rate_std_px: float = 0.0
+    focal_jitter: float = 0.0
+    centre_jitter_px: float = 0.0
+    state: NDArray[np.float64] | None = None  # (7,)
+    covariance: NDArray[np.float64] | None = None  # (7, 7)
 
     def predict(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        fx, fy, u0, v0, r = self.state
-        F = np.eye(5)
+        """The next frame's trend x and its covariance (7, 7), without the jitter."""
+        fx, fy, u0, v0, r, du, dv = self.state
+        F = np.eye(7)
         F[0, 0] = F[1, 1] = 1.0 + r
         F[0, 4], F[1, 4] = fx, fy
-        x = np.array([fx * (1 + r), fy * (1 + r), u0, v0, r])
+        F[2, 5] = F[3, 6] = 1.0
+        x = np.array([fx * (1 + r), fy * (1 + r), u0 + du, v0 + dv, r, du, dv])
         Q = np.diag([(self.focal_drift * x[0]) ** 2, (self.focal_drift * x[1]) ** 2, self.centre_drift_px**2,
-                     self.centre_drift_px**2, self.rate_drift**2])
+                     self.centre_drift_px**2, self.rate_drift**2, self.centre_rate_drift_px**2,
+                     self.centre_rate_drift_px**2])
         return x, F @ self.covariance @ F.T + Q
 
+    def jitter(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(4, 4) covariance of one frame's intrinsics about the trend x."""
+        return np.diag([(self.focal_jitter * x[0]) ** 2, (self.focal_jitter * x[1]) ** 2,
+                        self.centre_jitter_px**2, self.centre_jitter_px**2])
+
+    def frame_prior(self, x: NDArray[np.float64], P: NDArray[np.float64]) -> NDArray[np.float64]:  # noqa: N803
+        """(4, 4) covariance of the frame's intrinsics under the prediction (x, P): the trend's and the jitter."""
+        return P[:4, :4] + self.jitter(x)
+
     def restart(self, k: NDArray[np.float64], C: NDArray[np.float64]) -> None:  # noqa: N803
-        self.state = np.concatenate([np.asarray(k, float), [0.0]])
-        self.covariance = np.zeros((5, 5))
-        self.covariance[:4, :4] = C
-        self.covariance[4, 4] = self.rate_std**2
+        self.state = np.concatenate([np.asarray(k, float), np.zeros(3)])
+        self.covariance = np.diag([0.0] * 4 + [self.rate_std**2] + [self.centre_rate_std_px**2] * 2)
+        self.covariance[:4, :4] = C + self.jitter(k)
 
     def update(self, x, P, k, C) -> None:  # noqa: N803
         """The Kalman update of the prediction (x, P) with the frame's intrinsics k (covariance C)."""
-        gain = np.linalg.solve(P[:4, :4] + C, P[:4, :]).T  # P H^T S^-1, H = [I 0]
+        gain = np.linalg.solve(self.frame_prior(x, P) + C, P[:4, :]).T  # P H^T S^-1, H = [I 0]
         self.state = x + gain @ (k - x[:4])
         covariance = P - gain @ P[:4, :]
         self.covariance = 0.5 * (covariance + covariance.T)
@@ -110,12 +143,15 @@ class IntrinsicsFilter:
 
 @dataclass
 class IntrinsicsTracker:
-    """The running estimate: two Kalman filters over the intrinsics, a still lens's and a zooming one's.
+    """The running estimate: three Kalman filters over the intrinsics (a multiple-model filter), for a lens
+    that holds still, one that drifts (focus breathing, a principal point that wanders) and one that zooms.
 
-    Each frame's own maximum-likelihood intrinsics are both filters' measurement. The one whose recent
-    innovations are the likelier (summed log-likelihood over FADING_WINDOW frames) predicts the frame:
-    a still lens is predicted without a rate's uncertainty (measured: the zoom model alone costs a still
-    lens's centre 20 %), a steady zoom with its rate, so it is followed rather than restarted each frame.
+    Each frame's own maximum-likelihood intrinsics are every filter's measurement. The one whose recent
+    innovations are the likeliest (summed log-likelihood over FADING_WINDOW frames) predicts the frame.
+    A still lens is predicted with almost no drift, so its estimate averages every frame since the last
+    change (measured: the drifting model's 5e-4 a frame alone holds the focal length to what ~6 frames
+    say, 1.4x the calibrated camera's rotation error against 1.17x); a steady zoom with its rate, so it
+    is followed rather than restarted each frame.
     """
 
     options: AdaptiveOptions = AdaptiveOptions()
@@ -130,8 +166,15 @@ class IntrinsicsTracker:
 
     def __post_init__(self) -> None:
         o = self.options
-        self.filters = {'still': IntrinsicsFilter(o.focal_drift, o.centre_drift_px, 0.0, 0.0),
-                        'zooming': IntrinsicsFilter(o.focal_drift, o.centre_drift_px, o.rate_drift, o.rate_std)}
+        breathing = dict(focal_jitter=o.focal_jitter, centre_jitter_px=o.centre_jitter_px)
+        zooming = dict(rate_drift=o.rate_drift, rate_std=o.rate_std, centre_rate_drift_px=o.centre_rate_drift_px,
+                       centre_rate_std_px=o.centre_rate_std_px)
+        steady, drifting = (o.still_focal_drift, o.still_centre_drift_px), (o.focal_drift, o.centre_drift_px)
+        self.filters = {'still': IntrinsicsFilter(*steady),
+                        'drifting': IntrinsicsFilter(*drifting),
+                        'breathing': IntrinsicsFilter(*drifting, **breathing),
+                        'zooming': IntrinsicsFilter(*steady, **zooming),
+                        'zooming, breathing': IntrinsicsFilter(*drifting, **zooming, **breathing)}
         self.likelihoods = {name: [] for name in self.filters}
 
     @property
@@ -152,11 +195,19 @@ class IntrinsicsTracker:
         return 0.0 if self.chosen.state is None else float(self.chosen.state[4])
 
     def fading(self) -> float:
-        """lambda >= 1, the factor on the prediction's covariance: the recent innovations' mean over their
-        expectation (4, chi-square(4)). A lens that moves more than the model says (focus breathing) shows as
-        innovations larger than expected; weighting the prediction down by as much keeps the MAP fit from
-        holding a stale value with a small covariance (a fading factor, as adaptive Kalman filters use)."""
-        return max(1.0, float(np.mean(self.recent)) / 4.0) if self.recent else 1.0
+        """lambda >= 1, the factor on the prediction's covariance. A lens that moves more than every model
+        allows shows as innovations larger than their chi-square(4) expectation; weighting the prediction
+        down by as much (their mean over 4) keeps the MAP fit from holding a stale value with a small
+        covariance (a fading factor, as adaptive Kalman filters use). Only an excess that is significant
+        (the recent sum beyond its chi-square(4 m) quantile at ``fading_significance``) fades: the mean of
+        a few chi-square(4) draws exceeds 4 about half the time, and fading on that noise cost a still lens
+        a quarter of its accuracy (measured 1.49x the calibrated camera's rotation error against 1.17x)."""
+        if not self.recent:
+            return 1.0
+        total = float(np.sum(self.recent))
+        if total <= chi_square_quantile(1.0 - self.options.fading_significance, 4 * len(self.recent)):
+            return 1.0
+        return max(1.0, total / (4.0 * len(self.recent)))
 
     @property
     def limit(self) -> float:
@@ -171,13 +222,15 @@ class IntrinsicsTracker:
         predictions, statistics = {}, {}
         for name, f in self.filters.items():
             x, P = f.predict()
-            S = P[:4, :4] + C
+            S = f.frame_prior(x, P) + C
             innovation = k - x[:4]
             statistics[name] = float(innovation @ np.linalg.solve(S, innovation))
             log_likelihood = -0.5 * (statistics[name] + float(np.linalg.slogdet(S)[1]))
             self.likelihoods[name] = (self.likelihoods[name] + [log_likelihood])[-FADING_WINDOW:]
             predictions[name] = (x, P)
-        self.model = max(self.filters, key=lambda name: sum(self.likelihoods[name]))
+        best = max(self.filters, key=lambda name: sum(self.likelihoods[name]))
+        if sum(self.likelihoods[best]) - sum(self.likelihoods[self.model]) > self.options.switch_margin:
+            self.model = best
         x, P = predictions[self.model]
         self.last_statistic = statistics[self.model]
         return x, P, min(statistics.values()), predictions, statistics[self.model] > self.limit
@@ -186,7 +239,7 @@ class IntrinsicsTracker:
         """Start again from one frame's intrinsics ``k`` (covariance ``C``), the zoom rate unknown."""
         for f in self.filters.values():
             f.restart(k, C)
-        self.fused, self.recent = 1, []
+        self.fused, self.recent, self.model = 1, [], 'still'
         self.likelihoods = {name: [] for name in self.filters}
         if changed:
             self.changes += 1
@@ -203,7 +256,7 @@ class IntrinsicsTracker:
             return 'per_frame'
         if self.chosen.state is None or self.fused < 2:
             return 'converging'
-        return 'zooming' if self.model == 'zooming' else 'holding'
+        return {'still': 'holding'}.get(self.model, self.model)
 
 
 def _refit(points, pixels, estimate, settings: LocalizerSettings, prior: ParameterPrior | None):
@@ -252,10 +305,9 @@ def localize_adaptive(ids, pixels, landmark_map, settings: LocalizerSettings, tr
             return outcome
         tracker.recent = (tracker.recent + [tracker.last_statistic])[-FADING_WINDOW:]
         fading = tracker.fading()
-        P = P * fading
         predictions = {name: (x_f, P_f * fading) for name, (x_f, P_f) in predictions.items()}
         knowledge = CameraKnowledge(Camera(ml.intrinsics, estimate.camera.distortion), frozenset(NAMES),
-                                    prior=(NAMES, x[:4], P[:4, :4]))
+                                    prior=(NAMES, x[:4], fading * tracker.chosen.frame_prior(x, P)))
         map_fit, map_covariance, _ = _refit(points, image, replace(estimate, R=ml.camera.R, t=ml.camera.t),
                                             settings, ParameterPrior.of(knowledge, intrinsics_model('fx fy u0 v0', None)))
     except (IciError, np.linalg.LinAlgError):  # a refit that fails leaves the per-frame solution standing

@@ -98,14 +98,50 @@ def test_options_are_validated() -> None:
 def test_the_zoom_filters_prediction_jacobian_matches_finite_differences() -> None:
     from ici_localizer.adaptive import IntrinsicsFilter
 
-    state = np.array([812.0, 840.0, 321.0, 236.0, 0.013])
-    f = IntrinsicsFilter(0.0, 0.0, 0.0, 0.0, state=state, covariance=np.eye(5))
+    state = np.array([812.0, 840.0, 321.0, 236.0, 0.013, 0.07, -0.04])
+    f = IntrinsicsFilter(0.0, 0.0, state=state, covariance=np.eye(7))
     _, propagated = f.predict()  # F I F^T with no drift
 
     def mean(x):
-        return IntrinsicsFilter(0.0, 0.0, 0.0, 0.0, state=x, covariance=np.eye(5)).predict()[0]
+        return IntrinsicsFilter(0.0, 0.0, state=x, covariance=np.eye(7)).predict()[0]
 
     h = 1e-6 * np.maximum(np.abs(state), 1.0)
-    F = np.column_stack([(mean(state + h[j] * np.eye(5)[j]) - mean(state - h[j] * np.eye(5)[j])) / (2 * h[j])
-                         for j in range(5)])
+    F = np.column_stack([(mean(state + h[j] * np.eye(7)[j]) - mean(state - h[j] * np.eye(7)[j])) / (2 * h[j])
+                         for j in range(7)])
     np.testing.assert_allclose(propagated, F @ F.T, rtol=1e-7, atol=1e-6)
+
+
+def test_a_steady_zoom_with_a_moving_principal_point_is_followed_by_the_zooming_model() -> None:
+    # 600 -> 1100 px over 90 frames (0.68 % a frame), the principal point moving 6 px along it: the
+    # zooming model (rate, principal-point velocity) predicts it; measured 0.026-0.027 deg settled against
+    # 0.080-0.097 per frame (seeds 2, 3). The frames share the fused prior's error, so their d^2 are
+    # correlated and the mean over 70 frames spreads more than independent draws' (measured 2.2 and 3.6)
+    seq = zoom_sequence(seed=2, n_frames=90, n_landmarks=300, noise_px=0.5, focus_jitter=0.0, principal_jitter_px=0.0)
+    per_frame, _ = run(seq, 'per_frame')
+    adaptive, tracker = run(seq, 'adaptive')
+    assert tracker.changes == 0 and tracker.state_name == 'zooming'
+    rate_std = np.sqrt(tracker.chosen.covariance[4, 4])  # measured 3.3e-4, the error 1.3e-4
+    assert abs(tracker.rate - ((1100 / 600) ** (1 / 89) - 1)) < 5 * rate_std
+    settled = slice(20, 90)
+    assert np.median(adaptive[settled, 0]) < 0.5 * np.median(per_frame[settled, 0])
+    assert 1.5 <= np.mean(adaptive[settled, 1]) <= 4.5
+    assert np.sum(adaptive[:, 1] > 16.27) <= 1
+
+
+def test_a_breathing_lens_predicts_each_frame_with_its_jitter() -> None:
+    from ici_localizer.adaptive import IntrinsicsFilter
+
+    f = IntrinsicsFilter(0.0, 0.0, focal_jitter=0.004, centre_jitter_px=0.5)
+    k, C = np.array([800.0, 824.0, 320.0, 240.0]), np.diag([4.0, 4.0, 9.0, 9.0])
+    f.restart(k, C)
+    x, P = f.predict()
+    J = np.diag([3.2**2, (0.004 * 824.0) ** 2, 0.25, 0.25])
+    np.testing.assert_allclose(f.frame_prior(x, P), C + 2 * J, rtol=1e-12)  # the trend's (C + J) and this frame's J
+
+
+def test_the_prior_fades_only_on_a_significant_excess() -> None:
+    tracker = IntrinsicsTracker(AdaptiveOptions())
+    tracker.recent = [7.0, 2.0, 6.5, 3.0, 5.0]  # mean 4.7: an ordinary draw of five chi-square(4)
+    assert tracker.fading() == 1.0
+    tracker.recent = [14.0, 11.0, 16.0, 9.0, 12.0]  # sum 62 beyond chi-square(20)'s 1 % quantile 37.6
+    assert tracker.fading() == pytest.approx(62.0 / 20.0)
