@@ -143,8 +143,9 @@ class IntrinsicsFilter:
 
 @dataclass
 class IntrinsicsTracker:
-    """The running estimate: three Kalman filters over the intrinsics (a multiple-model filter), for a lens
-    that holds still, one that drifts (focus breathing, a principal point that wanders) and one that zooms.
+    """The running estimate: five Kalman filters over the intrinsics (a multiple-model filter), for a lens
+    that holds still, drifts (a principal point that wanders), breathes (white jitter about the trend),
+    zooms steadily, or zooms and breathes.
 
     Each frame's own maximum-likelihood intrinsics are every filter's measurement. The one whose recent
     innovations are the likeliest (summed log-likelihood over FADING_WINDOW frames) predicts the frame.
@@ -249,6 +250,30 @@ class IntrinsicsTracker:
         for name, f in self.filters.items():
             f.update(*predictions[name], k, C)
         self.fused += 1
+
+    def absorb_calibration(self, k: NDArray[np.float64], C: NDArray[np.float64]) -> str:  # noqa: N803
+        """A calibration (a calibrated ``camera_info``: ici_selfcalib's or the driver's) as a source of the prior.
+
+        Before any frame it starts the estimate ('seeded'): the first frames are fitted under it, or refute it
+        (a change: the lens is not where it was calibrated). Once frames have spoken it is tested against the
+        current estimate like a frame (chi-square(4) at ``change_significance``): consistent, it is fused
+        ('fused'); refuted, it is left out ('refuted': a calibration of another zoom or focus, or a stale one),
+        so a still lens takes the calibration and a zoomed one keeps what its frames say. 'ignored' per frame.
+        """
+        k, C = np.asarray(k, float), np.asarray(C, float)
+        if self.options.mode == 'per_frame':
+            return 'ignored'
+        if self.chosen.state is None:
+            self.restart(k, C, None, changed=False)
+            self.fused = 0
+            return 'seeded'
+        state, covariance = self.chosen.state, self.chosen.covariance
+        innovation = k - state[:4]
+        if float(innovation @ np.linalg.solve(covariance[:4, :4] + C, innovation)) > self.limit:
+            return 'refuted'
+        for f in self.filters.values():
+            f.update(f.state, f.covariance, k, C)
+        return 'fused'
 
     @property
     def state_name(self) -> str:

@@ -62,7 +62,7 @@ class LocalizerSettings:
     lens: Distortion | None = None  # a known lens (CameraInfo's D, or the parameters); None: unknown
     lens_focal_px: float | None = None  # the focal length (fx) the known lens was calibrated at, if known
     lens_focal_tolerance: float = 0.05  # a frame's focal length further from it than this: the known D does not apply
-    intrinsics_mode: str = 'per_frame'  # INTRINSICS_MODES: per-frame intrinsics, or a running estimate (ici_localizer.adaptive)
+    intrinsics_mode: str = 'adaptive'  # INTRINSICS_MODES: per-frame intrinsics, or a running estimate (ici_localizer.adaptive)
 
     def validate(self, *, complete: bool = True) -> LocalizerSettings:
         """Raise InvalidInput naming the first invalid setting.

@@ -126,11 +126,17 @@ class LocalizerNode(ConfiguredNode):
             'parameters, or a calibrated camera_info with D) at its focal length, and otherwise estimates k1, k2 on '
             'frames whose pixels refute a pinhole; none refuses those frames; known holds the lens; estimate fits k1, k2 '
             'on every frame', P.PARAMETER_STRING))
-        self.declare_parameter('intrinsics_mode', 'per_frame', descriptor(
+        self.declare_parameter('intrinsics_mode', 'adaptive', descriptor(
             f'how the intrinsics are carried between frames, one of {list(INTRINSICS_MODES)}: per_frame solves them '
-            'afresh every frame; adaptive fuses a lens that holds still into a prior for each frame (MAP) and falls '
-            'back to per_frame the frame a zoom is detected; fixed never falls back. Not yet for a smoothly zooming, '
-            'breathing lens (bench/adaptive.md); changing it restarts the estimate', P.PARAMETER_STRING))
+            'afresh every frame; adaptive fuses the frames of a lens that holds still, drifts or zooms steadily into '
+            'a prior for each frame (MAP) and falls back to per_frame the frame a change is detected; fixed never '
+            'falls back. A calibrated camera_info joins the estimate when the frames agree with it. Changing it '
+            'restarts the estimate', P.PARAMETER_STRING))
+        self.declare_parameter('camera_info_focal_std', 0.01, descriptor(
+            "a calibrated camera_info's focal-length std, relative, as a prior in adaptive mode", P.PARAMETER_DOUBLE,
+            floating=(1e-6, 1.0)))
+        self.declare_parameter('camera_info_principal_std_px', 3.0, descriptor(
+            "its principal point's std (px)", P.PARAMETER_DOUBLE, floating=(1e-3, 1e4)))
         self.declare_parameter('distortion_model', 'plumb_bob', descriptor(
             f'model of distortion_coefficients: one of {sorted(COEFFICIENTS)}', P.PARAMETER_STRING))
         self.declare_parameter('distortion_coefficients', Parameter.Type.DOUBLE_ARRAY, descriptor(
@@ -160,6 +166,7 @@ class LocalizerNode(ConfiguredNode):
         self.stats = LocalizerStats()
         self._camera_info_intrinsics: tuple[float, float, float, float] | None = None  # latest calibrated camera_info
         self._camera_info_lens: Distortion | None = None  # its D, unless zero
+        self._calibrations: dict[str, int] = {}  # calibrated camera_infos by what the running estimate did with them
         self._rng = np.random.default_rng(self.get_parameter('ransac_seed').value)
         self.settings = self._settings_from({}, complete=True)  # a start-up combination must be usable
         if (note := self.settings.ignored()) is not None:
@@ -427,6 +434,15 @@ class LocalizerNode(ConfiguredNode):
             return
         previous = self._camera_info_intrinsics, self._camera_info_lens
         self._camera_info_intrinsics, self._camera_info_lens = known, lens
+        if self.settings.unknown_intrinsics == 'fx fy u0 v0' and np.all(np.isfinite(known)) and min(known[:2]) > 0:
+            focal = self.get_parameter('camera_info_focal_std').value
+            centre = self.get_parameter('camera_info_principal_std_px').value
+            covariance = np.diag([(focal * known[0]) ** 2, (focal * known[1]) ** 2, centre**2, centre**2])
+            outcome = self._intrinsics.absorb_calibration(np.array(known), covariance)
+            self._calibrations[outcome] = self._calibrations.get(outcome, 0) + 1
+            if outcome == 'refuted':
+                self.get_logger().warning(f'camera_info K {known} disagrees with what the frames say now (a zoom, a '
+                                          'focus change or a stale calibration): not used as a prior')
         try:  # the settings' own check (finite, positive focal lengths) decides whether this K is usable
             self.settings = self._settings_from({})
         except InvalidInput as exc:
@@ -555,6 +571,7 @@ class LocalizerNode(ConfiguredNode):
                        'intrinsics_zoom_rate': f'{tracker.rate:+.4f}'})
         if tracker.last_change_ns is not None:
             values['intrinsics_last_change_ns'] = tracker.last_change_ns
+        values.update({f'intrinsics_calibrations_{k}': v for k, v in sorted(self._calibrations.items())})
         if estimate is not None:
             values.update({
                 'last_inliers': int(estimate.inliers.sum()), 'last_rms_px': f'{estimate.rms_px:.3f}',

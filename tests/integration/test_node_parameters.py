@@ -30,7 +30,7 @@ LOCALIZER_DYNAMIC = {
     'min_landmarks', 'min_inlier_ratio', 'pixel_noise_px', 'planar_height', 'image_width', 'image_height',
     'diagnostic_updater.period', 'tracking', 'camera_intrinsics', 'hardware_id', 'input_min_rate_hz', 'input_max_rate_hz',
     'publish_markers', 'distortion', 'distortion_model', 'distortion_coefficients', 'principal_point_std_px',
-    'intrinsics_mode',
+    'intrinsics_mode', 'camera_info_focal_std', 'camera_info_principal_std_px',
 }
 LOCALIZER_READ_ONLY = {
     'landmarks_reliable': True, 'landmarks_queue_depth': 50, 'learn_landmarks': True, 'learn_max_sigma_m': 0.2,
@@ -209,9 +209,17 @@ def test_tracking_starts_from_the_previous_pose_and_can_be_turned_off(localizer_
     assert set_one(localizer, 'ransac_threshold_px', 0.0).successful
 
 
-def test_intrinsics_mode_adaptive_fuses_frames_and_a_new_mode_restarts_it(localizer_graph) -> None:
+def test_intrinsics_mode_is_adaptive_by_default_fuses_frames_weighs_a_calibration_and_a_new_mode_restarts_it(
+        localizer_graph) -> None:
+    from rclpy.serialization import serialize_message
+
+    from ici_geometry import Intrinsics
+    from ici_msgs_shim import camera_info
+
     localizer, _, _ = localizer_graph
+    assert localizer.get_parameter('intrinsics_mode').value == 'adaptive'
     frame = wadham_frame()
+    assert set_one(localizer, 'intrinsics_mode', 'per_frame').successful
     per_frame = localize(localizer, frame)[1]
     assert localizer._intrinsics.state_name == 'per_frame'
     assert set_one(localizer, 'intrinsics_mode', 'adaptive').successful
@@ -221,10 +229,17 @@ def test_intrinsics_mode_adaptive_fuses_frames_and_a_new_mode_restarts_it(locali
     assert tracker.state_name == 'holding' and tracker.changes == 0 and tracker.fused == 3
     # the same pixels again: the prior adds what the earlier frames said, so the covariance shrinks
     assert np.trace(localizer._last_estimate.covariance) < 0.9 * np.trace(per_frame.covariance)
+    # a calibrated camera_info of this lens joins the estimate; one of a zoom 10 % away is refused, counted
+    mean = tracker.mean.copy()
+    for k in (mean + [1.0, 1.0, 0.5, -0.5], mean * [1.1, 1.1, 1.0, 1.0]):
+        localizer._on_camera_info(serialize_message(camera_info(RclpyBackend(), 0, 'camera', Intrinsics(*k), (1024, 768))))
+    assert localizer._calibrations == {'fused': 1, 'refuted': 1}
+    assert np.all(np.abs(tracker.mean - mean) < [1.0, 1.0, 0.5, 0.5])
     refused = set_one(localizer, 'intrinsics_mode', 'sometimes')
     assert not refused.successful and 'intrinsics_mode must be one of' in refused.reason
     assert set_one(localizer, 'intrinsics_mode', 'per_frame').successful
     assert localizer._intrinsics.state_name == 'per_frame' and localizer._intrinsics.fused == 0
+    assert set_one(localizer, 'intrinsics_mode', 'adaptive').successful
 
 
 def test_a_calibrated_camera_from_parameters_or_from_camera_info(localizer_graph) -> None:

@@ -145,3 +145,34 @@ def test_the_prior_fades_only_on_a_significant_excess() -> None:
     assert tracker.fading() == 1.0
     tracker.recent = [14.0, 11.0, 16.0, 9.0, 12.0]  # sum 62 beyond chi-square(20)'s 1 % quantile 37.6
     assert tracker.fading() == pytest.approx(62.0 / 20.0)
+
+
+def test_a_calibration_seeds_the_estimate_is_fused_when_it_agrees_and_left_out_when_refuted() -> None:
+    seq = sequence(still, frames=30)
+    truth = np.array([700.0, 721.0, 319.5, 239.5])
+    calibration_cov = np.diag([3.5**2, 3.6**2, 3.0**2, 3.0**2])  # 0.5 % and 3 px, a self-calibration's std
+    landmark_map = LandmarkMap('map', seq.landmark_ids, seq.landmarks)
+    tracker = IntrinsicsTracker(AdaptiveOptions())
+    assert tracker.absorb_calibration(truth + [2.0, 2.0, -1.5, 1.0], calibration_cov) == 'seeded'
+    first = localize_adaptive(seq.frames[0].ids, seq.frames[0].pixels, landmark_map, SETTINGS, tracker).estimate
+    per_frame = localize_frame(seq.frames[0].ids, seq.frames[0].pixels, landmark_map, SETTINGS).estimate
+    assert tracker.changes == 0 and tracker.fused == 1  # the first frame is fitted under the calibration
+    # the calibration's std is near what one frame of 300 landmarks says: measured 0.87 of the trace
+    assert np.trace(first.covariance[:3, :3]) < 0.95 * np.trace(per_frame.covariance[:3, :3])
+    for frame in seq.frames[1:]:
+        localize_adaptive(frame.ids, frame.pixels, landmark_map, SETTINGS, tracker)
+    # a calibration of the same lens (within its std) is fused; one of a zoom 5 % away is refused
+    assert tracker.absorb_calibration(truth - [3.0, 3.0, 2.0, -2.0], calibration_cov) == 'fused'
+    before = tracker.mean.copy()
+    assert tracker.absorb_calibration(truth * [1.05, 1.05, 1.0, 1.0], calibration_cov) == 'refuted'
+    np.testing.assert_allclose(tracker.mean, before, rtol=0, atol=1e-9)
+    # seeded with a calibration of another zoom: only the zooming model (its rate may be 5 % a frame) predicts
+    # the first frame, so it is fitted with the calibration's principal point but its own focal length
+    tracker = IntrinsicsTracker(AdaptiveOptions())
+    tracker.absorb_calibration(truth * [1.05, 1.05, 1.0, 1.0], calibration_cov)
+    ours = localize_adaptive(seq.frames[0].ids, seq.frames[0].pixels, landmark_map, SETTINGS, tracker).estimate
+    assert tracker.model == 'zooming' and abs(ours.fx - per_frame.fx) < 0.2 * abs(735.0 - per_frame.fx)
+    for frame in seq.frames[1:10]:
+        localize_adaptive(frame.ids, frame.pixels, landmark_map, SETTINGS, tracker)
+    assert np.all(np.abs(tracker.mean - truth) < 5 * np.sqrt(np.diag(tracker.covariance))), tracker.mean
+    assert IntrinsicsTracker(AdaptiveOptions(mode='per_frame')).absorb_calibration(truth, calibration_cov) == 'ignored'
