@@ -92,6 +92,7 @@ bags: $(STAMP)
 	$(BIN)/ici-make-bag bags/walk --scene walk --seed 0 --force
 	$(BIN)/ici-make-bag bags/synthetic_wide --seed 2 --frames 30 --landmarks 200 --noise-px 0.5 --focal-min 500 --constant-intrinsics --lens wide --force
 	$(BIN)/ici-make-bag bags/synthetic_zoom_lens --seed 3 --frames 30 --landmarks 200 --noise-px 0.5 --lens zoom --force
+	$(BIN)/ici-make-bag bags/synthetic_hold_zoom_hold --seed 4 --frames 90 --landmarks 300 --noise-px 0.5 --zoom-profile hold-zoom-hold --force
 	$(BIN)/ici-convert-vgg $(SHARED_DATA)/model_house bags/model_house --force
 	$(BIN)/ici-convert-vgg $(SHARED_DATA)/merton1 bags/merton1 --force
 	$(BIN)/ici-convert-vgg $(SHARED_DATA)/wadham bags/wadham --force

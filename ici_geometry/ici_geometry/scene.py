@@ -172,6 +172,23 @@ def observed_frame(stamp_ns: int, R: NDArray[np.float64], t: NDArray[np.float64]
                       distortion=distortion)
 
 
+def hold_zoom_hold(focal_range: tuple[float, float], hold_fraction: float = 1.0 / 3.0):
+    """A ``focal_profile`` for :func:`zoom_sequence`: fx holds at ``focal_range[0]`` for the first
+    ``hold_fraction`` of the sequence, zooms geometrically to ``focal_range[1]``, and holds there for the
+    last ``hold_fraction`` (600 to 1100 px over the middle 30 of 90 frames: 2 % a frame)."""
+    if not 0.0 < hold_fraction < 0.5:
+        raise InvalidInput(f'hold_fraction must be in (0, 0.5), got {hold_fraction}')
+    low, high = focal_range
+
+    def profile(s: NDArray[np.float64]) -> NDArray[np.float64]:
+        k = np.arange(len(s))
+        first, last = round(hold_fraction * len(s)), len(s) - 1 - round(hold_fraction * len(s))
+        progress = np.clip((k - first + 1) / max(last - first + 1, 1), 0.0, 1.0)
+        return low * (high / low) ** progress
+
+    return profile
+
+
 def zoom_lens(focal_px: float, focal_range: tuple[float, float], k1_range: tuple[float, float] = (-0.25, -0.02),
               k2_per_k1_squared: float = 1.1) -> Distortion:
     """A zoom lens's distortion at ``focal_px``: barrel at the wide end, nearly none at the long end.

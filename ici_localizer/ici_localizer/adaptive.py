@@ -161,6 +161,7 @@ class IntrinsicsTracker:
     fused: int = 0  # frames behind the estimate since it (re)started
     changes: int = 0  # changes detected
     last_change_ns: int | None = None
+    change_stamps: list[int] = field(default_factory=list)  # the stamps of the last few changes, oldest first
     last_statistic: float = float('nan')  # the last frame's innovation d^2 (of the chosen filter)
     recent: list[float] = field(default_factory=list)  # the chosen filter's innovations d^2, last FADING_WINDOW frames
     likelihoods: dict[str, list[float]] = field(default_factory=dict)  # log-likelihoods per filter, same window
@@ -245,6 +246,8 @@ class IntrinsicsTracker:
         if changed:
             self.changes += 1
             self.last_change_ns = stamp_ns
+            if stamp_ns is not None:
+                self.change_stamps = (self.change_stamps + [int(stamp_ns)])[-8:]
 
     def update(self, predictions, k, C) -> None:  # noqa: N803
         for name, f in self.filters.items():

@@ -571,6 +571,7 @@ class LocalizerNode(ConfiguredNode):
                        'intrinsics_zoom_rate': f'{tracker.rate:+.4f}'})
         if tracker.last_change_ns is not None:
             values['intrinsics_last_change_ns'] = tracker.last_change_ns
+            values['intrinsics_recent_changes_ns'] = ','.join(str(stamp) for stamp in tracker.change_stamps)
         values.update({f'intrinsics_calibrations_{k}': v for k, v in sorted(self._calibrations.items())})
         if estimate is not None:
             values.update({

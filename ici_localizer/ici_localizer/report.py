@@ -40,6 +40,7 @@ class PoseComparison:
     selfcalib_frames: int | None = None  # frames ici_selfcalib has taken in (None: no diagnostics from it yet)
     localizer_frames: int | None = None  # frames ici_localizer has taken in, from its diagnostics
     localizer_poses: int = 0  # poses it has published, from its diagnostics
+    intrinsics: dict[str, str] = field(default_factory=dict)  # its intrinsics_* diagnostics (adaptive intrinsics)
 
     def missing(self, expected_frames: int | None) -> list[str]:
         """What did not arrive: frames the nodes did not take in, poses published but not received."""
@@ -84,6 +85,8 @@ class PoseComparison:
             lines.append(f'{s["poses"]}/{s["frames"]} frames localized; rotation error median {s["rot_median_deg"]:.3f} deg, '
                          f'max {s["rot_max_deg"]:.3f} deg; centre error median {s["center_median"]:.3f}{unit}, '
                          f'max {s["center_max"]:.3f}{unit}; focal error median {s["focal_median_pct"]:.2f}%')
+        if poses and self.intrinsics.get('intrinsics_mode', 'per_frame') != 'per_frame':
+            lines.append(self.format_intrinsics())
         if self.calibrated is not None and self.true_intrinsics:
             truth = np.mean([[k.fx, k.fy, k.u0, k.v0] for k in self.true_intrinsics], axis=0)
             got = np.array([self.calibrated.fx, self.calibrated.fy, self.calibrated.u0, self.calibrated.v0])
@@ -94,6 +97,18 @@ class PoseComparison:
         elif self.selfcalib_status:
             lines.append(f'self-calibration: {self.selfcalib_status}')
         return '\n  '.join(lines)
+
+
+    def format_intrinsics(self) -> str:
+        """The localizer's running estimate: its mode, the changes it detected (at which frames) and its state."""
+        i = self.intrinsics
+        stamps = sorted(self.truth)
+        changes = [int(s) for s in i.get('intrinsics_recent_changes_ns', '').split(',') if s]
+        frames = [str(stamps.index(s)) if s in stamps else f'{s} ns' for s in changes]
+        at = f' (at frame {", ".join(frames)})' if frames else ''
+        return (f'intrinsics {i.get("intrinsics_mode")}: {i.get("intrinsics_changes", "?")} change(s) detected{at}; '
+                f'now {i.get("intrinsics_state", "?")}, {i.get("intrinsics_fused_frames", "?")} frames fused, '
+                f'zoom rate {i.get("intrinsics_zoom_rate", "?")} a frame')
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -160,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
             elif status.name.endswith('ici_localizer: pose'):
                 comparison.localizer_frames = int(values.get('frames', 0))
                 comparison.localizer_poses = int(values.get('poses', 0))
+                comparison.intrinsics = {k: v for k, v in values.items() if k.startswith('intrinsics_')}
 
     try:
         with ros_graph(ros_argv):

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from ici_geometry.distortion import Distortion
 from ici_geometry.errors import IciError
-from ici_geometry.scene import kruppa_sequence, walk_sequence, zoom_lens, zoom_sequence
+from ici_geometry.scene import hold_zoom_hold, kruppa_sequence, walk_sequence, zoom_lens, zoom_sequence
 from ici_msgs_shim.landmark_map import LandmarkMap
 from ici_msgs_shim.recording import invocation, prepare_output, write_ici_bag
 from ici_msgs_shim.topics import MAP_FRAME
@@ -50,6 +50,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--constant-intrinsics', action='store_true',
                         help='zoom scene: one camera throughout (fx = --focal-min, no focus breathing, no principal '
                         'point drift or jitter), as self-calibration assumes')
+    parser.add_argument('--zoom-profile', choices=['ramp', 'hold-zoom-hold'], default='ramp',
+                        help='zoom scene: a geometric zoom from --focal-min to --focal-max over the whole sequence, '
+                        'with focus breathing and a drifting principal point (ramp); or a still lens at --focal-min '
+                        'for the first third, a zoom to --focal-max over the middle third, a still lens after it '
+                        '(hold-zoom-hold: no breathing, the principal point fixed; the adaptive intrinsics\' test)')
     parser.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
     parser.add_argument('--force', action='store_true', help='replace an existing bag')
     return parser
@@ -72,8 +77,13 @@ def main(argv: list[str] | None = None) -> int:
             surveyed = sequence.mapped  # the map covers the walk's start only
         else:
             lens = {'pinhole': None, 'wide': WIDE_LENS, 'zoom': partial(zoom_lens, focal_range=focal_range)}[args.lens]
-            constant = {'focal_range': (focal_range[0], focal_range[0]), 'focus_jitter': 0.0, 'principal_drift_px': 0.0,
-                        'principal_jitter_px': 0.0} if args.constant_intrinsics else {'focal_range': focal_range}
+            still = {'focus_jitter': 0.0, 'principal_drift_px': 0.0, 'principal_jitter_px': 0.0}
+            if args.constant_intrinsics:
+                constant = {'focal_range': (focal_range[0], focal_range[0]), **still}
+            elif args.zoom_profile == 'hold-zoom-hold':
+                constant = {'focal_profile': hold_zoom_hold(focal_range), **still}
+            else:
+                constant = {'focal_range': focal_range}
             sequence = zoom_sequence(seed=args.seed, n_frames=frames, n_landmarks=landmarks, noise_px=args.noise_px,
                                      rate_hz=args.rate_hz, lens=lens, **constant)
         ids, points = sequence.landmark_ids, sequence.landmarks
@@ -93,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
                 'ici.noise_px': repr(args.noise_px),
                 'ici.seed': str(args.seed),
                 **({'ici.lens': args.lens} if args.lens != 'pinhole' else {}),
+                **({'ici.zoom_profile': args.zoom_profile} if args.scene == 'zoom' and args.zoom_profile != 'ramp' else {}),
             },
         )
     except (IciError, OSError) as exc:

@@ -80,7 +80,7 @@ def test_same_seed_gives_the_same_messages_and_another_seed_does_not(tmp_path: P
 
 def test_committed_synthetic_bags_regenerate_with_the_same_meaning(tmp_path: Path) -> None:
     for committed in [REPO / 'bags' / name for name in ('synthetic_zoom', 'synthetic_zoom_sqlite3', 'kruppa_tracks', 'walk',
-                                                         'synthetic_wide', 'synthetic_zoom_lens')]:
+                                                         'synthetic_wide', 'synthetic_zoom_lens', 'synthetic_hold_zoom_hold')]:
         tool, _, *options = recorded_command(committed)
         options = [o for o in options if o != '--force']
         fresh = tmp_path / committed.name

@@ -40,3 +40,15 @@ def test_what_did_not_arrive_is_named() -> None:
     comparison.localizer_poses, comparison.selfcalib_frames = 3, 1
     assert comparison.missing(4) == ['ici_selfcalib took in 1 of the 4 frames replayed',
                                      'received 2 of the 3 poses ici_localizer published']
+
+
+def test_the_localizers_intrinsics_changes_are_reported_at_their_frames() -> None:
+    comparison = PoseComparison()
+    comparison.truth = {stamp: (np.eye(3), np.zeros(3)) for stamp in (100, 200, 300, 400)}
+    comparison.intrinsics = {'intrinsics_mode': 'adaptive', 'intrinsics_state': 'holding', 'intrinsics_changes': '2',
+                             'intrinsics_fused_frames': '2', 'intrinsics_zoom_rate': '+0.0000',
+                             'intrinsics_recent_changes_ns': '200,999'}  # 999: a stamp with no ground truth
+    assert ('intrinsics adaptive: 2 change(s) detected (at frame 1, 999 ns); now holding, 2 frames fused'
+            in comparison.format())
+    comparison.intrinsics = {'intrinsics_mode': 'per_frame'}
+    assert 'intrinsics' not in comparison.format()
