@@ -9,8 +9,11 @@ never ran (newest input wins under overload, as with sensor-data QoS).
 
 from __future__ import annotations
 
+import atexit
+import os
 import sys
 import threading
+import time
 import traceback
 from collections import deque
 from collections.abc import Callable
@@ -60,12 +63,17 @@ class LatestWorker:
 
     def stop(self, timeout_s: float = 2.0) -> None:
         """No new jobs; wait up to ``timeout_s`` for the running one (a daemon thread: a calibration
-        still running after that ends with the process instead of holding up its shutdown)."""
+        still running after that ends with the process instead of holding up its shutdown, see
+        :func:`_end_abandoned_jobs_at_exit`)."""
         with self._condition:
             self._stopped = True
             self._queue.clear()
             self._condition.notify_all()
         self._thread.join(timeout=timeout_s)
+        if self._thread.is_alive():
+            _ABANDONED.append(self._thread)
+            if len(_ABANDONED) == 1:
+                atexit.register(_end_abandoned_jobs_at_exit)
 
     def _loop(self) -> None:
         while True:
@@ -83,3 +91,27 @@ class LatestWorker:
                 with self._condition:
                     self._running = False
                     self._condition.notify_all()
+
+
+_ABANDONED: list[threading.Thread] = []  # worker threads still in a job after their stop
+ABANDON_WAIT_S = 20.0  # how long the exit waits for them
+
+
+def _end_abandoned_jobs_at_exit() -> None:
+    """At interpreter exit (atexit runs before CPython ends daemon threads): wait a while for a job that
+    outlived its stop, and if it is still running leave with os._exit.
+
+    Otherwise finalization ends the daemon thread by a forced unwind of its stack, and a C++ ``catch (...)``
+    on it (OpenCV's Python wrappers have one) turns that into an abort: 'FATAL: exception not rethrown' and
+    exit code 250 after a clean shutdown, seen once in tests/integration/test_lifecycle.py. The node has shut
+    down by then, so the exit code is 0: the abandoned job would have published nothing.
+    """
+    end = time.monotonic() + ABANDON_WAIT_S
+    for thread in _ABANDONED:
+        thread.join(timeout=max(end - time.monotonic(), 0.0))
+    if any(thread.is_alive() for thread in _ABANDONED):
+        print(f'{", ".join(t.name for t in _ABANDONED if t.is_alive())}: a job still running at exit is abandoned',
+              file=sys.stderr)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
