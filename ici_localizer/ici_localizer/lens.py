@@ -228,13 +228,23 @@ def estimate_pose_with_lens(world: NDArray[np.float64], pixels: NDArray[np.float
             chosen = again
             refined = fit_lens(model, intrinsics, refined.distortion, free, refined.camera, refined.intrinsics,
                                world[chosen], image[chosen], parameter_prior, prior_sigma_px)
+    if parameter_prior is not None:
+        # the prior's rows are weighted by a noise level (ParameterPrior): prior_sigma_px was a guess, so refit
+        # once under the noise the pixels show, which the covariance below uses too (MAP at the right balance)
+        pixel_rows = 2 * int(chosen.sum())
+        redundancy = len(refined.fit.residuals) - refined.fit.jacobian.shape[1]
+        if redundancy >= 3:
+            sigma_pixels = math.sqrt(float(np.sum(refined.fit.residuals[:pixel_rows] ** 2)) / redundancy)
+            prior_sigma_px = max(sigma_pixels, 1e-6 * prior_sigma_px)
+            refined = fit_lens(model, intrinsics, refined.distortion, free, refined.camera, refined.intrinsics,
+                               world[chosen], image[chosen], parameter_prior, prior_sigma_px)
     camera = Camera(refined.intrinsics, refined.distortion)
     if not np.all(np.isfinite(lens_errors(refined.camera, camera, world[chosen], image[chosen]))):
         raise NoSolution(f'the fitted lens ({refined.distortion.model} {refined.distortion.coefficients}) folds back '
                          f'inside the landmarks\' field of view (valid to radius {refined.distortion.max_radius():.2f})')
     fit = refined.fit
     redundancy = len(fit.residuals) - fit.jacobian.shape[1]
-    sigma = math.sqrt(fit.cost / redundancy) if redundancy >= 3 else prior_sigma_px
+    sigma = math.sqrt(fit.cost / redundancy) if redundancy >= 3 and parameter_prior is None else prior_sigma_px
     G = model.world_pose_jacobian(refined.camera)
     rms = float(np.sqrt(np.mean(lens_errors(refined.camera, camera, world[chosen], image[chosen]) ** 2)))
     k = refined.intrinsics

@@ -218,3 +218,18 @@ def test_a_prior_needs_a_positive_definite_covariance() -> None:
     knowledge = CameraKnowledge(Camera(START.intrinsics, WEBCAM), FOUR, prior=(('fx', 'fy'), [500.0, 500.0], np.zeros((2, 2))))
     with pytest.raises(ValueError, match='positive-definite'):
         estimate_pose(problem.world, problem.pixels, camera=knowledge)
+
+
+def test_a_priors_weight_follows_the_noise_the_pixels_show_not_the_guess() -> None:
+    """The prior's rows are sigma W (x - mean): weighted by a guessed 1 px on 0.2 px pixels, the prior
+    would count 25x too much. The fit refits under the pixels' own noise estimate, so the guess does not
+    matter: the same pose and covariance with prior_sigma_px 1.0 as with 0.2 (the truth), to the spread
+    of that estimate (60 landmarks: its relative std is 1/sqrt(2 x 60 - 10), 10 %; measured within 1 %)."""
+    problem = lens_problem(np.random.default_rng(13), 60, WEBCAM, sigma=0.2)
+    names = ('fx', 'fy', 'u0', 'v0')
+    truth = np.array([problem.intrinsics.fx, problem.intrinsics.fy, problem.intrinsics.u0, problem.intrinsics.v0])
+    knowledge = CameraKnowledge(Camera(START.intrinsics, WEBCAM), FOUR, prior=(names, truth + [4, -4, 3, -3],
+                                                                               np.diag([25.0, 25.0, 16.0, 16.0])))
+    guessed, right = (estimate_pose(problem.world, problem.pixels, prior_sigma_px=s, camera=knowledge) for s in (1.0, 0.2))
+    assert np.trace(guessed.covariance) == pytest.approx(np.trace(right.covariance), rel=0.1)
+    assert guessed.fx == pytest.approx(right.fx, abs=0.1 * np.sqrt(25.0))
