@@ -15,7 +15,9 @@ ici_localizer:
     # the lens: auto holds a known one (below, or a calibrated camera_info's D) near the focal length it was
     # calibrated at, else estimates k1, k2 on frames whose pixels refute a pinhole; none | known | estimate
     distortion: auto
-    intrinsics_mode: per_frame  # per_frame | adaptive (a still lens fused, zooms detected) | fixed
+    intrinsics_mode: adaptive  # adaptive (a still, drifting or steadily zooming lens fused, changes detected) | per_frame | fixed
+    camera_info_focal_std: 0.01  # a calibrated camera_info as the running estimate's prior: its focal std (relative)
+    camera_info_principal_std_px: 3.0  # and its principal point's
     distortion_model: plumb_bob  # plumb_bob | rational_polynomial | equidistant
     # distortion_coefficients: [-0.28, 0.10, 0.0, 0.0, -0.02]   # CameraInfo's D order; unset: from camera_info
     image_width: 0
