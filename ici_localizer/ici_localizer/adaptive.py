@@ -13,14 +13,14 @@ frame (with hysteresis: another model must gain ``switch_margin`` nats), and
 :func:`localize_adaptive` uses it:
 
 1. the frame is solved per frame, as always (RANSAC, the lens, every gate);
-2. its maximum-likelihood intrinsics k (covariance C, from the fit refined once
-   more in the raw pixels) are tested against the filters' predictions (x, P, jitter J):
+2. its maximum-likelihood intrinsics k (covariance C, from the fit linearized at
+   the per-frame solution in the raw pixels) are tested against the filters' predictions (x, P, jitter J):
    the innovation d^2 = (k - x)^T (C + P + J)^-1 (k - x) of every model beyond the
    chi-square(4) quantile at ``change_significance`` is a change (a zoom starting or
    stopping, a focus change, a swapped lens): the per-frame solution is published
    and the filters restart from it, the rates unknown;
-3. otherwise the frame is fitted again as a MAP fit under the chosen prediction
-   (:class:`~ici_localizer.lens.ParameterPrior`, covariance P + J): the published pose
+3. otherwise the frame is fitted again as a MAP fit under the chosen prediction (covariance P + J;
+   one Gauss-Newton step from the per-frame solution, :meth:`FrameLinearization.step`): the published pose
    and covariance are those of the pixels and the prediction together; every filter
    takes k as its measurement. A lens that moves more than every model allows shows as
    innovations significantly larger than their chi-square(4) expectation; the
@@ -43,14 +43,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from ici_geometry import Camera, CameraKnowledge
-from ici_geometry.errors import IciError, InvalidInput
-from ici_geometry.least_squares import chi_square_quantile, parameter_covariance
+from ici_geometry import Camera, Intrinsics
+from ici_geometry.errors import IciError, InvalidInput, NoSolution
+from ici_geometry.least_squares import chi_square_quantile
 from ici_localizer.frames import INTRINSICS_MODES, FrameOutcome, LocalizerSettings, localize_frame
 from ici_localizer.intrinsics import intrinsics_model
-from ici_localizer.lens import ParameterPrior, fit_lens
 from ici_localizer.motion import motion_model
-from ici_localizer.residuals import landmark_whitened_costs
+from ici_localizer.residuals import landmark_whitened_costs, lens_reprojection_residuals
 
 MODES = INTRINSICS_MODES
 FADING_WINDOW = 5  # frames whose innovations set the prior's fading factor
@@ -287,20 +286,53 @@ class IntrinsicsTracker:
         return {'still': 'holding'}.get(self.model, self.model)
 
 
-def _refit(points, pixels, estimate, settings: LocalizerSettings, prior: ParameterPrior | None):
-    """The frame's fit in the raw pixels from its estimate (pose, four intrinsics, its lens held), under ``prior``."""
+@dataclass(frozen=True)
+class FrameLinearization:
+    """A frame's fit in the raw pixels (pose, fx fy u0 v0, its lens held) linearized at its per-frame
+    solution: the normal equations J^T J, J^T r of the unweighted pixel residuals, and the noise sigma."""
+
+    model: object
+    camera: object  # the motion model's CameraState
+    k: NDArray[np.float64]  # (fx, fy, u0, v0)
+    information: NDArray[np.float64]  # J^T J
+    gradient: NDArray[np.float64]  # J^T r
+    sigma: float
+
+    def step(self, prior: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None):
+        """One Gauss-Newton step from the per-frame solution: to the maximum-likelihood fit, or under ``prior``
+        (mean, covariance of fx fy u0 v0) to the MAP fit, its rows sigma W (k - mean) as
+        :class:`~ici_localizer.lens.ParameterPrior` has them. The per-frame solution is the ML fit already
+        (the gradient is ~0), and an accepted prior lies within the frame's own uncertainty of it, so one
+        step from there is the MAP fit to second order, at the cost of a 10 x 10 solve instead of a second
+        Levenberg-Marquardt run. Returns (pose state, k, covariance of all parameters)."""
+        p = self.model.dof
+        H, g = self.information.copy(), self.gradient.copy()
+        if prior is not None:
+            mean, covariance = prior
+            information = self.sigma**2 * np.linalg.inv(covariance)
+            H[p:p + 4, p:p + 4] += information
+            g[p:p + 4] += information @ (self.k - mean)
+        delta = -np.linalg.solve(H, g)
+        covariance = self.sigma**2 * np.linalg.inv(H)
+        return self.model.retract(self.camera, delta[:p]), self.k + delta[p:p + 4], 0.5 * (covariance + covariance.T)
+
+
+def linearize_frame(points, pixels, estimate, settings: LocalizerSettings) -> FrameLinearization:
+    """The frame's :class:`FrameLinearization` at ``estimate`` over its inliers."""
     model = motion_model(settings.motion, settings.planar_height)
     intrinsics = intrinsics_model('fx fy u0 v0', None)
-    distortion = estimate.camera.distortion
-    state = model.state_from_pose(estimate.R, estimate.t)
+    camera = model.state_from_pose(estimate.R, estimate.t)
+    k = intrinsics.initial(estimate.intrinsics)
     inliers = estimate.inliers
+    evaluated = lens_reprojection_residuals(model, intrinsics, estimate.camera.distortion, (), (camera, k, np.zeros(0)),
+                                            points[inliers], pixels[inliers])
+    if evaluated is None:
+        raise NoSolution('a landmark lies behind the camera at the per-frame solution')
+    residuals, jacobian = evaluated
     # the noise the frame's own fit estimated, as its per-frame covariance has it (the tracker's pixel_noise_px
     # is an upper bound the fit test uses; on the wadham frame 0.19 px against 1 px, a 27x larger covariance)
     sigma = estimate.sigma_px if estimate.dof >= 3 else settings.pixel_noise_px
-    refined = fit_lens(model, intrinsics, distortion, (), state, estimate.intrinsics, points[inliers], pixels[inliers],
-                       prior, sigma)
-    covariance = parameter_covariance(refined.fit, sigma)
-    return refined, covariance, model
+    return FrameLinearization(model, camera, k, jacobian.T @ jacobian, jacobian.T @ residuals, float(sigma))
 
 
 def localize_adaptive(ids, pixels, landmark_map, settings: LocalizerSettings, tracker: IntrinsicsTracker,
@@ -315,9 +347,9 @@ def localize_adaptive(ids, pixels, landmark_map, settings: LocalizerSettings, tr
     known, points = landmark_map.lookup(ids[finite])
     image = pixels[finite][known]
     try:
-        ml, ml_covariance, model = _refit(points, image, estimate, settings, None)
-        p = model.dof
-        k_ml = np.array([ml.intrinsics.fx, ml.intrinsics.fy, ml.intrinsics.u0, ml.intrinsics.v0])
+        frame = linearize_frame(points, image, estimate, settings)
+        p = frame.model.dof
+        _, k_ml, ml_covariance = frame.step()
         C_ml = ml_covariance[p:p + 4, p:p + 4]
         assessed = tracker.assess(k_ml, C_ml)
         if assessed is None:
@@ -334,25 +366,21 @@ def localize_adaptive(ids, pixels, landmark_map, settings: LocalizerSettings, tr
         tracker.recent = (tracker.recent + [tracker.last_statistic])[-FADING_WINDOW:]
         fading = tracker.fading()
         predictions = {name: (x_f, P_f * fading) for name, (x_f, P_f) in predictions.items()}
-        knowledge = CameraKnowledge(Camera(ml.intrinsics, estimate.camera.distortion), frozenset(NAMES),
-                                    prior=(NAMES, x[:4], fading * tracker.chosen.frame_prior(x, P)))
-        map_fit, map_covariance, _ = _refit(points, image, replace(estimate, R=ml.camera.R, t=ml.camera.t),
-                                            settings, ParameterPrior.of(knowledge, intrinsics_model('fx fy u0 v0', None)))
-    except (IciError, np.linalg.LinAlgError):  # a refit that fails leaves the per-frame solution standing
+        pose, k_map, map_covariance = frame.step((x[:4], fading * tracker.chosen.frame_prior(x, P)))
+    except (IciError, np.linalg.LinAlgError):  # a frame that cannot be linearized keeps its per-frame solution
         return outcome
     tracker.update(predictions, k_ml, C_ml)
-    k = map_fit.intrinsics
-    G = model.world_pose_jacobian(map_fit.camera)
+    k = Intrinsics(*(float(value) for value in k_map))
+    G = frame.model.world_pose_jacobian(pose)
     pose_covariance = G @ map_covariance[:p, :p] @ G.T
     covariances = landmark_map.lookup_covariances(ids[finite]) if hasattr(landmark_map, 'lookup_covariances') else None
     inliers = estimate.inliers
     if covariances is not None and np.any(covariances[inliers]):  # learned landmarks: as localize_frame inflates
-        _, inflation = landmark_whitened_costs(map_fit.camera.R, map_fit.camera.t, Camera(k, estimate.camera.distortion),
+        _, inflation = landmark_whitened_costs(pose.R, pose.t, Camera(k, estimate.camera.distortion),
                                                points[inliers], image[inliers], covariances[inliers],
                                                settings.pixel_noise_px)
         pose_covariance = pose_covariance * float(np.mean(inflation))
-    adapted = replace(estimate, R=map_fit.camera.R, t=map_fit.camera.t, fx=k.fx, fy=k.fy, u0=k.u0, v0=k.v0,
-                      covariance=pose_covariance)
+    adapted = replace(estimate, R=pose.R, t=pose.t, fx=k.fx, fy=k.fy, u0=k.u0, v0=k.v0, covariance=pose_covariance)
     return replace(outcome, estimate=adapted)
 
 
