@@ -4,8 +4,9 @@
 
 Scenes (``ici_geometry.scene.zoom_sequence``, 640x480, 0.5 px, 90 frames at 10 Hz, the camera sweeping
 50 deg around the field): a still lens (fx 700, fy 1.03 fx, no breathing or drift) with 300 and with
-40 landmarks; a step (hold 30 frames, zoom 2 % a frame for 15, hold); and the demo bag's smooth zoom
-(600 to 1100 px with 0.4 % focus breathing and a drifting principal point). Per scene and method, over
+40 landmarks; a step (hold 30 frames, zoom 2 % a frame for 15, hold); a steady zoom (600 to 1100 px,
+the principal point moving 6 px along it); and the demo bag's zoom (the same with 0.4 % focus breathing
+and a 0.5 px principal-point jitter, new every frame). Per scene and method, over
 ``--seeds`` sequences: the median rotation and centre errors in three segments (frames 0-19, the
 settling; 20 to the end, or for the step the zoom and the 20-44 frames after it), each method's ratio to
 the oracle, the centre's d^2 mean and the count beyond the chi^2(3) 0.1 % limit (16.3), and the changes

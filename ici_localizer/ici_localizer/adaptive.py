@@ -43,16 +43,17 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from ici_geometry import Camera, Intrinsics
+from ici_geometry import Intrinsics
 from ici_geometry.errors import IciError, InvalidInput, NoSolution
 from ici_geometry.least_squares import chi_square_quantile
 from ici_localizer.frames import INTRINSICS_MODES, FrameOutcome, LocalizerSettings, localize_frame
 from ici_localizer.intrinsics import intrinsics_model
 from ici_localizer.motion import motion_model
-from ici_localizer.residuals import landmark_whitened_costs, lens_reprojection_residuals
+from ici_localizer.residuals import lens_reprojection_residuals
 
 MODES = INTRINSICS_MODES
 FADING_WINDOW = 5  # frames whose innovations set the prior's fading factor
+MODEL_WINDOW = 20  # frames whose likelihoods choose the model
 NAMES = ('fx', 'fy', 'u0', 'v0')
 
 
@@ -66,7 +67,7 @@ class AdaptiveOptions:
     centre_drift_px: float = 0.05  # std per frame of its u0, v0
     focal_jitter: float = 0.004  # relative std of a breathing lens's fx, fy about their trend, each frame
     centre_jitter_px: float = 0.5  # std of its u0, v0 about theirs
-    switch_margin: float = 3.0  # log-likelihood (nats, over FADING_WINDOW frames) another model must gain to predict
+    switch_margin: float = 3.0  # log-likelihood (nats, over MODEL_WINDOW frames) another model must gain to predict
     fading_significance: float = 0.01  # the recent innovations' excess must be this unlikely to widen the prior
     rate_drift: float = 2e-4  # std per frame of the zoom rate (relative focal change per frame)
     rate_std: float = 0.05  # the zoom rate's std when the estimate (re)starts: 5 % a frame
@@ -113,15 +114,20 @@ class IntrinsicsFilter:
         F[0, 4], F[1, 4] = fx, fy
         F[2, 5] = F[3, 6] = 1.0
         x = np.array([fx * (1 + r), fy * (1 + r), u0 + du, v0 + dv, r, du, dv])
-        Q = np.diag([(self.focal_drift * x[0]) ** 2, (self.focal_drift * x[1]) ** 2, self.centre_drift_px**2,
-                     self.centre_drift_px**2, self.rate_drift**2, self.centre_rate_drift_px**2,
-                     self.centre_rate_drift_px**2])
+        Q = np.diag([0.0, 0.0, self.centre_drift_px**2, self.centre_drift_px**2, self.rate_drift**2,
+                     self.centre_rate_drift_px**2, self.centre_rate_drift_px**2])
+        Q[:2, :2] = self.focal_drift**2 * np.outer(x[:2], x[:2])  # the focal length drifts, the aspect does not
         return x, F @ self.covariance @ F.T + Q
 
     def jitter(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(4, 4) covariance of one frame's intrinsics about the trend x."""
-        return np.diag([(self.focal_jitter * x[0]) ** 2, (self.focal_jitter * x[1]) ** 2,
-                        self.centre_jitter_px**2, self.centre_jitter_px**2])
+        """(4, 4) covariance of one frame's intrinsics about the trend x. Breathing scales the focal length, so
+        fx and fy move together (the pixels' aspect holds): rank one along (fx, fy). Measured: an independent
+        jitter on each let the no-jitter model look likelier on a breathing lens (the per-frame fit knows
+        fx - fy far better than their common scale, and the jitter's share across that direction cost it
+        likelihood), which then predicted a frame at d^2 30 against the family-wise limit of 28."""
+        J = np.diag([0.0, 0.0, self.centre_jitter_px**2, self.centre_jitter_px**2])
+        J[:2, :2] = self.focal_jitter**2 * np.outer(x[:2], x[:2])
+        return J
 
     def frame_prior(self, x: NDArray[np.float64], P: NDArray[np.float64]) -> NDArray[np.float64]:  # noqa: N803
         """(4, 4) covariance of the frame's intrinsics under the prediction (x, P): the trend's and the jitter."""
@@ -147,7 +153,7 @@ class IntrinsicsTracker:
     zooms steadily, or zooms and breathes.
 
     Each frame's own maximum-likelihood intrinsics are every filter's measurement. The one whose recent
-    innovations are the likeliest (summed log-likelihood over FADING_WINDOW frames) predicts the frame.
+    innovations are the likeliest (summed log-likelihood over MODEL_WINDOW frames) predicts the frame.
     A still lens is predicted with almost no drift, so its estimate averages every frame since the last
     change (measured: the drifting model's 5e-4 a frame alone holds the focal length to what ~6 frames
     say, 1.4x the calibrated camera's rotation error against 1.17x); a steady zoom with its rate, so it
@@ -161,6 +167,7 @@ class IntrinsicsTracker:
     changes: int = 0  # changes detected
     last_change_ns: int | None = None
     change_stamps: list[int] = field(default_factory=list)  # the stamps of the last few changes, oldest first
+    unfused: int = 0  # frames published per frame because they rest on learned landmarks
     last_statistic: float = float('nan')  # the last frame's innovation d^2 (of the chosen filter)
     recent: list[float] = field(default_factory=list)  # the chosen filter's innovations d^2, last FADING_WINDOW frames
     likelihoods: dict[str, list[float]] = field(default_factory=dict)  # log-likelihoods per filter, same window
@@ -220,18 +227,25 @@ class IntrinsicsTracker:
         before the first frame."""
         if self.chosen.state is None:
             return None
-        predictions, statistics = {}, {}
+        predictions, statistics, spread = {}, {}, {}
         for name, f in self.filters.items():
             x, P = f.predict()
             S = f.frame_prior(x, P) + C
             innovation = k - x[:4]
             statistics[name] = float(innovation @ np.linalg.solve(S, innovation))
-            log_likelihood = -0.5 * (statistics[name] + float(np.linalg.slogdet(S)[1]))
-            self.likelihoods[name] = (self.likelihoods[name] + [log_likelihood])[-FADING_WINDOW:]
+            spread[name] = float(np.linalg.slogdet(S)[1])
+            log_likelihood = -0.5 * (statistics[name] + spread[name])
+            self.likelihoods[name] = (self.likelihoods[name] + [log_likelihood])[-MODEL_WINDOW:]
             predictions[name] = (x, P)
-        best = max(self.filters, key=lambda name: sum(self.likelihoods[name]))
-        if sum(self.likelihoods[best]) - sum(self.likelihoods[self.model]) > self.options.switch_margin:
-            self.model = best
+        # the model holds until another is likelier by switch_margin; then the most permissive of those within
+        # the margin of the likeliest takes over, so a tighter model predicts only once the frames prefer it
+        # clearly (measured: switching to the likeliest over 5 frames let a breathing lens be predicted without
+        # its jitter for a few frames, one of them at d^2 66 against the chi-square(3) 0.1 % limit of 16.3)
+        totals = {name: sum(values) for name, values in self.likelihoods.items()}
+        best = max(totals.values())
+        if totals[self.model] < best - self.options.switch_margin:
+            self.model = max((name for name in self.filters if totals[name] >= best - self.options.switch_margin),
+                             key=spread.get)
         x, P = predictions[self.model]
         self.last_statistic = statistics[self.model]
         return x, P, min(statistics.values()), predictions, statistics[self.model] > self.limit
@@ -346,6 +360,13 @@ def localize_adaptive(ids, pixels, landmark_map, settings: LocalizerSettings, tr
     finite = np.all(np.isfinite(pixels), axis=1)
     known, points = landmark_map.lookup(ids[finite])
     image = pixels[finite][known]
+    covariances = landmark_map.lookup_covariances(ids[finite]) if hasattr(landmark_map, 'lookup_covariances') else None
+    if covariances is not None and np.any(covariances[estimate.inliers]):
+        # learned landmarks: their errors are shared by every frame that sees them, so the frames' intrinsics
+        # are not independent measurements and fusing them would be overconfident (measured on bags/walk: a
+        # learned-landmark pose at d^2 36 against the family-wise limit of 28). Published per frame, unfused.
+        tracker.unfused += 1
+        return outcome
     try:
         frame = linearize_frame(points, image, estimate, settings)
         p = frame.model.dof
@@ -373,13 +394,6 @@ def localize_adaptive(ids, pixels, landmark_map, settings: LocalizerSettings, tr
     k = Intrinsics(*(float(value) for value in k_map))
     G = frame.model.world_pose_jacobian(pose)
     pose_covariance = G @ map_covariance[:p, :p] @ G.T
-    covariances = landmark_map.lookup_covariances(ids[finite]) if hasattr(landmark_map, 'lookup_covariances') else None
-    inliers = estimate.inliers
-    if covariances is not None and np.any(covariances[inliers]):  # learned landmarks: as localize_frame inflates
-        _, inflation = landmark_whitened_costs(pose.R, pose.t, Camera(k, estimate.camera.distortion),
-                                               points[inliers], image[inliers], covariances[inliers],
-                                               settings.pixel_noise_px)
-        pose_covariance = pose_covariance * float(np.mean(inflation))
     adapted = replace(estimate, R=pose.R, t=pose.t, fx=k.fx, fy=k.fy, u0=k.u0, v0=k.v0, covariance=pose_covariance)
     return replace(outcome, estimate=adapted)
 

@@ -568,7 +568,7 @@ class LocalizerNode(ConfiguredNode):
         tracker = self._intrinsics
         values.update({'intrinsics_mode': tracker.options.mode, 'intrinsics_state': tracker.state_name,
                        'intrinsics_changes': tracker.changes, 'intrinsics_fused_frames': tracker.fused,
-                       'intrinsics_zoom_rate': f'{tracker.rate:+.4f}'})
+                       'intrinsics_zoom_rate': f'{tracker.rate:+.4f}', 'intrinsics_unfused_frames': tracker.unfused})
         if tracker.last_change_ns is not None:
             values['intrinsics_last_change_ns'] = tracker.last_change_ns
             values['intrinsics_recent_changes_ns'] = ','.join(str(stamp) for stamp in tracker.change_stamps)
