@@ -41,6 +41,7 @@ beyond the 0.1 % limit (per frame: 7).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -52,7 +53,7 @@ from ici_geometry.least_squares import chi_square_quantile
 from ici_localizer.frames import INTRINSICS_MODES, FrameOutcome, LocalizerSettings, localize_frame
 from ici_localizer.intrinsics import intrinsics_model
 from ici_localizer.motion import motion_model
-from ici_localizer.residuals import lens_reprojection_residuals
+from ici_localizer.residuals import lens_reprojection_residuals, reprojection_residuals
 
 MODES = INTRINSICS_MODES
 FADING_WINDOW = 5  # frames whose innovations set the prior's fading factor
@@ -149,6 +150,79 @@ class IntrinsicsFilter:
         self.covariance = 0.5 * (covariance + covariance.T)
 
 
+FILTER_FIELDS = ('focal_drift', 'centre_drift_px', 'rate_drift', 'rate_std', 'centre_rate_drift_px',
+                 'centre_rate_std_px', 'focal_jitter', 'centre_jitter_px')  # IntrinsicsFilter's parameters, in order
+
+
+@dataclass
+class FilterBank:
+    """:class:`IntrinsicsFilter`'s equations for several filters at once, stacked: one numpy call each
+    instead of one per filter (the tracker runs five every frame; measured 0.8 ms a frame as separate
+    filters). IntrinsicsFilter stays the reference, and the tests compare the two."""
+
+    names: tuple[str, ...]
+    parameters: NDArray[np.float64]  # (m, 8), FILTER_FIELDS
+    state: NDArray[np.float64] | None = None  # (m, 7)
+    covariance: NDArray[np.float64] | None = None  # (m, 7, 7)
+
+    @classmethod
+    def of(cls, filters: dict[str, IntrinsicsFilter]) -> FilterBank:
+        return cls(tuple(filters), np.array([[getattr(f, name) for name in FILTER_FIELDS] for f in filters.values()]))
+
+    def filter(self, name: str) -> IntrinsicsFilter:
+        """The named filter as an IntrinsicsFilter (a copy)."""
+        i = self.names.index(name)
+        return IntrinsicsFilter(*(float(v) for v in self.parameters[i]),
+                                state=None if self.state is None else self.state[i].copy(),
+                                covariance=None if self.covariance is None else self.covariance[i].copy())
+
+    def predict(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        focal_drift, centre_drift, rate_drift, _, centre_rate_drift, _, _, _ = self.parameters.T
+        fx, fy, u0, v0, r, du, dv = self.state.T
+        m = len(self.state)
+        F = np.tile(np.eye(7), (m, 1, 1))
+        F[:, 0, 0] = F[:, 1, 1] = 1.0 + r
+        F[:, 0, 4], F[:, 1, 4] = fx, fy
+        F[:, 2, 5] = F[:, 3, 6] = 1.0
+        x = np.column_stack([fx * (1 + r), fy * (1 + r), u0 + du, v0 + dv, r, du, dv])
+        Q = np.zeros((m, 7, 7))
+        Q[:, 2, 2] = Q[:, 3, 3] = centre_drift**2
+        Q[:, 4, 4] = rate_drift**2
+        Q[:, 5, 5] = Q[:, 6, 6] = centre_rate_drift**2
+        Q[:, :2, :2] = focal_drift[:, None, None] ** 2 * x[:, :2, None] * x[:, None, :2]
+        return x, F @ self.covariance @ F.transpose(0, 2, 1) + Q
+
+    def jitter(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        focal_jitter, centre_jitter = self.parameters[:, 6], self.parameters[:, 7]
+        J = np.zeros((len(self.parameters), 4, 4))
+        J[:, 2, 2] = J[:, 3, 3] = centre_jitter**2
+        J[:, :2, :2] = focal_jitter[:, None, None] ** 2 * x[:, :2, None] * x[:, None, :2]
+        return J
+
+    def frame_prior(self, x: NDArray[np.float64], P: NDArray[np.float64]) -> NDArray[np.float64]:  # noqa: N803
+        return P[:, :4, :4] + self.jitter(x)
+
+    def restart(self, k: NDArray[np.float64], C: NDArray[np.float64]) -> None:  # noqa: N803
+        m = len(self.parameters)
+        self.state = np.zeros((m, 7))
+        self.state[:, :4] = k
+        self.covariance = np.zeros((m, 7, 7))
+        self.covariance[:, 4, 4] = self.parameters[:, 3] ** 2
+        self.covariance[:, 5, 5] = self.covariance[:, 6, 6] = self.parameters[:, 5] ** 2
+        self.covariance[:, :4, :4] = C + self.jitter(self.state)
+
+    def update(self, x, P, k, C) -> None:  # noqa: N803
+        gain = np.linalg.solve(self.frame_prior(x, P) + C, P[:, :4, :]).transpose(0, 2, 1)  # (m, 7, 4)
+        self.state = x + np.einsum('mij,mj->mi', gain, k - x[:, :4])
+        covariance = P - gain @ P[:, :4, :]
+        self.covariance = 0.5 * (covariance + covariance.transpose(0, 2, 1))
+
+
+@functools.lru_cache(maxsize=64)
+def _quantile(probability: float, dof: int) -> float:  # a few fixed quantiles, asked for every frame
+    return chi_square_quantile(probability, dof)
+
+
 @dataclass
 class IntrinsicsTracker:
     """The running estimate: five Kalman filters over the intrinsics (a multiple-model filter), for a lens
@@ -164,7 +238,7 @@ class IntrinsicsTracker:
     """
 
     options: AdaptiveOptions = AdaptiveOptions()
-    filters: dict[str, IntrinsicsFilter] = field(default_factory=dict)
+    bank: FilterBank | None = None
     model: str = 'still'  # the filter that predicted the last frame
     fused: int = 0  # frames behind the estimate since it (re)started
     changes: int = 0  # changes detected
@@ -181,29 +255,34 @@ class IntrinsicsTracker:
         zooming = dict(rate_drift=o.rate_drift, rate_std=o.rate_std, centre_rate_drift_px=o.centre_rate_drift_px,
                        centre_rate_std_px=o.centre_rate_std_px)
         steady, drifting = (o.still_focal_drift, o.still_centre_drift_px), (o.focal_drift, o.centre_drift_px)
-        self.filters = {'still': IntrinsicsFilter(*steady),
-                        'drifting': IntrinsicsFilter(*drifting),
-                        'breathing': IntrinsicsFilter(*drifting, **breathing),
-                        'zooming': IntrinsicsFilter(*steady, **zooming),
-                        'zooming, breathing': IntrinsicsFilter(*drifting, **zooming, **breathing)}
-        self.likelihoods = {name: [] for name in self.filters}
+        self.bank = FilterBank.of({'still': IntrinsicsFilter(*steady),
+                                   'drifting': IntrinsicsFilter(*drifting),
+                                   'breathing': IntrinsicsFilter(*drifting, **breathing),
+                                   'zooming': IntrinsicsFilter(*steady, **zooming),
+                                   'zooming, breathing': IntrinsicsFilter(*drifting, **zooming, **breathing)})
+        self.likelihoods = {name: [] for name in self.bank.names}
+
+    @property
+    def filters(self) -> dict[str, IntrinsicsFilter]:
+        """Every filter, as IntrinsicsFilter copies."""
+        return {name: self.bank.filter(name) for name in self.bank.names}
 
     @property
     def chosen(self) -> IntrinsicsFilter:
-        return self.filters[self.model]
+        return self.bank.filter(self.model)
 
     @property
     def mean(self) -> NDArray[np.float64] | None:
         """(fx, fy, u0, v0) now."""
-        return None if self.chosen.state is None else self.chosen.state[:4]
+        return None if self.bank.state is None else self.bank.state[self.bank.names.index(self.model), :4]
 
     @property
     def covariance(self) -> NDArray[np.float64] | None:
-        return None if self.chosen.covariance is None else self.chosen.covariance[:4, :4]
+        return None if self.bank.state is None else self.bank.covariance[self.bank.names.index(self.model), :4, :4]
 
     @property
     def rate(self) -> float:
-        return 0.0 if self.chosen.state is None else float(self.chosen.state[4])
+        return 0.0 if self.bank.state is None else float(self.bank.state[self.bank.names.index(self.model), 4])
 
     def fading(self) -> float:
         """lambda >= 1, the factor on the prediction's covariance. A lens that moves more than every model
@@ -216,30 +295,31 @@ class IntrinsicsTracker:
         if not self.recent:
             return 1.0
         total = float(np.sum(self.recent))
-        if total <= chi_square_quantile(1.0 - self.options.fading_significance, 4 * len(self.recent)):
+        if total <= _quantile(1.0 - self.options.fading_significance, 4 * len(self.recent)):
             return 1.0
         return max(1.0, total / (4.0 * len(self.recent)))
 
     @property
     def limit(self) -> float:
-        return chi_square_quantile(1.0 - self.options.change_significance, 4)
+        return _quantile(1.0 - self.options.change_significance, 4)
 
     def assess(self, k: NDArray[np.float64], C: NDArray[np.float64]):  # noqa: N803
         """This frame's predictions against its intrinsics k (covariance C): (x, P) of the filter chosen, the
         smallest d^2, every filter's prediction, and whether the chosen one's d^2 is beyond the limit; None
         before the first frame."""
-        if self.chosen.state is None:
+        if self.bank.state is None:
             return None
-        predictions, statistics, spread = {}, {}, {}
-        for name, f in self.filters.items():
-            x, P = f.predict()
-            S = f.frame_prior(x, P) + C
-            innovation = k - x[:4]
-            statistics[name] = float(innovation @ np.linalg.solve(S, innovation))
-            spread[name] = float(np.linalg.slogdet(S)[1])
-            log_likelihood = -0.5 * (statistics[name] + spread[name])
-            self.likelihoods[name] = (self.likelihoods[name] + [log_likelihood])[-MODEL_WINDOW:]
-            predictions[name] = (x, P)
+        X, Ps = self.bank.predict()
+        S = self.bank.frame_prior(X, Ps) + C
+        innovations = k - X[:, :4]
+        d2 = np.einsum('mi,mi->m', innovations, np.linalg.solve(S, innovations[:, :, None])[:, :, 0])
+        logdet = np.linalg.slogdet(S)[1]
+        names = self.bank.names
+        statistics = dict(zip(names, d2.tolist()))
+        spread = dict(zip(names, logdet.tolist()))
+        for name in names:
+            self.likelihoods[name] = (self.likelihoods[name] + [-0.5 * (statistics[name] + spread[name])])[-MODEL_WINDOW:]
+        predictions = (X, Ps)
         # the model holds until another is likelier by switch_margin; then the most permissive of those within
         # the margin of the likeliest takes over, so a tighter model predicts only once the frames prefer it
         # clearly (measured: switching to the likeliest over 5 frames let a breathing lens be predicted without
@@ -247,18 +327,18 @@ class IntrinsicsTracker:
         totals = {name: sum(values) for name, values in self.likelihoods.items()}
         best = max(totals.values())
         if totals[self.model] < best - self.options.switch_margin:
-            self.model = max((name for name in self.filters if totals[name] >= best - self.options.switch_margin),
+            self.model = max((name for name in names if totals[name] >= best - self.options.switch_margin),
                              key=spread.get)
-        x, P = predictions[self.model]
+        i = names.index(self.model)
+        x, P = X[i], Ps[i]
         self.last_statistic = statistics[self.model]
         return x, P, min(statistics.values()), predictions, statistics[self.model] > self.limit
 
     def restart(self, k: NDArray[np.float64], C: NDArray[np.float64], stamp_ns: int | None, changed: bool) -> None:  # noqa: N803
         """Start again from one frame's intrinsics ``k`` (covariance ``C``), the zoom rate unknown."""
-        for f in self.filters.values():
-            f.restart(k, C)
+        self.bank.restart(np.asarray(k, float), np.asarray(C, float))
         self.fused, self.recent, self.model = 1, [], 'still'
-        self.likelihoods = {name: [] for name in self.filters}
+        self.likelihoods = {name: [] for name in self.bank.names}
         if changed:
             self.changes += 1
             self.last_change_ns = stamp_ns
@@ -266,8 +346,8 @@ class IntrinsicsTracker:
                 self.change_stamps = (self.change_stamps + [int(stamp_ns)])[-8:]
 
     def update(self, predictions, k, C) -> None:  # noqa: N803
-        for name, f in self.filters.items():
-            f.update(*predictions[name], k, C)
+        """Every filter takes the frame's intrinsics k (covariance C); ``predictions``: assess's (x, P) of all."""
+        self.bank.update(*predictions, k, C)
         self.fused += 1
 
     def absorb_calibration(self, k: NDArray[np.float64], C: NDArray[np.float64]) -> str:  # noqa: N803
@@ -282,7 +362,7 @@ class IntrinsicsTracker:
         k, C = np.asarray(k, float), np.asarray(C, float)
         if self.options.mode == 'per_frame':
             return 'ignored'
-        if self.chosen.state is None:
+        if self.bank.state is None:
             self.restart(k, C, None, changed=False)
             self.fused = 0
             return 'seeded'
@@ -290,15 +370,14 @@ class IntrinsicsTracker:
         innovation = k - state[:4]
         if float(innovation @ np.linalg.solve(covariance[:4, :4] + C, innovation)) > self.limit:
             return 'refuted'
-        for f in self.filters.values():
-            f.update(f.state, f.covariance, k, C)
+        self.bank.update(self.bank.state, self.bank.covariance, k, C)
         return 'fused'
 
     @property
     def state_name(self) -> str:
         if self.options.mode == 'per_frame':
             return 'per_frame'
-        if self.chosen.state is None or self.fused < 2:
+        if self.bank.state is None or self.fused < 2:
             return 'converging'
         return {'still': 'holding'}.get(self.model, self.model)
 
@@ -339,10 +418,14 @@ def linearize_frame(points, pixels, estimate, settings: LocalizerSettings) -> Fr
     model = motion_model(settings.motion, settings.planar_height)
     intrinsics = intrinsics_model('fx fy u0 v0', None)
     camera = model.state_from_pose(estimate.R, estimate.t)
-    k = intrinsics.initial(estimate.intrinsics)
+    k = np.array([estimate.fx, estimate.fy, estimate.u0, estimate.v0])  # the model's parameters as they are
     inliers = estimate.inliers
-    evaluated = lens_reprojection_residuals(model, intrinsics, estimate.camera.distortion, (), (camera, k, np.zeros(0)),
-                                            points[inliers], pixels[inliers])
+    lens = estimate.camera.distortion
+    if lens.is_identity:  # a pinhole: the plain reprojection, no lens to evaluate
+        evaluated = reprojection_residuals(model, intrinsics, (camera, k), points[inliers], pixels[inliers])
+    else:
+        evaluated = lens_reprojection_residuals(model, intrinsics, lens, (), (camera, k, np.zeros(0)),
+                                                points[inliers], pixels[inliers])
     if evaluated is None:
         raise NoSolution('a landmark lies behind the camera at the per-frame solution')
     residuals, jacobian = evaluated
@@ -389,7 +472,7 @@ def localize_adaptive(ids, pixels, landmark_map, settings: LocalizerSettings, tr
             return outcome
         tracker.recent = (tracker.recent + [tracker.last_statistic])[-FADING_WINDOW:]
         fading = tracker.fading()
-        predictions = {name: (x_f, P_f * fading) for name, (x_f, P_f) in predictions.items()}
+        predictions = (predictions[0], predictions[1] * fading)
         pose, k_map, map_covariance = frame.step((x[:4], fading * tracker.chosen.frame_prior(x, P)))
     except (IciError, np.linalg.LinAlgError):  # a frame that cannot be linearized keeps its per-frame solution
         return outcome

@@ -180,3 +180,30 @@ def test_a_calibration_seeds_the_estimate_is_fused_when_it_agrees_and_left_out_w
         localize_adaptive(frame.ids, frame.pixels, landmark_map, SETTINGS, tracker)
     assert np.all(np.abs(tracker.mean - truth) < 5 * np.sqrt(np.diag(tracker.covariance))), tracker.mean
     assert IntrinsicsTracker(AdaptiveOptions(mode='per_frame')).absorb_calibration(truth, calibration_cov) == 'ignored'
+
+
+def test_the_filter_bank_is_the_separate_filters_stacked() -> None:
+    """The tracker runs its five filters stacked (FilterBank); IntrinsicsFilter is the reference. Both are
+    the same arithmetic on 7 x 7 matrices: equal to rounding (1e-9 relative)."""
+    from ici_localizer.adaptive import FilterBank
+
+    rng = np.random.default_rng(3)
+    filters = IntrinsicsTracker(AdaptiveOptions()).filters
+    bank = FilterBank.of(filters)
+    k, C = np.array([700.0, 721.0, 320.0, 240.0]), np.diag([4.0, 4.5, 6.0, 7.0])
+    bank.restart(k, C)
+    for f in filters.values():
+        f.restart(k, C)
+    for _ in range(6):
+        measured = k * (1.0 + rng.normal(0.0, 0.01, 4))
+        X, Ps = bank.predict()
+        for i, f in enumerate(filters.values()):
+            x, P = f.predict()
+            np.testing.assert_allclose(X[i], x, rtol=1e-12)
+            np.testing.assert_allclose(Ps[i], P, rtol=1e-9, atol=1e-12 * np.abs(P).max())
+            np.testing.assert_allclose(bank.frame_prior(X, Ps)[i], f.frame_prior(x, P), rtol=1e-9, atol=1e-12)
+            f.update(x, P, measured, C)
+        bank.update(X, Ps, measured, C)
+        for i, f in enumerate(filters.values()):
+            np.testing.assert_allclose(bank.state[i], f.state, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(bank.covariance[i], f.covariance, rtol=1e-9, atol=1e-12 * np.abs(f.covariance).max())
