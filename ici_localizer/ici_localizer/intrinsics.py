@@ -33,6 +33,11 @@ class IntrinsicsModel:
         return self.expand.shape[1]
 
     @property
+    def parameter_names(self) -> tuple[str, ...]:
+        """The names of k's entries, in order: each option's unknowns ('f' is fx and fy's common scale)."""
+        return tuple(name for name in self.name.split() if name != 'none')
+
+    @property
     def principal_point(self) -> tuple[float, float]:
         """(u0, v0) where the option holds them fixed ('f', 'none')."""
         return float(self.offset[2]), float(self.offset[3])

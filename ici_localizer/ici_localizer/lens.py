@@ -73,9 +73,6 @@ class LensFit:
     pose_covariance_unit: NDArray[np.float64]  # (p, p) for sigma = 1, the other parameters marginalised
 
 
-INTRINSICS_PARAMETERS = {'fx fy u0 v0': ('fx', 'fy', 'u0', 'v0'), 'f u0 v0': ('f', 'u0', 'v0'), 'f': ('f',), 'none': ()}
-
-
 @dataclass(frozen=True)
 class ParameterPrior:
     """A Gaussian prior on some of a lens fit's free parameters, as residuals in pixel units.
@@ -96,7 +93,7 @@ class ParameterPrior:
         if knowledge.prior is None:
             return None
         names, mean, covariance = knowledge.prior
-        order = INTRINSICS_PARAMETERS[intrinsics.name] + knowledge.free_distortion
+        order = intrinsics.parameter_names + knowledge.free_distortion
         missing = [name for name in names if name not in order]
         if missing:  # e.g. a prior on fx while the fit estimates f
             raise InvalidInput(f'a prior on {missing}: this fit estimates {list(order)}')
