@@ -117,7 +117,7 @@ class Graph:
 
     def _on_diagnostics(self, msg) -> None:
         for status in msg.status:
-            if status.name.startswith('ici_localizer'):
+            if status.name.endswith('ici_localizer: pose'):  # '<fully qualified node name>: <task>'
                 self.diagnostics = {v.key: v.value for v in status.values}
 
     def wait_for_localizer(self, timeout_s: float = 30.0) -> None:
@@ -136,14 +136,19 @@ class Graph:
     def close(self) -> None:
         import rclpy
 
-        self.executor.shutdown()
+        self.executor.shutdown()  # ends the spin, then the thread; an unjoined one is killed at exit (abort)
+        self.thread.join(timeout=5.0)
+        self.node.destroy_node()
         rclpy.try_shutdown()
 
 
-def start_nodes(map_file: Path, ransac: bool, selfcalib: bool, workdir: Path) -> list[subprocess.Popen]:
+def start_nodes(map_file: Path, ransac: bool, selfcalib: bool, workdir: Path,
+                intrinsics_mode: str | None = None) -> list[subprocess.Popen]:
     params = workdir / 'load.yaml'
     lines = ['ici_localizer:', '  ros__parameters:', f'    map_file: {map_file}', '    diagnostic_updater:', '      period: 0.5',
              f'    ransac_threshold_px: {3.0 if ransac else 0.0}', '    image_width: 640', '    image_height: 480']
+    if intrinsics_mode is not None:  # else the node's default
+        lines.append(f'    intrinsics_mode: {intrinsics_mode}')
     if selfcalib:
         lines += ['ici_selfcalib:', '  ros__parameters:', '    image_width: 640', '    image_height: 480',
                   '    keyframe_parallax_px: 2.0']  # a keyframe on nearly every frame: the worker never rests
@@ -169,13 +174,14 @@ def stop(nodes) -> None:
             node.wait()
 
 
-def run_case(graph: Graph, workdir: Path, rate: int, size: int, ransac: bool, selfcalib: bool, seconds: float) -> dict:
+def run_case(graph: Graph, workdir: Path, rate: int, size: int, ransac: bool, selfcalib: bool, seconds: float,
+             intrinsics_mode: str | None = None) -> dict:
     from ici_msgs_shim import LandmarkMap, save_landmark_map
 
     sequence, _ = scene(size)
     map_file = workdir / f'map_{size}.yaml'
     save_landmark_map(LandmarkMap.create('map', sequence.landmark_ids, sequence.landmarks), map_file)
-    nodes = start_nodes(map_file, ransac, selfcalib, workdir)
+    nodes = start_nodes(map_file, ransac, selfcalib, workdir, intrinsics_mode)
     try:
         graph.wait_for_localizer()
         graph.play(size, rate, 2.0, len(nodes))  # warm-up: imports, caches, a first calibration
@@ -231,6 +237,32 @@ def soak(graph: Graph, workdir: Path, minutes: float) -> list[str]:
     return rows
 
 
+def compare_intrinsics_modes(graph: Graph, seconds: float) -> int:
+    """The localizer alone at 100 Hz: intrinsics_mode per_frame and adaptive, alternating case by case."""
+    header = ['| RANSAC | landmarks | intrinsics_mode | frames | posed | latency p50 | p99 | node p99 | localizer CPU |',
+              '|---|---|---|---|---|---|---|---|---|']
+    rows = []
+    print('\n'.join(header), flush=True)
+    start = time.monotonic()
+    with tempfile.TemporaryDirectory() as tmp:
+        for ransac in (False, True):
+            for size in SIZES:
+                for mode in ('per_frame', 'adaptive'):
+                    r = run_case(graph, Path(tmp), 100, size, ransac, False, seconds, mode)
+                    rows.append(f'| {"3 px" if ransac else "off"} | {size} | {mode} | {r["sent"]} | {100 * r["posed"]:.1f}% '
+                                f'| {r["p50"]:.1f} ms | {r["p99"]:.1f} ms | {r["node_p99"]:.1f} ms | {r["cpu"]:.0f}% |')
+                    print(rows[-1], flush=True)
+    text = '\n'.join([
+        '# Localization under load: per-frame against adaptive intrinsics', '',
+        f'`python bench/load.py --compare-intrinsics-modes --seconds {seconds:g}` on {time.strftime("%Y-%m-%d")}, '
+        f'{os.cpu_count()} cores, {time.monotonic() - start:.0f} s. The localizer alone at 100 Hz, as in bench/load.md '
+        '(a still camera, 0.5 px), each case run with `intrinsics_mode` per_frame and then adaptive (the default): '
+        'round-trip latency from publication to the pose back at the listener, and the node\'s own p99.', '',
+        *header, *rows, ''])
+    (HERE / 'load_intrinsics.md').write_text(text)
+    return 0
+
+
 def main() -> int:
     if sys.argv[1:2] == ['--generate']:
         size, rate, seconds, subscribers = sys.argv[2:6]
@@ -239,9 +271,17 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--seconds', type=float, default=10.0, help='measured seconds per case (default 10)')
     parser.add_argument('--soak-minutes', type=float, default=10.0, help='soak length (default 10; 0: none)')
+    parser.add_argument('--compare-intrinsics-modes', action='store_true',
+                        help='instead: the localizer alone at 100 Hz, per_frame against adaptive, case by case '
+                        '(writes bench/load_intrinsics.md)')
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     graph = Graph()
+    if args.compare_intrinsics_modes:
+        try:
+            return compare_intrinsics_modes(graph, args.seconds)
+        finally:
+            graph.close()
     targets = []  # the target (issue 10): at 100 Hz with 50 landmarks every frame posed and p99 < 5 ms
     header = ['| self-calibration | RANSAC | rate | landmarks | frames | posed | latency p50 | p99 | max | node p99 '
               '| skipped (queue) | localizer CPU | RSS |', '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
