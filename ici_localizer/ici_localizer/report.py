@@ -106,9 +106,12 @@ class PoseComparison:
         changes = [int(s) for s in i.get('intrinsics_recent_changes_ns', '').split(',') if s]
         frames = [str(stamps.index(s)) if s in stamps else f'{s} ns' for s in changes]
         at = f' (at frame {", ".join(frames)})' if frames else ''
+        calibrations = ', '.join(f'{i[key]} {key.rsplit("_", 1)[1]}' for key in sorted(i)
+                                 if key.startswith('intrinsics_calibrations_'))
         return (f'intrinsics {i.get("intrinsics_mode")}: {i.get("intrinsics_changes", "?")} change(s) detected{at}; '
                 f'now {i.get("intrinsics_state", "?")}, {i.get("intrinsics_fused_frames", "?")} frames fused, '
-                f'zoom rate {i.get("intrinsics_zoom_rate", "?")} a frame')
+                f'zoom rate {i.get("intrinsics_zoom_rate", "?")} a frame'
+                + (f'; calibrated camera_info: {calibrations}' if calibrations else ''))
 
 
 def main(argv: list[str] | None = None) -> int:

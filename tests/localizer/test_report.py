@@ -50,5 +50,7 @@ def test_the_localizers_intrinsics_changes_are_reported_at_their_frames() -> Non
                              'intrinsics_recent_changes_ns': '200,999'}  # 999: a stamp with no ground truth
     assert ('intrinsics adaptive: 2 change(s) detected (at frame 1, 999 ns); now holding, 2 frames fused'
             in comparison.format())
+    comparison.intrinsics.update({'intrinsics_calibrations_fused': '1', 'intrinsics_calibrations_refuted': '2'})
+    assert comparison.format().endswith('; calibrated camera_info: 1 fused, 2 refuted')
     comparison.intrinsics = {'intrinsics_mode': 'per_frame'}
     assert 'intrinsics' not in comparison.format()
