@@ -10,7 +10,7 @@ and a 0.5 px principal-point jitter, new every frame). Per scene and method, ove
 ``--seeds`` sequences: the median rotation and centre errors in three segments (frames 0-19, the
 settling; 20 to the end, or for the step the zoom and the 20-44 frames after it), each method's ratio to
 the oracle, the centre's d^2 mean and the count beyond the chi^2(3) 0.1 % limit (16.3), and the changes
-the tracker declared. Methods: ``localize_frame`` (per frame, today's default), ``localize_adaptive``
+the tracker declared; for the still lens, the bound fusion can reach (:func:`fusion_bound`). Methods: ``localize_frame`` (per frame), ``localize_adaptive``
 (the running estimate, :mod:`ici_localizer.adaptive`), and OpenCV ``solvePnP`` (SQPnP, then its LM) given
 each frame's true K, the oracle no unknown-intrinsics method can beat.
 """
@@ -88,11 +88,21 @@ def run_scene(parameters: dict, seed: int):
     return {m: np.array(r) for m, r in rows.items()}, trackers['adaptive'].changes, seconds
 
 
+def fusion_bound(per_frame_ratio: float, lo: int, hi: int) -> str:
+    """What fusing every frame since the start can reach on a still lens, as a ratio to the oracle: frame k's
+    intrinsics rest on k + 1 frames, each adding what one frame's pixels say of them (the poses are each
+    frame's own), so the excess variance the free intrinsics add, (r^2 - 1) at r the per-frame ratio, falls
+    as 1 / (k + 1): sqrt(1 + (r^2 - 1) / (k + 1)), the median over the segment's frames (first order, the
+    same median-per-frame ratio for every frame)."""
+    k = np.arange(lo, hi)
+    return f'{np.median(np.sqrt(1.0 + (per_frame_ratio**2 - 1.0) / (k + 1))):.2f}x'
+
+
 def table(seeds: int) -> list[str]:
     lines = ['| scene | segment | per frame: rotation (deg), centre (m) | adaptive | oracle (true K) | '
-             'per frame / oracle | adaptive / oracle | d^2 mean, beyond 16.3: per frame; adaptive | changes declared | '
-             'ms/frame per frame, adaptive |',
-             '|---|---|---|---|---|---|---|---|---|---|']
+             'per frame / oracle | adaptive / oracle | bound, rotation | d^2 mean, beyond 16.3: per frame; adaptive | '
+             'changes declared | ms/frame per frame, adaptive |',
+             '|---|---|---|---|---|---|---|---|---|---|---|']
     for name, parameters in SCENES.items():
         runs = [run_scene(parameters, seed) for seed in range(seeds)]
         changes = [c for _, c, _ in runs]
@@ -102,10 +112,12 @@ def table(seeds: int) -> list[str]:
             med = {m: (np.nanmedian(v[:, 0]), np.nanmedian(v[:, 1])) for m, v in stacked.items()}
             d2, d2_per_frame = stacked['adaptive'][:, 2], stacked['per_frame'][:, 2]
             ratio = {m: (med[m][0] / med['oracle'][0], med[m][1] / med['oracle'][1]) for m in ('per_frame', 'adaptive')}
+            bound = fusion_bound(ratio['per_frame'][0], lo, hi) if name.startswith('still') else ''
             lines.append(
                 f'| {name} | {segment} ({lo}-{hi - 1}) | {med["per_frame"][0]:.4f}, {med["per_frame"][1]:.4f} | '
                 f'{med["adaptive"][0]:.4f}, {med["adaptive"][1]:.4f} | {med["oracle"][0]:.4f}, {med["oracle"][1]:.4f} | '
                 f'{ratio["per_frame"][0]:.1f}x, {ratio["per_frame"][1]:.1f}x | {ratio["adaptive"][0]:.1f}x, {ratio["adaptive"][1]:.1f}x | '
+                f'{bound} | '
                 f'{np.nanmean(d2_per_frame):.2f}, {int(np.sum(d2_per_frame > LIMIT))} of {int(np.sum(np.isfinite(d2_per_frame)))}; '
                 f'{np.nanmean(d2):.2f}, {int(np.sum(d2 > LIMIT))} of {int(np.sum(np.isfinite(d2)))} | '
                 f'{min(changes)}-{max(changes)} | {ms[0]:.1f}, {ms[1]:.1f} |')

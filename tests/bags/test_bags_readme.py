@@ -25,5 +25,6 @@ def test_every_bag_is_listed_with_its_remake_command() -> None:
 
 def test_committed_bags_stay_small() -> None:
     total = sum(f.stat().st_size for f in BAGS.rglob('*') if f.is_file())
-    # the fountain_p11 image bag is 4.2 MiB of it (11 mono8 images, 768x512); the track bags ~1 MiB
-    assert total < 6 * 2**20, f'bags/ holds {total / 2**20:.1f} MiB; keep it to a few MB'
+    # the fountain_p11 image bag is 4.2 MiB of it (11 mono8 images, 768x512); the track bags ~2 MiB (the
+    # largest: walk 0.7 MiB, synthetic_hold_zoom_hold 0.4 MiB)
+    assert total < 7 * 2**20, f'bags/ holds {total / 2**20:.1f} MiB; keep it to a few MB'
