@@ -99,6 +99,7 @@ def fusion_bound(per_frame_ratio: float, lo: int, hi: int) -> str:
 
 
 def table(seeds: int) -> list[str]:
+    run_scene(SCENES['still lens, 40 landmarks'], seed=99)  # warm-up: kernels, caches, imports
     lines = ['| scene | segment | per frame: rotation (deg), centre (m) | adaptive | oracle (true K) | '
              'per frame / oracle | adaptive / oracle | bound, rotation | d^2 mean, beyond 16.3: per frame; adaptive | '
              'changes declared | ms/frame per frame, adaptive |',
