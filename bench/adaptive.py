@@ -10,7 +10,9 @@ and a 0.5 px principal-point jitter, new every frame). Per scene and method, ove
 ``--seeds`` sequences: the median rotation and centre errors in three segments (frames 0-19, the
 settling; 20 to the end, or for the step the zoom and the 20-44 frames after it), each method's ratio to
 the oracle, the centre's d^2 mean and the count beyond the chi^2(3) 0.1 % limit (16.3), and the changes
-the tracker declared; for the still lens, the bound fusion can reach (:func:`fusion_bound`). Methods: ``localize_frame`` (per frame), ``localize_adaptive``
+the tracker declared. For the still lens, *ideal fusion*: each frame fitted (MAP, the same step as the
+tracker's) under the exact information-weighted mean of every earlier frame's ML intrinsics, the best
+any filter over those frames can do; a bound of the still lens's accuracy after k frames. Methods: ``localize_frame`` (per frame), ``localize_adaptive``
 (the running estimate, :mod:`ici_localizer.adaptive`), and OpenCV ``solvePnP`` (SQPnP, then its LM) given
 each frame's true K, the oracle no unknown-intrinsics method can beat.
 """
@@ -31,6 +33,9 @@ LIMIT = 16.27
 
 def still(s):
     return np.full_like(s, 700.0)
+
+
+STILL_PROFILE = still
 
 
 def step(s):
@@ -57,18 +62,33 @@ def run_scene(parameters: dict, seed: int):
 
     from ici_geometry import rotation_angle_deg
     from ici_geometry.scene import zoom_sequence
-    from ici_localizer.adaptive import AdaptiveOptions, IntrinsicsTracker, localize_adaptive
-    from ici_localizer.frames import LocalizerSettings
+    from ici_localizer.adaptive import AdaptiveOptions, IntrinsicsTracker, linearize_frame, localize_adaptive
+    from ici_localizer.frames import LocalizerSettings, localize_frame
     from ici_msgs_shim import LandmarkMap
 
     seq = zoom_sequence(seed=seed, n_frames=90, noise_px=0.5, **parameters)
     landmark_map = LandmarkMap('map', seq.landmark_ids, seq.landmarks)
     settings = LocalizerSettings(pixel_noise_px=0.5, image_size=(640, 480))
     trackers = {m: IntrinsicsTracker(AdaptiveOptions(mode=m)) for m in ('per_frame', 'adaptive')}
-    rows = {m: [] for m in ('per_frame', 'adaptive', 'oracle')}
+    rows = {m: [] for m in ('per_frame', 'adaptive', 'oracle', 'ideal')}
     seconds = {m: 0.0 for m in trackers}
+    still = parameters.get('focal_profile') is STILL_PROFILE
+    information, weighted = np.zeros((4, 4)), np.zeros(4)  # every earlier frame's ML intrinsics, fused exactly
     for frame in seq.frames:
         centre = -frame.R.T @ frame.t
+        if still:  # the ideal fusion of a still lens: the MAP fit under all earlier frames' intrinsics, exactly
+            known, points = landmark_map.lookup(frame.ids)
+            own = localize_frame(frame.ids, frame.pixels, landmark_map, settings).estimate
+            linearized = linearize_frame(points, frame.pixels[known], own, settings)
+            _, k, covariance = linearized.step()
+            pose = linearized.step((np.linalg.solve(information, weighted), np.linalg.inv(information)))[0] \
+                if information.any() else linearized.camera
+            c = -pose.R.T @ pose.t
+            rows['ideal'].append((rotation_angle_deg(pose.R, frame.R), float(np.linalg.norm(c - centre)), np.nan))
+            W = np.linalg.inv(covariance[6:10, 6:10])
+            information, weighted = information + W, weighted + W @ k
+        else:
+            rows['ideal'].append((np.nan, np.nan, np.nan))
         for mode, tracker in trackers.items():
             start = time.perf_counter()
             estimate = localize_adaptive(frame.ids, frame.pixels, landmark_map, settings, tracker,
@@ -88,20 +108,10 @@ def run_scene(parameters: dict, seed: int):
     return {m: np.array(r) for m, r in rows.items()}, trackers['adaptive'].changes, seconds
 
 
-def fusion_bound(per_frame_ratio: float, lo: int, hi: int) -> str:
-    """What fusing every frame since the start can reach on a still lens, as a ratio to the oracle: frame k's
-    intrinsics rest on k + 1 frames, each adding what one frame's pixels say of them (the poses are each
-    frame's own), so the excess variance the free intrinsics add, (r^2 - 1) at r the per-frame ratio, falls
-    as 1 / (k + 1): sqrt(1 + (r^2 - 1) / (k + 1)), the median over the segment's frames (first order, the
-    same median-per-frame ratio for every frame)."""
-    k = np.arange(lo, hi)
-    return f'{np.median(np.sqrt(1.0 + (per_frame_ratio**2 - 1.0) / (k + 1))):.2f}x'
-
-
 def table(seeds: int) -> list[str]:
     run_scene(SCENES['still lens, 40 landmarks'], seed=99)  # warm-up: kernels, caches, imports
     lines = ['| scene | segment | per frame: rotation (deg), centre (m) | adaptive | oracle (true K) | '
-             'per frame / oracle | adaptive / oracle | bound, rotation | d^2 mean, beyond 16.3: per frame; adaptive | '
+             'per frame / oracle | adaptive / oracle | ideal fusion / oracle | d^2 mean, beyond 16.3: per frame; adaptive | '
              'changes declared | ms/frame per frame, adaptive |',
              '|---|---|---|---|---|---|---|---|---|---|---|']
     for name, parameters in SCENES.items():
@@ -109,11 +119,13 @@ def table(seeds: int) -> list[str]:
         changes = [c for _, c, _ in runs]
         ms = [1e3 * sum(s[m] for _, _, s in runs) / (90 * seeds) for m in ('per_frame', 'adaptive')]
         for segment, lo, hi in SEGMENTS.get(name, DEFAULT_SEGMENTS):
-            stacked = {m: np.vstack([r[m][lo:hi] for r, _, _ in runs]) for m in ('per_frame', 'adaptive', 'oracle')}
-            med = {m: (np.nanmedian(v[:, 0]), np.nanmedian(v[:, 1])) for m, v in stacked.items()}
+            stacked = {m: np.vstack([r[m][lo:hi] for r, _, _ in runs]) for m in ('per_frame', 'adaptive', 'oracle', 'ideal')}
+            med = {m: (np.nanmedian(v[:, 0]), np.nanmedian(v[:, 1])) for m, v in stacked.items() if m != 'ideal'}
             d2, d2_per_frame = stacked['adaptive'][:, 2], stacked['per_frame'][:, 2]
             ratio = {m: (med[m][0] / med['oracle'][0], med[m][1] / med['oracle'][1]) for m in ('per_frame', 'adaptive')}
-            bound = fusion_bound(ratio['per_frame'][0], lo, hi) if name.startswith('still') else ''
+            ideal = stacked['ideal']
+            bound = (f'{np.nanmedian(ideal[:, 0]) / med["oracle"][0]:.1f}x, {np.nanmedian(ideal[:, 1]) / med["oracle"][1]:.1f}x'
+                     if np.isfinite(ideal).any() else '')
             lines.append(
                 f'| {name} | {segment} ({lo}-{hi - 1}) | {med["per_frame"][0]:.4f}, {med["per_frame"][1]:.4f} | '
                 f'{med["adaptive"][0]:.4f}, {med["adaptive"][1]:.4f} | {med["oracle"][0]:.4f}, {med["oracle"][1]:.4f} | '

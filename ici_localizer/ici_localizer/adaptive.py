@@ -33,7 +33,7 @@ frame (their MAP fit is not built), and so are frames that rest on learned landm
 shared between frames, so fusing those frames' intrinsics would be overconfident). Measured
 (bench/adaptive.md, 5 sequences of 90 frames, ratios to OpenCV given each frame's true K after 20
 frames): a still lens 1.3x rotation and 1.1x centre with 300 landmarks, 1.6x and 1.2x with 40 (per frame
-5.4-6.4x and 2.5-2.6x); a steady 600-1100 px zoom 2.0x and 1.8x (per frame 6.5x); a 2 % a frame zoom and
+5.4-6.4x and 2.5-2.6x; the exact fusion of all earlier frames' intrinsics: 1.3x, 1.1x and 1.5x, 1.1x); a steady 600-1100 px zoom 2.0x and 1.8x (per frame 6.5x); a 2 % a frame zoom and
 its end each caught within two frames, 1.6x and 1.0x 20-44 frames after it; a breathing zoom 3.3x; no
 change declared on 900 still-lens frames; the centre's d^2 mean 2.8-3.1 in every scene, 4 of 2200 poses
 beyond the 0.1 % limit (per frame: 7).
