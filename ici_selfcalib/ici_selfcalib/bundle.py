@@ -593,6 +593,20 @@ def start_K(calibration: Calibration, skew: bool) -> NDArray[np.float64]:  # noq
     return K
 
 
+MIN_INLIER_SHARE = 0.9  # of the most inliers any start kept, for a start's fit to compete on its median
+
+
+def _best_adjustment(candidates):
+    """The start's fit with the smallest median reprojection error among those that keep nearly as many
+    observations as the best of them. The median alone favours a wrong minimum that calls most of the
+    tracks outliers (Sec. 7.1 at 4 px: a start at twice the focal length kept 392 of 1176 observations and
+    won on its median, 3.23 px against 3.39, with fx 533 +- 46 px against the truth's 840)."""
+    if not candidates:
+        return None
+    most = max(int(np.sum(fit.inliers)) for _, fit in candidates)
+    return min((c for c in candidates if np.sum(c[1].inliers) >= MIN_INLIER_SHARE * most), key=lambda c: c[1].median_px)
+
+
 def refine_calibration(
     result, tracks: Sequence[Mapping[int, tuple[float, float]]], image_size: tuple[int, int], *, skew: bool = False,
     max_focal_variation: float | None = MAX_FOCAL_VARIATION, radial: int = 2,
@@ -631,16 +645,15 @@ def refine_calibration(
     starts = [kruppa_K]
     if np.hypot(*(kruppa_K[:2, 2] - centred_K[:2, 2])) > CENTRED_START_SKIP * max(image_size):
         starts.append(centred_K)
-    best = None
+    best, candidates = None, []
     for scale in (1.0, *FOCAL_RETRIES):
         for start in starts:
             K = start.copy()
             K[0, 0] *= scale
             K[1, 1] *= scale
-            if (adjusted := adjust_from(result, tracks, K, skew)) is None:
-                continue
-            if best is None or adjusted[1].median_px < best[1].median_px:
-                best = adjusted
+            if (adjusted := adjust_from(result, tracks, K, skew)) is not None:
+                candidates.append(adjusted)
+        best = _best_adjustment(candidates)
         if best is not None and best[1].sigma_px <= 1.5 * max(noise, 0.1):  # fits as well as the noise allows
             break
     if best is None:
@@ -712,7 +725,10 @@ class LensEvidence:
 
     @property
     def significant(self) -> bool:
-        return self.statistic > self.limit or self.shift > self.shift_limit
+        # the shift (Hausman's test) compares two optima; a lens fit that fits its own points worse than the
+        # pinhole nested in it (statistic < 0) is not at its optimum, and its intrinsics say nothing of the
+        # pinhole's bias (Sec. 7.1 at 4 px: statistic -0.09, shift beyond its limit, the lens fit's fx +32 %)
+        return self.statistic > self.limit or (self.statistic > 0.0 and self.shift > self.shift_limit)
 
     def describe(self) -> str:
         k = ', '.join(f'k{i + 1} {v:+.4f}' for i, v in enumerate(self.reconstruction.radial))

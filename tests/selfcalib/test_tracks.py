@@ -7,6 +7,7 @@ import pytest
 from selfcalib_scenes import IMAGE_SIZE, section_7_1_tracks
 
 from ici_geometry import Degenerate, InvalidInput
+from ici_geometry.scene import kruppa_sequence
 from ici_selfcalib import calibrate_from_tracks
 from ici_selfcalib.tracks import calibrate_tracks
 
@@ -335,3 +336,26 @@ def test_a_lens_is_estimated_not_taken_for_a_zoom_nor_absorbed_into_the_focal_le
     stds = np.array([calibration.std[name] for name in calibration.covariance_names])
     assert np.allclose(np.sqrt(np.diag(calibration.covariance)), stds, rtol=1e-12)
     assert np.all(np.linalg.eigvalsh(calibration.covariance) > 0)
+
+
+@pytest.mark.parametrize('seed', [0, 20])
+def test_at_high_noise_a_start_that_drops_most_tracks_does_not_win_and_no_lens_is_invented(seed) -> None:
+    """Sec. 7.1 at 4 px: seed 20's start at twice the Kruppa focal length kept 392 of 1176 observations and won
+    on its median residual (fx 533 +- 46 px, 6.7 stds from 840); seed 0 kept a lens whose fit was worse than the
+    pinhole's (likelihood ratio -0.09) on Hausman's shift alone (fx +32 %). Each result must now lie within 4 of
+    its own stds of the truth, on a pinhole (the per-trial spread at 4 px is 2-3 %, the stds 4-6 %)."""
+    truth = {'fx': 840.0, 'fy': 770.0, 'u0': 310.0, 'v0': 270.0}
+    sequence = kruppa_sequence(seed=seed, noise_px=4.0)
+    tracks = [dict(enumerate(map(tuple, f.pixels))) for f in sequence.frames]
+    calibration = calibrate_from_tracks(tracks, (640, 480))
+    assert calibration.distortion is None or calibration.distortion.is_identity
+    for name, value in truth.items():
+        assert abs(getattr(calibration, name) - value) < 4 * calibration.std[name], (name, calibration)
+
+
+def test_a_lens_fit_worse_than_its_nested_pinhole_is_not_kept_on_the_shift_alone() -> None:
+    from ici_selfcalib.bundle import LensEvidence
+
+    worse = LensEvidence(None, None, statistic=-0.09, limit=13.8, shift=40.0, shift_limit=18.5)
+    better = LensEvidence(None, None, statistic=2.0, limit=13.8, shift=40.0, shift_limit=18.5)
+    assert not worse.significant and better.significant
