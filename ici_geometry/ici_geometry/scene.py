@@ -223,6 +223,8 @@ def walk_sequence(
     mapped_until_m: float = 10.0,
     max_depth_m: float = 20.0,
     start_ns: int = 1_700_000_000_000_000_000,
+    focus_breathing: float = 0.004,
+    principal_jitter_px: float = 0.5,
 ) -> WalkSequence:
     """A camera carried down a street, looking at its left facade while it zooms; the map covers the start.
 
@@ -232,8 +234,9 @@ def walk_sequence(
     * Motion: the camera walks ``length_m`` along x at 1.5 m height (0.1 m per frame at the
       defaults), weaving 0.5 m towards the facade and back, and looks at it, panning +-30 deg
       about the facade's normal and tilting a little.
-    * Intrinsics, new every frame, zero skew: a zoom ramp over ``focal_range`` with 0.4 %
-      focus breathing, fy = 1.02 fx, the principal point jittering by 0.5 px.
+    * Intrinsics, new every frame, zero skew: a zoom ramp over ``focal_range`` with ``focus_breathing``
+      (0.4 %), fy = 1.02 fx, the principal point jittering by ``principal_jitter_px`` (0.5 px). A still
+      lens: one focal length in ``focal_range`` and both zero.
     * Observations: landmarks in view closer than ``max_depth_m``, with Gaussian pixel noise
       ``noise_px``.
     """
@@ -258,9 +261,9 @@ def walk_sequence(
         target = position + np.array([8.0 * np.sin(pan), 8.0 * np.cos(pan), 0.8 * np.sin(2 * np.pi * 5 * s[k])])
         R = look_at(position, target)
         t = -R @ position
-        fx = focal[k] * (1.0 + rng.normal(0.0, 0.004))
-        intrinsics = Intrinsics(float(fx), float(1.02 * fx), float((width - 1) / 2.0 + rng.normal(0.0, 0.5)),
-                                float((height - 1) / 2.0 + rng.normal(0.0, 0.5)))
+        fx = focal[k] * (1.0 + rng.normal(0.0, 1.0) * focus_breathing)  # draws kept in order: the bags stay as they are
+        intrinsics = Intrinsics(float(fx), float(1.02 * fx), float((width - 1) / 2.0 + rng.normal(0.0, 1.0) * principal_jitter_px),
+                                float((height - 1) / 2.0 + rng.normal(0.0, 1.0) * principal_jitter_px))
         # a tracker loses features beyond max_depth_m
         frames.append(observed_frame(start_ns + round(k * 1e9 / rate_hz), R, t, intrinsics, landmark_ids, landmarks,
                                      image_size, noise_px, rng, keep=(landmarks - position) @ R[2] < max_depth_m))

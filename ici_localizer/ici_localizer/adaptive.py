@@ -29,8 +29,9 @@ frame (with hysteresis: another model must gain ``switch_margin`` nats), and
 
 ``fixed`` mode is ``adaptive`` without the change test (a lens known not to move).
 Motion models other than general, other unknown_intrinsics and estimated distortion are solved per
-frame (their MAP fit is not built), and so are frames that rest on learned landmarks (their errors are
-shared between frames, so fusing those frames' intrinsics would be overconfident). Measured
+frame (their MAP fit is not built). Frames that rest on learned landmarks are fitted under the still
+lens's prior but not fused (their errors are shared between frames, so fusing those frames' intrinsics
+would be overconfident), and per frame while the lens moves. Measured
 (bench/adaptive.md, 5 sequences of 90 frames, ratios to OpenCV given each frame's true K after 20
 frames): a still lens 1.3x rotation and 1.1x centre with 300 landmarks, 1.6x and 1.2x with 40 (per frame
 5.4-6.4x and 2.5-2.6x; the exact fusion of all earlier frames' intrinsics: 1.3x, 1.1x and 1.5x, 1.1x); a steady 600-1100 px zoom 2.0x and 1.8x (per frame 6.5x); a 2 % a frame zoom and
@@ -58,6 +59,12 @@ from ici_localizer.residuals import lens_reprojection_residuals, reprojection_re
 MODES = INTRINSICS_MODES
 FADING_WINDOW = 5  # frames whose innovations set the prior's fading factor
 MODEL_WINDOW = 20  # frames whose likelihoods choose the model
+MAP_ITERATIONS = 5  # Gauss-Newton steps of a frame's MAP fit at most
+# frames on learned landmarks in a row that the still lens does not predict before it counts as a change: their
+# landmarks' errors are shared, so one such frame's refutation is not independent evidence (a still lens was
+# declared changed 18 m past the map at one)
+LEARNED_CHANGE_RUN = 3
+MAP_STEP_TOLERANCE = 0.1  # a step that moves the intrinsics by less (in their MAP stds) ends the fit
 NAMES = ('fx', 'fy', 'u0', 'v0')
 
 
@@ -244,7 +251,9 @@ class IntrinsicsTracker:
     changes: int = 0  # changes detected
     last_change_ns: int | None = None
     change_stamps: list[int] = field(default_factory=list)  # the stamps of the last few changes, oldest first
-    unfused: int = 0  # frames published per frame because they rest on learned landmarks
+    unfused: int = 0  # frames that rest on learned landmarks: fitted under the prior (if any), not fused
+    from_learned: bool = False  # the estimate restarted at a learned-landmark frame: not a prior for others
+    learned_refutations: int = 0  # learned-landmark frames in a row the still lens did not predict
     last_statistic: float = float('nan')  # the last frame's innovation d^2 (of the chosen filter)
     recent: list[float] = field(default_factory=list)  # the chosen filter's innovations d^2, last FADING_WINDOW frames
     likelihoods: dict[str, list[float]] = field(default_factory=dict)  # log-likelihoods per filter, same window
@@ -337,7 +346,7 @@ class IntrinsicsTracker:
     def restart(self, k: NDArray[np.float64], C: NDArray[np.float64], stamp_ns: int | None, changed: bool) -> None:  # noqa: N803
         """Start again from one frame's intrinsics ``k`` (covariance ``C``), the zoom rate unknown."""
         self.bank.restart(np.asarray(k, float), np.asarray(C, float))
-        self.fused, self.recent, self.model = 1, [], 'still'
+        self.fused, self.recent, self.model, self.from_learned, self.learned_refutations = 1, [], 'still', False, 0
         self.likelihoods = {name: [] for name in self.bank.names}
         if changed:
             self.changes += 1
@@ -349,6 +358,7 @@ class IntrinsicsTracker:
         """Every filter takes the frame's intrinsics k (covariance C); ``predictions``: assess's (x, P) of all."""
         self.bank.update(*predictions, k, C)
         self.fused += 1
+        self.from_learned = False
 
     def absorb_calibration(self, k: NDArray[np.float64], C: NDArray[np.float64]) -> str:  # noqa: N803
         """A calibration (a calibrated ``camera_info``: ici_selfcalib's or the driver's) as a source of the prior.
@@ -374,6 +384,25 @@ class IntrinsicsTracker:
         return 'fused'
 
     @property
+    def segment(self) -> int | None:
+        """The lens setting the last frame was taken with, as a label: frames with one label were taken while
+        the lens held still (the still model predicts them, no change between them), so a learning window may
+        give them one set of intrinsics (:class:`~ici_localizer.learning.LandmarkLearner`). None while the
+        lens moves (another model predicts it), before the first frame, and per frame."""
+        if self.options.mode == 'per_frame' or self.bank.state is None or self.model != 'still' or self.from_learned:
+            return None
+        return self.changes
+
+    def held_prior(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """(mean, covariance) of fx fy u0 v0 the still model predicts, read only: the prior of a frame that rests
+        on learned landmarks (:func:`localize_adaptive`); None when there is none to give (:attr:`segment`)."""
+        if self.segment is None:
+            return None
+        X, Ps = self.bank.predict()
+        i = self.bank.names.index(self.model)
+        return X[i, :4], self.chosen.frame_prior(X[i], Ps[i])
+
+    @property
     def state_name(self) -> str:
         if self.options.mode == 'per_frame':
             return 'per_frame'
@@ -393,6 +422,42 @@ class FrameLinearization:
     information: NDArray[np.float64]  # J^T J
     gradient: NDArray[np.float64]  # J^T r
     sigma: float
+    cost: float = float('nan')  # r^T r
+    estimate: object = None  # the PoseEstimate it was linearized at (its inliers, lens and noise)
+    jacobian: NDArray[np.float64] | None = None  # J (u rows, then v rows)
+
+    def landmark_spread(self, points: NDArray[np.float64], covariances: NDArray[np.float64],
+                        prior: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None) -> NDArray[np.float64]:
+        """The covariance the landmarks' own errors (``covariances``, 3 x 3 each, independent) give the frame's
+        maximum-likelihood parameters, or its MAP ones under ``prior`` (as :meth:`step` takes it):
+        H^-1 (sum_o J_o^T S_o J_o) H^-1, S_o = A_o Sigma_o A_o^T the pixel covariance landmark o's error
+        makes (A_o = d pixel / d X, the pinhole's; a lens bends it by little), H = J^T J (+ the prior's
+        information)."""
+        R, t = self.estimate.R, self.estimate.t
+        camera = points @ R.T + t
+        z = camera[:, 2]
+        a, b = camera[:, 0] / z, camera[:, 1] / z
+        du = (self.k[0] / z)[:, None] * (np.column_stack([np.ones_like(a), np.zeros_like(a), -a]) @ R)
+        dv = (self.k[1] / z)[:, None] * (np.column_stack([np.zeros_like(b), np.ones_like(b), -b]) @ R)
+        suu = np.einsum('oi,oij,oj->o', du, covariances, du)
+        svv = np.einsum('oi,oij,oj->o', dv, covariances, dv)
+        suv = np.einsum('oi,oij,oj->o', du, covariances, dv)
+        n = len(points)
+        ju, jv = self.jacobian[:n], self.jacobian[n:]
+        cross = ju.T @ (suv[:, None] * jv)
+        spread = ju.T @ (suu[:, None] * ju) + jv.T @ (svv[:, None] * jv) + cross + cross.T
+        information = self.information.copy()
+        if prior is not None:
+            p = self.model.dof
+            information[p:p + 4, p:p + 4] += self.sigma**2 * np.linalg.inv(prior[1])
+        inverse = np.linalg.inv(information)
+        return inverse @ spread @ inverse
+
+    def map_cost(self, prior: tuple[NDArray[np.float64], NDArray[np.float64]]) -> float:
+        """r^T r + sigma^2 (k - mean)^T covariance^-1 (k - mean): the MAP fit's cost here."""
+        mean, covariance = prior
+        offset = self.k - mean
+        return self.cost + self.sigma**2 * float(offset @ np.linalg.solve(covariance, offset))
 
     def step(self, prior: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None):
         """One Gauss-Newton step from the per-frame solution: to the maximum-likelihood fit, or under ``prior``
@@ -432,7 +497,34 @@ def linearize_frame(points, pixels, estimate, settings: LocalizerSettings) -> Fr
     # the noise the frame's own fit estimated, as its per-frame covariance has it (the tracker's pixel_noise_px
     # is an upper bound the fit test uses; on the wadham frame 0.19 px against 1 px, a 27x larger covariance)
     sigma = estimate.sigma_px if estimate.dof >= 3 else settings.pixel_noise_px
-    return FrameLinearization(model, camera, k, jacobian.T @ jacobian, jacobian.T @ residuals, float(sigma))
+    return FrameLinearization(model, camera, k, jacobian.T @ jacobian, jacobian.T @ residuals, float(sigma),
+                              float(residuals @ residuals), estimate, jacobian)
+
+
+def map_fit(frame: FrameLinearization, points, pixels, settings: LocalizerSettings,
+            prior: tuple[NDArray[np.float64], NDArray[np.float64]]):
+    """The MAP fit under ``prior`` by Gauss-Newton from the per-frame solution ``frame``: one step, and more,
+    each re-linearized, while a step still moves the intrinsics by more than a tenth of their MAP std and
+    lowers the MAP cost. One step is the MAP fit to second order when the prior lies close to the frame's
+    own solution; a frame with few or distant landmarks (its intrinsics loose) can sit far from it, and
+    one step then left the centre 0.15 m off with a covariance claiming 0.016 m (d^2 82, bags/walk's
+    still-lens variant, 19 landmarks 10-20 m away). Returns (frame linearized at the fit, pose, k, covariance)."""
+    pose, k, covariance = frame.step(prior)
+    p = frame.model.dof
+    for _ in range(MAP_ITERATIONS - 1):
+        move = k - frame.k
+        if float(move @ np.linalg.solve(covariance[p:p + 4, p:p + 4], move)) < MAP_STEP_TOLERANCE**2:
+            break
+        at = replace(frame.estimate, R=pose.R, t=pose.t, fx=float(k[0]), fy=float(k[1]), u0=float(k[2]), v0=float(k[3]))
+        try:
+            moved = linearize_frame(points, pixels, at, settings)
+        except IciError:  # the step put a landmark behind the camera: the last state stands
+            break
+        if not moved.map_cost(prior) < frame.map_cost(prior):
+            break
+        frame = moved
+        pose, k, covariance = frame.step(prior)
+    return frame, pose, k, covariance
 
 
 def localize_adaptive(ids, pixels, landmark_map, settings: LocalizerSettings, tracker: IntrinsicsTracker,
@@ -440,19 +532,23 @@ def localize_adaptive(ids, pixels, landmark_map, settings: LocalizerSettings, tr
     """:func:`~ici_localizer.frames.localize_frame` with the running estimate (module docstring)."""
     outcome = localize_frame(ids, pixels, landmark_map, settings, rng, prior)
     estimate = outcome.estimate
-    if tracker.options.mode == 'per_frame' or estimate is None or settings.motion != 'general' \
-            or settings.unknown_intrinsics != 'fx fy u0 v0' or estimate.free_distortion:
+    if estimate is None or settings.motion != 'general' or settings.unknown_intrinsics != 'fx fy u0 v0' \
+            or estimate.free_distortion:
         return outcome
     finite = np.all(np.isfinite(pixels), axis=1)
     known, points = landmark_map.lookup(ids[finite])
     image = pixels[finite][known]
     covariances = landmark_map.lookup_covariances(ids[finite]) if hasattr(landmark_map, 'lookup_covariances') else None
-    if covariances is not None and np.any(covariances[estimate.inliers]):
+    learned = covariances is not None and bool(np.any(covariances[estimate.inliers]))
+    if tracker.options.mode == 'per_frame':
+        return _with_landmark_spread(outcome, points, image, covariances, settings) if learned else outcome
+    if learned:
         # learned landmarks: their errors are shared by every frame that sees them, so the frames' intrinsics
         # are not independent measurements and fusing them would be overconfident (measured on bags/walk: a
-        # learned-landmark pose at d^2 36 against the family-wise limit of 28). Published per frame, unfused.
+        # learned-landmark pose at d^2 36 against the family-wise limit of 28). Not fused; fitted under the
+        # still lens's prior, which the survey's frames made and which these landmarks did not touch.
         tracker.unfused += 1
-        return outcome
+        return _under_held_prior(outcome, points, image, covariances, settings, tracker, stamp_ns)
     try:
         frame = linearize_frame(points, image, estimate, settings)
         p = frame.model.dof
@@ -473,15 +569,80 @@ def localize_adaptive(ids, pixels, landmark_map, settings: LocalizerSettings, tr
         tracker.recent = (tracker.recent + [tracker.last_statistic])[-FADING_WINDOW:]
         fading = tracker.fading()
         predictions = (predictions[0], predictions[1] * fading)
-        pose, k_map, map_covariance = frame.step((x[:4], fading * tracker.chosen.frame_prior(x, P)))
+        frame, pose, k_map, map_covariance = map_fit(frame, points, image, settings,
+                                                     (x[:4], fading * tracker.chosen.frame_prior(x, P)))
     except (IciError, np.linalg.LinAlgError):  # a frame that cannot be linearized keeps its per-frame solution
         return outcome
     tracker.update(predictions, k_ml, C_ml)
+    return _adapted(outcome, frame, pose, k_map, map_covariance)
+
+
+def _adapted(outcome: FrameOutcome, frame: FrameLinearization, pose, k_map, map_covariance) -> FrameOutcome:
+    """The outcome with its estimate replaced by the MAP fit (pose, k_map, covariance of all parameters, in
+    the motion model's coordinates)."""
+    p = frame.model.dof
     k = Intrinsics(*(float(value) for value in k_map))
     G = frame.model.world_pose_jacobian(pose)
     pose_covariance = G @ map_covariance[:p, :p] @ G.T
-    adapted = replace(estimate, R=pose.R, t=pose.t, fx=k.fx, fy=k.fy, u0=k.u0, v0=k.v0, covariance=pose_covariance)
+    adapted = replace(outcome.estimate, R=pose.R, t=pose.t, fx=k.fx, fy=k.fy, u0=k.u0, v0=k.v0, covariance=pose_covariance)
     return replace(outcome, estimate=adapted)
+
+
+def _with_landmark_spread(outcome: FrameOutcome, points, image, covariances, settings: LocalizerSettings) -> FrameOutcome:
+    """The per-frame outcome with what its learned landmarks' own errors do to its pose added to its covariance
+    (:meth:`FrameLinearization.landmark_spread`). Free intrinsics pass a landmark error into the pose through
+    the focal length: a 1.5 % focal error is 0.12 m along the optical axis at 8 m, which the pixels' covariance
+    alone does not hold (measured: d^2 up to 47 at the map's edge, bench/learning.py, still lens, seed 1)."""
+    try:
+        frame = linearize_frame(points, image, outcome.estimate, settings)
+        inliers = outcome.estimate.inliers
+        spread = frame.landmark_spread(points[inliers], covariances[inliers])
+    except (IciError, np.linalg.LinAlgError):  # not linearizable here: the outcome as the frame's fit gives it
+        return outcome
+    p = frame.model.dof
+    G = frame.model.world_pose_jacobian(frame.camera)
+    covariance = outcome.estimate.covariance + G @ spread[:p, :p] @ G.T
+    return replace(outcome, estimate=replace(outcome.estimate, covariance=0.5 * (covariance + covariance.T)))
+
+
+def _under_held_prior(outcome: FrameOutcome, points, image, covariances, settings: LocalizerSettings,
+                      tracker: IntrinsicsTracker, stamp_ns: int | None) -> FrameOutcome:
+    """A frame on learned landmarks: the MAP fit under the still lens's prediction, which it does not update.
+
+    The prediction is tested first, as a fused frame's is (chi-square(4) at ``change_significance``), with
+    what the landmarks' own errors do to the frame's intrinsics added to its covariance
+    (:meth:`FrameLinearization.landmark_spread`; without it, a still lens was declared changed 7 m past the
+    map, bench/learning.py): a frame it does not predict is a change (a zoom past the map) and is published
+    per frame, and the estimate restarts from it but gives learned frames no prior until a surveyed frame
+    confirms it (:attr:`IntrinsicsTracker.from_learned`); a change past the map takes LEARNED_CHANGE_RUN such
+    frames in a row, a single one is published per frame. With no still lens to lean on (it moves, or no
+    estimate yet) the frame is published per frame."""
+    prior = tracker.held_prior()
+    if prior is None:
+        return _with_landmark_spread(outcome, points, image, covariances, settings)
+    try:
+        frame = linearize_frame(points, image, outcome.estimate, settings)
+        p = frame.model.dof
+        _, k_ml, ml_covariance = frame.step()
+        inliers = outcome.estimate.inliers
+        spread = frame.landmark_spread(points[inliers], covariances[inliers])
+        C_ml = ml_covariance[p:p + 4, p:p + 4] + spread[p:p + 4, p:p + 4]
+        mean, covariance = prior
+        innovation = k_ml - mean
+        if tracker.options.mode == 'adaptive' \
+                and float(innovation @ np.linalg.solve(covariance + C_ml, innovation)) > tracker.limit:
+            tracker.learned_refutations += 1
+            if tracker.learned_refutations >= LEARNED_CHANGE_RUN:
+                tracker.restart(k_ml, C_ml, stamp_ns, changed=True)
+                tracker.from_learned = True
+            return _with_landmark_spread(outcome, points, image, covariances, settings)
+        tracker.learned_refutations = 0
+        frame, pose, k_map, map_covariance = map_fit(frame, points, image, settings, prior)
+        # the landmarks' errors through the MAP fit (the prior takes part of them from the focal length)
+        map_covariance = map_covariance + frame.landmark_spread(points[inliers], covariances[inliers], prior)
+    except (IciError, np.linalg.LinAlgError):
+        return _with_landmark_spread(outcome, points, image, covariances, settings)
+    return _adapted(outcome, frame, pose, k_map, map_covariance)
 
 
 __all__ = ['MODES', 'AdaptiveOptions', 'IntrinsicsTracker', 'localize_adaptive']

@@ -10,6 +10,15 @@ where the map puts them (Sec. 5.1 with the poses refined too: :class:`~ici_local
 structure.StructureProblem` with held points). The oldest ``held_keyframes`` poses are held
 as well, so the window keeps the frame and scale after the surveyed landmarks leave view.
 
+Keyframes taken while the lens held still share one (fx, fy, u0, v0) in the window (issue 22, item 3):
+the running estimate of the camera (:mod:`ici_localizer.adaptive`) labels each frame with its segment
+(the lens setting between two detected changes), and a window's keyframes of one segment are one set
+of intrinsics, four unknowns instead of four per keyframe, so the poses, depths and scale of the window
+are fixed by more redundant data. The window tests that itself: a shared fit whose residuals exceed
+the noise, and that the keyframes' own intrinsics explain significantly better (a likelihood ratio),
+is split into per-keyframe intrinsics (counted: ``windows_split``; ``windows_shared`` otherwise), so a
+change the running estimate missed costs only the sharing.
+
 A candidate is *learned* - added to the map and used for later poses - once the largest
 standard deviation of its covariance is at most ``max_sigma_m``. While its keyframes are in
 the window a learned landmark keeps being refined; after that it is frozen.
@@ -30,16 +39,19 @@ from __future__ import annotations
 
 import math
 from collections import Counter, deque
+from collections.abc import Hashable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import block_diag
 
 from ici_geometry import rotation_angle_deg
 from ici_geometry.errors import IciError, InvalidInput
-from ici_geometry.least_squares import explained_by_noise
+from ici_geometry.least_squares import chi_square_quantile, explained_by_noise
 from ici_localizer.motion import GeneralMotion
 from ici_localizer.pose import PoseEstimate
+from ici_msgs_shim import combined_map
 from ici_localizer.structure import (
     Landmark,
     StructureProblem,
@@ -55,6 +67,7 @@ from ici_localizer.structure import (
 )
 
 MAX_REMOVAL_ROUNDS = 3  # of dropping points that do not fit, per adjustment
+SHARING_FALSE_ALARM = 1e-3  # chance that a still segment's keyframes are split for nothing (per window)
 
 
 @dataclass(frozen=True)
@@ -89,7 +102,8 @@ class _Keyframe:
     t: NDArray[np.float64]
     k: NDArray[np.float64]  # fx, fy, u0, v0, skew (0)
     observations: dict[int, NDArray[np.float64]]  # every finite observation of the frame: id -> (u, v)
-    position_covariance: NDArray[np.float64]  # 3 x 3 of its camera centre, as published (with the shared part)
+    pose_covariance: NDArray[np.float64]  # 6 x 6 of its (C, w), as published (with the shared part)
+    segment: Hashable | None = None  # keyframes of one segment were taken with one lens setting; None: its own
 
     @property
     def centre(self) -> NDArray[np.float64]:
@@ -120,18 +134,21 @@ class LandmarkLearner:
         return len(seen - self._surveyed.keys() - self.learned.keys())
 
     def observe(self, estimate: PoseEstimate, ids: NDArray[np.uint32], pixels: NDArray[np.float64],
-                surveyed: NDArray[np.bool_], surveyed_points: NDArray[np.float64]) -> list[int]:
+                surveyed: NDArray[np.bool_], surveyed_points: NDArray[np.float64], segment: Hashable | None = None) -> list[int]:
         """Take one localized frame; return the ids learned from it (empty unless it is a keyframe).
 
         ``ids``/``pixels``: the frame's observations (unique ids, finite pixels); ``surveyed``: which of
-        them the surveyed map holds, at ``surveyed_points`` (in the same order).
+        them the surveyed map holds, at ``surveyed_points`` (in the same order). ``segment``: the lens
+        setting the frame was taken with (the running estimate's :attr:`~ici_localizer.adaptive.
+        IntrinsicsTracker.segment`): keyframes of one segment share their intrinsics in the window's
+        adjustment (module docstring); None gives the frame its own.
         """
         if not self._is_keyframe(estimate):
             return []
         self.counts['keyframes'] += 1
         k = np.array([estimate.fx, estimate.fy, estimate.u0, estimate.v0, 0.0])
         self._window.append(_Keyframe(estimate.R, estimate.t, k, {int(p): uv for p, uv in zip(ids.tolist(), pixels)},
-                                      estimate.covariance[:3, :3].copy()))
+                                      estimate.covariance.copy(), segment))
         for pid, point in zip(ids[surveyed].tolist(), surveyed_points):
             self._surveyed[int(pid)] = np.asarray(point, dtype=float)
         if len(self._window) > self.options.window:
@@ -222,16 +239,67 @@ class LandmarkLearner:
             start, held = start[keep], held[keep]
         return ids, obs, start, held, (Rs, ts, k)
 
+    def _intrinsics_sets(self) -> NDArray[np.intp] | None:
+        """Per keyframe, the index of the intrinsics it shares (one per segment, one per keyframe without);
+        None when no two keyframes share. The held keyframes keep their own: a held pose is held with the
+        intrinsics its frame was fitted with (measured: sharing them left the held views' residuals at
+        0.8 px RMS against 0.4, and every window of a still lens split)."""
+        labels: dict[Hashable, int] = {}
+        sets = []
+        for v, frame in enumerate(self._window):
+            shares = frame.segment is not None and v >= self.options.held_keyframes
+            key = ('segment', frame.segment) if shares else ('keyframe', v)
+            sets.append(labels.setdefault(key, len(labels)))
+        return np.array(sets, dtype=np.intp) if len(labels) < len(sets) else None
+
+    def _shared_or_own(self, Rs, ts, obs, state, stations, held):
+        """The window's first fit: with a segment's keyframes sharing their intrinsics, unless the data refute it.
+
+        The shared fit is kept when its residuals are at the noise level; otherwise the keyframes' own
+        intrinsics are fitted too, and the shared set is refuted when it costs more than chance allows:
+        the likelihood ratio (cost difference over the own fit's noise) beyond its chi-square(4 (N - S))
+        quantile at SHARING_FALSE_ALARM (a zoom or focus change inside the segment the running estimate
+        missed, e.g. past the map where the frames are not fused). Returns (problem, fit, state)."""
+        sets = self._intrinsics_sets()
+        own = StructureProblem(Rs, ts, obs, estimate_k=True, station_views=stations, held_points=held)
+        if sets is None:
+            return own, fit_structure(own, state), state
+        shared = replace(own, intrinsics_of_view=sets)
+        shared_state = replace(state, k=shared.shared(state.k))
+        try:
+            fit = fit_structure(shared, shared_state)
+        except IciError:  # e.g. the mean intrinsics put a point behind a camera: the keyframes' own then
+            fit = None
+        if fit is not None and fit.converged:
+            _, dof = fit_noise(fit, shared, self.options.pixel_noise_px)
+            if explained_by_noise(fit.cost, dof, self.options.pixel_noise_px):
+                self.counts['windows_shared'] += 1
+                return shared, fit, shared_state
+        own_fit = fit_structure(own, state)
+        sigma, _ = fit_noise(own_fit, own, self.options.pixel_noise_px)
+        extra = 4 * (shared.obs.n_views - shared.intrinsics_sets)
+        if fit is not None and fit.converged \
+                and (fit.cost - own_fit.cost) / sigma**2 <= chi_square_quantile(1.0 - SHARING_FALSE_ALARM, extra):
+            self.counts['windows_shared'] += 1
+            return shared, fit, shared_state
+        self.counts['windows_split'] += 1
+        return own, own_fit, state
+
     def _adjust(self) -> list[int]:
         """Bundle-adjust the window; learn the candidates it determines well enough."""
         ids, obs, points, held, (Rs, ts, k) = self._problem_points()
         n_held = self.options.held_keyframes
         stations = tuple(range(n_held, len(Rs)))
         state = StructureState(points, k, tuple(GeneralMotion().state_from_pose(Rs[v], ts[v]) for v in stations))
-        for _ in range(MAX_REMOVAL_ROUNDS + 1):
-            problem = StructureProblem(Rs, ts, obs, estimate_k=True, station_views=stations, held_points=held)
-            fit = fit_structure(problem, state)
+        problem, fit, _ = self._shared_or_own(Rs, ts, obs, state, stations, held)
+        for round_ in range(MAX_REMOVAL_ROUNDS + 2):
+            if round_:
+                problem = replace(problem, obs=obs, held_points=held)
+                fit = fit_structure(problem, state)
             state = fit.state
+            if round_ > MAX_REMOVAL_ROUNDS:  # the last removal's refit stands as it is
+                fitted_Rs, fitted_ts = problem.poses(state)
+                break
             fitted_Rs, fitted_ts = problem.poses(state)
             centres = np.array([-R.T @ t for R, t in zip(fitted_Rs, fitted_ts)])
             bad = _check_points(state.points, state.k, fitted_Rs, fitted_ts, obs, True, 0.0, centres)
@@ -261,7 +329,7 @@ class LandmarkLearner:
             frame.R, frame.t, frame.k = R, t, kv
         views = np.bincount(obs.point, minlength=obs.n_points)
         rms = _per_point_rms(state.points, state.k, fitted_Rs, fitted_ts, obs)
-        shared = np.mean([frame.position_covariance for frame in list(self._window)[:n_held]], axis=0)
+        spread = self._held_spread(problem, fit, state, ids, held)
         new = []
         for i, pid in enumerate(ids):
             if held[i]:
@@ -269,6 +337,7 @@ class LandmarkLearner:
             covariance = 0.5 * (covariances[i] + covariances[i].T)
             landmark = Landmark(state.points[i].copy(), covariance, int(views[i]), float(rms[i]))
             refined = pid in self.learned
+            shared = 0.5 * (spread[i] + spread[i].T)
             if refined or math.sqrt(max(float(np.linalg.eigvalsh(covariance + shared)[-1]), 0.0)) <= self.options.max_sigma_m:
                 self.learned[pid] = landmark
                 self._shared[pid] = shared
@@ -277,6 +346,46 @@ class LandmarkLearner:
             else:
                 self.counts['candidate_uncertain'] += 1
         return new
+
+    def _held_spread(self, problem: StructureProblem, fit, state: StructureState, ids, held) -> NDArray[np.float64]:
+        """Per point of the window (n, 3, 3), the covariance what the window holds gives it: its held keyframes'
+        poses and the learned landmarks it holds (those too few of its keyframes see to refine).
+
+        Both are constants of the fit but estimates: each held pose has the covariance it was published with
+        (6 x 6 over (C, w), earlier windows' errors included), each held landmark its own plus shared one. A
+        change h of them moves every point by d X / d h (:meth:`~ici_localizer.structure.
+        _StructureLinearization.response`), so X inherits S Sigma_h S^T. That carries the scale the window
+        takes from its anchors, which a landmark 8 m away from a 0.5 m baseline magnifies 16 times: adding
+        only the held centres' covariance (as this module did before) let the learned landmarks' errors
+        outgrow their covariances 15 m past the map (d^2 median 4-10, bench/learning.py, still lens, seed 1).
+        The anchors' errors are taken as independent, except the part the held landmarks share (the errors
+        of the windows they were learned in), which no number of them averages out: its mean is added whole.
+        """
+        n_held = self.options.held_keyframes
+        Rs, ts = problem.poses(state)
+        motion = GeneralMotion()
+        of_held = replace(problem, station_views=tuple(range(n_held)), held=(), held_points=None)
+        at = StructureState(state.points, state.k, tuple(motion.state_from_pose(Rs[v], ts[v]) for v in range(n_held)))
+        _, _, j_c_held, j_x_all = of_held.jacobians(at)
+        first = 4 * of_held.intrinsics_sets
+        anchored = [i for i in np.flatnonzero(held) if ids[i] in self.learned]  # surveyed landmarks are exact
+        j_held = np.zeros((len(obs_view := problem.obs.view), 2, 6 * n_held + 3 * len(anchored)))
+        j_held[:, :, :6 * n_held] = j_c_held[:, :, first:first + 6 * n_held]
+        for column, i in enumerate(anchored):
+            mine = problem.obs.point == i
+            j_held[mine, :, 6 * n_held + 3 * column:6 * n_held + 3 * column + 3] = j_x_all[mine]
+        _, _, j_c, j_x = problem.jacobians(state)
+        response = fit.linearization.response(j_c, j_x, j_held)  # (n, 3, h)
+        poses = response[:, :, :6 * n_held]
+        sigma_poses = block_diag(*(frame.pose_covariance for frame in list(self._window)[:n_held]))
+        spread = np.einsum('nah,hk,nbk->nab', poses, sigma_poses, poses)
+        if anchored:
+            points = response[:, :, 6 * n_held:].reshape(len(response), 3, len(anchored), 3)
+            totals = np.array([self.learned[ids[i]].covariance + self._shared[ids[i]] for i in anchored])
+            spread += np.einsum('napc,pcd,nbpd->nab', points, totals, points)
+            spread += np.mean([self._shared[ids[i]] for i in anchored], axis=0)
+        del obs_view
+        return spread
 
     def positions(self) -> tuple[NDArray[np.uint32], NDArray[np.float64], NDArray[np.float64]]:
         """The learned landmarks' ids (ascending), positions (map frame) and covariances (m^2, their own).
@@ -294,15 +403,25 @@ class LandmarkLearner:
         """Own plus shared covariance of the learned landmarks ``ids``: what a map of them alone can claim."""
         return np.array([self.learned[int(i)].covariance + self._shared[int(i)] for i in ids]).reshape(-1, 3, 3)
 
+    def landmark_map(self, survey):
+        """``survey`` with the learned landmarks and their total covariances: the map the next frames are
+        localized against (and the one a saved map writes). Their totals, not their own covariances: a frame
+        posed with free intrinsics passes its landmarks' errors into its pose (:func:`~ici_localizer.adaptive.
+        localize_adaptive`), and with their own covariances alone the walk's frames at the map's edge sat at
+        d^2 30 against the 0.1 % limit of 26 (tests/localizer/test_learning.py, per frame)."""
+        ids, points, _ = self.positions()
+        return combined_map(survey, ids, points, self.total_covariances(ids))
+
 
 def learn_from_frame(learner: LandmarkLearner, estimate: PoseEstimate, ids: NDArray[np.uint32], pixels: NDArray[np.float64],
-                     landmark_map, survey) -> PoseEstimate:
+                     landmark_map, survey, segment: Hashable | None = None) -> PoseEstimate:
     """One localized frame into ``learner``; the estimate with its learned landmarks' common error (to publish).
 
     The loop of the node, ``ici-map-from-bag`` and the benchmark. ``ids``/``pixels``: the frame's finite
     observations; ``landmark_map``: what the frame was localized against (survey and learned);
     ``survey``: the surveyed map alone (both with ``lookup``). When ``learner.changed`` is set afterwards,
-    the caller rebuilds its map from :meth:`LandmarkLearner.positions`.
+    the caller rebuilds its map from :meth:`LandmarkLearner.positions`. ``segment``: the lens setting
+    (:meth:`LandmarkLearner.observe`).
     """
     known, _ = landmark_map.lookup(ids)
     estimate = learner.shared_uncertainty(estimate, ids[known][estimate.inliers])
@@ -311,5 +430,5 @@ def learn_from_frame(learner: LandmarkLearner, estimate: PoseEstimate, ids: NDAr
         pixels, valid = estimate.camera.undistort_pixels(pixels)
         ids, pixels = ids[valid], pixels[valid]
     in_survey, survey_points = survey.lookup(ids)
-    learner.observe(estimate, ids, pixels, in_survey, survey_points)
+    learner.observe(estimate, ids, pixels, in_survey, survey_points, segment)
     return estimate

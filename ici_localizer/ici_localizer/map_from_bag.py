@@ -9,7 +9,8 @@ No survey, no calibration: the bag's ``/landmarks`` tracks are all there is.
    METRES``), in the frame of the first camera (optical axes: x right, y down, z forward). A
    critical, ambiguous or undetermined start is refused, with the reason.
 2. Extension (Sec. 5, :mod:`ici_localizer.learning`): every frame is localized against the map so
-   far, as the node does, and the landmarks it learns join the map.
+   far, as the node does, and the landmarks it learns join the map. With ``--constant-intrinsics`` (a
+   lens that holds still) the learning windows share one set of intrinsics, where their data allow it.
 
 Without a known distance the unit is the bootstrap's (its second camera's largest centre coordinate
 held); the learner's distances are then set from the scene: keyframes every 1/14 and a largest
@@ -39,10 +40,11 @@ import numpy as np
 
 from ici_geometry import Camera, quaternion_xyzw_from_rotation
 from ici_geometry.errors import Degenerate, IciError, InvalidInput
-from ici_localizer.frames import FrameOutcome, LocalizerSettings, localize_frame
+from ici_localizer.adaptive import AdaptiveOptions, IntrinsicsTracker, localize_adaptive
+from ici_localizer.frames import FrameOutcome, LocalizerSettings
 from ici_localizer.learning import LandmarkLearner, LearningOptions, learn_from_frame
 from ici_localizer.pose_and_structure import Reconstruction, pose_and_structure
-from ici_msgs_shim import LandmarkMap, Observations, combined_map, observations_from_cloud, save_landmark_map
+from ici_msgs_shim import LandmarkMap, Observations, observations_from_cloud, save_landmark_map
 from ici_msgs_shim.bagio import BagError, read_messages
 from ici_msgs_shim.camera_yaml import read_camera
 from ici_msgs_shim.topics import LANDMARKS
@@ -120,26 +122,34 @@ def bootstrap_frames(frames: list[Observations], views: int, min_common: int) ->
 
 
 def localize_and_learn(frames: Iterable, survey: LandmarkMap, learner: LandmarkLearner | None,
-                       settings: LocalizerSettings, rng: np.random.Generator | None = None) -> Iterator[tuple[Any, FrameOutcome]]:
+                       settings: LocalizerSettings, rng: np.random.Generator | None = None,
+                       tracker: IntrinsicsTracker | None = None, segment: int | None = None) -> Iterator[tuple[Any, FrameOutcome]]:
     """Localize each frame against the survey and what ``learner`` has learned, and feed it: (frame, outcome).
 
     The loop of this tool, bench/learning.py and the tests; the node takes the same steps per message.
-    ``frames``: objects with ``ids`` and finite ``pixels``; ``learner`` None localizes against the survey
-    alone. The outcome's estimate carries the learned landmarks' common error
-    (:func:`~ici_localizer.learning.learn_from_frame`); the map is rebuilt, with the learned landmarks'
-    own covariances as the node has them, whenever the learner changed.
+    ``frames``: objects with ``ids``, finite ``pixels`` and ``stamp_ns``; ``learner`` None localizes against
+    the survey alone. The outcome's estimate carries the learned landmarks' common error
+    (:func:`~ici_localizer.learning.learn_from_frame`); the map is rebuilt as the node has it
+    (:meth:`~ici_localizer.learning.LandmarkLearner.landmark_map`) whenever the learner changed. ``tracker``: the running estimate of
+    the camera (the node's ``intrinsics_mode``; None: per frame, as the node's ``per_frame``), whose segments
+    the learner's keyframes share intrinsics by; ``segment``: without a tracker, one label for every frame
+    (the windows test it).
     """
     rng = np.random.default_rng(0) if rng is None else rng
     prior, landmark_map = None, survey
+    given = tracker is not None
+    tracker = tracker if given else IntrinsicsTracker(AdaptiveOptions(mode='per_frame'))
     for frame in frames:
-        outcome = localize_frame(frame.ids, frame.pixels, landmark_map, settings, rng, prior)
+        outcome = localize_adaptive(frame.ids, frame.pixels, landmark_map, settings, tracker, rng, prior, frame.stamp_ns)
+        if given:
+            segment = tracker.segment
         if learner is not None and outcome.estimate is None:
             learner.lost()
         elif learner is not None:
-            estimate = learn_from_frame(learner, outcome.estimate, frame.ids, frame.pixels, landmark_map, survey)
+            estimate = learn_from_frame(learner, outcome.estimate, frame.ids, frame.pixels, landmark_map, survey, segment)
             outcome = replace(outcome, estimate=estimate)
             if learner.changed:
-                landmark_map, learner.changed = combined_map(survey, *learner.positions()), False
+                landmark_map, learner.changed = learner.landmark_map(survey), False
         prior = outcome.estimate
         yield frame, outcome
 
@@ -147,7 +157,7 @@ def localize_and_learn(frames: Iterable, survey: LandmarkMap, learner: LandmarkL
 def map_from_tracks(frames: list[Observations], *, views: int = 10, min_common: int = 20,
                     known_distance: tuple[int, int, float] | None = None, sigma_px: float = 1.0,
                     ransac_threshold_px: float = 3.0, max_relative_sigma: float = MAX_RELATIVE_SIGMA,
-                    progress=None) -> MapFromTracks:
+                    constant_intrinsics: bool = False, progress=None) -> MapFromTracks:
     """Bootstrap by Sec. 6.2, extend by learning; Degenerate if the bootstrap does not determine the scene.
 
     A reconstruction can fit the tracks to the pixel noise and still be far off when the motion is
@@ -155,6 +165,10 @@ def map_from_tracks(frames: list[Observations], *, views: int = 10, min_common: 
     fy/fx came out 1.9 against 1.02, with landmark sigmas of 26 % of their depth; on general views,
     2-4 %). Its covariance says so: a median largest sigma over ``max_relative_sigma`` of the depth
     is refused rather than written as a map.
+
+    ``constant_intrinsics``: the lens holds still through the bag, so the learning windows give their
+    keyframes one set of intrinsics (:class:`~ici_localizer.learning.LandmarkLearner`; the windows still
+    test it and split where the data refute it); the bootstrap keeps one per view, as Sec. 6.2 has it.
     """
     chosen = bootstrap_frames(frames, views, min_common)
     common = _common(frames, chosen)
@@ -177,14 +191,13 @@ def map_from_tracks(frames: list[Observations], *, views: int = 10, min_common: 
     learner = LandmarkLearner(options)
     settings = LocalizerSettings(ransac_threshold_px=ransac_threshold_px, pixel_noise_px=sigma_px)
     trajectory = []
-    for index, (frame, outcome) in enumerate(localize_and_learn(frames, survey, learner, settings)):
+    segment = 0 if constant_intrinsics else None
+    for index, (frame, outcome) in enumerate(localize_and_learn(frames, survey, learner, settings, segment=segment)):
         if (estimate := outcome.estimate) is not None:
             trajectory.append((frame.stamp_ns, estimate.R, estimate.t, (estimate.fx, estimate.fy, estimate.u0, estimate.v0)))
         if progress is not None:
             progress(index + 1, len(frames), len(trajectory), len(learner.learned))
-    learned_ids, learned_points, _ = learner.positions()
-    final = combined_map(survey, learned_ids, learned_points, learner.total_covariances(learned_ids))
-    return MapFromTracks(final, trajectory, chosen, reconstruction, len(frames), len(learned_ids))
+    return MapFromTracks(learner.landmark_map(survey), trajectory, chosen, reconstruction, len(frames), len(learner.learned))
 
 
 def write_trajectory(result: MapFromTracks, path: Path) -> None:
@@ -218,6 +231,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--ransac-threshold-px', type=float, default=3.0)
     parser.add_argument('--max-relative-sigma', type=float, default=MAX_RELATIVE_SIGMA,
                         help='refuse a bootstrap whose landmarks are more uncertain than this fraction of their depth')
+    parser.add_argument('--constant-intrinsics', action='store_true',
+                        help='the lens holds still: learning windows share one set of intrinsics (tested per window)')
     parser.add_argument('--quiet', action='store_true', help='no progress bar')
     return parser
 
@@ -241,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
                       f'{dropped} pixels outside its valid radius dropped', file=sys.stderr)
         result = map_from_tracks(frames, views=args.views, min_common=args.min_common, known_distance=known,
                                  sigma_px=args.pixel_noise_px, ransac_threshold_px=args.ransac_threshold_px,
-                                 max_relative_sigma=args.max_relative_sigma,
+                                 max_relative_sigma=args.max_relative_sigma, constant_intrinsics=args.constant_intrinsics,
                                  progress=None if args.quiet else _progress)
         save_landmark_map(result.landmark_map, args.output)
         if args.trajectory is not None:

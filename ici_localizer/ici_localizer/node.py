@@ -60,7 +60,6 @@ from ici_msgs_shim import (
     RclpyBackend,
     camera_from_camera_info,
     camera_info,
-    combined_map,
     landmark_map_from_cloud,
     landmark_map_to_cloud,
     load_landmark_map,
@@ -275,9 +274,9 @@ class LocalizerNode(ConfiguredNode):
         surveyed = self._learned_from
         finite = np.all(np.isfinite(observations.pixels), axis=1)
         ids, pixels = observations.ids[finite], observations.pixels[finite]
-        estimate = learn_from_frame(self.learner, estimate, ids, pixels, landmark_map, surveyed)
+        estimate = learn_from_frame(self.learner, estimate, ids, pixels, landmark_map, surveyed, self._intrinsics.segment)
         if self.learner.changed:
-            self._learned_map = combined_map(surveyed, *self.learner.positions())
+            self._learned_map = self.learner.landmark_map(surveyed)
             self.learned_map_publisher.publish(landmark_map_to_cloud(BACKEND, self._learned_map, observations.stamp_ns))
             self.learner.changed = False
         return estimate
@@ -291,8 +290,8 @@ class LocalizerNode(ConfiguredNode):
         if not path:
             return False, 'map_save_path is not set'
         if self._learned_from is not None and self.learner is not None:
-            ids, points, _ = self.learner.positions()
-            saved = combined_map(self._learned_from, ids, points, self.learner.total_covariances(ids))
+            ids = self.learner.positions()[0]
+            saved = self.learner.landmark_map(self._learned_from)
         elif self.landmark_map is not None:  # no frame yet: the survey as it is
             ids, saved = (), self.landmark_map
         else:

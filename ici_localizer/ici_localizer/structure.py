@@ -425,6 +425,9 @@ class StructureProblem:
     ``held``: camera unknowns held at their start (a gauge: e.g. one coordinate of a centre fixes the scale).
     ``held_points``: per point, True for one held at its start (a surveyed landmark: it anchors the views
     that see it, as in the node's windowed adjustment), or None for every point free.
+    ``intrinsics_of_view``: per view, the index of the (fx, fy, u0, v0) it shares with the other views of
+    that index (views taken while the lens held still), or None for every view its own. The state keeps
+    one row of ``k`` per view; the views of one set must start with equal rows (:meth:`shared`).
     """
 
     Rs: list[NDArray[np.float64]]
@@ -434,10 +437,39 @@ class StructureProblem:
     station_views: tuple[int, ...] = ()
     held: tuple[int, ...] = ()
     held_points: NDArray[np.bool_] | None = None
+    intrinsics_of_view: NDArray[np.intp] | None = None
+
+    def __post_init__(self) -> None:
+        sets = self.intrinsics_of_view
+        if sets is not None:
+            sets = np.asarray(sets, dtype=np.intp)
+            if sets.shape != (self.obs.n_views,) or sets.min() < 0 or len(np.unique(sets)) != sets.max() + 1:
+                raise InvalidInput(f'intrinsics_of_view must number the {self.obs.n_views} views\' intrinsics sets '
+                                   f'0, 1, ... without gaps, got {sets.tolist()}')
+            object.__setattr__(self, 'intrinsics_of_view', sets)
+
+    @property
+    def _view_sets(self) -> NDArray[np.intp]:
+        """Per view, the column block (of four) of its intrinsics."""
+        return np.arange(self.obs.n_views) if self.intrinsics_of_view is None else self.intrinsics_of_view
+
+    @property
+    def intrinsics_sets(self) -> int:
+        """How many (fx, fy, u0, v0) the problem estimates (0 when they are given)."""
+        return (self.obs.n_views if self.intrinsics_of_view is None else int(self.intrinsics_of_view.max()) + 1) \
+            if self.estimate_k else 0
+
+    def shared(self, k: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Per-view intrinsics ``k`` (N, 5) with the rows of each shared set replaced by their mean: a start."""
+        if self.intrinsics_of_view is None:
+            return k
+        sets = self.intrinsics_of_view
+        means = np.array([k[sets == index].mean(axis=0) for index in range(int(sets.max()) + 1)])
+        return means[sets]
 
     @property
     def _all_unknowns(self) -> int:
-        return (4 * self.obs.n_views if self.estimate_k else 0) + 6 * len(self.station_views)
+        return 4 * self.intrinsics_sets + 6 * len(self.station_views)
 
     @property
     def _free(self) -> NDArray[np.intp]:
@@ -449,7 +481,7 @@ class StructureProblem:
 
     def station_columns(self, index: int) -> slice:
         """Columns of station ``index`` (its (C, w)) among all camera unknowns, before ``held`` is taken out."""
-        first = (4 * self.obs.n_views if self.estimate_k else 0) + 6 * index
+        first = 4 * self.intrinsics_sets + 6 * index
         return slice(first, first + 6)
 
     def poses(self, state: StructureState) -> tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]:
@@ -461,7 +493,7 @@ class StructureProblem:
     def jacobians(self, state: StructureState):
         """Residuals (m, 2), camera points (m, 3), d r / d camera unknowns (m, 2, Q) and d r / d point (m, 2, 3).
 
-        Camera unknowns: the views' (fx, fy, u0, v0) in view order (if estimated), then each station's
+        Camera unknowns: the (fx, fy, u0, v0) of each view or shared set in order (if estimated), then each station's
         (C, w) of :class:`~ici_localizer.motion.GeneralMotion` (world frame: REP 103 order), less ``held``.
         """
         Rs, ts = self.poses(state)
@@ -481,9 +513,9 @@ class StructureProblem:
             j_x[self.held_points[obs.point]] = 0.0
         j_c = np.zeros((m, 2, self._all_unknowns))
         if self.estimate_k:
-            rows = np.arange(m)
-            j_c[rows, 0, 4 * obs.view], j_c[rows, 0, 4 * obs.view + 2] = a, 1.0
-            j_c[rows, 1, 4 * obs.view + 1], j_c[rows, 1, 4 * obs.view + 3] = b, 1.0
+            rows, first = np.arange(m), 4 * self._view_sets[obs.view]
+            j_c[rows, 0, first], j_c[rows, 0, first + 2] = a, 1.0
+            j_c[rows, 1, first + 1], j_c[rows, 1, first + 3] = b, 1.0
         for index, (view, station) in enumerate(zip(self.station_views, state.stations)):
             mine = np.flatnonzero(obs.view == view)
             _, jac = GeneralMotion().camera_points(station, state.points[obs.point[mine]])  # (3, m_s, 6)
@@ -497,7 +529,7 @@ class StructureProblem:
         k, stations = state.k, state.stations
         if self.estimate_k:
             k = k.copy()
-            k[:, :4] += full[:4 * self.obs.n_views].reshape(-1, 4)
+            k[:, :4] += full[:4 * self.intrinsics_sets].reshape(-1, 4)[self._view_sets]
         stations = tuple(GeneralMotion().retract(station, full[self.station_columns(index)])
                          for index, station in enumerate(stations))
         return StructureState(state.points + d_x, k, stations)
@@ -510,7 +542,7 @@ class _StructureLinearization:
         self.cost = float(np.sum(residuals**2))
         n, m = obs.n_points, len(obs.point)
         # sums over each point's observations, as one sparse product (np.add.at is ten times slower)
-        by_point = sparse.csr_matrix((np.ones(m), (obs.point, np.arange(m))), shape=(n, m))
+        self.by_point = by_point = sparse.csr_matrix((np.ones(m), (obs.point, np.arange(m))), shape=(n, m))
         self.V = (by_point @ np.matmul(j_x.transpose(0, 2, 1), j_x).reshape(m, 9)).reshape(n, 3, 3)
         if held_points is not None:  # no rows in j_x: a unit block keeps them out of the step (their g_x and W are 0)
             self.V[held_points] = np.eye(3)
@@ -553,6 +585,26 @@ class _StructureLinearization:
         d_c = np.linalg.solve(factor.T, np.linalg.solve(factor, rhs))
         d_x = np.matmul(v_inv, (self.g_x - np.matmul(self.W.transpose(0, 2, 1), d_c))[:, :, None])[:, :, 0]
         return d_x, d_c
+
+    def response(self, j_c, j_x, j_held) -> NDArray[np.float64]:
+        """How the fit's points move per unit change of parameters held outside it: d X / d h (n, 3, h).
+
+        ``j_c``/``j_x``: the fit's Jacobians at its solution (as :meth:`StructureProblem.jacobians` gives
+        them); ``j_held`` (m, 2, h): the residuals' Jacobian with respect to the held parameters. At a
+        minimum, a change dh moves the unknowns by -(J^T J)^-1 J^T J_held dh (the implicit function theorem),
+        solved here for all h columns at once through the same Schur complement as a step.
+        """
+        n, h = self.V.shape[0], j_held.shape[2]
+        m = j_x.shape[0]
+        g_x = -(self.by_point @ np.einsum('oai,oah->oih', j_x, j_held).reshape(m, 3 * h)).reshape(n, 3, h)
+        v_inv, wv, reduced = self._reduced(0.0)
+        if not self.q:
+            return np.matmul(v_inv, g_x)
+        g_c = -np.einsum('oaq,oah->qh', j_c, j_held)
+        factor = np.linalg.cholesky(reduced)
+        rhs = g_c - _stacked(wv) @ g_x.reshape(3 * n, h)
+        d_c = np.linalg.solve(factor.T, np.linalg.solve(factor, rhs))
+        return np.matmul(v_inv, g_x - np.einsum('nqa,qh->nah', self.W, d_c))
 
     def predicted_reduction(self, damping: float, step) -> float:
         d_x, d_c = step

@@ -11,14 +11,25 @@ a third.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from ici_geometry import rotation_angle_deg
 from ici_geometry.errors import InvalidInput
 from ici_geometry.scene import zoom_sequence
-from ici_localizer.adaptive import AdaptiveOptions, IntrinsicsTracker, localize_adaptive
+from ici_localizer.adaptive import (
+    MAP_STEP_TOLERANCE,
+    AdaptiveOptions,
+    IntrinsicsTracker,
+    linearize_frame,
+    localize_adaptive,
+    map_fit,
+)
 from ici_localizer.frames import LocalizerSettings, localize_frame
+from ici_localizer.intrinsics import intrinsics_model
+from ici_localizer.residuals import reprojection_residuals
 from ici_msgs_shim import LandmarkMap
 
 SETTINGS = LocalizerSettings(pixel_noise_px=0.5, image_size=(640, 480))
@@ -207,3 +218,56 @@ def test_the_filter_bank_is_the_separate_filters_stacked() -> None:
         for i, f in enumerate(filters.values()):
             np.testing.assert_allclose(bank.state[i], f.state, rtol=1e-9, atol=1e-12)
             np.testing.assert_allclose(bank.covariance[i], f.covariance, rtol=1e-9, atol=1e-12 * np.abs(f.covariance).max())
+
+
+def _frame_linearization(seq, index: int = 10):
+    landmark_map = LandmarkMap('map', seq.landmark_ids, seq.landmarks)
+    frame = seq.frames[index]
+    estimate = localize_frame(frame.ids, frame.pixels, landmark_map, SETTINGS).estimate
+    known, points = landmark_map.lookup(frame.ids)
+    return linearize_frame(points, frame.pixels[known], estimate, SETTINGS), points, frame.pixels[known], estimate
+
+
+def test_the_landmarks_spread_propagates_their_covariance_through_the_frames_fit() -> None:
+    """FrameLinearization.landmark_spread is the Gauss-Newton propagation H^-1 J^T A Sigma A^T J H^-1: its
+    analytic d pixel / d X (A) against central differences of the frame's residuals (1e-6 m), assembled the
+    same way, to 1e-6 of the largest entry (the differences' rounding and second order)."""
+    frame, points, pixels, estimate = _frame_linearization(sequence(still, n_landmarks=60))
+    inliers = np.flatnonzero(estimate.inliers)
+    world, image = points[inliers], pixels[inliers]
+    intrinsics = intrinsics_model('fx fy u0 v0', None)
+
+    def residuals(world):
+        return reprojection_residuals(frame.model, intrinsics, (frame.camera, frame.k), world, image)[0]
+
+    n, stds = len(world), np.array([[0.01, 0.02, 0.03], [0.05, 0.01, 0.02]])
+    covariances = np.zeros((n, 3, 3))
+    spread_numeric = np.zeros((10, 10))
+    for row, which in enumerate((3, 17)):
+        covariances[which] = np.diag(stds[row]) ** 2
+        for axis in range(3):
+            plus, minus = world.copy(), world.copy()
+            plus[which, axis] += 1e-6
+            minus[which, axis] -= 1e-6
+            d_pixels = (residuals(plus) - residuals(minus)) / 2e-6  # (2n,): d r / d X_axis
+            response = np.linalg.solve(frame.information, frame.jacobian.T @ d_pixels)
+            spread_numeric += stds[row, axis] ** 2 * np.outer(response, response)
+    spread = frame.landmark_spread(world, covariances)
+    assert np.abs(spread - spread_numeric).max() <= 1e-6 * np.abs(spread_numeric).max()
+
+
+def test_the_map_fit_iterates_to_the_map_optimum() -> None:
+    """map_fit ends where a further Gauss-Newton step no longer moves the intrinsics (by less than
+    MAP_STEP_TOLERANCE of their std), even under a prior far from the frame's own fit (20 landmarks:
+    the frame's intrinsics are loose, so one step from them is not the optimum)."""
+    frame, points, pixels, estimate = _frame_linearization(sequence(still, n_landmarks=25))
+    truth = np.array([700.0, 721.0, 319.5, 239.5])
+    prior = (truth + np.array([6.0, 6.0, -4.0, 4.0]), np.diag([0.5, 0.5, 0.3, 0.3]) ** 2)
+    at, pose, k, covariance = map_fit(frame, points, pixels, SETTINGS, prior)
+    p = frame.model.dof
+    refined = replace(estimate, R=pose.R, t=pose.t, fx=k[0], fy=k[1], u0=k[2], v0=k[3])
+    _, k_next, _ = linearize_frame(points, pixels, refined, SETTINGS).step(prior)
+    move = k_next - k
+    assert float(move @ np.linalg.solve(covariance[p:p + 4, p:p + 4], move)) < MAP_STEP_TOLERANCE**2
+    _, k_once, _ = frame.step(prior)
+    assert np.abs(k_once - k).max() > np.abs(k_next - k).max()  # one step was not there yet

@@ -7,10 +7,14 @@ of 1e-10, which on exact data leaves errors of ~1e-8 m; we allow 1e-5 m on a 10 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from ici_geometry.scene import walk_sequence
+from ici_geometry.least_squares import chi_square_quantile
+from ici_localizer.adaptive import LEARNED_CHANGE_RUN, AdaptiveOptions, IntrinsicsTracker
 from ici_localizer.frames import LocalizerSettings
 from ici_localizer.learning import LandmarkLearner, LearningOptions
 from ici_localizer.map_from_bag import localize_and_learn
@@ -104,3 +108,68 @@ def test_held_points_stay_where_they_are_and_anchor_the_views() -> None:
     np.testing.assert_array_equal(fit.state.points[held], truth[held])
     assert np.max(np.abs(fit.state.points[~held] - truth[~held])) < 1e-6
     assert np.max(np.abs(fit.state.k[:, 0] - [f.intrinsics.fx for f in frames])) < 1e-4
+
+
+def still_walk(seed: int = 3, frames: int = 100, focal_range=(600.0, 600.0)):
+    """The walk through a lens that holds still (or zooms over ``focal_range``), 0.5 px, mapped to 6 m."""
+    return walk_sequence(seed=seed, n_frames=frames, length_m=frames / 10, noise_px=0.5, mapped_until_m=6.0,
+                         focal_range=focal_range, focus_breathing=0.0, principal_jitter_px=0.0)
+
+
+def test_a_still_segment_shares_its_intrinsics_and_a_zoom_inside_one_is_split() -> None:
+    """Keyframes labelled with one segment share one (fx, fy, u0, v0) in the window. On a still lens the
+    shared fit stands (its likelihood ratio against per-keyframe intrinsics is chi-square(4 (N - S)); at
+    SHARING_FALSE_ALARM = 1e-3 per window, ~18 windows split by chance 0.02 times); through a 500-700 px
+    zoom labelled as one segment (a change the running estimate missed) the windows split once their
+    sharing keyframes span more zoom than a move along the optical axis can mimic on this near-planar
+    facade (2 m of relief at 6-8 m): the first three windows (2-4 sharing keyframes, 1.7-5 % of zoom) cannot
+    tell a zoom from a dolly and share, every later one splits."""
+    survey_of = lambda seq: LandmarkMap.create('map', seq.landmark_ids[seq.mapped], seq.landmarks[seq.mapped])  # noqa: E731
+    still = still_walk()
+    learner = LandmarkLearner(LearningOptions(pixel_noise_px=0.5))
+    list(localize_and_learn(still.frames, survey_of(still), learner, LocalizerSettings(pixel_noise_px=0.5), segment=0))
+    assert learner.counts['windows_shared'] >= 10 and learner.counts['windows_split'] <= 1, dict(learner.counts)
+    k = np.array([frame.k for frame in learner._window])
+    assert np.ptp(k[learner.options.held_keyframes:, :4], axis=0).max() < 1e-9  # one lens past the held keyframes
+    zoom = still_walk(focal_range=(500.0, 700.0))
+    learner = LandmarkLearner(LearningOptions(pixel_noise_px=0.5))
+    list(localize_and_learn(zoom.frames, survey_of(zoom), learner, LocalizerSettings(pixel_noise_px=0.5), segment=0))
+    assert learner.counts['windows_shared'] <= 3 and learner.counts['windows_split'] >= 15, dict(learner.counts)
+
+
+def test_past_the_map_a_still_lens_keeps_its_prior_and_a_zoom_there_is_caught() -> None:
+    """The node's loop with intrinsics_mode adaptive: frames on learned landmarks are fitted under the still
+    lens's prior (not fused), so past the map the poses are better than per frame and inside their
+    covariances (d^2 below chi-square(3)'s 0.1 % family-wise limit over the frames); a 2 %-a-frame zoom
+    starting past the map (no surveyed landmark in view) is a change within LEARNED_CHANGE_RUN + 2 frames,
+    after which the frames are published per frame, still inside their covariances."""
+    seq = still_walk(frames=110)
+    zoom_from = 95
+    centre = np.array([(640 - 1) / 2.0, (480 - 1) / 2.0])
+    frames = [f if i < zoom_from else replace(f, pixels=centre + 1.02 ** (i - zoom_from + 1) * (f.pixels - centre))
+              for i, f in enumerate(seq.frames)]
+    survey = LandmarkMap.create('map', seq.landmark_ids[seq.mapped], seq.landmarks[seq.mapped])
+    settings = LocalizerSettings(pixel_noise_px=0.5)
+    results = {}
+    for mode in ('per_frame', 'adaptive'):
+        tracker = IntrinsicsTracker(AdaptiveOptions(mode=mode))
+        learner = LandmarkLearner(LearningOptions(pixel_noise_px=0.5))
+        rows = []
+        for index, (frame, outcome) in enumerate(localize_and_learn(frames, survey, learner, settings, tracker=tracker)):
+            estimate = outcome.estimate
+            if estimate is None:
+                rows.append((index, np.nan, np.nan))
+                continue
+            error = estimate.camera_center - frame.camera_center
+            rows.append((index, float(np.linalg.norm(error)), float(error @ np.linalg.solve(estimate.covariance[:3, :3], error))))
+        results[mode] = (np.array(rows), tracker)
+    past = slice(75, zoom_from)  # x 7.5-9.5 m: learned landmarks in every inlier set
+    adaptive, tracker = results['adaptive']
+    per_frame, _ = results['per_frame']
+    assert tracker.unfused >= zoom_from - 75
+    assert np.all(np.isfinite(adaptive[past, 1]))
+    assert np.median(adaptive[past, 1]) < np.median(per_frame[past, 1])
+    limit = chi_square_quantile(1.0 - 1e-3 / len(frames), 3)
+    assert np.nanmax(adaptive[:, 2]) < limit and np.nanmax(per_frame[:, 2]) < limit
+    changes = [stamp for stamp in tracker.change_stamps if stamp >= frames[zoom_from].stamp_ns]
+    assert changes and changes[0] <= frames[zoom_from + LEARNED_CHANGE_RUN + 2].stamp_ns, tracker.change_stamps

@@ -55,6 +55,22 @@ def test_metric_map_and_trajectory_from_general_views(tmp_path: Path, capsys) ->
     assert np.linalg.norm(first[1:4]) < 0.01 * distance  # the first camera is the origin (re-localized, so not exactly)
 
 
+def test_a_still_lens_maps_with_constant_intrinsics(tmp_path: Path, capsys) -> None:
+    """``--constant-intrinsics``: the same scene through one camera; the learning windows share its
+    intrinsics and the landmarks stay inside their covariances (the same 0.1 % bound)."""
+    scene = general_views_bag(tmp_path / 'views', camera=Camera(Intrinsics(800.0, 808.0, 322.0, 236.0)))
+    distance = float(np.linalg.norm(scene.points[3] - scene.points[7]))
+    out = tmp_path / 'map.yaml'
+    code = main([str(tmp_path / 'views'), str(out), '--known-distance', '3', '7', repr(distance), '--pixel-noise-px', '0.5',
+                 '--constant-intrinsics', '--quiet'])
+    assert code == 0, capsys.readouterr().err
+    learned = load_landmark_map(out)
+    R1, t1 = scene.poses[0]
+    errors = learned.points - np.array([R1 @ scene.points[int(i)] + t1 for i in learned.ids])
+    d2 = np.einsum('ni,nij,nj->n', errors, np.linalg.inv(learned.covariances), errors)
+    assert len(learned) == 40 and np.max(d2) < chi_square_quantile(1 - 1e-3 / 40, 3), f'worst d2 {np.max(d2):.1f}'
+
+
 def test_tracks_through_a_lens_are_refused_without_its_calibration_and_mapped_with_it(tmp_path: Path, capsys) -> None:
     # a fixed camera with a webcam's barrel lens (chessboard_right's radial terms): the points move by up
     # to ~10 px at the edge of the views, 20 times the noise; the pinhole bootstrap cannot explain that

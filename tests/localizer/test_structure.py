@@ -9,14 +9,24 @@ against the spread of Monte Carlo trials.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from structure_scenes import structure_scene
 
-from ici_geometry import Degenerate, InvalidInput, Refuted, look_at, project, rotation_angle_deg
+from ici_geometry import Camera, Degenerate, Intrinsics, InvalidInput, Refuted, look_at, project, rotation_angle_deg
+from ici_geometry.least_squares import explained_by_noise
 from ici_localizer.interpolation import interpolate_invariants, interpolate_pose
 from ici_localizer.motion import GeneralMotion
-from ici_localizer.structure import StructureProblem, StructureState, _flatten, triangulate_known_motion
+from ici_localizer.structure import (
+    StructureProblem,
+    StructureState,
+    _flatten,
+    fit_noise,
+    fit_structure,
+    triangulate_known_motion,
+)
 
 EXACT_M = 1e-8
 
@@ -146,20 +156,22 @@ def test_covariance_matches_monte_carlo(given: bool) -> None:
         assert 0.75 < ratio < 1.33, (i, ratio)
 
 
-def test_structure_jacobians_against_finite_differences() -> None:
-    """d r / d (intrinsics, station pose) and d r / d points, central differences (1e-6 relative)."""
+@pytest.mark.parametrize('intrinsics_of_view', [None, (0, 1, 1, 0)])
+def test_structure_jacobians_against_finite_differences(intrinsics_of_view) -> None:
+    """d r / d (intrinsics, station pose) and d r / d points, central differences (1e-6 relative); each view
+    its own intrinsics, or two sets shared by two views each."""
     scene = structure_scene(np.random.default_rng(10), n_views=4, n_points=7, sigma=0.5)
     rejected: dict = {}
     ids, obs = _flatten(scene.observations, 3, rejected)
     Rs, ts = [R for R, _ in scene.poses], [t for _, t in scene.poses]
-    problem = StructureProblem(Rs, ts, obs, estimate_k=True, station_views=(2,))
-    k = np.array([[K.fx, K.fy, K.u0, K.v0, 2.0] for K in scene.intrinsics]) * 1.01  # a given skew, too
+    problem = StructureProblem(Rs, ts, obs, estimate_k=True, station_views=(2,), intrinsics_of_view=intrinsics_of_view)
+    k = problem.shared(np.array([[K.fx, K.fy, K.u0, K.v0, 2.0] for K in scene.intrinsics]) * 1.01)  # a given skew, too
     state = StructureState(np.array([scene.points[i] for i in ids]) + 0.01, k, (GeneralMotion().state_from_pose(*scene.poses[2]),))
     residuals, _, j_c, j_x = problem.jacobians(state)
     q = problem.camera_unknowns
     for column in range(q):
         step = np.zeros(q)
-        step[column] = 1e-6 * (max(1.0, np.abs(k).max()) if column < 16 else 1.0)
+        step[column] = 1e-6 * (max(1.0, np.abs(k).max()) if column < 4 * problem.intrinsics_sets else 1.0)
         plus = problem.jacobians(problem.retract(state, (np.zeros_like(state.points), step)))[0]
         minus = problem.jacobians(problem.retract(state, (np.zeros_like(state.points), -step)))[0]
         numeric = (plus - minus) / (2 * step[column])
@@ -172,6 +184,43 @@ def test_structure_jacobians_against_finite_differences() -> None:
         numeric = (plus - minus) / 2e-6
         assert np.max(np.abs(numeric - j_x[:, :, axis])) <= 1e-6 * np.abs(j_x[:, :, axis]).max()
     assert np.all(np.isfinite(residuals))
+
+
+def test_shared_intrinsics_fit_one_still_lens_and_refuse_a_zoom() -> None:
+    """Views that share one lens fit it with 4 unknowns instead of 4 per view: exact without noise, their
+    points better determined than with per-view intrinsics (the same data, fewer unknowns: every point
+    covariance's trace smaller), and a set spanning a 10 % zoom does not fit (its chi-square fails)."""
+    lens = Camera(Intrinsics(800.0, 808.0, 322.0, 236.0))
+    for zoom, sigma in ((1.0, 0.0), (1.0, 0.5), (1.1, 0.5)):
+        scene = structure_scene(np.random.default_rng(21), n_views=6, n_points=20, sigma=sigma, camera=lens)
+        observations = list(scene.observations)
+        if zoom != 1.0:  # the last three views through a lens zoomed about its principal point
+            centre = np.array([lens.intrinsics.u0, lens.intrinsics.v0])
+            observations[3:] = [{i: centre + zoom * (np.asarray(uv) - centre) for i, uv in view.items()}
+                                for view in observations[3:]]
+        ids, obs = _flatten(observations, 3, {})
+        Rs, ts = [R for R, _ in scene.poses], [t for _, t in scene.poses]
+        truth_k = np.tile([800.0, 808.0, 322.0, 236.0, 0.0], (6, 1))
+        start = StructureState(np.array([scene.points[i] for i in ids]) + 0.02, truth_k * 1.02)
+        shared = StructureProblem(Rs, ts, obs, estimate_k=True, intrinsics_of_view=np.zeros(6, dtype=np.intp))
+        fit = fit_structure(shared, start)
+        _, dof = fit_noise(fit, shared, 0.5)
+        assert dof == 2 * len(obs.view) - 3 * obs.n_points - 4
+        if zoom != 1.0:
+            assert not explained_by_noise(fit.cost, dof, 0.5)
+            continue
+        assert np.ptp(fit.state.k, axis=0).max() == pytest.approx(0.0, abs=1e-9)  # one lens, every view
+        if sigma == 0.0:
+            assert np.abs(fit.state.k[0, :4] - truth_k[0, :4]).max() < 1e-6
+            continue
+        assert explained_by_noise(fit.cost, dof, 0.5)
+        own = StructureProblem(Rs, ts, obs, estimate_k=True)
+        own_fit = fit_structure(own, start)
+        shared_cov, _ = fit.linearization.covariances(0.5)
+        own_cov, _ = own_fit.linearization.covariances(0.5)
+        assert np.all(np.trace(shared_cov, axis1=1, axis2=2) < np.trace(own_cov, axis1=1, axis2=2))
+    with pytest.raises(InvalidInput, match='without gaps'):
+        StructureProblem(Rs, ts, obs, estimate_k=True, intrinsics_of_view=np.array([0, 0, 2, 2, 2, 2]))
 
 
 @pytest.mark.parametrize('method', ['joint', 'two_stage'])
@@ -269,3 +318,32 @@ def test_real_views_against_the_published_points(shared_data, name: str) -> None
     else:
         assert np.median(nees) < 4.0
         assert np.median(np.linalg.norm(errors, axis=1)) < 0.1 * size
+
+
+def test_the_response_to_held_parameters_matches_refitting() -> None:
+    """d X / d h of the fit's free points when a held point moves (the implicit function theorem, as the
+    learning window propagates what it holds): against moving the held point by 1e-4 m and refitting, on
+    noise-free data (the Gauss-Newton Hessian is then the exact one), to 1e-3 of the largest response
+    (what the 1e-4 m step's second-order term leaves)."""
+    scene = structure_scene(np.random.default_rng(12), n_views=5, n_points=12, sigma=0.0)
+    ids, obs = _flatten(scene.observations, 3, {})
+    Rs, ts = [R for R, _ in scene.poses], [t for _, t in scene.poses]
+    held = np.zeros(obs.n_points, dtype=bool)
+    held[:5] = True
+    points = np.array([scene.points[i] for i in ids])
+    k = np.array([[K.fx, K.fy, K.u0, K.v0, 0.0] for K in scene.intrinsics])
+    problem = StructureProblem(Rs, ts, obs, estimate_k=True, station_views=(1, 3), held_points=held)
+    stations = tuple(GeneralMotion().state_from_pose(*scene.poses[v]) for v in (1, 3))
+    fit = fit_structure(problem, StructureState(points, k, stations))
+    _, _, j_c, j_x = problem.jacobians(fit.state)
+    _, _, _, j_x_all = replace(problem, held_points=None).jacobians(fit.state)
+    j_held = np.where((obs.point == 2)[:, None, None], j_x_all, 0.0)  # held point 2's three coordinates
+    response = fit.linearization.response(j_c, j_x, j_held)
+    for axis in range(3):
+        moved = fit.state.points.copy()
+        moved[2, axis] += 1e-4
+        refit = fit_structure(problem, replace(fit.state, points=moved))
+        numeric = (refit.state.points - fit.state.points) / 1e-4
+        numeric[2, axis] = 0.0  # the held point itself is not an unknown
+        assert np.abs(numeric[~held] - response[~held, :, axis]).max() <= 1e-3 * np.abs(response[~held, :, axis]).max()
+        assert np.abs(response[~held, :, axis]).max() > 1e-3  # the held point does anchor the others
