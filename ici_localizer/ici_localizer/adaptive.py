@@ -64,7 +64,10 @@ MAP_ITERATIONS = 5  # Gauss-Newton steps of a frame's MAP fit at most
 # landmarks' errors are shared, so one such frame's refutation is not independent evidence (a still lens was
 # declared changed 18 m past the map at one)
 LEARNED_CHANGE_RUN = 3
-MAP_STEP_TOLERANCE = 0.1  # a step that moves the intrinsics by less (in their MAP stds) ends the fit
+# a step that moves the intrinsics by less, in the frame's own (ML) stds, ends the fit: its linearization error
+# is second order in that step. At 2 stds a still lens's frames with 300 landmarks take a second linearization
+# one time in three (+0.1 ms a frame); at 3, the walk's 19-landmark frame of map_fit's docstring stayed at d^2 82
+MAP_STEP_TOLERANCE = 2.0
 NAMES = ('fx', 'fy', 'u0', 'v0')
 
 
@@ -504,8 +507,8 @@ def linearize_frame(points, pixels, estimate, settings: LocalizerSettings) -> Fr
 def map_fit(frame: FrameLinearization, points, pixels, settings: LocalizerSettings,
             prior: tuple[NDArray[np.float64], NDArray[np.float64]]):
     """The MAP fit under ``prior`` by Gauss-Newton from the per-frame solution ``frame``: one step, and more,
-    each re-linearized, while a step still moves the intrinsics by more than a tenth of their MAP std and
-    lowers the MAP cost. One step is the MAP fit to second order when the prior lies close to the frame's
+    each re-linearized, while a step still moves the intrinsics by more than MAP_STEP_TOLERANCE of the
+    frame's own std and lowers the MAP cost. One step is the MAP fit to second order when the prior lies close to the frame's
     own solution; a frame with few or distant landmarks (its intrinsics loose) can sit far from it, and
     one step then left the centre 0.15 m off with a covariance claiming 0.016 m (d^2 82, bags/walk's
     still-lens variant, 19 landmarks 10-20 m away). Returns (frame linearized at the fit, pose, k, covariance)."""
@@ -513,7 +516,8 @@ def map_fit(frame: FrameLinearization, points, pixels, settings: LocalizerSettin
     p = frame.model.dof
     for _ in range(MAP_ITERATIONS - 1):
         move = k - frame.k
-        if float(move @ np.linalg.solve(covariance[p:p + 4, p:p + 4], move)) < MAP_STEP_TOLERANCE**2:
+        own = np.linalg.inv(frame.information)[p:p + 4, p:p + 4] * frame.sigma**2  # the frame's ML covariance of k
+        if float(move @ np.linalg.solve(own, move)) < MAP_STEP_TOLERANCE**2:
             break
         at = replace(frame.estimate, R=pose.R, t=pose.t, fx=float(k[0]), fy=float(k[1]), u0=float(k[2]), v0=float(k[3]))
         try:

@@ -257,17 +257,19 @@ def test_the_landmarks_spread_propagates_their_covariance_through_the_frames_fit
 
 
 def test_the_map_fit_iterates_to_the_map_optimum() -> None:
-    """map_fit ends where a further Gauss-Newton step no longer moves the intrinsics (by less than
-    MAP_STEP_TOLERANCE of their std), even under a prior far from the frame's own fit (20 landmarks:
-    the frame's intrinsics are loose, so one step from them is not the optimum)."""
+    """map_fit ends where a further Gauss-Newton step no longer moves the intrinsics by MAP_STEP_TOLERANCE
+    of the frame's own std, even under a prior far from the frame's own fit (25 landmarks: the frame's
+    intrinsics are loose, so one step from them is not the optimum)."""
     frame, points, pixels, estimate = _frame_linearization(sequence(still, n_landmarks=25))
     truth = np.array([700.0, 721.0, 319.5, 239.5])
     prior = (truth + np.array([6.0, 6.0, -4.0, 4.0]), np.diag([0.5, 0.5, 0.3, 0.3]) ** 2)
     at, pose, k, covariance = map_fit(frame, points, pixels, SETTINGS, prior)
     p = frame.model.dof
     refined = replace(estimate, R=pose.R, t=pose.t, fx=k[0], fy=k[1], u0=k[2], v0=k[3])
-    _, k_next, _ = linearize_frame(points, pixels, refined, SETTINGS).step(prior)
+    there = linearize_frame(points, pixels, refined, SETTINGS)
+    _, k_next, _ = there.step(prior)
     move = k_next - k
-    assert float(move @ np.linalg.solve(covariance[p:p + 4, p:p + 4], move)) < MAP_STEP_TOLERANCE**2
+    own = np.linalg.inv(there.information)[p:p + 4, p:p + 4] * there.sigma**2
+    assert float(move @ np.linalg.solve(own, move)) < MAP_STEP_TOLERANCE**2
     _, k_once, _ = frame.step(prior)
     assert np.abs(k_once - k).max() > np.abs(k_next - k).max()  # one step was not there yet
