@@ -64,10 +64,16 @@ MAP_ITERATIONS = 5  # Gauss-Newton steps of a frame's MAP fit at most
 # landmarks' errors are shared, so one such frame's refutation is not independent evidence (a still lens was
 # declared changed 18 m past the map at one)
 LEARNED_CHANGE_RUN = 3
-# a step that moves the intrinsics by less, in the frame's own (ML) stds, ends the fit: its linearization error
-# is second order in that step. At 2 stds a still lens's frames with 300 landmarks take a second linearization
-# one time in three (+0.1 ms a frame); at 3, the walk's 19-landmark frame of map_fit's docstring stayed at d^2 82
-MAP_STEP_TOLERANCE = 2.0
+# a step that moves the intrinsics by less, relative to the focal length, ends the fit: the linearization's error
+# is second order in the step's size against the scene's geometry, not against the frame's information. Steps in
+# std units failed both ways: 0.1 MAP std relinearized nearly every frame (+0.3 ms at 300 landmarks), and 2 of the
+# frame's own stds left a 10-landmark frame 2 m off at d^2 83 (bench/learning.md, still lens, seed 0)
+MAP_STEP_TOLERANCE = 2e-3
+# a frame whose own intrinsics lie farther from the prior (relative to the focal length) is published per frame:
+# from there Gauss-Newton can settle in another basin (a 10-landmark frame whose own focal length was 17 % short
+# converged 2 m off, at d^2 83, bench/learning.md, still lens, seed 0); such a frame's own solution is loose, and
+# says so
+MAP_MAX_DISTANCE = 0.05
 NAMES = ('fx', 'fy', 'u0', 'v0')
 
 
@@ -504,31 +510,45 @@ def linearize_frame(points, pixels, estimate, settings: LocalizerSettings) -> Fr
                               float(residuals @ residuals), estimate, jacobian)
 
 
+def _relative_step(move: NDArray[np.float64], k: NDArray[np.float64]) -> float:
+    """The largest change of fx, fy (relative) and u0, v0 (relative to the mean focal length)."""
+    focal = 0.5 * (abs(k[0]) + abs(k[1]))
+    return float(max(abs(move[0] / k[0]), abs(move[1] / k[1]), abs(move[2]) / focal, abs(move[3]) / focal))
+
+
 def map_fit(frame: FrameLinearization, points, pixels, settings: LocalizerSettings,
             prior: tuple[NDArray[np.float64], NDArray[np.float64]]):
     """The MAP fit under ``prior`` by Gauss-Newton from the per-frame solution ``frame``: one step, and more,
     each re-linearized, while a step still moves the intrinsics by more than MAP_STEP_TOLERANCE of the
-    frame's own std and lowers the MAP cost. One step is the MAP fit to second order when the prior lies close to the frame's
+    focal length and lowers the MAP cost. One step is the MAP fit to second order when the prior lies close to the frame's
     own solution; a frame with few or distant landmarks (its intrinsics loose) can sit far from it, and
     one step then left the centre 0.15 m off with a covariance claiming 0.016 m (d^2 82, bags/walk's
-    still-lens variant, 19 landmarks 10-20 m away). Returns (frame linearized at the fit, pose, k, covariance)."""
+    still-lens variant, 19 landmarks 10-20 m away). Returns (frame linearized at the fit, pose, k, covariance);
+    raises NoSolution when the steps stop lowering the cost, or MAP_ITERATIONS are not enough, before they
+    settle, and when the frame's own intrinsics are more than MAP_MAX_DISTANCE from the prior's."""
+    if _relative_step(prior[0] - frame.k, frame.k) > MAP_MAX_DISTANCE:
+        raise NoSolution(f'the frame\'s own intrinsics are more than {100 * MAP_MAX_DISTANCE:g} % of the focal length '
+                         'from the running estimate: too far for Gauss-Newton from them to be trusted')
     pose, k, covariance = frame.step(prior)
-    p = frame.model.dof
     for _ in range(MAP_ITERATIONS - 1):
-        move = k - frame.k
-        own = np.linalg.inv(frame.information)[p:p + 4, p:p + 4] * frame.sigma**2  # the frame's ML covariance of k
-        if float(move @ np.linalg.solve(own, move)) < MAP_STEP_TOLERANCE**2:
-            break
+        if _relative_step(k - frame.k, frame.k) < MAP_STEP_TOLERANCE:
+            return frame, pose, k, covariance
         at = replace(frame.estimate, R=pose.R, t=pose.t, fx=float(k[0]), fy=float(k[1]), u0=float(k[2]), v0=float(k[3]))
         try:
             moved = linearize_frame(points, pixels, at, settings)
-        except IciError:  # the step put a landmark behind the camera: the last state stands
+        except IciError:  # the step put a landmark behind the camera
             break
         if not moved.map_cost(prior) < frame.map_cost(prior):
             break
         frame = moved
         pose, k, covariance = frame.step(prior)
-    return frame, pose, k, covariance
+    else:
+        if _relative_step(k - frame.k, frame.k) < MAP_STEP_TOLERANCE:
+            return frame, pose, k, covariance
+    # Gauss-Newton did not reach the optimum: its state has the optimum's small covariance without being
+    # there (measured: a 10-landmark frame whose own focal length was 17 % off the prior's ended 2 m off at
+    # d^2 83). The caller publishes the frame's own solution instead.
+    raise NoSolution('the MAP fit under the running estimate did not converge')
 
 
 def localize_adaptive(ids, pixels, landmark_map, settings: LocalizerSettings, tracker: IntrinsicsTracker,
@@ -573,8 +593,12 @@ def localize_adaptive(ids, pixels, landmark_map, settings: LocalizerSettings, tr
         tracker.recent = (tracker.recent + [tracker.last_statistic])[-FADING_WINDOW:]
         fading = tracker.fading()
         predictions = (predictions[0], predictions[1] * fading)
-        frame, pose, k_map, map_covariance = map_fit(frame, points, image, settings,
-                                                     (x[:4], fading * tracker.chosen.frame_prior(x, P)))
+        try:
+            frame, pose, k_map, map_covariance = map_fit(frame, points, image, settings,
+                                                         (x[:4], fading * tracker.chosen.frame_prior(x, P)))
+        except NoSolution:  # published per frame; its intrinsics are a measurement as any frame's
+            tracker.update(predictions, k_ml, C_ml)
+            return outcome
     except (IciError, np.linalg.LinAlgError):  # a frame that cannot be linearized keeps its per-frame solution
         return outcome
     tracker.update(predictions, k_ml, C_ml)

@@ -597,13 +597,11 @@ class _StructureLinearization:
         n, h = self.V.shape[0], j_held.shape[2]
         m = j_x.shape[0]
         g_x = -(self.by_point @ np.einsum('oai,oah->oih', j_x, j_held).reshape(m, 3 * h)).reshape(n, 3, h)
-        v_inv, wv, reduced = self._reduced(0.0)
+        v_inv, wv, s_inv = self._inverses()
         if not self.q:
             return np.matmul(v_inv, g_x)
         g_c = -np.einsum('oaq,oah->qh', j_c, j_held)
-        factor = np.linalg.cholesky(reduced)
-        rhs = g_c - _stacked(wv) @ g_x.reshape(3 * n, h)
-        d_c = np.linalg.solve(factor.T, np.linalg.solve(factor, rhs))
+        d_c = s_inv @ (g_c - _stacked(wv) @ g_x.reshape(3 * n, h))
         return np.matmul(v_inv, g_x - np.einsum('nqa,qh->nah', self.W, d_c))
 
     def predicted_reduction(self, damping: float, step) -> float:
@@ -621,21 +619,28 @@ class _StructureLinearization:
 
         Raises Degenerate when the camera unknowns are not determined (the reduced matrix is singular).
         """
+        v_inv, wv, s_inv = self._inverses()
+        if not self.q:
+            return sigma**2 * v_inv, None
+        coupled = np.matmul(np.matmul(wv.transpose(0, 2, 1), s_inv), wv)
+        return sigma**2 * (v_inv + coupled), sigma**2 * s_inv
+
+    def _inverses(self):
+        """(V_i^-1 per point, W_i V_i^-1, the reduced camera matrix's inverse or None) of the undamped normal
+        equations; Degenerate when a point's block or the camera unknowns' reduced matrix is singular."""
         try:
             v_inv, wv, reduced = self._reduced(0.0)
         except np.linalg.LinAlgError:
             raise Degenerate('a point is not determined by its rays (its normal block is singular)') from None
         if not self.q:
-            return sigma**2 * v_inv, None
+            return v_inv, None, None
         diagonal = reduced.diagonal()
         scale = np.sqrt(np.maximum(diagonal, 1e-300))
         conditioned = reduced / np.outer(scale, scale) if np.all(diagonal > 1e-150) else None
         if conditioned is None or np.linalg.cond(conditioned) > MAX_CONDITION:
             raise Degenerate('the views cannot fix their unknowns with these points (the reduced normal matrix is singular): '
                              'e.g. collinear stations looking along their line, or too little relief')
-        s_inv = np.linalg.inv(conditioned) / np.outer(scale, scale)
-        coupled = np.matmul(np.matmul(wv.transpose(0, 2, 1), s_inv), wv)
-        return sigma**2 * (v_inv + coupled), sigma**2 * s_inv
+        return v_inv, wv, np.linalg.inv(conditioned) / np.outer(scale, scale)
 
 
 def _stacked(blocks: NDArray[np.float64]) -> NDArray[np.float64]:

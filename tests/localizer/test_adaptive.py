@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from ici_geometry import rotation_angle_deg
-from ici_geometry.errors import InvalidInput
+from ici_geometry.errors import InvalidInput, NoSolution
 from ici_geometry.scene import zoom_sequence
 from ici_localizer.adaptive import (
     MAP_STEP_TOLERANCE,
@@ -273,3 +273,6 @@ def test_the_map_fit_iterates_to_the_map_optimum() -> None:
     assert float(move @ np.linalg.solve(own, move)) < MAP_STEP_TOLERANCE**2
     _, k_once, _ = frame.step(prior)
     assert np.abs(k_once - k).max() > np.abs(k_next - k).max()  # one step was not there yet
+    far = (truth * np.array([1.1, 1.1, 1.0, 1.0]), prior[1])  # 10 % of the focal length away: not bridged
+    with pytest.raises(NoSolution, match='too far'):
+        map_fit(frame, points, pixels, SETTINGS, far)
