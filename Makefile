@@ -13,7 +13,7 @@ PACKAGES := ici_geometry ici_msgs_shim ici_localizer ici_selfcalib ici_bringup
 SHARED_DATA ?= ../shared/data
 INTERFACES := $(wildcard ros2_ws/interfaces/tf2_msgs/*.* ros2_ws/interfaces/tf2_msgs/*/*)
 
-.PHONY: setup interfaces demo test report bags bench bench-selfcalib bench-structure bench-learning bench-distortion bench-selfcalib-lens bench-adaptive bench-memory bench-load fuzz colcon clean
+.PHONY: setup interfaces demo test report bags bench bench-selfcalib bench-structure bench-learning bench-distortion bench-selfcalib-lens bench-selfcalib-images bench-adaptive bench-memory bench-load fuzz colcon clean
 
 setup: $(STAMP)
 
@@ -72,6 +72,11 @@ bench-adaptive: $(STAMP)
 # Self-calibration through real lenses (the Sec. 7.1 scene, k1 -0.3..+0.1); tables in bench/selfcalib_lens.md.
 bench-selfcalib-lens: $(STAMP)
 	$(BIN)/python bench/selfcalib_lens.py
+
+# Self-calibration from the Strecha images, ici beside pycolmap (PINHOLE, SIMPLE_RADIAL); bench/selfcalib_images.md.
+bench-selfcalib-images: $(STAMP)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements/bench.txt
+	$(BIN)/python bench/selfcalib_images.py
 
 bench-memory: $(STAMP)
 	$(BIN)/python bench/memory.py
