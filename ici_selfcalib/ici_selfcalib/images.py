@@ -49,15 +49,15 @@ def match(descriptors_1, descriptors_2, features: str = 'sift', ratio: float = 0
     if descriptors_1 is None or descriptors_2 is None or len(descriptors_1) < 2 or len(descriptors_2) < 2:
         return []
     matcher = cv2.BFMatcher(cv2.NORM_L2 if features == 'sift' else cv2.NORM_HAMMING)
-    forward = matcher.knnMatch(descriptors_1, descriptors_2, k=2)
-    backward = {m.queryIdx: m.trainIdx for m in matcher.match(descriptors_2, descriptors_1)}
-    pairs = []
-    for candidates in forward:
-        if len(candidates) == 2 and candidates[0].distance < ratio * candidates[1].distance:
-            m = candidates[0]
-            if backward.get(m.trainIdx) == m.queryIdx:
-                pairs.append((m.queryIdx, m.trainIdx))
-    return pairs
+    forward = [candidates[0] for candidates in matcher.knnMatch(descriptors_1, descriptors_2, k=2)
+               if len(candidates) == 2 and candidates[0].distance < ratio * candidates[1].distance]
+    if not forward:
+        return []
+    # the mutual check needs the nearest neighbour back only for the features the ratio test kept: a tenth to
+    # a quarter of them, so the second brute-force pass shrinks as much (the same neighbours, exactly)
+    kept = np.unique([m.trainIdx for m in forward])
+    backward = {int(kept[m.queryIdx]): m.trainIdx for m in matcher.match(descriptors_2[kept], descriptors_1)}
+    return [(m.queryIdx, m.trainIdx) for m in forward if backward.get(m.trainIdx) == m.queryIdx]
 
 
 def build_tracks(points: list[NDArray[np.float64]], matches: dict[tuple[int, int], list[tuple[int, int]]]):
