@@ -435,32 +435,34 @@ class FrameLinearization:
     estimate: object = None  # the PoseEstimate it was linearized at (its inliers, lens and noise)
     jacobian: NDArray[np.float64] | None = None  # J (u rows, then v rows)
 
-    def landmark_spread(self, points: NDArray[np.float64], covariances: NDArray[np.float64],
+    def landmark_spread(self, covariances: NDArray[np.float64],
                         prior: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None) -> NDArray[np.float64]:
-        """The covariance the landmarks' own errors (``covariances``, 3 x 3 each, independent) give the frame's
-        maximum-likelihood parameters, or its MAP ones under ``prior`` (as :meth:`step` takes it):
-        H^-1 (sum_o J_o^T S_o J_o) H^-1, S_o = A_o Sigma_o A_o^T the pixel covariance landmark o's error
-        makes (A_o = d pixel / d X, the pinhole's; a lens bends it by little), H = J^T J (+ the prior's
-        information)."""
-        R, t = self.estimate.R, self.estimate.t
-        camera = points @ R.T + t
-        z = camera[:, 2]
-        a, b = camera[:, 0] / z, camera[:, 1] / z
-        du = (self.k[0] / z)[:, None] * (np.column_stack([np.ones_like(a), np.zeros_like(a), -a]) @ R)
-        dv = (self.k[1] / z)[:, None] * (np.column_stack([np.zeros_like(b), np.ones_like(b), -b]) @ R)
+        """The covariance the inlier landmarks' own errors (``covariances``, 3 x 3 each, independent, in the
+        inliers' order) give the frame's maximum-likelihood parameters, or its MAP ones under ``prior`` (as
+        :meth:`step` takes it): H^-1 (sum_o J_o^T S_o J_o) H^-1, S_o = A_o Sigma_o A_o^T the pixel covariance
+        landmark o's error makes, H = J^T J (+ the prior's information). A_o = d pixel / d X is minus the
+        Jacobian's camera-centre columns (general motion: the pixel depends on X - C), the lens included."""
+        n = len(covariances)
+        du, dv = -self.jacobian[:n, :3], -self.jacobian[n:, :3]
         suu = np.einsum('oi,oij,oj->o', du, covariances, du)
         svv = np.einsum('oi,oij,oj->o', dv, covariances, dv)
         suv = np.einsum('oi,oij,oj->o', du, covariances, dv)
-        n = len(points)
         ju, jv = self.jacobian[:n], self.jacobian[n:]
         cross = ju.T @ (suv[:, None] * jv)
         spread = ju.T @ (suu[:, None] * ju) + jv.T @ (svv[:, None] * jv) + cross + cross.T
-        information = self.information.copy()
+        inverse = np.linalg.inv(self._normal_equations(prior)[0])
+        return inverse @ spread @ inverse
+
+    def _normal_equations(self, prior: tuple[NDArray[np.float64], NDArray[np.float64]] | None):
+        """(H, g): J^T J and J^T r, with the prior's rows sigma W (k - mean) added to the intrinsics' block."""
+        H, g = self.information.copy(), self.gradient.copy()
         if prior is not None:
             p = self.model.dof
-            information[p:p + 4, p:p + 4] += self.sigma**2 * np.linalg.inv(prior[1])
-        inverse = np.linalg.inv(information)
-        return inverse @ spread @ inverse
+            mean, covariance = prior
+            information = self.sigma**2 * np.linalg.inv(covariance)
+            H[p:p + 4, p:p + 4] += information
+            g[p:p + 4] += information @ (self.k - mean)
+        return H, g
 
     def map_cost(self, prior: tuple[NDArray[np.float64], NDArray[np.float64]]) -> float:
         """r^T r + sigma^2 (k - mean)^T covariance^-1 (k - mean): the MAP fit's cost here."""
@@ -476,12 +478,7 @@ class FrameLinearization:
         step from there is the MAP fit to second order, at the cost of a 10 x 10 solve instead of a second
         Levenberg-Marquardt run. Returns (pose state, k, covariance of all parameters)."""
         p = self.model.dof
-        H, g = self.information.copy(), self.gradient.copy()
-        if prior is not None:
-            mean, covariance = prior
-            information = self.sigma**2 * np.linalg.inv(covariance)
-            H[p:p + 4, p:p + 4] += information
-            g[p:p + 4] += information @ (self.k - mean)
+        H, g = self._normal_equations(prior)
         delta = -np.linalg.solve(H, g)
         covariance = self.sigma**2 * np.linalg.inv(H)
         return self.model.retract(self.camera, delta[:p]), self.k + delta[p:p + 4], 0.5 * (covariance + covariance.T)
@@ -529,10 +526,12 @@ def map_fit(frame: FrameLinearization, points, pixels, settings: LocalizerSettin
     if _relative_step(prior[0] - frame.k, frame.k) > MAP_MAX_DISTANCE:
         raise NoSolution(f'the frame\'s own intrinsics are more than {100 * MAP_MAX_DISTANCE:g} % of the focal length '
                          'from the running estimate: too far for Gauss-Newton from them to be trusted')
-    pose, k, covariance = frame.step(prior)
-    for _ in range(MAP_ITERATIONS - 1):
+    for iteration in range(MAP_ITERATIONS):
+        pose, k, covariance = frame.step(prior)
         if _relative_step(k - frame.k, frame.k) < MAP_STEP_TOLERANCE:
             return frame, pose, k, covariance
+        if iteration == MAP_ITERATIONS - 1:
+            break
         at = replace(frame.estimate, R=pose.R, t=pose.t, fx=float(k[0]), fy=float(k[1]), u0=float(k[2]), v0=float(k[3]))
         try:
             moved = linearize_frame(points, pixels, at, settings)
@@ -541,10 +540,6 @@ def map_fit(frame: FrameLinearization, points, pixels, settings: LocalizerSettin
         if not moved.map_cost(prior) < frame.map_cost(prior):
             break
         frame = moved
-        pose, k, covariance = frame.step(prior)
-    else:
-        if _relative_step(k - frame.k, frame.k) < MAP_STEP_TOLERANCE:
-            return frame, pose, k, covariance
     # Gauss-Newton did not reach the optimum: its state has the optimum's small covariance without being
     # there (measured: a 10-landmark frame whose own focal length was 17 % off the prior's ended 2 m off at
     # d^2 83). The caller publishes the frame's own solution instead.
@@ -564,15 +559,16 @@ def localize_adaptive(ids, pixels, landmark_map, settings: LocalizerSettings, tr
     image = pixels[finite][known]
     covariances = landmark_map.lookup_covariances(ids[finite]) if hasattr(landmark_map, 'lookup_covariances') else None
     learned = covariances is not None and bool(np.any(covariances[estimate.inliers]))
-    if tracker.options.mode == 'per_frame':
-        return _with_landmark_spread(outcome, points, image, covariances, settings) if learned else outcome
     if learned:
         # learned landmarks: their errors are shared by every frame that sees them, so the frames' intrinsics
         # are not independent measurements and fusing them would be overconfident (measured on bags/walk: a
         # learned-landmark pose at d^2 36 against the family-wise limit of 28). Not fused; fitted under the
         # still lens's prior, which the survey's frames made and which these landmarks did not touch.
-        tracker.unfused += 1
-        return _under_held_prior(outcome, points, image, covariances, settings, tracker, stamp_ns)
+        if tracker.options.mode != 'per_frame':
+            tracker.unfused += 1
+        return _on_learned_landmarks(outcome, points, image, covariances[estimate.inliers], settings, tracker, stamp_ns)
+    if tracker.options.mode == 'per_frame':
+        return outcome
     try:
         frame = linearize_frame(points, image, estimate, settings)
         p = frame.model.dof
@@ -616,26 +612,22 @@ def _adapted(outcome: FrameOutcome, frame: FrameLinearization, pose, k_map, map_
     return replace(outcome, estimate=adapted)
 
 
-def _with_landmark_spread(outcome: FrameOutcome, points, image, covariances, settings: LocalizerSettings) -> FrameOutcome:
-    """The per-frame outcome with what its learned landmarks' own errors do to its pose added to its covariance
-    (:meth:`FrameLinearization.landmark_spread`). Free intrinsics pass a landmark error into the pose through
-    the focal length: a 1.5 % focal error is 0.12 m along the optical axis at 8 m, which the pixels' covariance
-    alone does not hold (measured: d^2 up to 47 at the map's edge, bench/learning.py, still lens, seed 1)."""
-    try:
-        frame = linearize_frame(points, image, outcome.estimate, settings)
-        inliers = outcome.estimate.inliers
-        spread = frame.landmark_spread(points[inliers], covariances[inliers])
-    except (IciError, np.linalg.LinAlgError):  # not linearizable here: the outcome as the frame's fit gives it
-        return outcome
+def _with_landmark_spread(outcome: FrameOutcome, frame: FrameLinearization, spread: NDArray[np.float64]) -> FrameOutcome:
+    """The per-frame outcome with ``spread`` (what its learned landmarks' own errors do to the frame's own fit,
+    :meth:`FrameLinearization.landmark_spread`) added to its pose covariance. Free intrinsics pass a landmark
+    error into the pose through the focal length: a 1.5 % focal error is 0.12 m along the optical axis at 8 m,
+    which the pixels' covariance alone does not hold (measured: d^2 up to 47 at the map's edge,
+    bench/learning.py, still lens, seed 1)."""
     p = frame.model.dof
     G = frame.model.world_pose_jacobian(frame.camera)
     covariance = outcome.estimate.covariance + G @ spread[:p, :p] @ G.T
     return replace(outcome, estimate=replace(outcome.estimate, covariance=0.5 * (covariance + covariance.T)))
 
 
-def _under_held_prior(outcome: FrameOutcome, points, image, covariances, settings: LocalizerSettings,
-                      tracker: IntrinsicsTracker, stamp_ns: int | None) -> FrameOutcome:
-    """A frame on learned landmarks: the MAP fit under the still lens's prediction, which it does not update.
+def _on_learned_landmarks(outcome: FrameOutcome, points, image, covariances, settings: LocalizerSettings,
+                          tracker: IntrinsicsTracker, stamp_ns: int | None) -> FrameOutcome:
+    """A frame on learned landmarks (``covariances``: its inliers'): the MAP fit under the still lens's
+    prediction, which it does not update; per frame otherwise, with the landmarks' spread in its covariance.
 
     The prediction is tested first, as a fused frame's is (chi-square(4) at ``change_significance``), with
     what the landmarks' own errors do to the frame's intrinsics added to its covariance
@@ -643,17 +635,19 @@ def _under_held_prior(outcome: FrameOutcome, points, image, covariances, setting
     map, bench/learning.py): a frame it does not predict is a change (a zoom past the map) and is published
     per frame, and the estimate restarts from it but gives learned frames no prior until a surveyed frame
     confirms it (:attr:`IntrinsicsTracker.from_learned`); a change past the map takes LEARNED_CHANGE_RUN such
-    frames in a row, a single one is published per frame. With no still lens to lean on (it moves, or no
-    estimate yet) the frame is published per frame."""
-    prior = tracker.held_prior()
-    if prior is None:
-        return _with_landmark_spread(outcome, points, image, covariances, settings)
+    frames in a row, a single one is published per frame. With no still lens to lean on (it moves, no
+    estimate yet, or ``per_frame``) the frame is published per frame."""
     try:
         frame = linearize_frame(points, image, outcome.estimate, settings)
+        spread = frame.landmark_spread(covariances)
+    except (IciError, np.linalg.LinAlgError):  # not linearizable here: the outcome as the frame's fit gives it
+        return outcome
+    prior = tracker.held_prior()
+    if prior is None:
+        return _with_landmark_spread(outcome, frame, spread)
+    try:
         p = frame.model.dof
         _, k_ml, ml_covariance = frame.step()
-        inliers = outcome.estimate.inliers
-        spread = frame.landmark_spread(points[inliers], covariances[inliers])
         C_ml = ml_covariance[p:p + 4, p:p + 4] + spread[p:p + 4, p:p + 4]
         mean, covariance = prior
         innovation = k_ml - mean
@@ -663,14 +657,14 @@ def _under_held_prior(outcome: FrameOutcome, points, image, covariances, setting
             if tracker.learned_refutations >= LEARNED_CHANGE_RUN:
                 tracker.restart(k_ml, C_ml, stamp_ns, changed=True)
                 tracker.from_learned = True
-            return _with_landmark_spread(outcome, points, image, covariances, settings)
+            return _with_landmark_spread(outcome, frame, spread)
         tracker.learned_refutations = 0
-        frame, pose, k_map, map_covariance = map_fit(frame, points, image, settings, prior)
+        fitted, pose, k_map, map_covariance = map_fit(frame, points, image, settings, prior)
         # the landmarks' errors through the MAP fit (the prior takes part of them from the focal length)
-        map_covariance = map_covariance + frame.landmark_spread(points[inliers], covariances[inliers], prior)
+        map_covariance = map_covariance + fitted.landmark_spread(covariances, prior)
     except (IciError, np.linalg.LinAlgError):
-        return _with_landmark_spread(outcome, points, image, covariances, settings)
-    return _adapted(outcome, frame, pose, k_map, map_covariance)
+        return _with_landmark_spread(outcome, frame, spread)
+    return _adapted(outcome, fitted, pose, k_map, map_covariance)
 
 
 __all__ = ['MODES', 'AdaptiveOptions', 'IntrinsicsTracker', 'localize_adaptive']

@@ -259,11 +259,11 @@ class LandmarkLearner:
         intrinsics are fitted too, and the shared set is refuted when it costs more than chance allows:
         the likelihood ratio (cost difference over the own fit's noise) beyond its chi-square(4 (N - S))
         quantile at SHARING_FALSE_ALARM (a zoom or focus change inside the segment the running estimate
-        missed, e.g. past the map where the frames are not fused). Returns (problem, fit, state)."""
+        missed, e.g. past the map where the frames are not fused). Returns (problem, fit)."""
         sets = self._intrinsics_sets()
         own = StructureProblem(Rs, ts, obs, estimate_k=True, station_views=stations, held_points=held)
         if sets is None:
-            return own, fit_structure(own, state), state
+            return own, fit_structure(own, state)
         shared = replace(own, intrinsics_of_view=sets)
         shared_state = replace(state, k=shared.shared(state.k))
         try:
@@ -274,16 +274,16 @@ class LandmarkLearner:
             _, dof = fit_noise(fit, shared, self.options.pixel_noise_px)
             if explained_by_noise(fit.cost, dof, self.options.pixel_noise_px):
                 self.counts['windows_shared'] += 1
-                return shared, fit, shared_state
+                return shared, fit
         own_fit = fit_structure(own, state)
         sigma, _ = fit_noise(own_fit, own, self.options.pixel_noise_px)
         extra = 4 * (shared.obs.n_views - shared.intrinsics_sets)
         if fit is not None and fit.converged \
                 and (fit.cost - own_fit.cost) / sigma**2 <= chi_square_quantile(1.0 - SHARING_FALSE_ALARM, extra):
             self.counts['windows_shared'] += 1
-            return shared, fit, shared_state
+            return shared, fit
         self.counts['windows_split'] += 1
-        return own, own_fit, state
+        return own, own_fit
 
     def _adjust(self) -> list[int]:
         """Bundle-adjust the window; learn the candidates it determines well enough."""
@@ -291,7 +291,7 @@ class LandmarkLearner:
         n_held = self.options.held_keyframes
         stations = tuple(range(n_held, len(Rs)))
         state = StructureState(points, k, tuple(GeneralMotion().state_from_pose(Rs[v], ts[v]) for v in stations))
-        problem, fit, _ = self._shared_or_own(Rs, ts, obs, state, stations, held)
+        problem, fit = self._shared_or_own(Rs, ts, obs, state, stations, held)
         for round_ in range(MAX_REMOVAL_ROUNDS + 2):
             if round_:
                 problem = replace(problem, obs=obs, held_points=held)
@@ -369,7 +369,7 @@ class LandmarkLearner:
         _, _, j_c_held, j_x_all = of_held.jacobians(at)
         first = 4 * of_held.intrinsics_sets
         anchored = [i for i in np.flatnonzero(held) if ids[i] in self.learned]  # surveyed landmarks are exact
-        j_held = np.zeros((len(obs_view := problem.obs.view), 2, 6 * n_held + 3 * len(anchored)))
+        j_held = np.zeros((len(problem.obs.view), 2, 6 * n_held + 3 * len(anchored)))
         j_held[:, :, :6 * n_held] = j_c_held[:, :, first:first + 6 * n_held]
         for column, i in enumerate(anchored):
             mine = problem.obs.point == i
@@ -384,7 +384,6 @@ class LandmarkLearner:
             totals = np.array([self.learned[ids[i]].covariance + self._shared[ids[i]] for i in anchored])
             spread += np.einsum('napc,pcd,nbpd->nab', points, totals, points)
             spread += np.mean([self._shared[ids[i]] for i in anchored], axis=0)
-        del obs_view
         return spread
 
     def positions(self) -> tuple[NDArray[np.uint32], NDArray[np.float64], NDArray[np.float64]]:

@@ -230,8 +230,9 @@ def _frame_linearization(seq, index: int = 10):
 
 def test_the_landmarks_spread_propagates_their_covariance_through_the_frames_fit() -> None:
     """FrameLinearization.landmark_spread is the Gauss-Newton propagation H^-1 J^T A Sigma A^T J H^-1: its
-    analytic d pixel / d X (A) against central differences of the frame's residuals (1e-6 m), assembled the
-    same way, to 1e-6 of the largest entry (the differences' rounding and second order)."""
+    d pixel / d X (A, minus the Jacobian's camera-centre columns) against central differences of the frame's
+    residuals (1e-6 m), assembled the same way, to 1e-6 of the largest entry (the differences' rounding and
+    second order)."""
     frame, points, pixels, estimate = _frame_linearization(sequence(still, n_landmarks=60))
     inliers = np.flatnonzero(estimate.inliers)
     world, image = points[inliers], pixels[inliers]
@@ -252,7 +253,7 @@ def test_the_landmarks_spread_propagates_their_covariance_through_the_frames_fit
             d_pixels = (residuals(plus) - residuals(minus)) / 2e-6  # (2n,): d r / d X_axis
             response = np.linalg.solve(frame.information, frame.jacobian.T @ d_pixels)
             spread_numeric += stds[row, axis] ** 2 * np.outer(response, response)
-    spread = frame.landmark_spread(world, covariances)
+    spread = frame.landmark_spread(covariances)
     assert np.abs(spread - spread_numeric).max() <= 1e-6 * np.abs(spread_numeric).max()
 
 
