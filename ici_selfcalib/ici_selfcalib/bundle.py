@@ -27,7 +27,15 @@ from numpy.typing import ArrayLike, NDArray
 from ici_geometry import Camera, Intrinsics, rotation_from_rotvec
 from ici_geometry.distortion import Distortion
 from ici_geometry.errors import Degenerate, InvalidInput, NoSolution, Refuted
-from ici_geometry.least_squares import CAUCHY_SCALE, LMOptions, Nielsen, chi_square_quantile, levenberg_marquardt, robust_sigma
+from ici_geometry.least_squares import (
+    CAUCHY_SCALE,
+    MAX_ITERATIONS,
+    LMOptions,
+    Nielsen,
+    chi_square_quantile,
+    levenberg_marquardt,
+    robust_sigma,
+)
 from ici_selfcalib.calibration import Calibration
 from ici_selfcalib.essential import motion_from_fundamental, triangulate_views
 from ici_selfcalib.kruppa import ImageFrame
@@ -141,25 +149,35 @@ def initial_reconstruction(pairs, tracks, K: NDArray[np.float64], skew: bool = F
         reconstruction.triangulate_tracks(tracks)
         if len(reconstruction.points) >= MIN_POINTS:
             break
-    remaining = [f for f in range(len(tracks)) if f not in reconstruction.cameras]
+    register_views(reconstruction, tracks, [f for f in range(len(tracks)) if f not in reconstruction.cameras])
+    return reconstruction
+
+
+def register_views(reconstruction: Reconstruction, tracks, frames: Sequence[int], min_points: int = 6) -> list[int]:
+    """Add ``frames`` to ``reconstruction`` one at a time, the one seeing most of its points first: its pose by
+    PnP inside RANSAC with the reconstruction's K and lens (OpenCV), then every track it completes triangulated.
+    Returns the frames that could not be registered (fewer than ``min_points`` points seen, or no PnP)."""
+    remaining, failed = list(frames), []
     while remaining:
         def seen(f):
             return [k for k in tracks[f] if k in reconstruction.points]
         frame = max(remaining, key=lambda f: len(seen(f)))
         ids = seen(frame)
         remaining.remove(frame)
-        if len(ids) < 6:
+        if len(ids) < min_points:
+            failed.append(frame)
             continue
         object_points = np.array([reconstruction.points[k] for k in ids])
         image_points = np.array([tracks[frame][k] for k in ids], float)
         lens = np.array([*reconstruction.radial, 0.0, 0.0, 0.0][:4]) if len(reconstruction.radial) else None
-        ok, rvec, tvec, _ = cv2.solvePnPRansac(object_points, image_points, K, lens, reprojectionError=4.0,
+        ok, rvec, tvec, _ = cv2.solvePnPRansac(object_points, image_points, reconstruction.K, lens, reprojectionError=4.0,
                                                iterationsCount=500, flags=cv2.SOLVEPNP_ITERATIVE)
         if not ok:
+            failed.append(frame)
             continue
         reconstruction.cameras[frame] = (cv2.Rodrigues(rvec)[0], tvec.ravel())
         reconstruction.triangulate_tracks(tracks)
-    return reconstruction
+    return failed
 
 
 def _observations(reconstruction: Reconstruction, tracks):
@@ -235,6 +253,7 @@ class BundleFit:
     inlier_cost: float = float('nan')  # sum of the inliers' squared residuals (px^2)
     inliers: NDArray[np.bool_] | None = None  # per observation
     residuals: NDArray[np.float64] | None = None  # (m, 2) per observation, px
+    converged: bool = True  # False: stopped by the iteration cap while still descending (not a minimum yet)
 
 
 def _observation_intrinsics(intr, cam, scales, layout: Layout | None = None):
@@ -496,7 +515,7 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     reconstruction.radial = layout.radial_of(intr).copy()
     median_px = float(np.median(np.linalg.norm(r, axis=1)))
     return BundleFit(intr, covariance, sigma_px, float(inliers.mean()), median_px, iteration, scales, scale_std,
-                     float(np.sum(r[inliers] ** 2)), inliers, r)
+                     float(np.sum(r[inliers] ** 2)), inliers, r, fit.status != MAX_ITERATIONS)
 
 
 def intrinsics_covariance(reconstruction: Reconstruction, tracks, sigma_px: float) -> NDArray[np.float64]:
@@ -664,20 +683,28 @@ def refine_calibration(
         lens = lens_evidence(result, reconstruction, tracks, radial, image_size)
         if lens.significant:
             reconstruction, fit = lens.reconstruction, lens.fit
-    if max_focal_variation is not None and len(reconstruction.cameras) >= 3:
-        variation = focal_variation(reconstruction, tracks)
-        if variation.chi_square > variation.limit and variation.spread > max_focal_variation:
-            low, high = variation.focal_lengths.min(), variation.focal_lengths.max()
-            raise Refuted(
-                f'intrinsics not constant: with a focal length of its own per keyframe the bundle adjustment finds '
-                f'{low:.0f}-{high:.0f} px ({100 * variation.spread:.0f}% apart; chi-square {variation.chi_square:.0f} > '
-                f'{variation.limit:.0f}) and {variation.sigma_px:.2f} px RMS instead of {fit.sigma_px:.2f}, '
-                f'{lens.describe() if lens is not None else "with no lens modelled"}: a zoom or a focus change, not '
-                "the lens; for a zooming camera use ici_localizer's per-frame intrinsics",
-            )
+    check_constancy(reconstruction, tracks, fit, max_focal_variation,
+                    lens.describe() if lens is not None else 'with no lens modelled')
     kruppa = result.calibration
     return calibration_from_fit(reconstruction, fit, kruppa.method + '+bundle adjustment', initial=kruppa,
                                 lens_statistic=lens.statistic if lens is not None else float('nan'))
+
+
+def check_constancy(reconstruction: Reconstruction, tracks, fit: BundleFit, max_focal_variation: float | None,
+                    lens: str) -> None:
+    """Raise :class:`Refuted` if a focal length per keyframe (:func:`focal_variation`) moves them further apart
+    than ``max_focal_variation`` and beyond their noise (None: no test; ``lens``: how the lens was modelled)."""
+    if max_focal_variation is None or len(reconstruction.cameras) < 3:
+        return
+    variation = focal_variation(reconstruction, tracks)
+    if variation.chi_square > variation.limit and variation.spread > max_focal_variation:
+        low, high = variation.focal_lengths.min(), variation.focal_lengths.max()
+        raise Refuted(
+            f'intrinsics not constant: with a focal length of its own per keyframe the bundle adjustment finds '
+            f'{low:.0f}-{high:.0f} px ({100 * variation.spread:.0f}% apart; chi-square {variation.chi_square:.0f} > '
+            f'{variation.limit:.0f}) and {variation.sigma_px:.2f} px RMS instead of {fit.sigma_px:.2f}, {lens}: a zoom '
+            "or a focus change, not the lens; for a zooming camera use ici_localizer's per-frame intrinsics",
+        )
 
 
 def calibration_from_fit(reconstruction: Reconstruction, fit: BundleFit, method: str, *, initial: Calibration | None = None,
@@ -702,6 +729,7 @@ def calibration_from_fit(reconstruction: Reconstruction, fit: BundleFit, method:
         residual=fit.sigma_px, pair_weights=np.ones(0), method=method, iterations=fit.iterations, initial=initial,
         distortion=reconstruction.distortion if layout.radial else None, lens_statistic=lens_statistic,
         covariance=fit.covariance[:len(names), :len(names)].copy(), covariance_names=names,
+        reconstruction=reconstruction,
     )
 
 

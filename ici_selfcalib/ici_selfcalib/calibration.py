@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -58,6 +59,9 @@ class Calibration:
     lens_statistic: float = float('nan')  # the likelihood ratio that decided it (bundle.lens_evidence), if tested
     covariance: NDArray[np.float64] | None = None  # joint covariance of ``covariance_names`` (a bundle adjustment's)
     covariance_names: tuple[str, ...] = ()  # e.g. ('fx', 'fy', 'u0', 'v0', 'k1', 'k2'); 'skew' is K[0, 1]
+    # a bundle adjustment's: the bundle.Reconstruction it ended at (cameras by frame index, points by track id),
+    # from which the next, larger window can start (ici_selfcalib.incremental)
+    reconstruction: Any = field(default=None, repr=False, compare=False)
 
     @property
     def dropped_pairs(self) -> list[int]:

@@ -60,8 +60,17 @@ def match(descriptors_1, descriptors_2, features: str = 'sift', ratio: float = 0
     return [(m.queryIdx, m.trainIdx) for m in forward if backward.get(m.trainIdx) == m.queryIdx]
 
 
-def build_tracks(points: list[NDArray[np.float64]], matches: dict[tuple[int, int], list[tuple[int, int]]]):
-    """Union-find over (image, feature); returns one dict track id -> (u, v) per image."""
+FEATURE_ID_SPAN = 1 << 24  # track id = image id * this + feature index (the track's first feature)
+
+
+def build_tracks(points: list[NDArray[np.float64]], matches: dict[tuple[int, int], list[tuple[int, int]]],
+                 image_ids: Sequence[int] | None = None):
+    """Union-find over (image, feature); returns one dict track id -> (u, v) per image.
+
+    Tracks are numbered 0, 1, ... unless ``image_ids`` (one non-negative integer per image, increasing) is
+    given: then a track's id is that of its first feature, ``image_id * FEATURE_ID_SPAN + feature``, the
+    same whatever other images are in the set as long as that feature's image is.
+    """
     parent: dict[tuple[int, int], tuple[int, int]] = {}
 
     def find(node):
@@ -84,6 +93,9 @@ def build_tracks(points: list[NDArray[np.float64]], matches: dict[tuple[int, int
         images = [image for image, _ in nodes]
         if len(nodes) < 2 or len(set(images)) != len(images):
             continue  # a singleton, or two features of one image in one track
+        if image_ids is not None:
+            image, feature = min(nodes)
+            track_id = int(image_ids[image]) * FEATURE_ID_SPAN + int(feature)
         for image, feature in nodes:
             tracks[image][track_id] = tuple(points[image][feature])
         track_id += 1

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -128,6 +129,8 @@ class SelfCalibrationNode(ConfiguredNode):
             self.session = self._new_session(self.image_size)
         self.rejected_messages = 0
         self.frame_id = ''
+        self.first_input_s: float | None = None  # monotonic time of the session's first frame
+        self.first_calibration_s: float | None = None  # from then to the first calibration served from the data
         self.output_error = ''  # why output_yaml could not be written, until it can
         self.served: tuple[str, Camera] | None = None  # (where from, camera) of the latched camera_info
         self.lock = threading.Lock()  # the session is shared with the workers
@@ -170,6 +173,7 @@ class SelfCalibrationNode(ConfiguredNode):
         """The session, its keyframes and the calibration served (the next configure starts afresh)."""
         with self.lock:
             self.session, self.image_size, self.served, self._latest_camera_info = None, None, None, None
+            self.first_input_s = self.first_calibration_s = None
         self._commit_clients = {}
 
     def _activated(self) -> None:
@@ -254,6 +258,7 @@ class SelfCalibrationNode(ConfiguredNode):
         self.diagnostics.saw_input()
         if not self.activity.admit():  # a managed node while inactive: counted, not processed
             return
+        self._started()
         try:
             observations = observations_from_cloud(deserialize_message(data, PointCloud2))
         except Exception as exc:  # noqa: BLE001 - bad layouts (LayoutError) and undecodable bytes alike are counted
@@ -271,6 +276,7 @@ class SelfCalibrationNode(ConfiguredNode):
         self.diagnostics.saw_input()
         if not self.activity.admit():
             return
+        self._started()
         try:
             image = image_from_msg(deserialize_message(data, Image))
         except Exception as exc:  # noqa: BLE001 - bad layouts (ImageLayoutError) and undecodable bytes alike
@@ -295,6 +301,11 @@ class SelfCalibrationNode(ConfiguredNode):
         else:
             self.tracker.submit((image, session, session.generation))
 
+    def _started(self) -> None:
+        """The clock of time-to-first-calibration starts at the session's first frame."""
+        if self.first_input_s is None:
+            self.first_input_s = time.monotonic()
+
     def _track_image(self, payload) -> None:
         image, session, generation = payload
         try:
@@ -316,19 +327,24 @@ class SelfCalibrationNode(ConfiguredNode):
             if session is None or not session.stamps:
                 return  # reset before the worker got here
             frames, stamps, generation = list(session.keyframes), list(session.stamps), session.generation
-            stamp_ns, frame_id, served = stamps[-1], self.frame_id, session.last
-        assessment = session.assess(frames, served)
+            stamp_ns, frame_id, served, warm = stamps[-1], self.frame_id, session.last, session.warm
+        assessment = session.assess(frames, served, warm=warm, stamps=stamps)
         with self.lock:
             if session is not self.session or generation != session.generation or self.closing:
                 return  # reset meanwhile: this calibration belongs to the old lens (or the node is going)
             accepted = session.record(frames, assessment, stamps=stamps)
             withdraw = session.last is None and self.served is not None and self.served[0].startswith(SESSION_SOURCE)
+        solved = f'{assessment.solve} solve of {len(frames)} keyframes in {assessment.seconds:.2f} s'
         if accepted is None:
-            self.get_logger().info(f'calibration withheld: {session.last_reason}')
+            self.get_logger().info(f'calibration withheld ({solved}): {session.last_reason}')
             if withdraw:  # the session refuted the constancy of what it served: nothing stands now
                 self.get_logger().warning(f'calibration withdrawn: {session.last_reason}')
                 self._serve_uncalibrated(stamp_ns)
             return
+        if self.first_calibration_s is None:
+            self.first_calibration_s = time.monotonic() - self.first_input_s
+        self.get_logger().info(f'calibrated ({solved}; {time.monotonic() - self.first_input_s:.1f} s after the first '
+                               f'frame): fx {accepted.fx:.1f} fy {accepted.fy:.1f} u0 {accepted.u0:.1f} v0 {accepted.v0:.1f}')
         camera = Camera(Intrinsics(accepted.fx, accepted.fy, accepted.u0, accepted.v0),
                         accepted.distortion or Distortion.none(), session.settings.image_size)
         self._serve(camera, stamp_ns, frame_id, f'{SESSION_SOURCE} {len(frames)} keyframes')
@@ -410,6 +426,7 @@ class SelfCalibrationNode(ConfiguredNode):
                 self.session.reset()
                 if self.source == 'image':  # the next image sets the size: a new lens may come with a new one
                     self.session, self.image_size = None, None
+            self.first_input_s = self.first_calibration_s = None  # the new lens's clock starts at its first frame
         self._serve_uncalibrated(self.get_clock().now().nanoseconds)
         response.success, response.message = True, 'self-calibration restarted; camera_info is uncalibrated until a new one'
         return response
@@ -456,6 +473,9 @@ class SelfCalibrationNode(ConfiguredNode):
         values.update({
             'frames': session.frames_seen, 'keyframes': len(session.keyframes), 'calibrations': session.calibrations,
             'calibrated_keyframes': session.calibrated_keyframes, 'calibrating': self.worker.busy,
+            'full_solves': session.solves['full'], 'incremental_solves': session.solves['incremental'],
+            'last_solve': session.last_solve, 'last_solve_s': f'{session.last_solve_s:.3f}',
+            'first_calibration_s': '' if self.first_calibration_s is None else f'{self.first_calibration_s:.2f}',
         })
         if calibration is not None:
             values.update({'calibrated_until_ns': session.calibrated_until_ns,

@@ -33,6 +33,8 @@ camera it describes because later motions happen to be critical.
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -43,6 +45,7 @@ from ici_geometry.least_squares import chi_square_quantile
 from ici_selfcalib.bundle import CONSTANCY_SIGNIFICANCE
 from ici_selfcalib.calibration import Calibration
 from ici_selfcalib.images import build_tracks, detect, gray_image, match
+from ici_selfcalib.incremental import StartUnusable, WarmStart, extend_calibration
 from ici_selfcalib.tracks import SelfCalibrationOptions, calibrate_from_tracks
 from ici_selfcalib.verify import served_evidence
 
@@ -158,11 +161,17 @@ class SessionConstancy:
 
 @dataclass(frozen=True)
 class Assessment:
-    """A window's calibration if trustworthy, else why not (``refuted``: its data refute constant intrinsics)."""
+    """A window's calibration if trustworthy, else why not (``refuted``: its data refute constant intrinsics).
+
+    ``solve``: how it was computed ('incremental': from the last reconstruction; 'full', with why when an
+    incremental one was tried first); ``seconds``: how long it took.
+    """
 
     calibration: Calibration | None
     reason: str
     refuted: bool = False
+    solve: str = ''
+    seconds: float = 0.0
 
 
 @dataclass
@@ -181,12 +190,17 @@ class TrackSession:
     unconfirmed_windows: int = 0
     generation: int = 0
     constancy: SessionConstancy = field(default_factory=SessionConstancy)
+    warm: WarmStart | None = None  # the served calibration's reconstruction, for the next window to extend
+    solves: dict[str, int] = field(default_factory=lambda: {'full': 0, 'incremental': 0})
+    last_solve: str = ''  # how the latest window was solved, and why a full solve if one was needed
+    last_solve_s: float = 0.0
 
     def reset(self) -> None:
         self.keyframes.clear()
         self.stamps.clear()
         self.last, self.last_reason, self.calibrated_keyframes = None, 'reset: no keyframes yet', 0
         self.constancy = SessionConstancy()
+        self.warm = None
         self.generation += 1
 
     def update_settings(self, **changes: Any) -> None:
@@ -224,33 +238,48 @@ class TrackSession:
     def calibrate(self) -> Calibration | None:
         """Recalibrate from the keyframes; None (and ``last_reason``) if the result is not trustworthy."""
         frames, stamps = list(self.keyframes), list(self.stamps)
-        return self.record(frames, self.assess(frames, self.last), stamps=stamps)
+        return self.record(frames, self.assess(frames, self.last, warm=self.warm, stamps=stamps), stamps=stamps)
 
-    def assess(self, frames: list[dict[int, tuple[float, float]]], served: Calibration | None = None) -> Assessment:
+    def assess(self, frames: list[dict[int, tuple[float, float]]], served: Calibration | None = None, *,
+               warm: WarmStart | None = None, stamps: Sequence[int] | None = None) -> Assessment:
         """Calibrate from ``frames``: the calibration if trustworthy, else why not. No state changes.
 
         ``served``: the calibration being served (``last``, snapshotted with the frames). A window that
         cannot calibrate the camera itself is still tested against it (:mod:`ici_selfcalib.verify`):
-        data that refute it withdraw it, as a refuting window does.
+        data that refute it withdraw it, as a refuting window does. ``warm`` (``warm`` of the session)
+        and the frames' ``stamps``: the window is first solved by extending the served calibration's
+        reconstruction (:mod:`ici_selfcalib.incremental`), and fully only where that cannot be done.
         """
         if len(frames) < 3:
             return Assessment(None, f'{len(frames)} keyframes; self-calibration needs 3')
+        began = time.perf_counter()
         options = SelfCalibrationOptions(refine=self.settings.refine, skew=self.settings.skew,
                                          max_focal_variation=self.settings.max_focal_variation)
+        solve = 'full'
         try:
-            calibration = calibrate_from_tracks(frames, self.settings.image_size, options=options)
+            calibration = None
+            if warm is not None and stamps is not None and options.refine:
+                try:
+                    calibration = extend_calibration(warm, frames, stamps, max_focal_variation=options.max_focal_variation)
+                    solve = 'incremental'
+                except StartUnusable as exc:
+                    solve = f'full ({exc})'
+            if calibration is None:
+                calibration = calibrate_from_tracks(frames, self.settings.image_size, options=options)
         except Refuted as exc:
-            return Assessment(None, str(exc), refuted=True)
+            return Assessment(None, str(exc), refuted=True, solve=solve, seconds=time.perf_counter() - began)
         except IciError as exc:  # refused with a reason (degenerate, too little data, ...)
-            return self._against_served(Assessment(None, str(exc)), served, frames, options)
+            return replace(self._against_served(Assessment(None, str(exc)), served, frames, options),
+                           solve=solve, seconds=time.perf_counter() - began)
         relative = {k: calibration.std[k] / max(abs(getattr(calibration, k)), 1.0) for k in ('fx', 'fy')}
         relative.update({k: calibration.std[k] / max(self.settings.image_size) for k in ('u0', 'v0')})
         worst = max(relative, key=relative.get)
         if not relative[worst] <= self.settings.max_relative_std:
-            return self._against_served(Assessment(None, f'ill-conditioned: std of {worst} is {100 * relative[worst]:.1f}% '
-                                                         f'(limit {100 * self.settings.max_relative_std:.0f}%)'),
-                                        served, frames, options)
-        return Assessment(calibration, '')
+            refused = self._against_served(Assessment(None, f'ill-conditioned: std of {worst} is {100 * relative[worst]:.1f}% '
+                                                            f'(limit {100 * self.settings.max_relative_std:.0f}%)'),
+                                           served, frames, options)
+            return replace(refused, solve=solve, seconds=time.perf_counter() - began)
+        return Assessment(calibration, '', solve=solve, seconds=time.perf_counter() - began)
 
     def _against_served(self, assessment: Assessment, served: Calibration | None, frames, options) -> Assessment:
         """``assessment`` (a window with no calibration to serve), refuted if its data refute ``served``."""
@@ -268,7 +297,13 @@ class TrackSession:
         to serve, or None: ``last_reason`` says why, and ``last`` is None if the served one is withdrawn."""
         if len(frames) >= 3:
             self.calibrations += 1
+        if assessment.solve:
+            self.solves['incremental' if assessment.solve == 'incremental' else 'full'] += 1
+            self.last_solve, self.last_solve_s = assessment.solve, assessment.seconds
         calibration = assessment.calibration
+        # only a served calibration starts the next window: anything else is solved afresh
+        self.warm = None if calibration is None else WarmStart.after(
+            calibration, stamps, self.warm if assessment.solve == 'incremental' else None)
         if assessment.refuted:  # a window that is not one camera: the session is not either
             self.constancy.refuted()
             self.last, self.last_reason, self.calibrated_keyframes = None, assessment.reason, 0
@@ -280,7 +315,7 @@ class TrackSession:
             return None
         refusal = self.constancy.admit(WindowCalibration(calibration, stamps[0], stamps[-1]), self.settings.max_focal_variation)
         if refusal:
-            self.last, self.last_reason, self.calibrated_keyframes = None, refusal, 0
+            self.last, self.last_reason, self.calibrated_keyframes, self.warm = None, refusal, 0, None
             return None
         self.last, self.last_reason, self.calibrated_keyframes = calibration, '', len(frames)
         self.calibrated_until_ns, self.unconfirmed_windows = int(stamps[-1]), 0
@@ -342,8 +377,11 @@ class ImageSession(TrackSession):
         del self._features[: -self.settings.window]
         kept = {f[2]: position for position, f in enumerate(self._features)}
         self._matches = {pair: m for pair, m in self._matches.items() if pair[0] in kept and pair[1] in kept}
+        # tracks named by their first feature, so that a point keeps its id as keyframes come and go (the
+        # incremental solve finds it again by its id)
         self.keyframes[:] = build_tracks([f[0] for f in self._features],
-                                         {(kept[a], kept[b]): m for (a, b), m in self._matches.items()})
+                                         {(kept[a], kept[b]): m for (a, b), m in self._matches.items()},
+                                         image_ids=[f[2] for f in self._features])
         self.stamps.append(int(stamp_ns))
         del self.stamps[: -self.settings.window]
         return True

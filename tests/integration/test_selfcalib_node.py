@@ -235,7 +235,7 @@ def test_a_calibration_the_session_refutes_later_is_withdrawn(rclpy_context, mon
         assert node.worker.wait_idle(60.0) and published and not is_uncalibrated(published[-1])
         assert node.served[0].startswith('calibrated from')
         refuted = Assessment(None, 'intrinsics not constant: planted', refuted=True)
-        monkeypatch.setattr(node.session, 'assess', lambda frames, served=None: refuted)
+        monkeypatch.setattr(node.session, 'assess', lambda frames, served=None, **_: refuted)
         node.worker.request()
         assert node.worker.wait_idle(60.0)
         assert is_uncalibrated(published[-1]) and node.served is None and node.session.last is None
