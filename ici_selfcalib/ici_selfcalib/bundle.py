@@ -23,6 +23,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import sparse
 
 from ici_geometry import Camera, Intrinsics, rotation_from_rotvec
 from ici_geometry.distortion import Distortion
@@ -327,55 +328,102 @@ def _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales=None, layout: Lay
     return J_cam, J_point
 
 
+class _Sparsity:
+    """Which observation touches which camera and point: fixed while one bundle adjustment runs.
+
+    ``by_cam`` / ``by_point``: sparse 0/1 matrices (cameras x observations, points x observations), so that a
+    sum of per-observation blocks over each camera or point is one sparse product. ``pairs``: every two
+    observations (o1, o2) of one point in different cameras, with the camera pair they couple, for the
+    camera-camera blocks of the Schur complement (a point seen by L cameras couples L (L - 1) / 2 pairs).
+    """
+
+    def __init__(self, cam: NDArray[np.intp], pt: NDArray[np.intp], n_cams: int, n_pts: int) -> None:
+        m = len(cam)
+        ones = np.ones(m)
+        self.by_cam = sparse.csr_matrix((ones, (cam, np.arange(m))), shape=(n_cams, m))
+        self.by_point = sparse.csr_matrix((ones, (pt, np.arange(m))), shape=(n_pts, m))
+        order = np.argsort(pt, kind='stable')
+        sorted_pt = pt[order]
+        firsts, seconds = [], []
+        for offset in range(1, n_cams):  # observations of one point lie together in pt order
+            same = np.flatnonzero(sorted_pt[offset:] == sorted_pt[:-offset])
+            if not len(same):
+                break
+            firsts.append(order[same])
+            seconds.append(order[same + offset])
+        self.first = np.concatenate(firsts) if firsts else np.zeros(0, np.intp)
+        self.second = np.concatenate(seconds) if seconds else np.zeros(0, np.intp)
+        block = cam[self.first] * n_cams + cam[self.second]
+        self.by_pair = sparse.csr_matrix((np.ones(len(block)), (block, np.arange(len(block)))),
+                                         shape=(n_cams * n_cams, len(block)))
+
+
 class _NormalEquations:
     """The Gauss-Newton system of one IRLS step, points eliminated by the Schur complement.
 
     Camera parameters: the q shared intrinsics then the c of every camera ((w, t), and its focal
-    scale in the varying-focal model); ``keep``
-    drops the gauge columns. U = Jc^T Jc, W = Jc^T Jp held per point (n_pts,
-    n_cam_params, 3), V block-diagonal 3x3 per point: dense per point, which
-    suits the keyframe windows self-calibration works on (tens of views).
+    scale in the varying-focal model); ``keep`` drops the gauge columns. The blocks are summed from
+    the observations without forming any matrix as large as the Jacobian: U (dense, q + c n_cams
+    square), W = Jc^T Jp split into the intrinsics' part per point (A, n_pts x q x 3) and the camera's
+    part per observation (B, m x c x 3), V block-diagonal 3x3 per point. The reduced camera system
+    S = U - W V^-1 W^T then costs a product per observation and per pair of observations of one point
+    (:class:`_Sparsity`), not a dense (q + c n_cams) x 3 n_pts product: castle_p30's 30 views hold
+    about 20000 points, each seen by a few of them.
     """
 
-    def __init__(self, r, J_cam, J_point, weights, cam, pt, n_cams, n_pts, keep, q):
+    def __init__(self, r, J_cam, J_point, weights, cam, pt, n_cams, n_pts, keep, q, sparsity: _Sparsity | None = None):
         m, c = len(cam), J_cam.shape[2] - q
-        n_cp = q + c * n_cams
+        self.q, self.c, self.n_cams, self.cam, self.pt, self.keep = q, c, n_cams, cam, pt, keep
+        self.sparsity = sparsity = sparsity or _Sparsity(cam, pt, n_cams, n_pts)
         sw = np.sqrt(weights)
         r_w = r * sw[:, None]
         Jc_w, Jp_w = J_cam * sw[:, None, None], J_point * sw[:, None, None]
-        cols = np.concatenate([np.tile(np.arange(q), (m, 1)), q + c * cam[:, None] + np.arange(c)], axis=1)  # (m, q + c)
-        # U = Jc^T Jc and Jc^T r camera by camera: each observation touches the intrinsics and one camera,
-        # so no (2m x n_cp) Jacobian is formed (it was 290 MB at 20000 tracks in 12 keyframes)
+        Jc_t = Jc_w.transpose(0, 2, 1)
+        outer = (sparsity.by_cam @ (Jc_t @ Jc_w).reshape(m, -1)).reshape(n_cams, q + c, q + c)
+        self.blocks = blocks = q + c * np.arange(n_cams)[:, None] + np.arange(c)  # each camera's columns
+        n_cp = q + c * n_cams
         self.U = np.zeros((n_cp, n_cp))
+        self.U[:q, :q] = outer[:, :q, :q].sum(axis=0)
+        self.U[:q, blocks] = outer[:, :q, q:].transpose(1, 0, 2)
+        self.U[blocks, :q] = outer[:, q:, :q]
+        self.U[blocks[:, :, None], blocks[:, None, :]] = outer[:, q:, q:]
+        g = (Jc_t @ r_w[:, :, None])[:, :, 0]
         self.g_c = np.zeros(n_cp)
-        for k in range(n_cams):
-            mine = cam == k
-            J_k, r_k = Jc_w[mine].reshape(-1, q + c), r_w[mine].ravel()
-            block = np.r_[0:q, q + c * k:q + c * (k + 1)]
-            self.U[np.ix_(block, block)] += J_k.T @ J_k
-            self.g_c[block] += J_k.T @ r_k
-        W_obs = Jc_w.transpose(0, 2, 1) @ Jp_w  # (m, q + c, 3): this observation's share of W
-        W = np.zeros((n_pts, n_cp, 3))
-        np.add.at(W, (pt, slice(0, q)), W_obs[:, :q])  # the intrinsics: summed over a point's views
-        W[pt[:, None], cols[:, q:]] = W_obs[:, q:]  # a pose: one observation per (point, camera)
-        self.W = W
-        products = (Jp_w.transpose(0, 2, 1) @ Jp_w).reshape(m, 9)
-        self.V = np.stack([np.bincount(pt, products[:, k], n_pts) for k in range(9)], axis=1).reshape(n_pts, 3, 3)
-        g = (Jp_w.transpose(0, 2, 1) @ r_w[:, :, None])[:, :, 0]
-        self.g_p = np.stack([np.bincount(pt, g[:, k], n_pts) for k in range(3)], axis=1)
-        self.keep = keep
+        self.g_c[:q] = g[:, :q].sum(axis=0)
+        self.g_c[blocks] = sparsity.by_cam @ g[:, q:]
+        W_obs = Jc_t @ Jp_w  # (m, q + c, 3): this observation's share of W
+        self.A = (sparsity.by_point @ W_obs[:, :q].reshape(m, -1)).reshape(n_pts, q, 3)
+        self.B = np.ascontiguousarray(W_obs[:, q:])
+        self.V = (sparsity.by_point @ (Jp_w.transpose(0, 2, 1) @ Jp_w).reshape(m, 9)).reshape(n_pts, 3, 3)
+        self.g_p = sparsity.by_point @ (Jp_w.transpose(0, 2, 1) @ r_w[:, :, None])[:, :, 0]
 
     def reduced(self, damping: float):
         """The damped reduced camera system S, its right-hand side, and V^-1 per point."""
-        U = self.U + damping * np.diag(np.maximum(np.diag(self.U), 1e-9))
+        q, c, n_cams, cam, pt, sparsity = self.q, self.c, self.n_cams, self.cam, self.pt, self.sparsity
+        m, blocks = len(cam), self.blocks
+        S = self.U + damping * np.diag(np.maximum(np.diag(self.U), 1e-9))
         V_diag = np.diagonal(self.V, axis1=1, axis2=2)
         # a point seen only from behind has a zero block: a tiny ridge keeps the elimination defined
         ridge = 1e-9 * max(float(V_diag.max(initial=0.0)), 1e-12)
         V_inv = np.linalg.inv(self.V + (damping * V_diag + ridge)[:, :, None] * np.eye(3))
-        WV = self.W @ V_inv  # (n_pts, n_cp, 3)
-        n_pts, n_cp, _ = WV.shape
-        S = U - WV.transpose(1, 0, 2).reshape(n_cp, -1) @ self.W.transpose(1, 0, 2).reshape(n_cp, -1).T
-        rhs = -self.g_c + (WV @ self.g_p[:, :, None]).sum(axis=0)[:, 0]
+        AV = self.A @ V_inv  # (n_pts, q, 3)
+        BV = self.B @ V_inv[pt]  # (m, c, 3)
+        B_t = self.B.transpose(0, 2, 1)
+        S[:q, :q] -= np.einsum('pia,pja->ij', AV, self.A)
+        shared = (sparsity.by_cam @ (AV[pt] @ B_t).reshape(m, -1)).reshape(n_cams, q, c)
+        S[:q, blocks] -= shared.transpose(1, 0, 2)
+        S[blocks, :q] -= shared.transpose(0, 2, 1)
+        own = (sparsity.by_cam @ (BV @ B_t).reshape(m, -1)).reshape(n_cams, c, c)
+        S[blocks[:, :, None], blocks[:, None, :]] -= own
+        if len(sparsity.first):
+            coupled = (BV[sparsity.first] @ B_t[sparsity.second]).reshape(len(sparsity.first), -1)
+            cross = (sparsity.by_pair @ coupled).reshape(n_cams, n_cams, c, c)
+            cross = cross.transpose(0, 2, 1, 3).reshape(n_cams * c, n_cams * c)
+            camera_part = S[q:, q:]
+            camera_part -= cross + cross.T  # pairs are listed once: (k1, k2) and its mirror (k2, k1)
+        rhs = -self.g_c
+        rhs[:q] += np.einsum('pia,pa->i', AV, self.g_p)
+        rhs[blocks] += sparsity.by_cam @ (BV @ self.g_p[pt][:, :, None])[:, :, 0]
         keep = self.keep
         return S[np.ix_(keep, keep)], rhs[keep], V_inv
 
@@ -391,7 +439,10 @@ class _NormalEquations:
         d_keep = np.linalg.solve(S, rhs)
         d_c = np.zeros(self.U.shape[0])
         d_c[self.keep] = d_keep
-        d_p = -(V_inv @ (self.g_p + d_c @ self.W)[:, :, None])[:, :, 0]
+        # W_p^T d_c: the intrinsics' part, then each observation's camera
+        W_t_d = self.A.transpose(0, 2, 1) @ d_c[:self.q] + self.sparsity.by_point @ np.einsum(
+            'oca,oc->oa', self.B, d_c[self.blocks][self.cam])
+        d_p = -(V_inv @ (self.g_p + W_t_d)[:, :, None])[:, :, 0]
         return d_c, d_p
 
 
@@ -409,6 +460,7 @@ class _BundleProblem:
     c: int  # parameters per camera
     c_scale: float  # Cauchy scale (px)
     layout: Layout = Layout()
+    sparsity: _Sparsity | None = None
 
     def linearize(self, state) -> _BundleLinearization:
         return _BundleLinearization(self, state)
@@ -440,7 +492,8 @@ class _BundleLinearization:
             intr, Rs, ts, X, scales = self.state
             J_cam, J_point = _jacobians(intr, Rs, ts, X, p.cam, p.pt, self.xc, self.z, self.behind, scales, p.layout)
             weights = 1.0 / (1.0 + np.sum(self.r**2, axis=1) / p.c_scale**2)  # Cauchy
-            self._normal = _NormalEquations(self.r, J_cam, J_point, weights, p.cam, p.pt, p.n_cams, p.n_pts, p.keep, p.q)
+            self._normal = _NormalEquations(self.r, J_cam, J_point, weights, p.cam, p.pt, p.n_cams, p.n_pts, p.keep, p.q,
+                                            p.sparsity)
         return self._normal
 
     def step(self, damping: float):
@@ -480,7 +533,7 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     # Cauchy scale from the robust spread of the starting residuals (2-D per observation)
     c_scale = CAUCHY_SCALE * (robust_sigma(np.linalg.norm(r, axis=1), 2) + 1e-6)
 
-    problem = _BundleProblem(cam, pt, uv, keep, n_cams, n_pts, q, c, c_scale, layout)
+    problem = _BundleProblem(cam, pt, uv, keep, n_cams, n_pts, q, c, c_scale, layout, _Sparsity(cam, pt, n_cams, n_pts))
     # Nielsen's damping update: on this ill-conditioned problem (depth and baseline trade off) the
     # classic x10 / /10 rule zig-zags. A cost ~0 is noise-free data fitted to 1e-9 px RMS.
     options = LMOptions(max_iterations=max_iterations, relative_tolerance=RELATIVE_COST_TOLERANCE,
@@ -494,7 +547,8 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     # inliers, unweighted: the Cauchy weights (< 1 even on clean residuals) would inflate it ~10 %
     inliers = np.linalg.norm(r, axis=1) < 3 * c_scale
     J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales, layout)
-    S, _, _ = _NormalEquations(r, J_cam, J_point, inliers.astype(float), cam, pt, n_cams, n_pts, keep, q).reduced(0.0)
+    S, _, _ = _NormalEquations(r, J_cam, J_point, inliers.astype(float), cam, pt, n_cams, n_pts, keep, q,
+                               problem.sparsity).reduced(0.0)
     dof = max(2 * int(inliers.sum()) - (len(keep) + 3 * n_pts), 1)
     sigma_px = math.sqrt(float(np.sum(r[inliers] ** 2)) / dof)
     full_covariance = sigma_px**2 * np.linalg.pinv(S)
@@ -653,7 +707,9 @@ def refine_calibration(
     the image centre (the start of Sec. 6.1), and keeps the fit with the
     smaller median reprojection error; the second start is skipped when the
     Kruppa principal point is already within ``CENTRED_START_SKIP`` of the
-    image size from the centre (the same basin). If that still fits the tracks worse than
+    image size from the centre (the same basin), or when the first start's adjustment ended
+    there, fitting the tracks to the noise (fountain_p11, castle_p30: 2-3 s saved, the same
+    result). If that still fits the tracks worse than
     the pixel noise the fundamental matrices measured, it restarts with the
     focal lengths scaled by ``FOCAL_RETRIES``.
     """
@@ -664,16 +720,23 @@ def refine_calibration(
     starts = [kruppa_K]
     if np.hypot(*(kruppa_K[:2, 2] - centred_K[:2, 2])) > CENTRED_START_SKIP * max(image_size):
         starts.append(centred_K)
+    def at_noise(fit: BundleFit) -> bool:  # fits as well as the noise allows
+        return fit.sigma_px <= 1.5 * max(noise, 0.1)
+
     best, candidates = None, []
     for scale in (1.0, *FOCAL_RETRIES):
+        adjusted = None
         for start in starts:
+            if start is centred_K and adjusted is not None and at_noise(adjusted[1]) and np.hypot(
+                    *(adjusted[0].K[:2, 2] - centred_K[:2, 2])) <= CENTRED_START_SKIP * max(image_size):
+                continue  # the Kruppa start settled at the noise level near the centre: where this one would lead
             K = start.copy()
             K[0, 0] *= scale
             K[1, 1] *= scale
             if (adjusted := adjust_from(result, tracks, K, skew)) is not None:
                 candidates.append(adjusted)
         best = _best_adjustment(candidates)
-        if best is not None and best[1].sigma_px <= 1.5 * max(noise, 0.1):  # fits as well as the noise allows
+        if best is not None and at_noise(best[1]):
             break
     if best is None:
         raise NoSolution('bundle adjustment: too little of the scene could be reconstructed')
@@ -852,9 +915,10 @@ def lens_evidence(result, reconstruction: Reconstruction, tracks, terms: int = 2
         adjusted = None
     if adjusted is not None and image_size is not None:
         found = evidence(*adjusted)
-        # no sign of a lens from the pinhole's own start: the other starts look for a real lens's basin, and a
-        # lens fit stuck in a wrong one still beats the pinhole by far (that is what brings them in)
-        if not found.significant and corner_bend_px(adjusted[0], image_size) < UNDISTORTED_RESTART_PX:
+        # a lens that barely bends the image from the pinhole's own start (significant or not: castle_p30's
+        # k1 -0.0003 is, on 30 views): the other starts look for a strong lens's basin, and a lens fit stuck
+        # in a wrong one still beats the pinhole by far (that is what brings them in)
+        if corner_bend_px(adjusted[0], image_size) < UNDISTORTED_RESTART_PX:
             return found
     starts = []
     for scale in LENS_FOCAL_STARTS:  # fresh reconstructions: the pinhole's points and poses can hold the lens fit
