@@ -13,7 +13,7 @@ PACKAGES := ici_geometry ici_msgs_shim ici_localizer ici_selfcalib ici_bringup
 SHARED_DATA ?= ../shared/data
 INTERFACES := $(wildcard ros2_ws/interfaces/tf2_msgs/*.* ros2_ws/interfaces/tf2_msgs/*/*)
 
-.PHONY: setup interfaces demo test report bags bench bench-selfcalib bench-structure bench-learning bench-distortion bench-selfcalib-lens bench-selfcalib-images bench-adaptive bench-memory bench-load fuzz colcon clean
+.PHONY: setup interfaces demo test report bags bench bench-selfcalib bench-structure bench-learning bench-distortion bench-selfcalib-lens bench-selfcalib-images bench-selfcalib-node bench-adaptive bench-memory bench-load fuzz colcon clean
 
 setup: $(STAMP)
 
@@ -64,6 +64,10 @@ report: $(STAMP)
 # Pose through real lenses (synthetic lenses and chessboard_right) beside OpenCV; tables in bench/distortion.md.
 bench-distortion: $(STAMP)
 	$(BIN)/python bench/distortion.py
+
+# Self-calibration from images through the node (incremental solves) beside the library; bench/selfcalib_node.md.
+bench-selfcalib-node: $(STAMP)
+	$(BIN)/python bench/selfcalib_node.py
 
 # Adaptive intrinsics against the per-frame solve and OpenCV given the true K; tables in bench/adaptive.md.
 bench-adaptive: $(STAMP)
