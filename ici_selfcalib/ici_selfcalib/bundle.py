@@ -1,8 +1,9 @@
 """Bundle adjustment with constant intrinsics: the refinement after the Kruppa stage.
 
 1. Metric reconstruction: the best pair's motion from E = A^T F A (Kruppa A),
-   triangulation, the other views by PnP (OpenCV, RANSAC), then every track
-   seen by two or more registered views triangulated linearly.
+   triangulation, the other views one at a time by PnP (OpenCV, RANSAC), each
+   registered view's new tracks triangulated linearly, and a bundle adjustment
+   whenever the views have grown by a quarter (COLMAP's incremental mapping).
 2. Levenberg-Marquardt over the intrinsics (fx, fy, u0, v0, and the skew s of
    K = [[fx, s, u0], [0, fy, v0], [0, 0, 1]] when it is estimated too), the
    camera poses and the points, on the reprojection error with a Cauchy loss
@@ -91,6 +92,20 @@ class Reconstruction:
         R, t = self.cameras[frame]
         return self.K @ np.hstack([R, t[:, None]])
 
+    def drop_close_points(self, tracks) -> int:
+        """Remove the points that :func:`close_points` finds; how many."""
+        frames, point_ids, cam, pt, _ = _observations(self, tracks)
+        if not len(cam):
+            return 0
+        Rs = np.array([self.cameras[f][0] for f in frames])
+        ts = np.array([self.cameras[f][1] for f in frames])
+        X = np.array([self.points[k] for k in point_ids])
+        depth = np.einsum('mj,mj->m', Rs[cam][:, 2], X[pt]) + ts[cam][:, 2]
+        close = close_points(depth, pt, len(point_ids))
+        for k in np.flatnonzero(close):
+            del self.points[point_ids[k]]
+        return int(close.sum())
+
     def triangulate_tracks(self, tracks, max_error_px: float = 8.0) -> None:
         """Add every track seen by two or more cameras whose DLT point reprojects within ``max_error_px``."""
         frames = sorted(self.cameras)
@@ -118,6 +133,25 @@ class Reconstruction:
             self.points[int(k)] = X_k
 
 
+CLOSE_POINT_RATIO = 30.0  # a point this many times closer to a camera than the median observation is not trusted
+
+
+def close_points(depth: NDArray[np.float64], pt: NDArray[np.intp], n_pts: int) -> NDArray[np.bool_]:
+    """Per point: is it closer to one of its cameras than 1 / CLOSE_POINT_RATIO of the median observed depth?
+
+    Such a point is a mismatched track triangulated next to a camera far more often than a real one (castle_p30:
+    15 of 3091 points at depths of 0.05 where the median is 8). Its information grows as 1 / depth^2, up to
+    1e9 times a typical point's, so it would decide the covariance alone: through a radial lens model a
+    handful of them put fy's std at 0.06 px where the rest of the scene says 1.5.
+    """
+    if not len(depth):
+        return np.zeros(n_pts, dtype=bool)
+    limit = float(np.median(depth[depth > 0])) / CLOSE_POINT_RATIO if np.any(depth > 0) else 0.0
+    nearest = np.full(n_pts, np.inf)
+    np.minimum.at(nearest, pt, np.where(depth > 0, depth, np.inf))
+    return nearest < limit
+
+
 SEED_INLIER_SHARE = 0.8  # a seed pair needs this share of the best pair's inliers; among those, parallax decides
 
 
@@ -136,7 +170,16 @@ def seed_pairs(pairs) -> list:
 
 def initial_reconstruction(pairs, tracks, K: NDArray[np.float64], skew: bool = False,  # noqa: N803
                            radial: ArrayLike = ()) -> Reconstruction:
-    """Step 1 of the module docstring from the frame ``pairs`` (tracks.PairEstimate), through ``radial`` if given."""
+    """Step 1 of the module docstring from the frame ``pairs`` (tracks.PairEstimate), through ``radial`` if given:
+    the seed pair, then every other view registered with ``K`` as it is."""
+    reconstruction = seed_reconstruction(pairs, tracks, K, skew, radial)
+    register_views(reconstruction, tracks, [f for f in range(len(tracks)) if f not in reconstruction.cameras])
+    return reconstruction
+
+
+def seed_reconstruction(pairs, tracks, K: NDArray[np.float64], skew: bool = False,  # noqa: N803
+                        radial: ArrayLike = ()) -> Reconstruction:
+    """Two views from the first of :func:`seed_pairs` whose motion from E = K^T F K leaves MIN_POINTS triangulated."""
     used = [p for p in pairs if p.estimate is not None and not p.reason]
     if not used:
         raise NoSolution('no frame pair with a fundamental matrix to start a reconstruction from')
@@ -144,13 +187,50 @@ def initial_reconstruction(pairs, tracks, K: NDArray[np.float64], skew: bool = F
         i, j = seed.frames
         inl = seed.estimate.inliers
         motion = motion_from_fundamental(seed.estimate.F, K, seed.pts1[inl], seed.pts2[inl])
-        reconstruction = Reconstruction(K, skew, radial)
+        reconstruction = Reconstruction(K.copy(), skew, radial)
         reconstruction.cameras[i] = (np.eye(3), np.zeros(3))
         reconstruction.cameras[j] = (motion.R, motion.t)
         reconstruction.triangulate_tracks(tracks)
         if len(reconstruction.points) >= MIN_POINTS:
             break
-    register_views(reconstruction, tracks, [f for f in range(len(tracks)) if f not in reconstruction.cameras])
+    return reconstruction
+
+
+GROWTH_BETWEEN_ADJUSTMENTS = 1.25  # views registered since the last bundle adjustment, as a factor (and up to 4)
+GROWTH_ITERATIONS = 15  # per adjustment while growing (its reweighting tail, 30-50 more, moves K by < 0.2 std)
+
+
+def grown_reconstruction(pairs, tracks, K: NDArray[np.float64], skew: bool = False) -> Reconstruction:  # noqa: N803
+    """COLMAP's incremental mapping: the seed pair, then one view at a time (the one seeing most of the points
+    first, by PnP with the intrinsics as they are), and a bundle adjustment with the intrinsics free whenever
+    the views have grown by GROWTH_BETWEEN_ADJUSTMENTS since the last (after every view up to four).
+
+    The intrinsics settle within the first few views (castle_p30 from a Bougnoux start 40 % short: fx 692 px
+    at four views, the truth 690) and every later view is placed with them. Registering all views with the
+    start's K and adjusting once (:func:`initial_reconstruction`) placed castle_p30's from the Kruppa K (fx
+    577, fy 696) so that 3 of 30 never registered and the adjustment settled with fy 1.2 % long; grown, all
+    30 are registered, fx +0.2 %, fy -0.4 %, at a smaller residual (0.234 px RMS against 0.276).
+    A view that cannot be placed yet is tried again at the end.
+    """
+    reconstruction = seed_reconstruction(pairs, tracks, K, skew)
+    remaining = [f for f in range(len(tracks)) if f not in reconstruction.cameras]
+    adjusted, deferred = len(reconstruction.cameras), []
+    while remaining:
+        frame = max(remaining, key=lambda f: sum(k in reconstruction.points for k in tracks[f]))
+        remaining.remove(frame)
+        if register_views(reconstruction, tracks, [frame]):
+            deferred.append(frame)
+            continue
+        views = len(reconstruction.cameras)
+        if views <= 4 or views >= GROWTH_BETWEEN_ADJUSTMENTS * adjusted:
+            reconstruction.drop_close_points(tracks)
+            try:  # a few iterations place the next views well; adjust_rounds converges at the end
+                bundle_adjust(reconstruction, tracks, max_iterations=GROWTH_ITERATIONS)
+            except NoSolution:
+                pass  # too few points yet: the next registration brings more
+            reconstruction.triangulate_tracks(tracks)
+            adjusted = views
+    register_views(reconstruction, tracks, deferred)
     return reconstruction
 
 
@@ -446,6 +526,42 @@ class _NormalEquations:
         return d_c, d_p
 
 
+def reduced_information(J_cam, J_point, weights, cam, pt, n_cams: int, keep, q: int) -> NDArray[np.float64]:
+    """The camera parameters' information with the points eliminated, J_c^T (I - P_p) J_c summed over points,
+    in a form that cannot lose its positive semidefiniteness: each point's weighted rows are projected onto
+    the orthogonal complement of its own Jacobian (the last 2L - 3 columns of a complete QR of its 2L x 3
+    J_p) and stacked. The Schur complement U - W V^-1 W^T is the same matrix in exact arithmetic, but it
+    subtracts; a point close to a camera (castle_p30 grown through a lens: V up to 5e13 against a median
+    of 2e4) leaves it cancelled to garbage, with negative diagonal entries and standard deviations of
+    0.01 px. A point with fewer than two weighted observations carries no information and is left out; one
+    whose rays are parallel loses its fourth-and-later direction too (conservative).
+    """
+    c = J_cam.shape[2] - q
+    n_cp = q + c * n_cams
+    used = np.flatnonzero(weights > 0)
+    order = used[np.argsort(pt[used], kind='stable')]
+    counts = np.bincount(pt[order], minlength=int(pt.max(initial=-1)) + 1)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    sw = np.sqrt(weights)
+    blocks = []
+    for length in np.unique(counts[counts >= 2]):
+        points = np.flatnonzero(counts == length)
+        obs = order[starts[points][:, None] + np.arange(length)]  # (points, L)
+        J_p = (J_point[obs] * sw[obs][:, :, None, None]).reshape(len(points), 2 * length, 3)
+        J_c = np.zeros((len(points), length, 2, n_cp))
+        J_c[:, :, :, :q] = J_cam[obs][:, :, :, :q]
+        columns = q + c * cam[obs][:, :, None] + np.arange(c)  # (points, L, c)
+        rows = np.broadcast_to(np.arange(len(points))[:, None, None], columns.shape)
+        views = np.broadcast_to(np.arange(length)[None, :, None], columns.shape)
+        for axis in range(2):
+            J_c[rows, views, axis, columns] = J_cam[obs][:, :, axis, q:]
+        J_c = (J_c * sw[obs][:, :, None, None]).reshape(len(points), 2 * length, n_cp)
+        Q, _ = np.linalg.qr(J_p, mode='complete')
+        blocks.append((Q[:, :, 3:].transpose(0, 2, 1) @ J_c).reshape(-1, n_cp))
+    stacked = np.concatenate(blocks) if blocks else np.zeros((0, n_cp))
+    return (stacked.T @ stacked)[np.ix_(keep, keep)]
+
+
 @dataclass(frozen=True)
 class _BundleProblem:
     """What stays fixed while the bundle adjustment moves (intrinsics, poses, points, focal scales)."""
@@ -547,8 +663,8 @@ def bundle_adjust(reconstruction: Reconstruction, tracks, *, max_iterations: int
     # inliers, unweighted: the Cauchy weights (< 1 even on clean residuals) would inflate it ~10 %
     inliers = np.linalg.norm(r, axis=1) < 3 * c_scale
     J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales, layout)
-    S, _, _ = _NormalEquations(r, J_cam, J_point, inliers.astype(float), cam, pt, n_cams, n_pts, keep, q,
-                               problem.sparsity).reduced(0.0)
+    trusted = inliers & ~close_points(np.where(behind, -1.0, xc[:, 2]), pt, n_pts)[pt]  # (close_points: why)
+    S = reduced_information(J_cam, J_point, trusted.astype(float), cam, pt, n_cams, keep, q)
     dof = max(2 * int(inliers.sum()) - (len(keep) + 3 * n_pts), 1)
     sigma_px = math.sqrt(float(np.sum(r[inliers] ** 2)) / dof)
     full_covariance = sigma_px**2 * np.linalg.pinv(S)
@@ -582,8 +698,7 @@ def intrinsics_covariance(reconstruction: Reconstruction, tracks, sigma_px: floa
     layout = reconstruction.layout
     r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv, scales, layout)
     J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales, layout)
-    S, _, _ = _NormalEquations(r, J_cam, J_point, np.ones(len(cam)), cam, pt, len(frames), len(point_ids), keep,
-                               len(intr)).reduced(0.0)
+    S = reduced_information(J_cam, J_point, np.ones(len(cam)), cam, pt, len(frames), keep, len(intr))
     return sigma_px**2 * np.linalg.pinv(S)[:len(intr), :len(intr)]
 
 
@@ -594,14 +709,15 @@ CENTRED_START_SKIP = 0.10
 
 
 def adjust_from(result, tracks, K: NDArray[np.float64], skew: bool = False) -> tuple[Reconstruction, BundleFit] | None:
-    """Reconstruct with K, then rounds of bundle adjustment until the intrinsics settle.
+    """Reconstruct from K view by view (:func:`grown_reconstruction`), then rounds of bundle adjustment until
+    the intrinsics settle.
 
     Each round first triangulates the tracks that the refined cameras now
     explain, and starts the Cauchy scale afresh from the current residuals.
     The intrinsics have settled when a round moves each by less than a tenth
     of its standard deviation: further change is statistically irrelevant.
     """
-    reconstruction = initial_reconstruction(result.pairs, tracks, K, skew)
+    reconstruction = grown_reconstruction(result.pairs, tracks, K, skew)
     if len(reconstruction.cameras) < 2 or len(reconstruction.points) < MIN_POINTS:
         return None
     return adjust_rounds(reconstruction, tracks)
@@ -612,6 +728,7 @@ def adjust_rounds(reconstruction: Reconstruction, tracks) -> tuple[Reconstructio
     previous, iterations = None, 0
     for _ in range(MAX_ROUNDS):
         reconstruction.triangulate_tracks(tracks)
+        reconstruction.drop_close_points(tracks)
         fit = bundle_adjust(reconstruction, tracks)
         iterations += fit.iterations
         std = np.sqrt(np.maximum(np.diag(fit.covariance), 0.0))

@@ -59,3 +59,35 @@ def test_the_sparse_schur_step_is_the_dense_systems_step(seed, q, c, damping) ->
     scale = max(np.abs(want_c).max(), np.abs(want_p).max())
     assert np.abs(d_c - want_c).max() < 1e-8 * scale
     assert np.abs(d_p - want_p).max() < 1e-8 * scale
+
+
+@pytest.mark.parametrize(('seed', 'q', 'c'), [(4, 4, 6), (5, 6, 6), (6, 5, 7)])
+def test_the_projected_information_is_the_schur_complement(seed, q, c) -> None:
+    """reduced_information (each point's rows projected off its own Jacobian) against the dense system's Schur
+    complement H_cc - H_cp H_pp^-1 H_pc over the kept columns, with weights 0 on some observations (a point left
+    with one weighted observation drops out of both). Well conditioned, so rounding is far below 1e-8."""
+    from ici_selfcalib.bundle import reduced_information
+
+    rng = np.random.default_rng(seed)
+    r, J_cam, J_point, weights, cam, pt, n_cams, n_pts, q, c = random_problem(rng, q=q, c=c)
+    weights[rng.random(len(weights)) < 0.2] = 0.0
+    given = weights.copy()
+    gauge = {*range(q, q + c), q + c + 3}
+    keep = np.array([k for k in range(q + c * n_cams) if k not in gauge])
+    n_cp = q + c * n_cams
+    J = np.zeros((2 * len(cam), n_cp + 3 * n_pts))
+    for o in range(len(cam)):
+        rows = slice(2 * o, 2 * o + 2)
+        J[rows, :q] = J_cam[o, :, :q]
+        J[rows, q + c * cam[o]:q + c * (cam[o] + 1)] = J_cam[o, :, q:]
+        J[rows, n_cp + 3 * pt[o]:n_cp + 3 * pt[o] + 3] = J_point[o]
+    # a point with fewer than two weighted observations is unconstrained: eliminating it takes all they say
+    seen = np.bincount(pt[weights > 0], minlength=n_pts) >= 2
+    weights = np.where(seen[pt], weights, 0.0)
+    H = J.T @ (np.repeat(weights, 2)[:, None] * J)
+    points = (n_cp + 3 * np.flatnonzero(seen)[:, None] + np.arange(3)).ravel()
+    H_cc, H_cp, H_pp = H[np.ix_(keep, keep)], H[np.ix_(keep, points)], H[np.ix_(points, points)]
+    want = H_cc - H_cp @ np.linalg.solve(H_pp, H_cp.T)
+    got = reduced_information(J_cam, J_point, given, cam, pt, n_cams, keep, q)
+    assert not seen.all()  # the case is there
+    assert np.abs(got - want).max() < 1e-8 * np.abs(want).max()

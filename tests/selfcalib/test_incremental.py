@@ -92,12 +92,23 @@ def test_a_zoom_is_refuted_whichever_solve_sees_it(zoom) -> None:
         calibrate_from_tracks(zooming, size)
 
 
-def test_a_start_that_cannot_be_extended_says_why() -> None:
+def test_a_start_that_cannot_be_extended_says_why(monkeypatch) -> None:
+    from dataclasses import replace
+
+    from ici_selfcalib import incremental
+
     frames, stamps, size = constant_camera(4)
-    unconverged, _, _ = constant_camera(3)  # seed 3: the 5-keyframe solve is a start the 8 cannot settle from
-    with pytest.raises(StartUnusable, match='did not converge'):
-        extend_calibration(start_from(unconverged[:5], stamps[:5], size), unconverged, stamps, max_focal_variation=0.02)
     start = start_from(frames[:5], stamps[:5], size)
+    adjust_rounds = incremental.adjust_rounds
+
+    def still_descending(reconstruction, tracks):  # an adjustment the iteration cap stopped
+        reconstruction, fit = adjust_rounds(reconstruction, tracks)
+        return reconstruction, replace(fit, converged=False)
+
+    monkeypatch.setattr(incremental, 'adjust_rounds', still_descending)
+    with pytest.raises(StartUnusable, match='did not converge'):
+        extend_calibration(start, frames, stamps, max_focal_variation=0.02)
+    monkeypatch.undo()
     with pytest.raises(StartUnusable, match='no keyframe of the last full solve'):
         extend_calibration(start, frames[5:], stamps[5:], max_focal_variation=0.02)
     renamed = {k + 10**9: uv for k, uv in frames[5].items()}  # a keyframe that shares no track with the reconstruction
