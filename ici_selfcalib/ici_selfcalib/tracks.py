@@ -4,7 +4,9 @@
 estimates F for every pair of frames that shares enough tracks, drops pairs
 that cannot constrain the intrinsics (too few inliers, a homography explains
 them, too little parallax), fits the simplified Kruppa equations with the
-covariance weights and a robust loss, and then checks the recovered motions
+covariance weights and a robust loss (where that fit has no solution and a bundle adjustment follows,
+the pairs' focal lengths by Bougnoux's formula start it instead: :mod:`ici_selfcalib.focal`), and
+then checks the recovered motions
 for the critical sequences of Kruppa-based self-calibration (Sturm 1997):
 rotation axes all parallel (planar or turntable motion) or almost no rotation.
 In those cases it raises instead of returning a wrong K.
@@ -22,6 +24,7 @@ import numpy as np
 from ici_geometry.errors import Degenerate, IciError, InvalidInput, NoSolution
 from ici_selfcalib.calibration import Calibration, self_calibrate
 from ici_selfcalib.essential import RelativeMotion, motion_from_fundamental
+from ici_selfcalib.focal import bougnoux_start
 from ici_selfcalib.fundamental import FundamentalEstimate, estimate_fundamental
 from ici_selfcalib.kruppa import ImageFrame
 
@@ -154,15 +157,23 @@ def calibrate_tracks(
         calibration = self_calibrate(
             [p.estimate.F for p in used], image_size, covariances=[p.estimate.covariance for p in used], skew=skew,
         )
-    except (Degenerate, NoSolution):
+    except (Degenerate, NoSolution) as failure:
         # the Kruppa fit failed or gave intrinsics no camera has: a critical motion is the likeliest
         # cause and the one worth reporting; a nominal K is enough to see it
         motions = [motion_from_fundamental(p.estimate.F, nominal_intrinsics(image_size), p.pts1[p.estimate.inliers],
                                            p.pts2[p.estimate.inliers]) for p in used]
         reason = critical_motion(motions)
-        if reason is None:
+        if reason is not None:
+            raise Degenerate(f'degenerate: {reason}') from None
+        if isinstance(failure, Degenerate) or not options.refine:
             raise
-        raise Degenerate(f'degenerate: {reason}') from None
+        # no critical motion, yet no Kruppa solution (a fit poisoned by pairs near a homography): the bundle
+        # adjustment, which grows its reconstruction view by view and so does not need a close start, starts
+        # from the pairs' median focal length by Bougnoux's formula with the principal point at the centre
+        try:
+            calibration = bougnoux_start([p.estimate.F for p in used], image_size)
+        except NoSolution as exc:
+            raise NoSolution(f'{failure}; {exc}') from None
     trusted = [p for p, w in zip(used, calibration.pair_weights) if w >= 0.1]
     motions = [motion_from_fundamental(p.estimate.F, calibration.K, p.pts1[p.estimate.inliers],
                                        p.pts2[p.estimate.inliers]) for p in trusted]
