@@ -526,16 +526,10 @@ class _NormalEquations:
         return d_c, d_p
 
 
-def reduced_information(J_cam, J_point, weights, cam, pt, n_cams: int, keep, q: int) -> NDArray[np.float64]:
-    """The camera parameters' information with the points eliminated, J_c^T (I - P_p) J_c summed over points,
-    in a form that cannot lose its positive semidefiniteness: each point's weighted rows are projected onto
-    the orthogonal complement of its own Jacobian (the last 2L - 3 columns of a complete QR of its 2L x 3
-    J_p) and stacked. The Schur complement U - W V^-1 W^T is the same matrix in exact arithmetic, but it
-    subtracts; a point close to a camera (castle_p30 grown through a lens: V up to 5e13 against a median
-    of 2e4) leaves it cancelled to garbage, with negative diagonal entries and standard deviations of
-    0.01 px. A point with fewer than two weighted observations carries no information and is left out; one
-    whose rays are parallel loses its fourth-and-later direction too (conservative).
-    """
+def _point_projections(J_cam, J_point, weights, cam, pt, n_cams: int, q: int, residuals=None):
+    """Per group of points with L weighted observations (L >= 2): their weighted camera rows projected onto the
+    orthogonal complement of each point's own Jacobian, (points, 2L - 3, n_cp), and the residuals likewise (or
+    None). The points are eliminated exactly: min over dX of |J_c dc + J_p dX + r|^2 is |P (J_c dc + r)|^2."""
     c = J_cam.shape[2] - q
     n_cp = q + c * n_cams
     used = np.flatnonzero(weights > 0)
@@ -543,7 +537,6 @@ def reduced_information(J_cam, J_point, weights, cam, pt, n_cams: int, keep, q: 
     counts = np.bincount(pt[order], minlength=int(pt.max(initial=-1)) + 1)
     starts = np.concatenate([[0], np.cumsum(counts)])
     sw = np.sqrt(weights)
-    blocks = []
     for length in np.unique(counts[counts >= 2]):
         points = np.flatnonzero(counts == length)
         obs = order[starts[points][:, None] + np.arange(length)]  # (points, L)
@@ -557,9 +550,65 @@ def reduced_information(J_cam, J_point, weights, cam, pt, n_cams: int, keep, q: 
             J_c[rows, views, axis, columns] = J_cam[obs][:, :, axis, q:]
         J_c = (J_c * sw[obs][:, :, None, None]).reshape(len(points), 2 * length, n_cp)
         Q, _ = np.linalg.qr(J_p, mode='complete')
-        blocks.append((Q[:, :, 3:].transpose(0, 2, 1) @ J_c).reshape(-1, n_cp))
-    stacked = np.concatenate(blocks) if blocks else np.zeros((0, n_cp))
-    return (stacked.T @ stacked)[np.ix_(keep, keep)]
+        complement = Q[:, :, 3:].transpose(0, 2, 1)
+        projected_r = None
+        if residuals is not None:
+            r = (residuals[obs] * sw[obs][:, :, None]).reshape(len(points), 2 * length)
+            projected_r = (complement @ r[:, :, None])[:, :, 0]
+        yield complement @ J_c, projected_r
+
+
+def reduced_information(J_cam, J_point, weights, cam, pt, n_cams: int, keep, q: int) -> NDArray[np.float64]:
+    """The camera parameters' information with the points eliminated, J_c^T (I - P_p) J_c summed over points,
+    in a form that cannot lose its positive semidefiniteness: each point's weighted rows are projected onto
+    the orthogonal complement of its own Jacobian (the last 2L - 3 columns of a complete QR of its 2L x 3
+    J_p) and stacked. The Schur complement U - W V^-1 W^T is the same matrix in exact arithmetic, but it
+    subtracts; a point close to a camera (castle_p30 grown through a lens: V up to 5e13 against a median
+    of 2e4) leaves it cancelled to garbage, with negative diagonal entries and standard deviations of
+    0.01 px. A point with fewer than two weighted observations carries no information and is left out; one
+    whose rays are parallel loses its fourth-and-later direction too (conservative).
+    """
+    n_cp = J_cam.shape[2] + (J_cam.shape[2] - q) * (n_cams - 1)
+    information = np.zeros((n_cp, n_cp))
+    for rows, _ in _point_projections(J_cam, J_point, weights, cam, pt, n_cams, q):
+        flat = rows.reshape(-1, n_cp)
+        information += flat.T @ flat
+    return information[np.ix_(keep, keep)]
+
+
+def robust_intrinsics_covariance(reconstruction: Reconstruction, tracks, fit: BundleFit) -> NDArray[np.float64]:
+    """The intrinsics' covariance that holds when the pixel errors are not what the model says: the larger of
+    the model's (sigma^2 S^-1, ``fit.covariance``) and the sandwich estimate S^-1 M S^-1 with each point a
+    cluster (Huber-White; M sums each point's score g_p g_p^T, its projected rows times its projected
+    residuals; scaled by observations / degrees of freedom), combined as C_model + (C_sandwich - C_model)_+
+    (the positive part of the difference), so that it is at least either in every direction.
+
+    On ideal data both estimate the same matrix. On real images they do not: a feature's localisation error
+    is shared by its views, and the errors are not Gaussian. fountain_p11 and castle_p30 both give sandwich
+    stds 1.5-2.3x the model's, and castle's principal point was 0.7 px (4.3 model stds) from the truth.
+    """
+    frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep, scales = _unpack(reconstruction, tracks)
+    layout = reconstruction.layout
+    r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv, scales, layout)
+    J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales, layout)
+    inliers = fit.inliers if fit.inliers is not None and len(fit.inliers) == len(cam) else \
+        np.linalg.norm(r, axis=1) < 3 * CAUCHY_SCALE * max(fit.sigma_px, 1e-12)  # the fit's own, where it has them
+    trusted = inliers & ~close_points(np.where(behind, -1.0, xc[:, 2]), pt, len(point_ids))[pt]
+    q, n_cams = len(intr), len(frames)
+    n_cp = J_cam.shape[2] + (J_cam.shape[2] - q) * (n_cams - 1)
+    information, meat, rows_used = np.zeros((n_cp, n_cp)), np.zeros((n_cp, n_cp)), 0
+    for rows, projected_r in _point_projections(J_cam, J_point, trusted.astype(float), cam, pt, n_cams, q, r):
+        information += rows.reshape(-1, n_cp).T @ rows.reshape(-1, n_cp)
+        scores = (rows.transpose(0, 2, 1) @ projected_r[:, :, None])[:, :, 0]
+        meat += scores.T @ scores
+        rows_used += rows.shape[0] * rows.shape[1]
+    S, M = information[np.ix_(keep, keep)], meat[np.ix_(keep, keep)]
+    S_inv = np.linalg.pinv(S)
+    correction = rows_used / max(rows_used - len(keep), 1)  # HC1: the fitted residuals are smaller than the errors
+    sandwich = correction * (S_inv @ M @ S_inv)[:q, :q]
+    model = fit.covariance[:q, :q]
+    values, vectors = np.linalg.eigh(sandwich - model)
+    return model + (vectors * np.maximum(values, 0.0)) @ vectors.T
 
 
 @dataclass(frozen=True)
@@ -867,7 +916,7 @@ def refine_calibration(
                     lens.describe() if lens is not None else 'with no lens modelled')
     kruppa = result.calibration
     return calibration_from_fit(reconstruction, fit, kruppa.method + '+bundle adjustment', initial=kruppa,
-                                lens_statistic=lens.statistic if lens is not None else float('nan'))
+                                lens_statistic=lens.statistic if lens is not None else float('nan'), tracks=tracks)
 
 
 def check_constancy(reconstruction: Reconstruction, tracks, fit: BundleFit, max_focal_variation: float | None,
@@ -888,8 +937,11 @@ def check_constancy(reconstruction: Reconstruction, tracks, fit: BundleFit, max_
 
 
 def calibration_from_fit(reconstruction: Reconstruction, fit: BundleFit, method: str, *, initial: Calibration | None = None,
-                         lens_statistic: float = float('nan')) -> Calibration:
-    """The Calibration a bundle adjustment's intrinsics (and their covariance) describe."""
+                         lens_statistic: float = float('nan'), tracks=None) -> Calibration:
+    """The Calibration a bundle adjustment's intrinsics (and their covariance) describe; with the ``tracks`` it
+    was fitted to, the covariance is :func:`robust_intrinsics_covariance` (at least the model's)."""
+    if tracks is not None:
+        fit = replace(fit, covariance=robust_intrinsics_covariance(reconstruction, tracks, fit))
     fx, fy, u0, v0 = (float(v) for v in fit.intrinsics[:4])
     std = np.sqrt(np.maximum(np.diag(fit.covariance), 0.0))
     stds = {'fx': float(std[0]), 'fy': float(std[1]), 'u0': float(std[2]), 'v0': float(std[3])}

@@ -135,7 +135,8 @@ def extend_calibration(
     lens = ('with the lens of the last full solve' if len(reconstruction.radial)
             else 'with no lens (the last full solve needed none)')
     check_constancy(reconstruction, tracks, fit, max_focal_variation, lens)
-    return calibration_from_fit(reconstruction, fit, INCREMENTAL_METHOD, lens_statistic=start.lens_statistic)
+    return calibration_from_fit(reconstruction, fit, INCREMENTAL_METHOD, lens_statistic=start.lens_statistic,
+                                tracks=tracks)
 
 
 __all__ = ['StartUnusable', 'WarmStart', 'camera_motions', 'extend_calibration']

@@ -91,3 +91,43 @@ def test_the_projected_information_is_the_schur_complement(seed, q, c) -> None:
     got = reduced_information(J_cam, J_point, given, cam, pt, n_cams, keep, q)
     assert not seen.all()  # the case is there
     assert np.abs(got - want).max() < 1e-8 * np.abs(want).max()
+
+
+def test_the_robust_covariance_follows_noise_that_is_not_what_the_model_says() -> None:
+    """Sec. 7.1, 300 points in 4 views, the noise growing towards the image border (0.1 px at the centre, 1.5 px
+    at the corners: a lens's blur, a detector's). The model pools it into one sigma, yet the border points are
+    the ones that fix the focal length. The truth, to first order: S^-1 (sum_p sigma_p^2 A_p^T A_p) S^-1 with
+    each point's own sigma (reduced_information weighted by sigma_p^2: a point's sigma is the same in all its
+    views). The robust stds must match it within the sandwich's sampling error (with this spread of sigmas its
+    variances scatter by ~20 %; 20 % allowed on the std), and lie above the model's; with independent 0.5 px
+    noise instead, they must stay within that sampling error of the model's (30 %)."""
+    from selfcalib_scenes import IMAGE_SIZE, section_7_1_tracks
+
+    from ici_selfcalib import bundle
+    from ici_selfcalib.tracks import SelfCalibrationOptions, calibrate_from_tracks
+
+    rng = np.random.default_rng(11)
+    _, _, exact = section_7_1_tracks(rng, sigma=0.0)
+    centre = np.array(IMAGE_SIZE) / 2.0
+    border = np.linalg.norm((exact[0] - centre) / centre, axis=1) / np.sqrt(2.0)  # 0 at the centre, 1 at a corner
+    sigma_of_point = 0.1 + 1.4 * border**2
+    for views, sigmas in (([v + rng.normal(0.0, 0.5, v.shape) for v in exact], None),
+                          ([v + rng.normal(0.0, 1.0, v.shape) * sigma_of_point[:, None] for v in exact], sigma_of_point)):
+        tracks = [{k: tuple(uv) for k, uv in enumerate(v)} for v in views]
+        calibration = calibrate_from_tracks(tracks, IMAGE_SIZE, options=SelfCalibrationOptions(radial_terms=0))
+        reconstruction, fit = bundle.adjust_rounds(calibration.reconstruction.copy(), tracks)
+        robust = np.sqrt(np.diag(bundle.robust_intrinsics_covariance(reconstruction, tracks, fit)))
+        model = np.sqrt(np.diag(fit.covariance))
+        assert np.all(robust >= model * (1 - 1e-9))  # never below the model's
+        if sigmas is None:
+            assert np.all(robust[:4] < 1.3 * model[:4]), (robust, model)
+            continue
+        frames, ids, cam, pt, uv, intr, Rs, ts, X, keep, scales = bundle._unpack(reconstruction, tracks)
+        r, xc, z, behind = bundle._project(intr, Rs, ts, X, cam, pt, uv)
+        J_cam, J_point = bundle._jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind)
+        ones = np.ones(len(cam))
+        S_inv = np.linalg.inv(bundle.reduced_information(J_cam, J_point, ones, cam, pt, len(frames), keep, 4))
+        meat = bundle.reduced_information(J_cam, J_point, sigmas[np.array(ids)][pt] ** 2, cam, pt, len(frames), keep, 4)
+        truth = np.sqrt(np.diag(S_inv @ meat @ S_inv)[:4])
+        assert np.all(np.abs(robust[:4] / truth - 1) < 0.2), (robust[:4], truth, model[:4])
+        assert np.all(model[:2] < 0.9 * truth[:2]), (model[:2], truth[:2])  # the model's focal stds were too small

@@ -96,8 +96,14 @@ def test_cramer_rao_bound_at_the_truth_matches_the_fitted_uncertainty() -> None:
     reconstruction.points = dict(enumerate(landmarks))
     bound = np.sqrt(np.diag(bundle.intrinsics_covariance(reconstruction, as_tracks(pixels), 1.0)))
     c = calibrate_from_tracks(as_tracks(pixels), IMAGE_SIZE)
-    fitted = np.array([c.std[k] for k in ('fx', 'fy', 'u0', 'v0')])
-    assert np.allclose(fitted, bound, rtol=0.10)
+    _, fit = bundle.adjust_rounds(c.reconstruction.copy(), as_tracks(pixels))
+    model = np.sqrt(np.diag(fit.covariance)[:4])
+    assert np.allclose(model, bound, rtol=0.10)
+    # what the calibration reports is the larger of the model's and the sandwich's (robust_intrinsics_covariance):
+    # on Gaussian noise the sandwich's variances scatter by sqrt(2 / 300) = 8 % about the model's, so the
+    # reported stds lie at or up to ~12 % above the model's (2 %: the re-adjusted state above is not c's exactly)
+    reported = np.array([c.std[k] for k in ('fx', 'fy', 'u0', 'v0')])
+    assert np.all(reported >= 0.98 * model) and np.all(reported <= 1.25 * bound)
     assert np.all(bound > 1.0) and np.all(bound < 20.0)  # a few px: the scale the benchmark reports
 
 
