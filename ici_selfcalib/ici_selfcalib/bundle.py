@@ -752,6 +752,10 @@ def intrinsics_covariance(reconstruction: Reconstruction, tracks, sigma_px: floa
 
 
 FOCAL_RETRIES = (1.4, 0.7, 2.0)  # focal scalings tried when no start fits the tracks to the noise
+# the focal lengths a bundle adjustment may end at, in image sizes (COLMAP's bogus-camera filter): at 4 px of noise
+# on Sec. 7.1's 4 views a grown reconstruction settled in a near-affine minimum, fx 7599 +- 159 px for the truth's 840,
+# at a smaller residual (3.76 px RMS) than the truth's basin (3.88)
+FOCAL_RANGE = (0.1, 10.0)
 # a second start at the image centre unless the Kruppa principal point is this close to it (fraction of
 # the image size; Sec. 7.1 scenario: ~5 %, fountain_p11: 17 %)
 CENTRED_START_SKIP = 0.10
@@ -912,6 +916,10 @@ def refine_calibration(
         lens = lens_evidence(result, reconstruction, tracks, radial, image_size)
         if lens.significant:
             reconstruction, fit = lens.reconstruction, lens.fit
+    side = float(max(image_size))
+    if not all(FOCAL_RANGE[0] * side < f < FOCAL_RANGE[1] * side for f in fit.intrinsics[:2]):
+        raise NoSolution(f'the bundle adjustment settled at focal lengths {fit.intrinsics[0]:.0f}, {fit.intrinsics[1]:.0f} '
+                         f'px, outside {FOCAL_RANGE[0]:g}-{FOCAL_RANGE[1]:g}x the image size ({side:.0f} px)')
     check_constancy(reconstruction, tracks, fit, max_focal_variation,
                     lens.describe() if lens is not None else 'with no lens modelled')
     kruppa = result.calibration

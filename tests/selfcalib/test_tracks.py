@@ -365,3 +365,17 @@ def test_a_lens_fit_worse_than_its_nested_pinhole_is_not_kept_on_the_shift_alone
     worse = LensEvidence(None, None, statistic=-0.09, limit=13.8, shift=40.0, shift_limit=18.5)
     better = LensEvidence(None, None, statistic=2.0, limit=13.8, shift=40.0, shift_limit=18.5)
     assert not worse.significant and better.significant
+
+
+def test_a_bundle_adjustment_that_settles_outside_the_focal_range_is_refused() -> None:
+    """Sec. 7.1 at 4 px (the report's trial 1013): the grown reconstruction settles in a near-affine minimum,
+    fx 7599 +- 159 px for the truth's 840, at a smaller residual than the truth's basin; beyond 10 image sizes
+    (COLMAP's bogus-camera limit) it is refused instead of published with a 2 % std."""
+    from ici_geometry.errors import NoSolution
+    from ici_geometry.scene import kruppa_sequence
+
+    sequence = kruppa_sequence(seed=1013, noise_px=0.0)
+    unit = np.random.default_rng([1013, 7]).standard_normal((len(sequence.frames), *sequence.frames[0].true_pixels.shape))
+    tracks = [dict(zip(f.ids.tolist(), map(tuple, f.true_pixels + 4.0 * n))) for f, n in zip(sequence.frames, unit)]
+    with pytest.raises(NoSolution, match=r'outside 0.1-10x the image size'):
+        calibrate_from_tracks(tracks, sequence.image_size)
