@@ -526,12 +526,24 @@ class _NormalEquations:
         return d_c, d_p
 
 
-def _point_projections(J_cam, J_point, weights, cam, pt, n_cams: int, q: int, residuals=None):
-    """Per group of points with L weighted observations (L >= 2): their weighted camera rows projected onto the
-    orthogonal complement of each point's own Jacobian, (points, 2L - 3, n_cp), and the residuals likewise (or
-    None). The points are eliminated exactly: min over dX of |J_c dc + J_p dX + r|^2 is |P (J_c dc + r)|^2."""
+def _projected_sums(J_cam, J_point, weights, cam, pt, n_cams: int, q: int, residuals=None):
+    """The camera parameters' information with the points eliminated, and (with ``residuals``) the sum of each
+    point's score outer product g_p g_p^T, both (n_cp, n_cp), and the number of projected rows behind them.
+
+    Each point's weighted rows are projected onto the orthogonal complement of its own Jacobian (the last
+    2L - 3 columns of a complete QR of its 2L x 3 J_p): min over dX of |J_c dc + J_p dX + r|^2 is
+    |P (J_c dc + r)|^2, so the points are eliminated exactly and the information J_c^T P J_c is positive
+    semidefinite by construction. The Schur complement U - W V^-1 W^T is the same matrix in exact arithmetic,
+    but it subtracts; a point close to a camera (castle_p30 grown through a lens: V up to 5e13 against a
+    median of 2e4) leaves it cancelled to garbage, with negative diagonal entries and standard deviations of
+    0.01 px. A point with fewer than two weighted observations carries no information and is left out; one
+    whose rays are parallel loses its fourth-and-later direction too (conservative).
+    """
     c = J_cam.shape[2] - q
     n_cp = q + c * n_cams
+    information = np.zeros((n_cp, n_cp))
+    scores_outer = None if residuals is None else np.zeros((n_cp, n_cp))
+    rows_used = 0
     used = np.flatnonzero(weights > 0)
     order = used[np.argsort(pt[used], kind='stable')]
     counts = np.bincount(pt[order], minlength=int(pt.max(initial=-1)) + 1)
@@ -551,61 +563,56 @@ def _point_projections(J_cam, J_point, weights, cam, pt, n_cams: int, q: int, re
         J_c = (J_c * sw[obs][:, :, None, None]).reshape(len(points), 2 * length, n_cp)
         Q, _ = np.linalg.qr(J_p, mode='complete')
         complement = Q[:, :, 3:].transpose(0, 2, 1)
-        projected_r = None
+        projected = complement @ J_c  # (points, 2L - 3, n_cp)
+        flat = projected.reshape(-1, n_cp)
+        information += flat.T @ flat
+        rows_used += len(flat)
         if residuals is not None:
             r = (residuals[obs] * sw[obs][:, :, None]).reshape(len(points), 2 * length)
-            projected_r = (complement @ r[:, :, None])[:, :, 0]
-        yield complement @ J_c, projected_r
+            scores = (projected.transpose(0, 2, 1) @ (complement @ r[:, :, None]))[:, :, 0]
+            scores_outer += scores.T @ scores
+    return information, scores_outer, rows_used
 
 
 def reduced_information(J_cam, J_point, weights, cam, pt, n_cams: int, keep, q: int) -> NDArray[np.float64]:
-    """The camera parameters' information with the points eliminated, J_c^T (I - P_p) J_c summed over points,
-    in a form that cannot lose its positive semidefiniteness: each point's weighted rows are projected onto
-    the orthogonal complement of its own Jacobian (the last 2L - 3 columns of a complete QR of its 2L x 3
-    J_p) and stacked. The Schur complement U - W V^-1 W^T is the same matrix in exact arithmetic, but it
-    subtracts; a point close to a camera (castle_p30 grown through a lens: V up to 5e13 against a median
-    of 2e4) leaves it cancelled to garbage, with negative diagonal entries and standard deviations of
-    0.01 px. A point with fewer than two weighted observations carries no information and is left out; one
-    whose rays are parallel loses its fourth-and-later direction too (conservative).
-    """
-    n_cp = J_cam.shape[2] + (J_cam.shape[2] - q) * (n_cams - 1)
-    information = np.zeros((n_cp, n_cp))
-    for rows, _ in _point_projections(J_cam, J_point, weights, cam, pt, n_cams, q):
-        flat = rows.reshape(-1, n_cp)
-        information += flat.T @ flat
+    """The camera parameters' information with the points eliminated, over the ``keep`` columns
+    (:func:`_projected_sums`: positive semidefinite by construction, unlike the Schur subtraction)."""
+    information, _, _ = _projected_sums(J_cam, J_point, weights, cam, pt, n_cams, q)
     return information[np.ix_(keep, keep)]
+
+
+def _linearized(reconstruction: Reconstruction, tracks):
+    """The reconstruction's observations, residuals and Jacobians at its current state (as bundle_adjust sees it)."""
+    frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep, scales = _unpack(reconstruction, tracks)
+    layout = reconstruction.layout
+    r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv, scales, layout)
+    J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales, layout)
+    return frames, point_ids, cam, pt, keep, intr, r, xc, behind, J_cam, J_point
 
 
 def robust_intrinsics_covariance(reconstruction: Reconstruction, tracks, fit: BundleFit) -> NDArray[np.float64]:
     """The intrinsics' covariance that holds when the pixel errors are not what the model says: the larger of
     the model's (sigma^2 S^-1, ``fit.covariance``) and the sandwich estimate S^-1 M S^-1 with each point a
     cluster (Huber-White; M sums each point's score g_p g_p^T, its projected rows times its projected
-    residuals; scaled by observations / degrees of freedom), combined as C_model + (C_sandwich - C_model)_+
+    residuals; scaled by rows / degrees of freedom, HC1), combined as C_model + (C_sandwich - C_model)_+
     (the positive part of the difference), so that it is at least either in every direction.
 
-    On ideal data both estimate the same matrix. On real images they do not: a feature's localisation error
-    is shared by its views, and the errors are not Gaussian. fountain_p11 and castle_p30 both give sandwich
-    stds 1.5-2.3x the model's, and castle's principal point was 0.7 px (4.3 model stds) from the truth.
+    On ideal data both estimate the same matrix. Where the noise differs from point to point, and most where
+    the points that fix the intrinsics are the noisier ones (a lens's blur towards the border), the model's
+    pooled sigma makes its stds too small and the sandwich's are not (tests/selfcalib/test_bundle_normal.py).
+    On fountain_p11 and castle_p30 it gives 1.0-1.35x the model's stds; castle's u0, 0.7 px from the truth,
+    went from 4.3 to 3.6 stds off.
     """
-    frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep, scales = _unpack(reconstruction, tracks)
-    layout = reconstruction.layout
-    r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv, scales, layout)
-    J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales, layout)
+    frames, point_ids, cam, pt, keep, intr, r, xc, behind, J_cam, J_point = _linearized(reconstruction, tracks)
     inliers = fit.inliers if fit.inliers is not None and len(fit.inliers) == len(cam) else \
         np.linalg.norm(r, axis=1) < 3 * CAUCHY_SCALE * max(fit.sigma_px, 1e-12)  # the fit's own, where it has them
     trusted = inliers & ~close_points(np.where(behind, -1.0, xc[:, 2]), pt, len(point_ids))[pt]
-    q, n_cams = len(intr), len(frames)
-    n_cp = J_cam.shape[2] + (J_cam.shape[2] - q) * (n_cams - 1)
-    information, meat, rows_used = np.zeros((n_cp, n_cp)), np.zeros((n_cp, n_cp)), 0
-    for rows, projected_r in _point_projections(J_cam, J_point, trusted.astype(float), cam, pt, n_cams, q, r):
-        information += rows.reshape(-1, n_cp).T @ rows.reshape(-1, n_cp)
-        scores = (rows.transpose(0, 2, 1) @ projected_r[:, :, None])[:, :, 0]
-        meat += scores.T @ scores
-        rows_used += rows.shape[0] * rows.shape[1]
-    S, M = information[np.ix_(keep, keep)], meat[np.ix_(keep, keep)]
-    S_inv = np.linalg.pinv(S)
+    q = len(intr)
+    information, scores_outer, rows_used = _projected_sums(J_cam, J_point, trusted.astype(float), cam, pt,
+                                                           len(frames), q, r)
+    S_inv = np.linalg.pinv(information[np.ix_(keep, keep)])
     correction = rows_used / max(rows_used - len(keep), 1)  # HC1: the fitted residuals are smaller than the errors
-    sandwich = correction * (S_inv @ M @ S_inv)[:q, :q]
+    sandwich = correction * (S_inv @ scores_outer[np.ix_(keep, keep)] @ S_inv)[:q, :q]
     model = fit.covariance[:q, :q]
     values, vectors = np.linalg.eigh(sandwich - model)
     return model + (vectors * np.maximum(values, 0.0)) @ vectors.T
@@ -743,10 +750,7 @@ def intrinsics_covariance(reconstruction: Reconstruction, tracks, sigma_px: floa
     At the true cameras and points this is the Cramer-Rao bound of the bundle
     adjustment: no unbiased self-calibration from these tracks does better.
     """
-    frames, point_ids, cam, pt, uv, intr, Rs, ts, X, keep, scales = _unpack(reconstruction, tracks)
-    layout = reconstruction.layout
-    r, xc, z, behind = _project(intr, Rs, ts, X, cam, pt, uv, scales, layout)
-    J_cam, J_point = _jacobians(intr, Rs, ts, X, cam, pt, xc, z, behind, scales, layout)
+    frames, _, cam, pt, keep, intr, _, _, _, J_cam, J_point = _linearized(reconstruction, tracks)
     S = reduced_information(J_cam, J_point, np.ones(len(cam)), cam, pt, len(frames), keep, len(intr))
     return sigma_px**2 * np.linalg.pinv(S)[:len(intr), :len(intr)]
 

@@ -253,6 +253,12 @@ class TrackSession:
         if len(frames) < 3:
             return Assessment(None, f'{len(frames)} keyframes; self-calibration needs 3')
         began = time.perf_counter()
+        assessment, solve = self._solve(frames, served, warm, stamps)
+        return replace(assessment, solve=solve, seconds=time.perf_counter() - began)
+
+    def _solve(self, frames, served: Calibration | None, warm: WarmStart | None,
+               stamps: Sequence[int] | None) -> tuple[Assessment, str]:
+        """:meth:`assess`'s outcome and how the window was solved ('incremental', or 'full' and why)."""
         options = SelfCalibrationOptions(refine=self.settings.refine, skew=self.settings.skew,
                                          max_focal_variation=self.settings.max_focal_variation)
         solve = 'full'
@@ -267,19 +273,17 @@ class TrackSession:
             if calibration is None:
                 calibration = calibrate_from_tracks(frames, self.settings.image_size, options=options)
         except Refuted as exc:
-            return Assessment(None, str(exc), refuted=True, solve=solve, seconds=time.perf_counter() - began)
+            return Assessment(None, str(exc), refuted=True), solve
         except IciError as exc:  # refused with a reason (degenerate, too little data, ...)
-            return replace(self._against_served(Assessment(None, str(exc)), served, frames, options),
-                           solve=solve, seconds=time.perf_counter() - began)
+            return self._against_served(Assessment(None, str(exc)), served, frames, options), solve
         relative = {k: calibration.std[k] / max(abs(getattr(calibration, k)), 1.0) for k in ('fx', 'fy')}
         relative.update({k: calibration.std[k] / max(self.settings.image_size) for k in ('u0', 'v0')})
         worst = max(relative, key=relative.get)
         if not relative[worst] <= self.settings.max_relative_std:
-            refused = self._against_served(Assessment(None, f'ill-conditioned: std of {worst} is {100 * relative[worst]:.1f}% '
-                                                            f'(limit {100 * self.settings.max_relative_std:.0f}%)'),
-                                           served, frames, options)
-            return replace(refused, solve=solve, seconds=time.perf_counter() - began)
-        return Assessment(calibration, '', solve=solve, seconds=time.perf_counter() - began)
+            return self._against_served(Assessment(None, f'ill-conditioned: std of {worst} is {100 * relative[worst]:.1f}% '
+                                                         f'(limit {100 * self.settings.max_relative_std:.0f}%)'),
+                                        served, frames, options), solve
+        return Assessment(calibration, ''), solve
 
     def _against_served(self, assessment: Assessment, served: Calibration | None, frames, options) -> Assessment:
         """``assessment`` (a window with no calibration to serve), refuted if its data refute ``served``."""
