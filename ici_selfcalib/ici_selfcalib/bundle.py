@@ -920,15 +920,20 @@ def refine_calibration(
         lens = lens_evidence(result, reconstruction, tracks, radial, image_size)
         if lens.significant:
             reconstruction, fit = lens.reconstruction, lens.fit
-    side = float(max(image_size))
-    if not all(FOCAL_RANGE[0] * side < f < FOCAL_RANGE[1] * side for f in fit.intrinsics[:2]):
-        raise NoSolution(f'the bundle adjustment settled at focal lengths {fit.intrinsics[0]:.0f}, {fit.intrinsics[1]:.0f} '
-                         f'px, outside {FOCAL_RANGE[0]:g}-{FOCAL_RANGE[1]:g}x the image size ({side:.0f} px)')
+    check_focal_range(fit, image_size)
     check_constancy(reconstruction, tracks, fit, max_focal_variation,
                     lens.describe() if lens is not None else 'with no lens modelled')
     kruppa = result.calibration
     return calibration_from_fit(reconstruction, fit, kruppa.method + '+bundle adjustment', initial=kruppa,
                                 lens_statistic=lens.statistic if lens is not None else float('nan'), tracks=tracks)
+
+
+def check_focal_range(fit: BundleFit, image_size: tuple[int, int]) -> None:
+    """Raise :class:`NoSolution` if the fit's focal lengths lie outside FOCAL_RANGE image sizes."""
+    side = float(max(image_size))
+    if not all(FOCAL_RANGE[0] * side < f < FOCAL_RANGE[1] * side for f in fit.intrinsics[:2]):
+        raise NoSolution(f'the bundle adjustment settled at focal lengths {fit.intrinsics[0]:.0f}, {fit.intrinsics[1]:.0f} '
+                         f'px, outside {FOCAL_RANGE[0]:g}-{FOCAL_RANGE[1]:g}x the image size ({side:.0f} px)')
 
 
 def check_constancy(reconstruction: Reconstruction, tracks, fit: BundleFit, max_focal_variation: float | None,

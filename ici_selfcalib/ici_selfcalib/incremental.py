@@ -16,7 +16,8 @@ made the start, no critical motion among the cameras (Sturm 1997, as
 (:func:`ici_selfcalib.bundle.check_constancy`: a zoom is refuted the same way). Where the data
 call for a full solve instead, :class:`StartUnusable` says why: no keyframe of the last full
 solve is left in the window (the lens model was chosen on data that are gone), too few cameras
-carried over, a keyframe that PnP cannot place, residuals above the start's, or cameras in a
+carried over, a keyframe that PnP cannot place, residuals above the start's, focal lengths outside
+the range a bundle adjustment may end at (:func:`ici_selfcalib.bundle.check_focal_range`), or cameras in a
 critical motion (the full solve's Kruppa stage is the one to refuse that, with its reason).
 """
 
@@ -35,6 +36,7 @@ from ici_selfcalib.bundle import (
     adjust_rounds,
     calibration_from_fit,
     check_constancy,
+    check_focal_range,
     register_views,
 )
 from ici_selfcalib.calibration import Calibration
@@ -92,6 +94,7 @@ def extend_calibration(
     start: WarmStart,
     tracks: Sequence[Mapping[int, tuple[float, float]]],
     stamps: Sequence[int],
+    image_size: tuple[int, int],
     *,
     max_focal_variation: float | None,
 ) -> Calibration:
@@ -132,6 +135,10 @@ def extend_calibration(
                             f'{start.sigma_px:.2f}')
     if (reason := critical_motion(camera_motions(reconstruction))) is not None:
         raise StartUnusable(f'the extended cameras are near a critical motion ({reason})')
+    try:
+        check_focal_range(fit, image_size)
+    except NoSolution as exc:
+        raise StartUnusable(str(exc)) from None
     lens = ('with the lens of the last full solve' if len(reconstruction.radial)
             else 'with no lens (the last full solve needed none)')
     check_constancy(reconstruction, tracks, fit, max_focal_variation, lens)

@@ -266,7 +266,8 @@ class TrackSession:
             calibration = None
             if warm is not None and stamps is not None and options.refine:
                 try:
-                    calibration = extend_calibration(warm, frames, stamps, max_focal_variation=options.max_focal_variation)
+                    calibration = extend_calibration(warm, frames, stamps, self.settings.image_size,
+                                                     max_focal_variation=options.max_focal_variation)
                     solve = 'incremental'
                 except StartUnusable as exc:
                     solve = f'full ({exc})'

@@ -53,7 +53,7 @@ def test_an_extended_window_lands_where_a_full_solve_of_it_does(seed) -> None:
     once K moves less than 0.1 std a round, so they agree to a few tenths of a std (0.5 allowed)."""
     frames, stamps, size = constant_camera(seed)
     start = start_from(frames[:5], stamps[:5], size)
-    extended = extend_calibration(start, frames, stamps, max_focal_variation=0.02)
+    extended = extend_calibration(start, frames, stamps, size, max_focal_variation=0.02)
     full = calibrate_from_tracks(frames, size)
     assert extended.method == INCREMENTAL_METHOD and extended.reconstruction is not None
     for k in ('fx', 'fy', 'u0', 'v0'):
@@ -70,8 +70,8 @@ def test_the_incremental_solve_tests_constancy_as_the_full_one_does() -> None:
     zooming, _, _ = constant_camera(0, zoom_from=5, zoom=1.012)
     start = start_from(frames[:5], stamps[:5], size)
     with pytest.raises(Refuted, match='intrinsics not constant'):
-        extend_calibration(start, zooming, stamps, max_focal_variation=0.005)
-    extend_calibration(start, frames, stamps, max_focal_variation=0.005)  # the constant camera passes
+        extend_calibration(start, zooming, stamps, size, max_focal_variation=0.005)
+    extend_calibration(start, frames, stamps, size, max_focal_variation=0.005)  # the constant camera passes
 
 
 @pytest.mark.parametrize('zoom', [1.025, 1.15])
@@ -107,13 +107,16 @@ def test_a_start_that_cannot_be_extended_says_why(monkeypatch) -> None:
 
     monkeypatch.setattr(incremental, 'adjust_rounds', still_descending)
     with pytest.raises(StartUnusable, match='did not converge'):
-        extend_calibration(start, frames, stamps, max_focal_variation=0.02)
+        extend_calibration(start, frames, stamps, size, max_focal_variation=0.02)
     monkeypatch.undo()
     with pytest.raises(StartUnusable, match='no keyframe of the last full solve'):
-        extend_calibration(start, frames[5:], stamps[5:], max_focal_variation=0.02)
+        extend_calibration(start, frames[5:], stamps[5:], size, max_focal_variation=0.02)
+    # focal lengths beyond 10 image sizes (an 80-px-wide image for the scene's 840 px): the full solve's limit
+    with pytest.raises(StartUnusable, match=r'outside 0.1-10x the image size'):
+        extend_calibration(start, frames, stamps, (80, 60), max_focal_variation=0.02)
     renamed = {k + 10**9: uv for k, uv in frames[5].items()}  # a keyframe that shares no track with the reconstruction
     with pytest.raises(StartUnusable, match=r'keyframe\(s\) \[5\] could not be registered'):
-        extend_calibration(start, frames[:5] + [renamed], stamps[:6], max_focal_variation=0.02)
+        extend_calibration(start, frames[:5] + [renamed], stamps[:6], size, max_focal_variation=0.02)
 
 
 def test_a_session_solves_fully_once_then_incrementally_and_fully_again_when_it_must() -> None:
