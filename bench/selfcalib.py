@@ -40,10 +40,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ici_geometry.rotations import hat
 from ici_geometry.scene import KRUPPA_IMAGE_SIZE, KRUPPA_INTRINSICS, kruppa_sequence
 from ici_selfcalib import bundle, estimate_fundamental, self_calibrate
 from ici_selfcalib.essential import motion_from_fundamental
+from ici_selfcalib.focal import focal_lengths_from_fundamental
 from ici_selfcalib.metric import TwoViewMetric
 from ici_selfcalib.tracks import calibrate_from_tracks, calibrate_tracks
 
@@ -52,27 +52,9 @@ TRUTH = np.array([KRUPPA_INTRINSICS.fx, KRUPPA_INTRINSICS.fy, KRUPPA_INTRINSICS.
 PP = np.array([KRUPPA_INTRINSICS.u0, KRUPPA_INTRINSICS.v0, 1.0])
 
 
-def bougnoux_focal(F: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> float:
-    """Bougnoux (1998): f1^2 = -(p2' [e2]x I~ F p1 p1' F' p2) / (p2' [e2]x I~ F I~ F' p2)."""
-    U, _, _ = np.linalg.svd(F)
-    e2 = U[:, 2]
-    I_ = np.diag([1.0, 1.0, 0.0])
-    numerator = p2 @ hat(e2) @ I_ @ F @ np.outer(p1, p1) @ F.T @ p2
-    denominator = p2 @ hat(e2) @ I_ @ F @ I_ @ F.T @ p2
-    f2 = -numerator / denominator
-    if not f2 > 0:
-        raise ValueError('no real focal length')
-    return float(np.sqrt(f2))
-
-
 def single_focal(estimates):
-    focals = []
-    for F in estimates:
-        for G in (F, F.T):  # the first view's focal from F, the second's from F^T
-            try:
-                focals.append(bougnoux_focal(G, PP, PP))
-            except ValueError:
-                pass
+    """Bougnoux's focal length of both views of every F (ici_selfcalib.focal, the true principal point), their median."""
+    focals = [f for F in estimates for f in focal_lengths_from_fundamental(F, PP[:2]) if np.isfinite(f)]
     if not focals:
         raise ValueError('no pair gave a focal length')
     f = float(np.median(focals))
