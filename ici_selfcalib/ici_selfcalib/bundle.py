@@ -915,6 +915,12 @@ def refine_calibration(
     if best is None:
         raise NoSolution('bundle adjustment: too little of the scene could be reconstructed')
     reconstruction, fit = best
+    if len(reconstruction.cameras) < 3:
+        # two views hold 7 numbers (their F) for 9 unknowns (4 intrinsics, 5 of the motion): the fit's
+        # covariance is singular, and its pseudo-inverse reads the undetermined directions as exact (random
+        # pixels in 6 frames reconstructed 2 views of 11 points: fx 224 +- 1e-8 px)
+        raise Degenerate(f'only {len(reconstruction.cameras)} of {len(tracks)} views could be reconstructed together: '
+                         'two views cannot determine the intrinsics')
     lens = None
     if radial:
         lens = lens_evidence(result, reconstruction, tracks, radial, image_size)

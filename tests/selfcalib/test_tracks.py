@@ -7,6 +7,7 @@ import pytest
 from selfcalib_scenes import IMAGE_SIZE, section_7_1_tracks
 
 from ici_geometry import Degenerate, InvalidInput
+from ici_geometry.errors import NoSolution
 from ici_geometry.scene import kruppa_sequence
 from ici_selfcalib import calibrate_from_tracks
 from ici_selfcalib.tracks import calibrate_tracks
@@ -371,7 +372,6 @@ def test_a_bundle_adjustment_that_settles_outside_the_focal_range_is_refused() -
     """Sec. 7.1 at 4 px (the report's trial 1013): the grown reconstruction settles in a near-affine minimum,
     fx 7599 +- 159 px for the truth's 840, at a smaller residual than the truth's basin; beyond 10 image sizes
     (COLMAP's bogus-camera limit) it is refused instead of published with a 2 % std."""
-    from ici_geometry.errors import NoSolution
     from ici_geometry.scene import kruppa_sequence
 
     sequence = kruppa_sequence(seed=1013, noise_px=0.0)
@@ -379,3 +379,14 @@ def test_a_bundle_adjustment_that_settles_outside_the_focal_range_is_refused() -
     tracks = [dict(zip(f.ids.tolist(), map(tuple, f.true_pixels + 4.0 * n))) for f, n in zip(sequence.frames, unit)]
     with pytest.raises(NoSolution, match=r'outside 0.1-10x the image size'):
         calibrate_from_tracks(tracks, sequence.image_size)
+
+
+@pytest.mark.parametrize('seed', range(3))
+def test_random_pixels_are_refused_not_calibrated(seed) -> None:
+    """300 random pixels in 6 frames (one id set): the Kruppa fit has no solution, the Bougnoux start's bundle
+    adjustment reconstructs two views of a dozen points that it fits exactly, with a singular covariance whose
+    pseudo-inverse read fx 224 +- 1e-8 px. Two views cannot determine the intrinsics: refused."""
+    rng = np.random.default_rng(seed)
+    frames = [{k: tuple(rng.uniform([0, 0], IMAGE_SIZE)) for k in range(300)} for _ in range(6)]
+    with pytest.raises((Degenerate, NoSolution)):
+        calibrate_from_tracks(frames, IMAGE_SIZE)
