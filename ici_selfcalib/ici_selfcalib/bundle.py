@@ -28,7 +28,7 @@ from scipy import sparse
 
 from ici_geometry import Camera, Intrinsics, rotation_from_rotvec
 from ici_geometry.distortion import Distortion
-from ici_geometry.errors import Degenerate, InvalidInput, NoSolution, Refuted
+from ici_geometry.errors import Degenerate, IciError, InvalidInput, NoSolution, Refuted
 from ici_geometry.least_squares import (
     CAUCHY_SCALE,
     MAX_ITERATIONS,
@@ -613,9 +613,50 @@ def robust_intrinsics_covariance(reconstruction: Reconstruction, tracks, fit: Bu
     S_inv = np.linalg.pinv(information[np.ix_(keep, keep)])
     correction = rows_used / max(rows_used - len(keep), 1)  # HC1: the fitted residuals are smaller than the errors
     sandwich = correction * (S_inv @ scores_outer[np.ix_(keep, keep)] @ S_inv)[:q, :q]
-    model = fit.covariance[:q, :q]
-    values, vectors = np.linalg.eigh(sandwich - model)
-    return model + (vectors * np.maximum(values, 0.0)) @ vectors.T
+    return at_least(fit.covariance[:q, :q], sandwich)
+
+
+def at_least(covariance: NDArray[np.float64], other: NDArray[np.float64]) -> NDArray[np.float64]:
+    """C + (other - C)_+: the smallest covariance (in the PSD order along the difference's eigenvectors) that is
+    at least C and at least ``other`` in every direction."""
+    values, vectors = np.linalg.eigh(other - covariance)
+    return covariance + (vectors * np.maximum(values, 0.0)) @ vectors.T
+
+
+JACKKNIFE_GROUPS = 5
+JACKKNIFE_MIN_VIEWS = 10  # each dropped group at most a fifth of the views, so its fit stays near the full one
+JACKKNIFE_ITERATIONS = 10  # from the full solution; castle_p30: stds within 5 % of 30 iterations' (fy 8.1 against 8.5 px)
+
+
+def view_jackknife_covariance(reconstruction: Reconstruction, tracks,
+                              groups: int = JACKKNIFE_GROUPS) -> NDArray[np.float64] | None:
+    """The intrinsics' delete-group jackknife covariance over the views (Shao and Tu, The Jackknife and
+    Bootstrap, Sec. 5.2): the views in ``groups`` interleaved groups (every G-th along the sequence), each
+    dropped in turn and the adjustment rerun from the full solution (JACKKNIFE_ITERATIONS);
+    C_J = (G - 1) / G sum_g (theta_g - mean)(theta_g - mean)^T.
+
+    Every per-observation error model, the sandwich's too, takes the views as exchangeable samples of one
+    camera. What differs from view to view (focus breathing, a lens model that fits some views worse, a
+    view whose points sit where the others have none) shows only when views are left out. castle_p30: its
+    fy and v0 moved by up to 12 and 6 px as groups were dropped, jackknife stds 5x the sandwich's (8.5 and
+    3.7 px); fountain_p11: 0.6-1.1x. None below JACKKNIFE_MIN_VIEWS views, or when a group's fit fails.
+    """
+    frames = sorted(reconstruction.cameras)
+    if len(frames) < max(JACKKNIFE_MIN_VIEWS, 2 * groups):
+        return None
+    estimates = []
+    for g in range(groups):
+        dropped = set(frames[g::groups])
+        subset = reconstruction.copy()
+        for frame in dropped:
+            del subset.cameras[frame]
+        kept_tracks = [{} if k in dropped else track for k, track in enumerate(tracks)]
+        try:
+            estimates.append(bundle_adjust(subset, kept_tracks, max_iterations=JACKKNIFE_ITERATIONS).intrinsics)
+        except IciError:
+            return None
+    deviations = np.array(estimates) - np.mean(estimates, axis=0)
+    return (groups - 1) / groups * deviations.T @ deviations
 
 
 @dataclass(frozen=True)
@@ -960,11 +1001,15 @@ def check_constancy(reconstruction: Reconstruction, tracks, fit: BundleFit, max_
 
 
 def calibration_from_fit(reconstruction: Reconstruction, fit: BundleFit, method: str, *, initial: Calibration | None = None,
-                         lens_statistic: float = float('nan'), tracks=None) -> Calibration:
+                         lens_statistic: float = float('nan'), tracks=None, jackknife: bool = True) -> Calibration:
     """The Calibration a bundle adjustment's intrinsics (and their covariance) describe; with the ``tracks`` it
-    was fitted to, the covariance is :func:`robust_intrinsics_covariance` (at least the model's)."""
+    was fitted to, the covariance is :func:`robust_intrinsics_covariance` (at least the model's) and, with
+    ``jackknife``, at least :func:`view_jackknife_covariance` too."""
     if tracks is not None:
-        fit = replace(fit, covariance=robust_intrinsics_covariance(reconstruction, tracks, fit))
+        covariance = robust_intrinsics_covariance(reconstruction, tracks, fit)
+        if jackknife and (between_views := view_jackknife_covariance(reconstruction, tracks)) is not None:
+            covariance = at_least(covariance, between_views)
+        fit = replace(fit, covariance=covariance)
     fx, fy, u0, v0 = (float(v) for v in fit.intrinsics[:4])
     std = np.sqrt(np.maximum(np.diag(fit.covariance), 0.0))
     stds = {'fx': float(std[0]), 'fy': float(std[1]), 'u0': float(std[2]), 'v0': float(std[3])}

@@ -9,8 +9,8 @@ Lambda_F, Sec. 6.2) is sigma^2 G (J^T J)^-1 G^T with G = dF/dtheta and J the
 final Jacobian; sigma is estimated from the residuals.
 
 Flags say when a pair should not be used for self-calibration: too few
-inliers, a homography that explains the matches as well as F (planar scene
-or pure rotation: F is then not unique), or too little parallax.
+inliers, a homography that is the better model by GRIC (:mod:`ici_selfcalib.gric`;
+a planar scene or a pure rotation: F is then not unique), or too little parallax.
 """
 
 from __future__ import annotations
@@ -25,8 +25,10 @@ from ici_geometry import rotation_from_rotvec
 from ici_geometry.errors import InvalidInput, NoSolution
 from ici_geometry.least_squares import LMOptions, Marquardt, levenberg_marquardt, parameter_covariance
 from ici_geometry.rotations import hat
+from ici_selfcalib.gric import CAP_FACTOR, DATA_DIMENSION, ModelScores, gric, homography_sampson_errors
 
 MIN_INLIERS = 15
+MIN_NOISE_PX = 0.1  # the noise level below which residuals are not trusted to be Gaussian (JPEG, corner refinement)
 
 
 @dataclass(frozen=True)
@@ -37,6 +39,7 @@ class FundamentalEstimate:
     sigma_px: float  # RMS Sampson error of the inliers
     homography_inlier_ratio: float  # inliers of the best homography / inliers of F
     parallax_px: float  # median distance of F-inliers from the best homography's prediction
+    model_scores: ModelScores  # GRIC of F and of the best homography on all matches
     flags: tuple[str, ...]
 
     @property
@@ -124,6 +127,17 @@ def refine_fundamental(F0: NDArray[np.float64], x1: NDArray[np.float64], x2: NDA
     return matrix(fit.state), parameter_covariance(fit, 1.0), parameter_jacobian(fit.state), fit.residuals
 
 
+def _homography_scores(H, p1, p2, f_errors, noise_px) -> ModelScores:  # noqa: N803
+    """GRIC of F and of the better of the robust H and its least-squares refit on the matches GRIC counts as
+    on it: MAGSAC's H is fitted at twice F's threshold, and a loose H would bias the choice towards F."""
+    h_errors = homography_sampson_errors(H, p1, p2)
+    on_plane = h_errors < CAP_FACTOR * (DATA_DIMENSION - 2) * noise_px**2
+    score = gric(h_errors, noise_px, 2, 8)
+    if on_plane.sum() >= 8 and (refit := cv2.findHomography(p1[on_plane], p2[on_plane], 0)[0]) is not None:
+        score = min(score, gric(homography_sampson_errors(refit, p1, p2), noise_px, 2, 8))
+    return ModelScores(gric(f_errors, noise_px, 3, 7), score)
+
+
 def estimate_fundamental(
     pts1: ArrayLike,
     pts2: ArrayLike,
@@ -173,18 +187,23 @@ def estimate_fundamental(
     covariance = sigma_n**2 * J @ cov_theta_unit @ J.T
 
     H, h_mask = cv2.findHomography(p1, p2, cv2.USAC_MAGSAC, 2.0 * threshold_px)
+    noise_px = max(sigma_px, MIN_NOISE_PX)
+    f_errors = sampson_residuals(F, _homogeneous(p1), _homogeneous(p2))[0] ** 2
     if H is None:
         ratio, parallax = 0.0, float('inf')
+        scores = ModelScores(gric(f_errors, noise_px, 3, 7), float('inf'))
     else:
+        scores = _homography_scores(H, p1, p2, f_errors, noise_px)
         ratio = float(h_mask.sum() / inliers.sum())
         predicted = _homogeneous(p1[inliers]) @ H.T
         parallax = float(np.median(np.linalg.norm(predicted[:, :2] / predicted[:, 2:] - p2[inliers], axis=1)))
     flags = []
     if inliers.sum() < MIN_INLIERS:
         flags.append(f'too few inliers ({int(inliers.sum())} < {MIN_INLIERS})')
-    if ratio > 0.85:
-        flags.append(f'a homography explains {100 * ratio:.0f}% as many matches (planar scene or pure rotation)')
+    if scores.homography_preferred:
+        flags.append(f'a homography is the better model (GRIC {scores.gric_homography:.0f} against '
+                     f"F's {scores.gric_fundamental:.0f}: a planar scene or a pure rotation)")
     # parallax relative to the noise: matches that a homography predicts to within ~3 sigma leave F undetermined
-    if parallax < 3.0 * max(sigma_px, 0.1):
+    if parallax < 3.0 * noise_px:
         flags.append(f'too little parallax ({parallax:.2f} px median off the best homography, noise {sigma_px:.2f} px)')
-    return FundamentalEstimate(F, covariance, inliers, sigma_px, ratio, parallax, tuple(flags))
+    return FundamentalEstimate(F, covariance, inliers, sigma_px, ratio, parallax, scores, tuple(flags))
