@@ -1001,15 +1001,21 @@ def check_constancy(reconstruction: Reconstruction, tracks, fit: BundleFit, max_
 
 
 def calibration_from_fit(reconstruction: Reconstruction, fit: BundleFit, method: str, *, initial: Calibration | None = None,
-                         lens_statistic: float = float('nan'), tracks=None, jackknife: bool = True) -> Calibration:
+                         lens_statistic: float = float('nan'), tracks=None, jackknife: bool = True,
+                         between_views: NDArray[np.float64] | None = None) -> Calibration:
     """The Calibration a bundle adjustment's intrinsics (and their covariance) describe; with the ``tracks`` it
-    was fitted to, the covariance is :func:`robust_intrinsics_covariance` (at least the model's) and, with
-    ``jackknife``, at least :func:`view_jackknife_covariance` too."""
+    was fitted to, the covariance is :func:`robust_intrinsics_covariance` (at least the model's) and at least
+    the views' jackknife: :func:`view_jackknife_covariance` if ``jackknife``, else ``between_views`` (an
+    earlier solve's, of the same parameters), if given."""
     if tracks is not None:
         covariance = robust_intrinsics_covariance(reconstruction, tracks, fit)
-        if jackknife and (between_views := view_jackknife_covariance(reconstruction, tracks)) is not None:
+        if jackknife:
+            between_views = view_jackknife_covariance(reconstruction, tracks)
+        if between_views is not None:
             covariance = at_least(covariance, between_views)
         fit = replace(fit, covariance=covariance)
+    else:
+        between_views = None
     fx, fy, u0, v0 = (float(v) for v in fit.intrinsics[:4])
     std = np.sqrt(np.maximum(np.diag(fit.covariance), 0.0))
     stds = {'fx': float(std[0]), 'fy': float(std[1]), 'u0': float(std[2]), 'v0': float(std[3])}
@@ -1030,6 +1036,7 @@ def calibration_from_fit(reconstruction: Reconstruction, fit: BundleFit, method:
         distortion=reconstruction.distortion if layout.radial else None, lens_statistic=lens_statistic,
         covariance=fit.covariance[:len(names), :len(names)].copy(), covariance_names=names,
         reconstruction=reconstruction,
+        between_view_covariance=None if between_views is None else between_views[:len(names), :len(names)].copy(),
     )
 
 

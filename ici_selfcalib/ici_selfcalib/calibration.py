@@ -59,6 +59,8 @@ class Calibration:
     lens_statistic: float = float('nan')  # the likelihood ratio that decided it (bundle.lens_evidence), if tested
     covariance: NDArray[np.float64] | None = None  # joint covariance of ``covariance_names`` (a bundle adjustment's)
     covariance_names: tuple[str, ...] = ()  # e.g. ('fx', 'fy', 'u0', 'v0', 'k1', 'k2'); 'skew' is K[0, 1]
+    # the views' jackknife covariance (bundle.view_jackknife_covariance) that ``covariance`` is at least, if any
+    between_view_covariance: NDArray[np.float64] | None = field(default=None, repr=False, compare=False)
     # a bundle adjustment's: the bundle.Reconstruction it ended at (cameras by frame index, points by track id),
     # from which the next, larger window can start (ici_selfcalib.incremental)
     reconstruction: Any = field(default=None, repr=False, compare=False)

@@ -28,6 +28,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ici_geometry.errors import IciError, NoSolution
 from ici_selfcalib.bundle import (
@@ -62,6 +63,9 @@ class WarmStart:
     sigma_px: float  # the residual RMS of the full solve behind it
     solved_stamps: frozenset[int]  # the keyframes of that full solve: its lens model was chosen on them
     lens_statistic: float
+    # the views' jackknife covariance of the last solve that computed one: extensions carry it instead of
+    # recomputing (five more adjustments, 1.5 s on fountain_p11's window), as the floor of their covariance
+    between_views: NDArray[np.float64] | None = None
 
     @classmethod
     def after(cls, calibration: Calibration, stamps: Sequence[int], previous: WarmStart | None = None) -> WarmStart | None:
@@ -75,9 +79,11 @@ class WarmStart:
         keyed = reconstruction.copy()
         keyed.cameras = {int(stamps[f]): pose for f, pose in reconstruction.cameras.items()}
         keyed.focal_scales = None
+        between_views = calibration.between_view_covariance
         if previous is None:
-            return cls(keyed, calibration.residual, frozenset(int(s) for s in stamps), calibration.lens_statistic)
-        return cls(keyed, previous.sigma_px, previous.solved_stamps, previous.lens_statistic)
+            return cls(keyed, calibration.residual, frozenset(int(s) for s in stamps), calibration.lens_statistic,
+                       between_views)
+        return cls(keyed, previous.sigma_px, previous.solved_stamps, previous.lens_statistic, between_views)
 
 
 def camera_motions(reconstruction: Reconstruction) -> list[RelativeMotion]:
@@ -142,8 +148,9 @@ def extend_calibration(
     lens = ('with the lens of the last full solve' if len(reconstruction.radial)
             else 'with no lens (the last full solve needed none)')
     check_constancy(reconstruction, tracks, fit, max_focal_variation, lens)
+    # the views' jackknife once the window first has enough views for one, then carried
     return calibration_from_fit(reconstruction, fit, INCREMENTAL_METHOD, lens_statistic=start.lens_statistic,
-                                tracks=tracks)
+                                tracks=tracks, jackknife=start.between_views is None, between_views=start.between_views)
 
 
 __all__ = ['StartUnusable', 'WarmStart', 'camera_motions', 'extend_calibration']

@@ -67,3 +67,17 @@ def test_at_least_is_the_larger_covariance_in_every_direction() -> None:
         for d in rng.normal(size=(10, 3)):
             assert d @ c @ d >= max(d @ a @ d, d @ b @ d) - 1e-9 * np.trace(c)
     assert bundle.at_least(a, a) == pytest.approx(a)
+
+
+def test_an_extended_calibration_keeps_the_full_solves_jackknife_as_its_floor() -> None:
+    from ici_selfcalib.incremental import WarmStart, extend_calibration
+
+    tracks, _ = focus_breathing_tracks(1, 0.005)
+    stamps = list(range(100, 100 + len(tracks)))
+    full = calibrate_from_tracks(tracks[:11], (640, 480), max_focal_variation=None)
+    assert full.between_view_covariance is not None
+    start = WarmStart.after(full, stamps[:11])
+    extended = extend_calibration(start, tracks, stamps, (640, 480), max_focal_variation=None)
+    assert np.allclose(extended.between_view_covariance, full.between_view_covariance)
+    difference = extended.covariance - extended.between_view_covariance
+    assert np.linalg.eigvalsh(difference).min() > -1e-9 * np.trace(extended.covariance)
