@@ -13,7 +13,7 @@ PACKAGES := ici_geometry ici_msgs_shim ici_localizer ici_selfcalib ici_bringup
 SHARED_DATA ?= ../shared/data
 INTERFACES := $(wildcard ros2_ws/interfaces/tf2_msgs/*.* ros2_ws/interfaces/tf2_msgs/*/*)
 
-.PHONY: setup interfaces demo test report bags bench bench-selfcalib bench-structure bench-learning bench-distortion bench-selfcalib-lens bench-selfcalib-images bench-selfcalib-node bench-adaptive bench-memory bench-load fuzz colcon clean
+.PHONY: setup interfaces demo test report bags bench bench-selfcalib bench-structure bench-mapping bench-learning bench-distortion bench-selfcalib-lens bench-selfcalib-images bench-selfcalib-node bench-adaptive bench-memory bench-load fuzz colcon clean
 
 setup: $(STAMP)
 
@@ -52,6 +52,10 @@ bench-selfcalib: $(STAMP)
 # Structure from known motion (Sec. 5.1) against OpenCV and the ML reference; tables in bench/structure.md.
 bench-structure: $(STAMP)
 	$(BIN)/python bench/structure.py
+
+# Sec. 6.2 on recorded motions (orbits, arcs, turntables), with and without intrinsics priors; bench/mapping.md.
+bench-mapping: $(STAMP)
+	$(BIN)/python bench/mapping.py
 
 bench-learning: $(STAMP)
 	$(BIN)/python bench/learning.py

@@ -43,15 +43,15 @@ from ici_geometry.errors import Degenerate, IciError, InvalidInput
 from ici_localizer.adaptive import AdaptiveOptions, IntrinsicsTracker, localize_adaptive
 from ici_localizer.frames import FrameOutcome, LocalizerSettings
 from ici_localizer.learning import LandmarkLearner, LearningOptions, learn_from_frame
-from ici_localizer.pose_and_structure import Reconstruction, pose_and_structure
-from ici_msgs_shim import LandmarkMap, Observations, observations_from_cloud, save_landmark_map
-from ici_msgs_shim.bagio import BagError, read_messages
+from ici_localizer.intrinsics_priors import IntrinsicsPriors
+from ici_localizer.pose_and_structure import MAX_RELATIVE_SIGMA, Reconstruction, pose_and_structure
+from ici_msgs_shim import LandmarkMap, Observations, image_size_of_camera_info, observations_from_cloud, save_landmark_map
+from ici_msgs_shim.bagio import BagError, bag_info, read_messages
 from ici_msgs_shim.camera_yaml import read_camera
 from ici_msgs_shim.topics import LANDMARKS
 
 DEPTH_PER_KEYFRAME = 14.0  # the node's 0.5 m keyframes at 7 m
 DEPTH_PER_SIGMA = 70.0  # the node's 0.1 m at 7 m
-MAX_RELATIVE_SIGMA = 0.1  # median largest landmark sigma / depth beyond which the bootstrap is refused
 
 
 @dataclass
@@ -64,6 +64,18 @@ class MapFromTracks:
     bootstrap: Reconstruction
     frames: int
     learned: int
+
+
+def image_size_from_bag(bag: str | Path) -> tuple[int, int] | None:
+    """The image size of the bag's first CameraInfo that gives one (a camera topic before a ground-truth one), or None."""
+    topics = [t.name for t in bag_info(bag).topics if t.msgtype == 'sensor_msgs/msg/CameraInfo']
+    for topic in sorted(topics, key=lambda name: name.startswith('/ground_truth')):
+        for _, _, msg in read_messages(bag, [topic]):
+            size = image_size_of_camera_info(msg)
+            if size is not None:
+                return size
+            break
+    return None
 
 
 def read_tracks(bag: str | Path) -> list[Observations]:
@@ -157,14 +169,16 @@ def localize_and_learn(frames: Iterable, survey: LandmarkMap, learner: LandmarkL
 def map_from_tracks(frames: list[Observations], *, views: int = 10, min_common: int = 20,
                     known_distance: tuple[int, int, float] | None = None, sigma_px: float = 1.0,
                     ransac_threshold_px: float = 3.0, max_relative_sigma: float = MAX_RELATIVE_SIGMA,
-                    constant_intrinsics: bool = False, progress=None) -> MapFromTracks:
+                    constant_intrinsics: bool = False, priors: IntrinsicsPriors | None = None,
+                    progress=None) -> MapFromTracks:
     """Bootstrap by Sec. 6.2, extend by learning; Degenerate if the bootstrap does not determine the scene.
 
     A reconstruction can fit the tracks to the pixel noise and still be far off when the motion is
     near-critical for unknown, varying intrinsics (a walk that only pans: measured on bags/walk, its
     fy/fx came out 1.9 against 1.02, with landmark sigmas of 26 % of their depth; on general views,
     2-4 %). Its covariance says so: a median largest sigma over ``max_relative_sigma`` of the depth
-    is refused rather than written as a map.
+    is refused rather than written as a map (by :func:`~ici_localizer.pose_and_structure.pose_and_structure`).
+    ``priors``: soft priors on every bootstrap frame's intrinsics (aspect, principal point, focal range).
 
     ``constant_intrinsics``: the lens holds still through the bag, so the learning windows give their
     keyframes one set of intrinsics (:class:`~ici_localizer.learning.LandmarkLearner`; the windows still
@@ -173,19 +187,17 @@ def map_from_tracks(frames: list[Observations], *, views: int = 10, min_common: 
     chosen = bootstrap_frames(frames, views, min_common)
     common = _common(frames, chosen)
     tracks = [{int(p): uv for p, uv in zip(frames[i].ids.tolist(), frames[i].pixels) if p in common} for i in chosen]
-    reconstruction = pose_and_structure(tracks, known_distance=known_distance, sigma_px=sigma_px)
+    try:
+        reconstruction = pose_and_structure(tracks, known_distance=known_distance, sigma_px=sigma_px,
+                                            max_relative_sigma=max_relative_sigma, priors=priors)
+    except Degenerate as exc:
+        raise Degenerate(f'the bootstrap on frames {chosen[0]}-{chosen[-1]}: {exc}') from None
     ids = np.array(sorted(reconstruction.landmarks), dtype=np.int64)
     points = np.array([reconstruction.landmarks[i].position for i in ids])
     covariances = np.array([reconstruction.landmarks[i].covariance for i in ids])
     covariances = 0.5 * (covariances + covariances.transpose(0, 2, 1))
     survey = LandmarkMap.create('map', ids, points, covariances)
     depth = float(np.median(points[:, 2]))  # the first camera is the frame: z is depth
-    relative = float(np.median(np.sqrt(np.maximum(np.linalg.eigvalsh(covariances)[:, -1], 0.0)) / points[:, 2]))
-    if relative > max_relative_sigma:
-        raise Degenerate(f'the bootstrap on frames {chosen[0]}-{chosen[-1]} fits the tracks ({reconstruction.rms_px:.2f} px RMS) '
-                         f'but does not determine the scene: its landmarks are uncertain by {100 * relative:.0f} % of their '
-                         f'depth (limit {100 * max_relative_sigma:.0f} %); the motion is near-critical for unknown, varying '
-                         'intrinsics (e.g. a camera that only pans or orbits): start from a survey instead')
     options = LearningOptions(pixel_noise_px=sigma_px) if known_distance is not None else LearningOptions(
         pixel_noise_px=sigma_px, keyframe_distance_m=depth / DEPTH_PER_KEYFRAME, max_sigma_m=depth / DEPTH_PER_SIGMA)
     learner = LandmarkLearner(options)
@@ -233,6 +245,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help='refuse a bootstrap whose landmarks are more uncertain than this fraction of their depth')
     parser.add_argument('--constant-intrinsics', action='store_true',
                         help='the lens holds still: learning windows share one set of intrinsics (tested per window)')
+    parser.add_argument('--image-size', type=int, nargs=2, metavar=('WIDTH', 'HEIGHT'),
+                        help='the images\' size, for the intrinsics priors (default: from the bag\'s CameraInfo)')
+    parser.add_argument('--no-priors', action='store_true',
+                        help='zero skew alone fixes the bootstrap\'s intrinsics, no priors on aspect, principal point '
+                             'and focal length (near-critical motions, e.g. orbits, are then refused)')
     parser.add_argument('--quiet', action='store_true', help='no progress bar')
     return parser
 
@@ -254,7 +271,15 @@ def main(argv: list[str] | None = None) -> int:
                 frames, dropped = undistorted(frames, camera)
                 print(f'ici-map-from-bag: undistorted the tracks with {args.calibration} ({camera.distortion.model}); '
                       f'{dropped} pixels outside its valid radius dropped', file=sys.stderr)
-        result = map_from_tracks(frames, views=args.views, min_common=args.min_common, known_distance=known,
+        priors = None
+        if not args.no_priors:
+            size = tuple(args.image_size) if args.image_size is not None else image_size_from_bag(args.bag)
+            if size is None:
+                print('ici-map-from-bag: no image size (--image-size or a CameraInfo in the bag): the bootstrap runs '
+                      'without intrinsics priors', file=sys.stderr)
+            else:
+                priors = IntrinsicsPriors(size)
+        result = map_from_tracks(frames, views=args.views, priors=priors, min_common=args.min_common, known_distance=known,
                                  sigma_px=args.pixel_noise_px, ransac_threshold_px=args.ransac_threshold_px,
                                  max_relative_sigma=args.max_relative_sigma, constant_intrinsics=args.constant_intrinsics,
                                  progress=None if args.quiet else _progress)

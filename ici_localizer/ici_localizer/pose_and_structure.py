@@ -11,13 +11,21 @@ n >= 6. The paper fits from near the truth and warns of local minima; this needs
    Q* = H diag(1, 1, 1, 0) H^T, H = [[K_1, 0], [-p^T K_1, 1]] (K_1: 4 unknowns, p: the plane at
    infinity, 3), and each other view's dual image of the absolute conic w*_i = P_i Q* P_i^T
    must have zero skew: (w12 w33 - w13 w23) = 0, one equation per view, so 8 views give 7
-   equations for the 7 unknowns (the paper's "8 views are necessary"). Solved from many
-   starts; each solution that puts every point in front of every camera is a candidate.
+   equations for the 7 unknowns (the paper's "8 views are necessary"). Solved from the
+   weighted linear absolute quadric (:mod:`ici_localizer.absolute_quadric`, which reaches a
+   plane at infinity anywhere in the projective frame) and from many random starts; each
+   solution that puts every point in front of every camera is a candidate. With ``priors``
+   (:mod:`ici_localizer.intrinsics_priors`: aspect near 1, principal point near the image
+   centre, a focal-length range) every view's intrinsics of w*_i join the zero-skew equations:
+   the motions people record (orbits whose optical axes meet near one point) are critical for
+   zero skew alone.
 3. *Joint refinement*: the reprojection error over every pose, every view's (fx, fy, u0, v0)
    and the points (the LM of :mod:`ici_localizer.structure`), the scale held by one
    coordinate of the second camera's centre. The candidate with the lowest cost wins; two
    distinct candidates that fit equally well are refused as ambiguous, as are configurations
    whose refinement cannot fix the unknowns (critical motions: the normal matrix is singular).
+   The priors, when given, join this fit too, and the result reports their share of each
+   intrinsic's information.
 
 Points seen in fewer than every view are triangulated afterwards from the views that see
 them (:func:`~ici_localizer.structure.triangulate_known_motion` with the estimated poses and
@@ -36,6 +44,8 @@ from numpy.typing import ArrayLike, NDArray
 from ici_geometry import Intrinsics, decompose_projection
 from ici_geometry.errors import Degenerate, IciError, InvalidInput, NoSolution, Refuted
 from ici_geometry.least_squares import explained_by_noise, levenberg_marquardt
+from ici_localizer.absolute_quadric import LinearWeights, linear_absolute_quadric, upgrade_from_quadric
+from ici_localizer.intrinsics_priors import IntrinsicsPriors
 from ici_localizer.motion import GeneralMotion
 from ici_localizer.structure import (
     Landmark,
@@ -51,6 +61,9 @@ MIN_VIEWS, MIN_POINTS = 8, 6  # the counting minimum (Sec. 6.2); 9 views make th
 FACTORIZATION_ITERATIONS = 500
 UPGRADE_STARTS = 40
 AMBIGUITY_FOCAL_GAP = 0.01  # candidates whose first focal lengths differ by more than this are distinct
+SKEW_SIGMA = 1e-3  # sine of a view's skew angle, against the priors' unit sigmas in the upgrade: nearly exact
+LINEAR_FOCAL_SCALES = (0.5, 1.0, 2.0)  # of the expected focal length: the linear starts' normalisations
+MAX_RELATIVE_SIGMA = 0.1  # median largest landmark sigma / depth beyond which a map's bootstrap is refused
 
 
 @dataclass(frozen=True)
@@ -68,6 +81,7 @@ class Reconstruction:
     sigma_px: float
     scale_known: bool
     candidates: int  # metric upgrades that survived the cheirality test
+    prior_share: NDArray[np.float64] | None = None  # (N, 4): the priors' share of each view's fx, fy, u0, v0 information
 
 
 def projective_factorization(pixels: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
@@ -176,53 +190,130 @@ def _upgrade_matrix(q: NDArray[np.float64]) -> NDArray[np.float64]:
     return H
 
 
+def _dual_images(qs: NDArray[np.float64], cameras: NDArray[np.float64]) -> NDArray[np.float64]:
+    """w*_i = P_i Q* P_i^T = M M^T, M = P_i H[:, :3], for a batch of upgrades qs (B, 7): (B, N, 3, 3)."""
+    fx, fy, u0, v0 = qs[:, 0], qs[:, 1], qs[:, 2], qs[:, 3]
+    columns = np.zeros((len(qs), 4, 3))  # H[:, :3] = [[K], [-p^T K]]
+    columns[:, 0, 0], columns[:, 0, 2] = fx, u0
+    columns[:, 1, 1], columns[:, 1, 2] = fy, v0
+    columns[:, 2, 2] = 1.0
+    columns[:, 3] = -np.einsum('bi,bij->bj', qs[:, 4:7], columns[:, :3])
+    M = np.einsum('vij,bjk->bvik', cameras, columns)  # noqa: N806
+    return np.einsum('bvij,bvkj->bvik', M, M)
+
+
+def upgrade_residuals_batch(qs: NDArray[np.float64], cameras: NDArray[np.float64],
+                            priors: IntrinsicsPriors | None) -> NDArray[np.float64]:
+    """The metric upgrade's residuals for a batch of upgrades (B, 7): (B, R), a row of NaN where w*_i is no camera's.
+
+    Residuals: each view's sine of the skew angle of w*_i (views 2..N); with priors, those over
+    SKEW_SIGMA followed by every view's prior residuals on its (fx, fy, u0, v0) of w*_i (skew ignored).
+    """
+    w = _dual_images(qs, cameras)
+    first = w[:, :, 0, 0] * w[:, :, 2, 2] - w[:, :, 0, 2] ** 2
+    second = w[:, :, 1, 1] * w[:, :, 2, 2] - w[:, :, 1, 2] ** 2
+    valid = np.all(first[:, 1:] > 0, axis=1) & np.all(second[:, 1:] > 0, axis=1)
+    with np.errstate(invalid='ignore', divide='ignore'):
+        skew = (w[:, 1:, 0, 1] * w[:, 1:, 2, 2] - w[:, 1:, 0, 2] * w[:, 1:, 1, 2]) / np.sqrt(first[:, 1:] * second[:, 1:])
+    if priors is None:
+        skew[~valid] = np.nan
+        return skew
+    k = _intrinsics_of_dual_images(w)
+    valid &= np.all(k[:, :, 0] > 0, axis=1) & np.all(k[:, :, 1] > 0, axis=1)
+    out = np.full((len(qs), skew.shape[1] + 4 * cameras.shape[0]), np.nan)
+    if np.any(valid):
+        prior = priors.residuals(k[valid].reshape(-1, 4))[0].reshape(int(valid.sum()), -1)
+        out[valid] = np.concatenate([skew[valid] / SKEW_SIGMA, prior], axis=1)
+    return out
+
+
+def _intrinsics_of_dual_images(w: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(..., 4) fx, fy, u0, v0 of dual images w (..., 3, 3), skew ignored; NaN focal lengths where w is no camera's."""
+    with np.errstate(invalid='ignore', divide='ignore'):
+        w = w / w[..., 2:3, 2:3]
+        u0, v0 = w[..., 0, 2], w[..., 1, 2]
+        fx2, fy2 = w[..., 0, 0] - u0**2, w[..., 1, 1] - v0**2
+        return np.stack([np.where(fx2 > 0, np.sqrt(np.abs(fx2)), np.nan), np.where(fy2 > 0, np.sqrt(np.abs(fy2)), np.nan),
+                         u0, v0], axis=-1)
+
+
 def skew_residuals(q: NDArray[np.float64], cameras: NDArray[np.float64]) -> NDArray[np.float64] | None:
     """Each view's sine of the skew angle of w*_i = P_i Q* P_i^T (views 2..N); None where w* is not a conic of a camera."""
-    H = _upgrade_matrix(q)  # noqa: N806
-    M = np.einsum('vij,jk->vik', cameras[1:], H[:, :3])  # noqa: N806  P_i H diag(1,1,1,0) H^T P_i^T = M M^T
-    w = np.einsum('vij,vkj->vik', M, M)
-    first = w[:, 0, 0] * w[:, 2, 2] - w[:, 0, 2] ** 2
-    second = w[:, 1, 1] * w[:, 2, 2] - w[:, 1, 2] ** 2
-    if np.any(first <= 0) or np.any(second <= 0):
+    return upgrade_residuals(q, cameras, None)
+
+
+def view_intrinsics(q: NDArray[np.float64], cameras: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """Every view's (fx, fy, u0, v0) of w*_i for upgrade q (skew ignored), or None where a w*_i is no camera's."""
+    k = _intrinsics_of_dual_images(_dual_images(np.asarray(q, dtype=float)[None], cameras))[0]
+    return None if np.any(np.isnan(k)) else k
+
+
+def upgrade_residuals(q: NDArray[np.float64], cameras: NDArray[np.float64],
+                      priors: IntrinsicsPriors | None) -> NDArray[np.float64] | None:
+    """:func:`upgrade_residuals_batch` of one upgrade, None where it is invalid."""
+    r = upgrade_residuals_batch(np.asarray(q, dtype=float)[None], cameras, priors)[0]
+    return None if np.any(np.isnan(r)) else r
+
+
+def _upgrade_linearization(q: NDArray[np.float64], cameras: NDArray[np.float64], priors: IntrinsicsPriors | None,
+                           step: float = 1e-7):
+    """(residuals, Jacobian by central differences) at q, all 15 evaluations in one batch; None where invalid."""
+    deltas = step * np.maximum(1.0, np.abs(q))
+    qs = np.tile(q, (2 * len(q) + 1, 1))
+    qs[1:len(q) + 1] += np.diag(deltas)
+    qs[len(q) + 1:] -= np.diag(deltas)
+    r = upgrade_residuals_batch(qs, cameras, priors)
+    if np.any(np.isnan(r)):
         return None
-    return (w[:, 0, 1] * w[:, 2, 2] - w[:, 0, 2] * w[:, 1, 2]) / np.sqrt(first * second)
+    return r[0], ((r[1:len(q) + 1] - r[len(q) + 1:]) / (2 * deltas[:, None])).T
 
 
-def _numeric_jacobian(function, q, step=1e-7):
-    base = function(q)
-    columns = []
-    for k in range(len(q)):
-        delta = np.zeros(len(q))
-        delta[k] = step * max(1.0, abs(q[k]))
-        plus, minus = function(q + delta), function(q - delta)
-        if plus is None or minus is None:
-            return base, None
-        columns.append((plus - minus) / (2 * delta[k]))
-    return base, np.column_stack(columns)
+def _linear_starts(cameras: NDArray[np.float64], pixels: NDArray[np.float64],
+                   priors: IntrinsicsPriors | None) -> list[NDArray[np.float64]]:
+    """Upgrades from the weighted linear absolute quadric, normalised at a few focal lengths around the expected one."""
+    if priors is not None:
+        centre, focal = priors.centre, priors.focal_mid
+        weights = LinearWeights(focal=2 * priors.focal_log_sigma, aspect=2 * priors.aspect_sigma,
+                                principal_point=priors.principal_point_sigma_px / focal)
+    else:  # the pixels' centroid and spread stand in for the image's centre and a focal length
+        flat = pixels.reshape(-1, 2)
+        centre = flat.mean(axis=0)
+        focal = 2.0 * float(np.sqrt(np.mean(np.sum((flat - centre) ** 2, axis=1))))
+        weights = LinearWeights()
+    out = []
+    for scale in LINEAR_FOCAL_SCALES:
+        try:
+            out.append(upgrade_from_quadric(linear_absolute_quadric(cameras, centre, scale * focal, weights)))
+        except NoSolution:
+            continue
+    return out
 
 
 def metric_upgrades(cameras: NDArray[np.float64], pixels: NDArray[np.float64], rng: np.random.Generator,
-                    starts: int = UPGRADE_STARTS) -> list[NDArray[np.float64]]:
-    """Solutions q = (fx, fy, u0, v0, p) of the zero-skew equations from random starts (distinct, best first).
+                    starts: int = UPGRADE_STARTS, priors: IntrinsicsPriors | None = None) -> list[NDArray[np.float64]]:
+    """Solutions q = (fx, fy, u0, v0, p) of the upgrade equations (:func:`upgrade_residuals`), distinct, best first.
 
-    Starts: principal point near the first view's pixel centroid, focal lengths of 0.3-3 image
-    spreads, the plane at infinity near the affine one; the Jacobian is by central differences.
+    Starts: the linear absolute quadric's (:func:`_linear_starts`), then ``starts`` random ones:
+    principal point near the first view's pixel centroid, focal lengths of 0.3-3 image spreads,
+    the plane at infinity near the affine one. The Jacobian is by central differences.
     """
     centre = pixels[0].mean(axis=0)
     spread = float(np.sqrt(np.mean(np.sum((pixels[0] - centre) ** 2, axis=1))))
     found: list[tuple[float, NDArray[np.float64]]] = []
 
-    def evaluate(q):
-        r, jac = _numeric_jacobian(lambda v: skew_residuals(v, cameras), q)
-        if r is None or jac is None:
-            return None
-        return r, jac
+    def residuals(q):
+        return upgrade_residuals(q, cameras, priors)
 
-    for _ in range(starts):
+    def evaluate(q):
+        return _upgrade_linearization(q, cameras, priors)
+
+    def random_start():
         focal = spread * math.exp(rng.uniform(math.log(0.3), math.log(3.0)))
-        q0 = np.array([focal, focal * rng.uniform(0.8, 1.25), centre[0] + rng.normal(0, spread / 3),
-                       centre[1] + rng.normal(0, spread / 3), *rng.normal(0, 1.0 / focal, 3)])
-        if skew_residuals(q0, cameras) is None:
+        return np.array([focal, focal * rng.uniform(0.8, 1.25), centre[0] + rng.normal(0, spread / 3),
+                         centre[1] + rng.normal(0, spread / 3), *rng.normal(0, 1.0 / focal, 3)])
+
+    for q0 in [*_linear_starts(cameras, pixels, priors), *(random_start() for _ in range(starts))]:
+        if residuals(q0) is None:
             continue
         try:
             fit = levenberg_marquardt(evaluate, lambda q, d: q + d, q0, max_iterations=200, relative_tolerance=1e-14)
@@ -286,6 +377,8 @@ def pose_and_structure(
     starts: int = UPGRADE_STARTS,
     sigma_px: float = 1.0,
     allow_minimal: bool = False,
+    priors: IntrinsicsPriors | None = None,
+    max_relative_sigma: float | None = None,
 ) -> Reconstruction:
     """Poses, intrinsics and structure from tracks alone (Sec. 6.2).
 
@@ -301,11 +394,20 @@ def pose_and_structure(
             N = 8 the zero-skew equations are as many as the upgrade's unknowns, each of their
             real roots is an exact fit, and a root the search did not find may be the true one
             (measured, bench/structure.md: of 20 Sec. 7.8 scenes 6 exact, 13 refused, 1 wrong).
+        priors: soft priors on every view's intrinsics (needs the image size), in the upgrade and the
+            joint fit; their share of each intrinsic's information is reported. None: zero skew alone.
+        max_relative_sigma: refuse a reconstruction whose landmarks (those every view sees) have a median
+            largest sigma above this fraction of their depth in the first camera: it fits the tracks but
+            does not determine the scene (near-critical motion: measured on a 100 deg orbit at 0.5 px with
+            zero skew alone, 9 % off with sigmas of 25 % of the depth). The sigmas include the scale's
+            (the gauge holds one coordinate of the second camera), so this is a map's test
+            (``ici-map-from-bag`` uses MAX_RELATIVE_SIGMA); None (default): no such test.
 
     Raises:
         InvalidInput: fewer than 8 views or 6 points seen in every view;
-        Degenerate: a critical configuration (the refinement cannot fix the unknowns), or two
-            different reconstructions that fit equally well (ambiguous);
+        Degenerate: a critical configuration (the refinement cannot fix the unknowns), two
+            different reconstructions that fit equally well (ambiguous), or landmarks uncertain by
+            more than ``max_relative_sigma`` of their depth;
         NoSolution: no metric upgrade puts the points in front of the cameras;
         Refuted: the best reconstruction's residuals are more than ``sigma_px`` explains.
     """
@@ -328,7 +430,7 @@ def pose_and_structure(
     cameras, points = refine_projective(cameras, points, pixels)
     cameras, points = _canonical(cameras, points)
     candidates = []
-    for q in metric_upgrades(cameras, pixels, generator, starts):
+    for q in metric_upgrades(cameras, pixels, generator, starts, priors):
         metric = _metric_cameras(cameras, points, q)
         if metric is not None:
             candidates.append(metric)
@@ -340,7 +442,7 @@ def pose_and_structure(
     order = [common.index(pid) for pid in ids]  # the candidates' points are in ``common`` order
     fits = []
     for Rs, ts, k, euclidean in candidates:  # noqa: N806
-        fit = _refine(Rs, ts, k, euclidean[order], obs)
+        fit = _refine(Rs, ts, k, euclidean[order], obs, priors, sigma_px)
         if fit is not None:
             fits.append(fit)
     if not fits:
@@ -350,6 +452,12 @@ def pose_and_structure(
     m = 2 * len(obs.view)
     sigma, dof = fit_noise(best, problem, sigma_px)
     if not explained_by_noise(best.cost, dof, sigma_px):
+        prior = problem.prior(best.state)
+        if prior is not None and explained_by_noise(best.cost - float(prior[0] @ prior[0]), dof - problem.prior_rows, sigma_px):
+            worst = np.abs(prior[0] / sigma_px).reshape(views, 4).max(axis=0)
+            raise Refuted('the intrinsics priors contradict the tracks: the pixels alone fit to the noise, the priors do not '
+                          f'(largest prior residuals in sigmas: aspect {worst[0]:.1f}, u0 {worst[1]:.1f}, v0 {worst[2]:.1f}, '
+                          f'focal {worst[3]:.1f}); widen them, or pass priors=None')
         raise Refuted(f'the best reconstruction leaves {sigma:.2f} px noise, more than sigma_px {sigma_px:g} explains '
                       f'(chi-square, {dof} dof): these tracks are not views of one rigid scene by zero-skew pinhole cameras '
                       '(a distorting lens bends them: undistort them with its calibration first)')
@@ -360,10 +468,21 @@ def pose_and_structure(
                              f'{other.cost:.3g}, within the noise of each other, with focal lengths '
                              f'{best.state.k[0, 0]:.1f} and {other.state.k[0, 0]:.1f}')
     covariances, _ = best.linearization.covariances(sigma)  # Degenerate for a critical configuration
+    share = best.linearization.prior_share()
+    share = None if share is None else share[:4 * views].reshape(views, 4)
     state = best.state
     Rs, ts = problem.poses(state)  # noqa: N806
     intrinsics = [Intrinsics(*(float(c) for c in row[:4])) for row in state.k]
     landmarks = {pid: Landmark(state.points[i], covariances[i], views, float('nan')) for i, pid in enumerate(ids)}
+    if max_relative_sigma is not None:
+        largest = np.sqrt(np.maximum(np.linalg.eigvalsh(0.5 * (covariances + covariances.transpose(0, 2, 1)))[:, -1], 0.0))
+        relative = float(np.median(largest / np.abs(state.points[:, 2])))
+        if not relative <= max_relative_sigma:
+            raise Degenerate(f'the reconstruction fits the tracks ({math.sqrt(best.cost / m):.2f} px RMS) but does not '
+                             f'determine the scene: its landmarks are uncertain by {100 * relative:.0f} % of their depth '
+                             f'(limit {100 * max_relative_sigma:.0f} %); the motion is near-critical for unknown, varying '
+                             'intrinsics (e.g. a camera that only pans or orbits): give priors on the intrinsics, more '
+                             'varied views, or a survey')
     # every other landmark seen by 3 or more views, from the estimated cameras
     rest = [{pid: uv for pid, uv in view.items() if pid not in landmarks} for view in observations]
     if sum(len(view) for view in rest):
@@ -384,17 +503,18 @@ def pose_and_structure(
         landmarks = {pid: Landmark(l.position * factor, l.covariance * factor**2, l.views, l.rms_px) for pid, l in landmarks.items()}
         ts = [t * factor for t in ts]
     rms = math.sqrt(best.cost / m)
-    return Reconstruction(list(zip(Rs, ts)), intrinsics, landmarks, rms, sigma, scale_known, len(candidates))
+    return Reconstruction(list(zip(Rs, ts)), intrinsics, landmarks, rms, sigma, scale_known, len(candidates), share)
 
 
-def _refine(Rs, ts, k, points, obs):  # noqa: N803
+def _refine(Rs, ts, k, points, obs, priors=None, sigma_px=1.0):  # noqa: N803
     """The joint fit from one candidate: (fit, problem), or None if it leaves the valid region."""
     stations = tuple(GeneralMotion().state_from_pose(R, t) for R, t in zip(Rs[1:], ts[1:]))
     centre = -Rs[1].T @ ts[1]
     axis = int(np.argmax(np.abs(centre)))
     if abs(centre[axis]) < 1e-12:
         return None
-    problem = StructureProblem(list(Rs), list(ts), obs, estimate_k=True, station_views=tuple(range(1, len(Rs))))
+    problem = StructureProblem(list(Rs), list(ts), obs, estimate_k=True, station_views=tuple(range(1, len(Rs))),
+                               priors=priors, prior_scale_px=sigma_px)
     # the second camera's largest centre coordinate holds the scale
     problem = replace(problem, held=(problem.station_columns(0).start + axis,))
     try:

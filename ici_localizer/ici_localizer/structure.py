@@ -47,6 +47,7 @@ from ici_geometry.least_squares import (
     levenberg_marquardt,
     robust_sigma,
 )
+from ici_localizer.intrinsics_priors import IntrinsicsPriors, prior_share
 from ici_localizer.motion import CameraState, GeneralMotion
 
 FIELD_OF_VIEW_GUESSES = (0.25, 0.6, 1.2)  # rad spanned by the RMS pixel spread: the starts of the alternation
@@ -428,6 +429,8 @@ class StructureProblem:
     ``intrinsics_of_view``: per view, the index of the (fx, fy, u0, v0) it shares with the other views of
     that index (views taken while the lens held still), or None for every view its own. The state keeps
     one row of ``k`` per view; the views of one set must start with equal rows (:meth:`shared`).
+    ``priors``: soft priors on every estimated (fx, fy, u0, v0) (:mod:`ici_localizer.intrinsics_priors`),
+    their whitened residuals scaled by ``prior_scale_px`` (the pixels' sigma) to join the pixel cost.
     """
 
     Rs: list[NDArray[np.float64]]
@@ -438,6 +441,8 @@ class StructureProblem:
     held: tuple[int, ...] = ()
     held_points: NDArray[np.bool_] | None = None
     intrinsics_of_view: NDArray[np.intp] | None = None
+    priors: IntrinsicsPriors | None = None
+    prior_scale_px: float = 1.0
 
     def __post_init__(self) -> None:
         sets = self.intrinsics_of_view
@@ -522,6 +527,23 @@ class StructureProblem:
             j_c[mine, :, self.station_columns(index)] = np.einsum('oai,ioj->oaj', d_cam[mine], jac)
         return residuals, xc, j_c[:, :, self._free] if self.held else j_c, j_x
 
+    @property
+    def prior_rows(self) -> int:
+        return 4 * self.intrinsics_sets if self.priors is not None else 0
+
+    def prior(self, state: StructureState) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """The priors' residuals (P,) and their Jacobian on the free camera unknowns (P, Q), in pixels; None without."""
+        if self.priors is None or not self.estimate_k:
+            return None
+        sets = self.intrinsics_sets
+        first_view = np.array([int(np.flatnonzero(self._view_sets == index)[0]) for index in range(sets)])
+        r, jac = self.priors.residuals(state.k[first_view])
+        full = np.zeros((4 * sets, self._all_unknowns))
+        for index in range(sets):
+            full[4 * index:4 * index + 4, 4 * index:4 * index + 4] = jac[index]
+        scale = self.prior_scale_px
+        return scale * r.ravel(), scale * (full[:, self._free] if self.held else full)
+
     def retract(self, state: StructureState, step) -> StructureState:
         d_x, d_c = step
         full = np.zeros(self._all_unknowns)
@@ -538,7 +560,8 @@ class StructureProblem:
 class _StructureLinearization:
     """The damped normal equations with the points eliminated by their 3 x 3 blocks (Schur complement)."""
 
-    def __init__(self, residuals, j_c, j_x, obs: _Observations, held_points: NDArray[np.bool_] | None = None) -> None:
+    def __init__(self, residuals, j_c, j_x, obs: _Observations, held_points: NDArray[np.bool_] | None = None,
+                 prior: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None) -> None:
         self.cost = float(np.sum(residuals**2))
         n, m = obs.n_points, len(obs.point)
         # sums over each point's observations, as one sparse product (np.add.at is ten times slower)
@@ -554,6 +577,13 @@ class _StructureLinearization:
             self.g_c = -flat.T @ residuals.reshape(-1)
             # coupling of point i with the camera unknowns: (n, q, 3)
             self.W = (by_point @ np.matmul(j_c.transpose(0, 2, 1), j_x).reshape(m, 3 * self.q)).reshape(n, self.q, 3)
+        self.prior_information = None
+        if prior is not None:  # soft priors on camera unknowns: rows of their own, in the camera block only
+            r_prior, j_prior = prior
+            self.cost += float(r_prior @ r_prior)
+            self.prior_information = j_prior.T @ j_prior
+            self.U = self.U + self.prior_information
+            self.g_c = self.g_c - j_prior.T @ r_prior
 
     def _diagonals(self):
         return np.maximum(np.einsum('ijj->ij', self.V), 1e-12), (np.maximum(self.U.diagonal(), 1e-12) if self.q else None)
@@ -625,6 +655,13 @@ class _StructureLinearization:
         coupled = np.matmul(np.matmul(wv.transpose(0, 2, 1), s_inv), wv)
         return sigma**2 * (v_inv + coupled), sigma**2 * s_inv
 
+    def prior_share(self) -> NDArray[np.float64] | None:
+        """Per free camera unknown, the priors' share of its information (0: the data alone), or None without priors."""
+        if self.prior_information is None:
+            return None
+        _, _, s_inv = self._inverses()
+        return prior_share(s_inv, self.prior_information)
+
     def _inverses(self):
         """(V_i^-1 per point, W_i V_i^-1, the reduced camera matrix's inverse or None) of the undamped normal
         equations; Degenerate when a point's block or the camera unknowns' reduced matrix is singular."""
@@ -653,9 +690,9 @@ def fit_structure(problem: StructureProblem, start: StructureState):
 
     def evaluate(state: StructureState):
         residuals, xc, j_c, j_x = problem.jacobians(state)
-        if np.any(xc[:, 2] <= 0):
+        if np.any(xc[:, 2] <= 0) or (problem.priors is not None and np.any(state.k[:, :2] <= 0)):
             return None
-        return _StructureLinearization(residuals, j_c, j_x, problem.obs, problem.held_points)
+        return _StructureLinearization(residuals, j_c, j_x, problem.obs, problem.held_points, problem.prior(state))
 
     options = LMOptions(max_iterations=MAX_ITERATIONS, relative_tolerance=1e-10, damping=Nielsen())
     return levenberg_marquardt(evaluate, problem.retract, start, options=options, invalid_start='the start puts points behind a camera')
@@ -665,7 +702,7 @@ def fit_noise(fit, problem: StructureProblem, sigma_px: float) -> tuple[float, i
     """(pixel noise sigma, redundancy) of a fit: estimated from its cost when it has 3 or more redundant
     measurements, else ``sigma_px``."""
     free_points = problem.obs.n_points - (int(problem.held_points.sum()) if problem.held_points is not None else 0)
-    dof = 2 * len(problem.obs.view) - 3 * free_points - problem.camera_unknowns
+    dof = 2 * len(problem.obs.view) + problem.prior_rows - 3 * free_points - problem.camera_unknowns
     return (math.sqrt(fit.cost / dof) if dof >= 3 else sigma_px), dof
 
 

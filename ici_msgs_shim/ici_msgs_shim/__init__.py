@@ -20,6 +20,7 @@ from ici_msgs_shim.observations import Observations, observations_from_cloud, ob
 from ici_msgs_shim.poses import (
     camera_from_camera_info,
     camera_info,
+    image_size_of_camera_info,
     intrinsics_from_camera_info,
     pose_from_pose_stamped,
     pose_stamped,
@@ -37,6 +38,7 @@ __all__ = [
     'camera_from_camera_info',
     'camera_info',
     'combined_map',
+    'image_size_of_camera_info',
     'intrinsics_from_camera_info',
     'jazzy_typestore',
     'landmark_map_from_cloud',

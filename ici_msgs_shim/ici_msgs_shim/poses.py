@@ -92,6 +92,12 @@ def intrinsics_from_camera_info(msg: Any) -> tuple[int, str, Intrinsics, tuple[i
     return stamp_ns_of(msg.header), str(msg.header.frame_id), Intrinsics.from_matrix(K), (int(msg.width), int(msg.height))
 
 
+def image_size_of_camera_info(msg: Any) -> tuple[int, int] | None:
+    """(width, height) of any CameraInfo, calibrated or not; None when it leaves them 0."""
+    width, height = int(msg.width), int(msg.height)
+    return (width, height) if width > 0 and height > 0 else None
+
+
 def camera_from_camera_info(msg: Any) -> tuple[int, str, Camera]:
     """(stamp_ns, frame_id, the camera of the raw image: K, D and its model, the image size).
 

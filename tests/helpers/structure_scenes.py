@@ -63,3 +63,37 @@ def similarity_error(estimated: np.ndarray, true: np.ndarray) -> float:
     d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
     scale = np.trace(np.diag(s) @ d) / np.sum(e**2)
     return float(np.abs(scale * e @ (u @ d @ vt).T - t).max() / np.abs(t).max())
+
+
+def orbit_scene(rng: np.random.Generator, n_views: int = 12, n_points: int = 80, sigma: float = 0.0,
+                arc_deg: float = 200.0, max_tilt_deg: float = 35.0, general: bool = False) -> StructureScene:
+    """Issue 24's recorded motions: cameras 6.5-7.5 m from a 3 m object, on an orbit of ``arc_deg`` whose axis
+    tilts by up to ``max_tilt_deg`` from view to view (0: a turntable), each looking within 0.3 m of the
+    object's centre. ``general``: instead anywhere within 60 deg of one side, each looking within 1 m of
+    the centre and rolled by up to 30 deg. Intrinsics vary per view as a real zoom camera's do: fx
+    700-1000 px, aspect within 2 %, the principal point within 20 px of the centre of a 640 x 480 image.
+    Every point in every view."""
+    world = rng.uniform(-1.5, 1.5, (n_points, 3))
+    poses, intrinsics, observations = [], [], []
+    for angle in np.radians(np.linspace(-arc_deg / 2, arc_deg / 2, n_views)):
+        if general:
+            polar, azimuth = np.radians(rng.uniform(0, 60)), rng.uniform(0, 2 * np.pi)
+            direction = np.array([np.sin(polar) * np.cos(azimuth), np.sin(polar) * np.sin(azimuth), -np.cos(polar)])
+            roll, aim = np.radians(rng.uniform(-30, 30)), 1.0
+        else:
+            tilt = np.radians(rng.uniform(-max_tilt_deg, max_tilt_deg))
+            direction = np.array([np.sin(angle) * np.cos(tilt), np.sin(tilt), -np.cos(angle) * np.cos(tilt)])
+            roll, aim = 0.0, 0.3
+        centre = rng.uniform(6.5, 7.5) * direction
+        target = rng.normal(0, aim / np.sqrt(3), 3)
+        R = look_at(centre, target, up=(np.sin(roll), -np.cos(roll), 0.0))
+        t = -R @ centre
+        fx = rng.uniform(700, 1000)
+        K = Intrinsics(fx, fx * rng.uniform(0.98, 1.02), 319.5 + rng.uniform(-20, 20), 239.5 + rng.uniform(-20, 20))
+        pixels, depth = project(K.K, R, t, world)
+        assert np.all(depth > 0)
+        pixels = pixels + rng.normal(0, sigma, pixels.shape) if sigma else pixels
+        poses.append((R, t))
+        intrinsics.append(K)
+        observations.append({i: pixels[i] for i in range(n_points)})
+    return StructureScene({i: world[i] for i in range(n_points)}, poses, intrinsics, observations)

@@ -1,0 +1,171 @@
+"""Benchmark: a map from tracks alone on recorded motions (Werman et al. Sec. 6.2), with and without priors.
+
+    make bench-mapping     # or: .venv/bin/python bench/mapping.py [--trials N] [--out bench/mapping.md]
+
+Scenes (tests/helpers/structure_scenes.py, ``orbit_scene``): 12 views of 80 points of a 3 m
+object from 6.5-7.5 m, every point in every view, every intrinsic varying per view as a real
+zoom camera's (fx 700-1000 px, aspect within 2 %, principal point within 20 px of the centre of
+640 x 480). Motions: general (within 60 deg of one side, rolled up to 30 deg), a 200 deg orbit
+whose axis tilts up to 35 deg, a 100 deg tilted arc, and a 200 deg turntable orbit (no tilt).
+
+Methods, on the same pixels, nothing started from the truth:
+
+* ``pose_and_structure`` with zero skew alone (``priors=None``);
+* ``pose_and_structure`` with the default priors of a 640 x 480 image (aspect 1 +- 2 %,
+  principal point +- 40 px, focal 160-2560 px);
+* reference: the same joint adjustment (every pose, every view's intrinsics, the points, and
+  the priors where the row has them) started at the truth: what the model gives with an oracle start.
+
+Metric: the median point error after a similarity alignment, relative to the scene's extent,
+over all points of all trials; recovered = within 5 % of the scene (beyond that a returned
+result counts as wrong, unless its own covariance says the scene is undetermined: median
+largest landmark sigma over 10 % of the depth, the threshold ``ici-map-from-bag`` refuses at);
+with ``known_distance`` between two landmarks, the scale error. Seconds per call.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / 'tests' / 'helpers'))
+
+from structure_scenes import orbit_scene  # noqa: E402
+
+from ici_geometry.errors import IciError  # noqa: E402
+from ici_localizer.intrinsics_priors import IntrinsicsPriors  # noqa: E402
+from ici_localizer.pose_and_structure import MAX_RELATIVE_SIGMA, _refine, pose_and_structure  # noqa: E402
+from ici_localizer.structure import _flatten  # noqa: E402
+
+MOTIONS = {
+    'general': dict(general=True),
+    '200 deg orbit, tilt 35 deg': dict(arc_deg=200.0, max_tilt_deg=35.0),
+    '100 deg arc, tilt 35 deg': dict(arc_deg=100.0, max_tilt_deg=35.0),
+    '200 deg turntable (no tilt)': dict(arc_deg=200.0, max_tilt_deg=0.0),
+}
+WRONG = 0.05  # of the scene's extent
+
+
+def aligned_errors(estimated: np.ndarray, true: np.ndarray, with_scale: bool = False):
+    """Per-point error after the best similarity (Umeyama), relative to the scene's extent (and that similarity's scale)."""
+    e, t = estimated - estimated.mean(axis=0), true - true.mean(axis=0)
+    u, s, vt = np.linalg.svd(t.T @ e)
+    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    scale = np.trace(np.diag(s) @ d) / np.sum(e**2)
+    errors = np.linalg.norm(scale * e @ (u @ d @ vt).T - t, axis=1) / np.abs(t).max()
+    return (errors, scale) if with_scale else errors
+
+
+def reference(scene, priors, sigma):
+    """The joint adjustment started at the truth (first camera's frame); median aligned error or None."""
+    views = len(scene.poses)
+    ids, obs = _flatten(scene.observations, views, {})
+    R0, t0 = scene.poses[0]  # noqa: N806
+    Rs = [R @ R0.T for R, _ in scene.poses]  # noqa: N806
+    ts = [t - R @ t0 for (_, t), R in zip(scene.poses, Rs)]
+    points = np.array([R0 @ scene.points[i] + t0 for i in ids])
+    k = np.array([[K.fx, K.fy, K.u0, K.v0, 0.0] for K in scene.intrinsics])
+    fitted = _refine(Rs, ts, k, points, obs, priors, max(sigma, 0.5))
+    if fitted is None:
+        return None
+    fit, _ = fitted
+    world = (fit.state.points - t0) @ R0  # back to the world frame (rigid: the alignment removes it anyway)
+    return aligned_errors(world, np.array([scene.points[i] for i in ids]))
+
+
+def run(trials: int, out: list[str]) -> dict:
+    results = {}
+    out.append('| motion | sigma (px) | method | recovered (within 5 %) | refused | wrong (> 5 %, confident) | '
+               'returned > 5 %, flagged uncertain | median error (% of scene) | vs reference | scale error, known distance (%) | s / call |')
+    out.append('|---|---|---|---|---|---|---|---|---|---|---|')
+    priors = IntrinsicsPriors((640, 480))
+    for motion, options in MOTIONS.items():
+        for sigma in (0.0, 0.5, 1.0):
+            scenes = [orbit_scene(np.random.default_rng(7000 + trial), sigma=sigma, **options) for trial in range(trials)]
+            for label, prior in (('zero skew alone', None), ('with priors', priors)):
+                recovered = refused = wrong = uncertain = 0
+                errors, reference_errors, scale_errors, times, reasons = [], [], [], [], {}
+                for trial, scene in enumerate(scenes):
+                    distance = float(np.linalg.norm(scene.points[0] - scene.points[1]))
+                    start = time.perf_counter()
+                    try:
+                        result = pose_and_structure(scene.observations, rng=trial, sigma_px=max(sigma, 0.5), priors=prior,
+                                                    known_distance=(0, 1, distance))
+                    except IciError as exc:
+                        refused += 1
+                        kind = type(exc).__name__
+                        reasons[kind] = reasons.get(kind, 0) + 1
+                        continue
+                    finally:
+                        times.append(time.perf_counter() - start)
+                    ids = sorted(scene.points)
+                    estimated = np.array([result.landmarks[i].position for i in ids])
+                    point_errors, scale = aligned_errors(estimated, np.array([scene.points[i] for i in ids]), with_scale=True)
+                    if point_errors.max() <= WRONG:
+                        recovered += 1
+                    else:
+                        covariances = np.array([result.landmarks[i].covariance for i in ids])
+                        largest = np.sqrt(np.maximum(np.linalg.eigvalsh(0.5 * (covariances + covariances.transpose(0, 2, 1)))[:, -1], 0))
+                        if np.median(largest / np.abs(estimated[:, 2])) > MAX_RELATIVE_SIGMA:
+                            uncertain += 1
+                        else:
+                            wrong += 1
+                    errors.extend(point_errors)
+                    scale_errors.append(abs(1.0 / scale - 1))  # the map's scale against the truth's, from the alignment
+                    ref = reference(scene, prior, sigma)
+                    if ref is not None:
+                        reference_errors.extend(ref)
+                median = float(np.median(errors)) if errors else float('nan')
+                ref_median = float(np.median(reference_errors)) if reference_errors else float('nan')
+                ratio = median / ref_median if sigma > 0 and errors and reference_errors else float('nan')
+                results[(motion, sigma, label)] = dict(recovered=recovered, trials=trials, wrong=wrong, ratio=ratio,
+                                                       median=median, scale=max(scale_errors) if scale_errors else float('nan'))
+                why = ', '.join(f'{n} {k}' for k, n in sorted(reasons.items()))
+                out.append(f'| {motion} | {sigma} | {label} | {recovered} of {trials} | {refused}{f" ({why})" if why else ""} | '
+                           f'{wrong} | {uncertain} | {100 * median:.2g} | {ratio:.2f}x | '
+                           f'{100 * max(scale_errors) if scale_errors else float("nan"):.2g} (largest) | {np.median(times):.1f} |')
+                print(out[-1], flush=True)
+    return results
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--trials', type=int, default=20)
+    parser.add_argument('--out', type=Path, default=REPO / 'bench' / 'mapping.md')
+    args = parser.parse_args()
+    start = time.time()
+    body: list[str] = []
+    results = run(args.trials, body)
+    summary = ['## Summary against the targets (issue 24)\n', '| target | measured |', '|---|---|']
+    exact = results[('general', 0.0, 'zero skew alone')]
+    summary.append(f"| noise-free general motion, zero skew alone: 100 % recovered | {exact['recovered']} of "
+                   f"{exact['trials']}, median error {100 * exact['median']:.1g} % |")
+    for sigma in (0.5, 1.0):
+        rows = [results[(m, sigma, 'with priors')] for m in MOTIONS]
+        recovered = sum(r['recovered'] for r in rows)
+        total = sum(r['trials'] for r in rows)
+        wrong = sum(r['wrong'] for r in rows)
+        ratios = ', '.join(f"{r['ratio']:.2f}x" for r in rows)
+        scales = ', '.join(f"{100 * r['scale']:.2g} %" for r in rows)
+        summary.append(f'| {sigma} px, every motion, with priors: >= 95 % recovered, none wrong | {recovered} of {total} '
+                       f'({100 * recovered / total:.0f} %), {wrong} wrong |')
+        summary.append(f'| {sigma} px, with priors: median error within 1.2x the reference adjustment | {ratios} '
+                       f'({", ".join(MOTIONS)}) |')
+        summary.append(f'| {sigma} px, with priors and a known distance: scale within 2 % | largest {scales} |')
+    header = [f'# Mapping benchmark (Sec. 6.2 on recorded motions)\n\nMade by `bench/mapping.py --trials {args.trials}`; '
+              'see its docstring for the scenes and methods. Errors: the median over all points of all returned trials '
+              'after a similarity alignment, relative to the scene. The reference is the same model started at the truth.\n']
+    text = '\n'.join(header + summary + ['', '## Every row\n'] + body) + \
+        f'\n\nTotal run time {time.time() - start:.0f} s on {__import__("os").cpu_count()} cores.\n'
+    args.out.write_text(text)
+    print('\n'.join(summary))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
