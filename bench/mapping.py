@@ -18,8 +18,8 @@ Methods, on the same pixels, nothing started from the truth:
 
 Metric: the median point error after a similarity alignment, relative to the scene's extent,
 over all points of all trials; recovered = within 5 % of the scene (beyond that a returned
-result counts as wrong, unless its own covariance says the scene is undetermined: median
-largest landmark sigma over 10 % of the depth, the threshold ``ici-map-from-bag`` refuses at);
+result counts as wrong when some point's error is outside its own covariance, d^2 above the
+chi^2(3) quantile of a 0.1 % family-wise false alarm; within it, the result said it was uncertain);
 with ``known_distance`` between two landmarks, the scale error. Seconds per call.
 """
 
@@ -38,8 +38,9 @@ sys.path.insert(0, str(REPO / 'tests' / 'helpers'))
 from structure_scenes import orbit_scene  # noqa: E402
 
 from ici_geometry.errors import IciError  # noqa: E402
+from ici_geometry.least_squares import chi_square_quantile  # noqa: E402
 from ici_localizer.intrinsics_priors import IntrinsicsPriors  # noqa: E402
-from ici_localizer.pose_and_structure import MAX_RELATIVE_SIGMA, _refine, pose_and_structure  # noqa: E402
+from ici_localizer.pose_and_structure import _refine, pose_and_structure  # noqa: E402
 from ici_localizer.structure import _flatten  # noqa: E402
 
 MOTIONS = {
@@ -61,6 +62,24 @@ def aligned_errors(estimated: np.ndarray, true: np.ndarray, with_scale: bool = F
     return (errors, scale) if with_scale else errors
 
 
+def covered(result, ids, estimated, scene) -> bool:
+    """Whether every point's aligned error is within its own covariance (d^2 below the chi^2(3) quantile of
+    a 0.1 % family-wise false alarm). The covariances carry the reconstruction's gauge (first camera, one
+    coordinate of the second), which the alignment takes out: d^2 errs towards 'covered'."""
+    true = np.array([scene.points[i] for i in ids])
+    e, t = estimated - estimated.mean(axis=0), true - true.mean(axis=0)
+    u, s, vt = np.linalg.svd(t.T @ e)
+    rotation = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+    scale = np.trace(np.diag(s) @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])) / np.sum(e**2)
+    errors = scale * e @ rotation.T - t
+    limit = chi_square_quantile(1 - 1e-3 / len(ids), 3)
+    for error, i in zip(errors, ids):
+        covariance = scale**2 * rotation @ result.landmarks[i].covariance @ rotation.T
+        if error @ np.linalg.solve(covariance, error) > limit:
+            return False
+    return True
+
+
 def reference(scene, priors, sigma):
     """The joint adjustment started at the truth (first camera's frame); median aligned error or None."""
     views = len(scene.poses)
@@ -80,8 +99,8 @@ def reference(scene, priors, sigma):
 
 def run(trials: int, out: list[str]) -> dict:
     results = {}
-    out.append('| motion | sigma (px) | method | recovered (within 5 %) | refused | wrong (> 5 %, confident) | '
-               'returned > 5 %, flagged uncertain | median error (% of scene) | vs reference | scale error, known distance (%) | s / call |')
+    out.append('| motion | sigma (px) | method | recovered (within 5 %) | refused | wrong (> 5 % and outside its covariance) | '
+               'returned > 5 %, within its covariance | median error (% of scene) | vs reference | scale error, known distance (%) | s / call |')
     out.append('|---|---|---|---|---|---|---|---|---|---|---|')
     priors = IntrinsicsPriors((640, 480))
     for motion, options in MOTIONS.items():
@@ -108,13 +127,10 @@ def run(trials: int, out: list[str]) -> dict:
                     point_errors, scale = aligned_errors(estimated, np.array([scene.points[i] for i in ids]), with_scale=True)
                     if point_errors.max() <= WRONG:
                         recovered += 1
+                    elif covered(result, ids, estimated, scene):
+                        uncertain += 1
                     else:
-                        covariances = np.array([result.landmarks[i].covariance for i in ids])
-                        largest = np.sqrt(np.maximum(np.linalg.eigvalsh(0.5 * (covariances + covariances.transpose(0, 2, 1)))[:, -1], 0))
-                        if np.median(largest / np.abs(estimated[:, 2])) > MAX_RELATIVE_SIGMA:
-                            uncertain += 1
-                        else:
-                            wrong += 1
+                        wrong += 1
                     errors.extend(point_errors)
                     scale_errors.append(abs(1.0 / scale - 1))  # the map's scale against the truth's, from the alignment
                     ref = reference(scene, prior, sigma)

@@ -70,8 +70,9 @@ MAX_RELATIVE_SIGMA = 0.1  # median largest landmark sigma / depth beyond which a
 class Reconstruction:
     """Every view's pose (the first is (I, 0)) and intrinsics, and the landmarks, up to scale unless ``scale_known``.
 
-    The scale, unless known, is that of the second camera's centre's largest coordinate, held in
-    the refinement (the covariances are in that gauge: the first camera and that coordinate fixed).
+    The unit, unless known, is the median depth of the landmarks every view sees, in the first camera;
+    the covariances are in the refinement's gauge (the first camera and the second camera's centre's
+    largest coordinate fixed).
     """
 
     poses: list[tuple[NDArray[np.float64], NDArray[np.float64]]]
@@ -500,8 +501,10 @@ def pose_and_structure(
         if not (metres > 0 and length > 0):
             raise InvalidInput('known_distance must be a positive distance between distinct landmarks')
         factor = metres / length
-        landmarks = {pid: Landmark(l.position * factor, l.covariance * factor**2, l.views, l.rms_px) for pid, l in landmarks.items()}
-        ts = [t * factor for t in ts]
+    else:  # the upgrade's unit is arbitrary (bags/walk's was 1e-5 of its depths, and its learning broke on it)
+        factor = 1.0 / float(np.median(np.abs(state.points[:, 2])))
+    landmarks = {pid: Landmark(l.position * factor, l.covariance * factor**2, l.views, l.rms_px) for pid, l in landmarks.items()}
+    ts = [t * factor for t in ts]
     rms = math.sqrt(best.cost / m)
     return Reconstruction(list(zip(Rs, ts)), intrinsics, landmarks, rms, sigma, scale_known, len(candidates), share)
 

@@ -56,8 +56,10 @@ class LandmarkMap:
         cov = np.asarray(covariances, dtype=np.float64)
         if cov.shape != (len(ids_array), 3, 3) or not np.all(np.isfinite(cov)):
             raise InvalidInput(f'landmark covariances must be finite, one 3 x 3 per landmark; got shape {cov.shape}')
+        # rounding leaves a PSD matrix's smallest eigenvalue at about -1e-16 of its largest: the tolerance is relative
+        eigenvalues = np.linalg.eigvalsh(0.5 * (cov + cov.transpose(0, 2, 1))) if len(cov) else np.zeros((0, 3))
         if np.abs(cov - cov.transpose(0, 2, 1)).max(initial=0.0) > 1e-9 * max(np.abs(cov).max(initial=0.0), 1e-30) \
-                or np.any(np.linalg.eigvalsh(0.5 * (cov + cov.transpose(0, 2, 1)))[:, 0] < -1e-12):
+                or np.any(eigenvalues[:, 0] < -1e-12 * np.maximum(eigenvalues[:, -1], 1.0)):
             raise InvalidInput('landmark covariances must be symmetric and positive semi-definite')
         return cls(str(frame_id), ids_array, points_array, cov)
 

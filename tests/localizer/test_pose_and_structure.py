@@ -28,6 +28,8 @@ def test_ten_views_of_six_points_are_recovered_exactly_from_nothing() -> None:
             assert abs(fitted.fx / true.fx - 1) < 1e-8 and abs(fitted.fy / true.fy - 1) < 1e-8
         np.testing.assert_allclose(result.poses[0][0], np.eye(3), atol=1e-9)
         assert not result.scale_known
+        # the unit: the landmarks' median depth in the first camera
+        assert np.median(estimated[:, 2]) == pytest.approx(1.0, rel=1e-12)
 
 
 def test_eight_views_the_minimum_are_refused_unless_asked_and_never_wrong_when_unique() -> None:

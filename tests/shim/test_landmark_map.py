@@ -90,3 +90,16 @@ def test_malformed_covariances_name_the_problem(tmp_path: Path, text: str, reaso
     path.write_text(text)
     with pytest.raises(ValueError, match=reason):
         load_landmark_map(path)
+
+
+def test_the_semi_definite_test_is_relative_to_the_covariance_scale() -> None:
+    """A huge, nearly singular covariance is positive semi-definite up to rounding (its smallest eigenvalue
+    ~1e-16 of its largest, of either sign): accepted. A clearly indefinite one is refused at any scale."""
+    rng = np.random.default_rng(1)
+    axes = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    for largest in (1e-6, 1.0, 1e20):
+        nearly_singular = axes @ np.diag([largest, 1e-3 * largest, -1e-15 * largest]) @ axes.T
+        LandmarkMap.create('map', [1], [[0.0, 0.0, 0.0]], [0.5 * (nearly_singular + nearly_singular.T)])
+        indefinite = axes @ np.diag([largest, 1e-3 * largest, -1e-3 * largest]) @ axes.T
+        with pytest.raises(ValueError, match='positive semi-definite'):
+            LandmarkMap.create('map', [1], [[0.0, 0.0, 0.0]], [0.5 * (indefinite + indefinite.T)])
