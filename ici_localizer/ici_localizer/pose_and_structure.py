@@ -63,6 +63,8 @@ UPGRADE_STARTS = 40
 AMBIGUITY_FOCAL_GAP = 0.01  # candidates whose first focal lengths differ by more than this are distinct
 SKEW_SIGMA = 1e-3  # sine of a view's skew angle, against the priors' unit sigmas in the upgrade: nearly exact
 LINEAR_FOCAL_SCALES = (0.5, 1.0, 2.0)  # of the expected focal length: the linear starts' normalisations
+PRIOR_REWEIGHTING = 0.1  # the fit's noise this far (relative) from sigma_px: the priors are refitted at the fit's
+PRIOR_SCALE_FLOOR = 0.1  # of sigma_px: the least noise the priors are weighed against
 MAX_RELATIVE_SIGMA = 0.1  # median largest landmark sigma / depth beyond which a map's bootstrap is refused
 
 
@@ -468,6 +470,14 @@ def pose_and_structure(
             raise Degenerate(f'ambiguous: {len(fits)} metric reconstructions refine to costs {best.cost:.3g} and '
                              f'{other.cost:.3g}, within the noise of each other, with focal lengths '
                              f'{best.state.k[0, 0]:.1f} and {other.state.k[0, 0]:.1f}')
+    prior_scale = max(sigma, PRIOR_SCALE_FLOOR * sigma_px)
+    if priors is not None and abs(prior_scale / sigma_px - 1) > PRIOR_REWEIGHTING:
+        # the priors weigh against the pixels' noise: refit at the noise the fit found rather than the one assumed
+        # (floored: on exact data a vanishing weight would leave a critical direction to rounding)
+        refit = _refine(*problem.poses(best.state), best.state.k, best.state.points, obs, priors, prior_scale)
+        if refit is not None:
+            best, problem = refit
+            sigma, dof = fit_noise(best, problem, sigma_px)
     covariances, _ = best.linearization.covariances(sigma)  # Degenerate for a critical configuration
     share = best.linearization.prior_share()
     share = None if share is None else share[:4 * views].reshape(views, 4)
