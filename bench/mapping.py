@@ -35,7 +35,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / 'tests' / 'helpers'))
 
-from structure_scenes import orbit_scene  # noqa: E402
+from structure_scenes import orbit_scene, similarity_alignment  # noqa: E402
 
 from ici_geometry.errors import IciError  # noqa: E402
 from ici_geometry.least_squares import chi_square_quantile  # noqa: E402
@@ -53,25 +53,17 @@ WRONG = 0.05  # of the scene's extent
 
 
 def aligned_errors(estimated: np.ndarray, true: np.ndarray, with_scale: bool = False):
-    """Per-point error after the best similarity (Umeyama), relative to the scene's extent (and that similarity's scale)."""
-    e, t = estimated - estimated.mean(axis=0), true - true.mean(axis=0)
-    u, s, vt = np.linalg.svd(t.T @ e)
-    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-    scale = np.trace(np.diag(s) @ d) / np.sum(e**2)
-    errors = np.linalg.norm(scale * e @ (u @ d @ vt).T - t, axis=1) / np.abs(t).max()
-    return (errors, scale) if with_scale else errors
+    """Per-point error after the best similarity, relative to the scene's extent (and that similarity's scale)."""
+    scale, _, errors = similarity_alignment(estimated, true)
+    relative = np.linalg.norm(errors, axis=1) / np.abs(true - true.mean(axis=0)).max()
+    return (relative, scale) if with_scale else relative
 
 
 def covered(result, ids, estimated, scene) -> bool:
     """Whether every point's aligned error is within its own covariance (d^2 below the chi^2(3) quantile of
     a 0.1 % family-wise false alarm). The covariances carry the reconstruction's gauge (first camera, one
     coordinate of the second), which the alignment takes out: d^2 errs towards 'covered'."""
-    true = np.array([scene.points[i] for i in ids])
-    e, t = estimated - estimated.mean(axis=0), true - true.mean(axis=0)
-    u, s, vt = np.linalg.svd(t.T @ e)
-    rotation = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
-    scale = np.trace(np.diag(s) @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])) / np.sum(e**2)
-    errors = scale * e @ rotation.T - t
+    scale, rotation, errors = similarity_alignment(estimated, np.array([scene.points[i] for i in ids]))
     limit = chi_square_quantile(1 - 1e-3 / len(ids), 3)
     for error, i in zip(errors, ids):
         covariance = scale**2 * rotation @ result.landmarks[i].covariance @ rotation.T

@@ -56,13 +56,21 @@ def structure_scene(rng: np.random.Generator, n_views: int = 4, n_points: int = 
     return StructureScene({i: world[i] for i in range(n_points)}, poses, intrinsics, observations)
 
 
-def similarity_error(estimated: np.ndarray, true: np.ndarray) -> float:
-    """Largest point error after the best similarity (Umeyama), relative to the scene's extent."""
+def similarity_alignment(estimated: np.ndarray, true: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """The best similarity from ``estimated`` to ``true`` points (Umeyama): (scale, rotation, per-point error vectors),
+    each about the centroids: scale * R (estimated - mean) - (true - mean)."""
     e, t = estimated - estimated.mean(axis=0), true - true.mean(axis=0)
     u, s, vt = np.linalg.svd(t.T @ e)
     d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
-    scale = np.trace(np.diag(s) @ d) / np.sum(e**2)
-    return float(np.abs(scale * e @ (u @ d @ vt).T - t).max() / np.abs(t).max())
+    rotation = u @ d @ vt
+    scale = float(np.trace(np.diag(s) @ d) / np.sum(e**2))
+    return scale, rotation, scale * e @ rotation.T - t
+
+
+def similarity_error(estimated: np.ndarray, true: np.ndarray) -> float:
+    """Largest point error after the best similarity (Umeyama), relative to the scene's extent."""
+    _, _, errors = similarity_alignment(estimated, true)
+    return float(np.abs(errors).max() / np.abs(true - true.mean(axis=0)).max())
 
 
 def orbit_scene(rng: np.random.Generator, n_views: int = 12, n_points: int = 80, sigma: float = 0.0,
