@@ -205,10 +205,19 @@ def test_a_zooming_camera_is_refused_with_the_reason_not_calibrated(rclpy_contex
         assert len(session.keyframes) >= 8 and session.calibrations >= 2
         assert session.last is None and session.last_reason.startswith('intrinsics not constant')
         assert "ici_localizer's per-frame intrinsics" in session.last_reason
-        # the tolerance is a parameter: allowing 100 % variation accepts the (meaningless) average K
+        # the tolerance is a parameter, and allowing 100 % variation turns the constancy test off; the
+        # average K of a 600 -> 1100 px zoom is still not published, because its covariance says what it is
+        # worth: the views' jackknife sees the zoom as the spread between view groups (std of fy 8 %
+        # against the 5 % limit here; the zoom spans 60 %, so no machine's rounding brings it under)
         assert node.set_parameters([Parameter('max_focal_variation', value=1.0)])[0].successful
         node.worker.request()
+        assert node.worker.wait_idle(60.0) and session.last is None
+        assert session.last_reason.startswith('ill-conditioned'), session.last_reason
+        # ... and with that limit raised as well the meaningless average is published, with its large std
+        assert node.set_parameters([Parameter('max_relative_std', value=1.0)])[0].successful
+        node.worker.request()
         assert node.worker.wait_idle(60.0) and session.last is not None
+        assert session.last.std['fy'] > 0.05 * session.last.fy
     finally:
         node.destroy_node()
 
