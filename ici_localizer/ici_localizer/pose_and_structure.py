@@ -65,6 +65,7 @@ SKEW_SIGMA = 1e-3  # sine of a view's skew angle, against the priors' unit sigma
 LINEAR_FOCAL_SCALES = (0.5, 1.0, 2.0)  # of the expected focal length: the linear starts' normalisations
 PRIOR_REWEIGHTING = 0.1  # the fit's noise this far (relative) from sigma_px: the priors are refitted at the fit's
 PRIOR_SCALE_FLOOR = 0.1  # of sigma_px: the least noise the priors are weighed against
+PLAUSIBLE_ASPECT = (0.75, 1.33)  # fy / fx: beyond, a near-critical motion's wrong member (a 200 deg orbit's at 0.64)
 MAX_RELATIVE_SIGMA = 0.1  # median largest landmark sigma / depth beyond which a map's bootstrap is refused
 
 
@@ -412,7 +413,10 @@ def pose_and_structure(
             different reconstructions that fit equally well (ambiguous), or landmarks uncertain by
             more than ``max_relative_sigma`` of their depth;
         NoSolution: no metric upgrade puts the points in front of the cameras;
-        Refuted: the best reconstruction's residuals are more than ``sigma_px`` explains.
+        Refuted: the best reconstruction's residuals are more than ``sigma_px`` explains, the priors
+            contradict the tracks, or a view's fy/fx is outside PLAUSIBLE_ASPECT (no lens makes it: the
+            wrong member of a near-critical family, measured on a 200 deg orbit at 0.5 px: 0.64-0.72,
+            33 % of the scene off, outside its covariance).
     """
     generator = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     views = len(observations)
@@ -478,6 +482,12 @@ def pose_and_structure(
         if refit is not None:
             best, problem = refit
             sigma, dof = fit_noise(best, problem, sigma_px)
+    aspects = best.state.k[:, 1] / best.state.k[:, 0]
+    if np.any(aspects < PLAUSIBLE_ASPECT[0]) or np.any(aspects > PLAUSIBLE_ASPECT[1]):
+        worst = int(np.argmax(np.abs(np.log(aspects))))
+        raise Refuted(f'the best reconstruction needs a camera no lens makes: fy/fx {aspects[worst]:.2f} in view {worst} '
+                      f'(plausible {PLAUSIBLE_ASPECT[0]}-{PLAUSIBLE_ASPECT[1]}); the motion is near-critical for zero skew '
+                      'alone (e.g. an orbit): give priors on the intrinsics')
     covariances, _ = best.linearization.covariances(sigma)  # Degenerate for a critical configuration
     share = best.linearization.prior_share()
     share = None if share is None else share[:4 * views].reshape(views, 4)

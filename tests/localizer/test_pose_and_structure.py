@@ -136,3 +136,14 @@ def test_priors_that_contradict_the_tracks_are_refused_as_such() -> None:
     scene = structure_scene(np.random.default_rng(3), n_views=12, n_points=10, sigma=0.5, general=True)
     with pytest.raises(Refuted, match='priors contradict'):
         pose_and_structure(scene.observations, rng=0, sigma_px=0.5, priors=IntrinsicsPriors((640, 480)))
+
+
+def test_a_near_critical_orbit_with_zero_skew_alone_is_refused_not_returned_wrong() -> None:
+    """A 200 deg tilted orbit at 0.5 px, zero skew alone: the fit settles on a member of the near-critical
+    family with fy/fx 0.64-0.72 and the principal point 280 px off, 33 % of the scene from the truth and
+    outside its own covariance. No lens makes that camera: refused, with the way out (priors) named."""
+    scene = orbit_scene(np.random.default_rng(7007), sigma=0.5)
+    with pytest.raises(Refuted, match='no lens makes'):
+        pose_and_structure(scene.observations, rng=7, sigma_px=0.5)
+    result = pose_and_structure(scene.observations, rng=7, sigma_px=0.5, priors=IntrinsicsPriors((640, 480)))
+    assert _scene_error(result, scene) < 0.05
