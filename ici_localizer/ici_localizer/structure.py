@@ -557,6 +557,35 @@ class StructureProblem:
         return StructureState(state.points + d_x, k, stations)
 
 
+def camera_blocks(residuals, j_c, j_x, obs: _Observations):
+    """U = J_c^T J_c (Q, Q), g_c = -J_c^T r (Q,) and each point's coupling W_i = sum J_c^T J_x (n, Q, 3).
+
+    An observation's camera Jacobian is zero outside its view's few columns (its intrinsics, its pose), so
+    each view's block is summed over those columns alone: a 12-view learning window's U and W cost a fifth
+    of the dense products (each point is seen once per view, so a view's rows of W are added without
+    collisions).
+    """
+    n, q = obs.n_points, j_c.shape[2]
+    U, g_c, W = np.zeros((q, q)), np.zeros(q), np.zeros((n, q, 3))  # noqa: N806
+    order = np.argsort(obs.view, kind='stable')
+    bounds = np.flatnonzero(np.diff(obs.view[order])) + 1
+    for rows in np.split(order, bounds):
+        block = j_c[rows]
+        cols = np.flatnonzero(np.any(block != 0.0, axis=(0, 1)))
+        if not len(cols):
+            continue
+        block = block[:, :, cols]
+        flat = block.reshape(-1, len(cols))
+        U[np.ix_(cols, cols)] += flat.T @ flat
+        g_c[cols] -= flat.T @ residuals[rows].reshape(-1)
+        coupling = np.matmul(block.transpose(0, 2, 1), j_x[rows])
+        if len(np.unique(obs.point[rows])) == len(rows):
+            W[np.ix_(obs.point[rows], cols)] += coupling
+        else:  # a point twice in one view (not from _flatten): add with collisions
+            np.add.at(W, (obs.point[rows][:, None], cols[None, :]), coupling)
+    return U, g_c, W
+
+
 class _StructureLinearization:
     """The damped normal equations with the points eliminated by their 3 x 3 blocks (Schur complement)."""
 
@@ -572,11 +601,7 @@ class _StructureLinearization:
         self.g_x = -(by_point @ np.matmul(j_x.transpose(0, 2, 1), residuals[:, :, None])[:, :, 0])
         self.q = j_c.shape[2]
         if self.q:
-            flat = j_c.reshape(-1, self.q)
-            self.U = flat.T @ flat
-            self.g_c = -flat.T @ residuals.reshape(-1)
-            # coupling of point i with the camera unknowns: (n, q, 3)
-            self.W = (by_point @ np.matmul(j_c.transpose(0, 2, 1), j_x).reshape(m, 3 * self.q)).reshape(n, self.q, 3)
+            self.U, self.g_c, self.W = camera_blocks(residuals, j_c, j_x, obs)
         self.prior_information = None
         if prior is not None:  # soft priors on camera unknowns: rows of their own, in the camera block only
             r_prior, j_prior = prior

@@ -347,3 +347,31 @@ def test_the_response_to_held_parameters_matches_refitting() -> None:
         numeric[2, axis] = 0.0  # the held point itself is not an unknown
         assert np.abs(numeric[~held] - response[~held, :, axis]).max() <= 1e-3 * np.abs(response[~held, :, axis]).max()
         assert np.abs(response[~held, :, axis]).max() > 1e-3  # the held point does anchor the others
+
+
+def test_camera_blocks_equal_the_dense_products() -> None:
+    """The per-view sums of U, g_c and W against the dense J^T J they replace: a 6-view problem with two
+    stations, shared intrinsics and a held coordinate (columns of several views overlap), and a point
+    observed twice in one view. Equal to rounding: 1e-12 of the largest entry."""
+    from ici_localizer.structure import _Observations, camera_blocks
+
+    rng = np.random.default_rng(0)
+    views, n = 6, 9
+    view = np.repeat(np.arange(views), n)
+    point = np.tile(np.arange(n), views)
+    view, point = np.append(view, 2), np.append(point, 4)  # point 4 twice in view 2
+    m, q = len(view), 4 * 3 + 6 * 2 - 1
+    owned = {v: rng.choice(q, size=7, replace=False) for v in range(views)}
+    j_c = np.zeros((m, 2, q))
+    for o, v in enumerate(view):
+        j_c[o][:, owned[v]] = rng.normal(size=(2, 7))
+    j_x, residuals = rng.normal(size=(m, 2, 3)), rng.normal(size=(m, 2))
+    obs = _Observations(view, point, np.zeros((m, 2)), views, n)
+    U, g_c, W = camera_blocks(residuals, j_c, j_x, obs)  # noqa: N806
+    flat = j_c.reshape(-1, q)
+    dense_W = np.zeros((n, q, 3))  # noqa: N806
+    np.add.at(dense_W, point, np.matmul(j_c.transpose(0, 2, 1), j_x))
+    scale = np.abs(flat).max() ** 2
+    np.testing.assert_allclose(U, flat.T @ flat, atol=1e-12 * scale * m)
+    np.testing.assert_allclose(g_c, -flat.T @ residuals.ravel(), atol=1e-12 * scale * m)
+    np.testing.assert_allclose(W, dense_W, atol=1e-12 * scale * m)
