@@ -35,11 +35,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / 'tests' / 'helpers'))
 
-from structure_scenes import orbit_scene, similarity_alignment  # noqa: E402
+from structure_scenes import orbit_scene, orbit_sequence, similarity_alignment  # noqa: E402
 
 from ici_geometry.errors import IciError  # noqa: E402
 from ici_geometry.least_squares import chi_square_quantile  # noqa: E402
 from ici_localizer.intrinsics_priors import IntrinsicsPriors  # noqa: E402
+from ici_localizer.map_from_bag import map_from_tracks  # noqa: E402
 from ici_localizer.pose_and_structure import _refine, pose_and_structure  # noqa: E402
 from ici_localizer.structure import _flatten  # noqa: E402
 
@@ -141,6 +142,32 @@ def run(trials: int, out: list[str]) -> dict:
     return results
 
 
+def object_scan(out: list[str]) -> dict:
+    """The 300-frame object scan (``orbit_sequence``) through ``map_from_tracks`` with the priors, as
+    ``ici-map-from-bag`` runs it: time, coverage, and every landmark against its own covariance."""
+    sequence = orbit_sequence()
+    start = time.perf_counter()
+    result = map_from_tracks(sequence.frames, sigma_px=0.5, priors=IntrinsicsPriors((640, 480)))
+    elapsed = time.perf_counter() - start
+    landmark_map = result.landmark_map
+    scale, rotation, errors = similarity_alignment(np.asarray(landmark_map.points), sequence.points[landmark_map.ids.astype(int)])
+    d2 = np.array([e @ np.linalg.solve(scale**2 * rotation @ c @ rotation.T, e) for e, c in zip(errors, landmark_map.covariances)])
+    limit = chi_square_quantile(1 - 1e-3 / len(d2), 3)
+    sigmas = np.sqrt(np.linalg.eigvalsh(np.asarray(landmark_map.covariances) * scale**2)[:, -1])
+    error = np.linalg.norm(errors, axis=1)
+    out.append('\n## A 300-frame object scan through map_from_tracks (ici-map-from-bag), with priors\n')
+    out.append('tests/helpers/structure_scenes.py `orbit_sequence`: 600 landmarks on a 4 x 4 x 3 m box, each seen from the side it '
+               'faces (about 230 per frame), 324 deg around it at 7-9 m, zooming 600 -> 900 px, 0.5 px. Errors after a '
+               'similarity alignment; d^2 with the map\'s own covariances (which carry the bootstrap\'s gauge).\n')
+    out.append('| frames posed | landmarks mapped | median error (m) | largest (m) | median largest sigma (m) | largest d^2 | '
+               '0.1 % family-wise limit | outside it | s |\n|---|---|---|---|---|---|---|---|---|')
+    out.append(f'| {len(result.trajectory)} of {result.frames} | {len(landmark_map)} of {len(sequence.points)} | {np.median(error):.3f} | '
+               f'{error.max():.3f} | {np.median(sigmas):.2f} | {d2.max():.2f} | {limit:.1f} | {int(np.sum(d2 > limit))} | {elapsed:.0f} |')
+    print(out[-1], flush=True)
+    return dict(posed=len(result.trajectory), frames=result.frames, outside=int(np.sum(d2 > limit)), seconds=elapsed,
+                landmarks=len(landmark_map))
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--trials', type=int, default=20)
@@ -149,6 +176,7 @@ def main() -> int:
     start = time.time()
     body: list[str] = []
     results = run(args.trials, body)
+    scan = object_scan(body)
     summary = ['## Summary against the targets (issue 24)\n', '| target | measured |', '|---|---|']
     exact = results[('general', 0.0, 'zero skew alone')]
     summary.append(f"| noise-free general motion, zero skew alone: 100 % recovered | {exact['recovered']} of "
@@ -165,6 +193,9 @@ def main() -> int:
         summary.append(f'| {sigma} px, with priors: median error within 1.2x the reference adjustment | {ratios} '
                        f'({", ".join(MOTIONS)}) |')
         summary.append(f'| {sigma} px, with priors and a known distance: scale within 2 % | largest {scales} |')
+    summary.append(f"| a 300-frame bag, tracks coming and going: mapped in under 5 min, every landmark within its covariance "
+                   f"(0.1 % family-wise) | {scan['seconds']:.0f} s, {scan['outside']} of {scan['landmarks']} outside; "
+                   f"{scan['posed']} of {scan['frames']} frames posed |")
     header = [f'# Mapping benchmark (Sec. 6.2 on recorded motions)\n\nMade by `bench/mapping.py --trials {args.trials}`; '
               'see its docstring for the scenes and methods. Errors: the median over all points of all returned trials '
               'after a similarity alignment, relative to the scene. The reference is the same model started at the truth.\n']

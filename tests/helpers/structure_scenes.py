@@ -105,3 +105,47 @@ def orbit_scene(rng: np.random.Generator, n_views: int = 12, n_points: int = 80,
         intrinsics.append(K)
         observations.append({i: pixels[i] for i in range(n_points)})
     return StructureScene({i: world[i] for i in range(n_points)}, poses, intrinsics, observations)
+
+
+@dataclass(frozen=True)
+class OrbitSequence:
+    points: np.ndarray  # (n, 3) world points, id = row
+    frames: list  # ici_msgs_shim.Observations per frame, the landmarks in view with pixel noise
+    intrinsics: list[np.ndarray]  # K per frame
+
+
+def orbit_sequence(seed: int = 0, n_frames: int = 300, n_points: int = 600, sigma: float = 0.5) -> OrbitSequence:
+    """A recorded object scan: 300 frames around a 4 x 4 x 3 m box, tracks coming and going.
+
+    Landmarks on the box's sides and top (0.1 m of relief), each seen only from the side it faces and
+    inside the 640 x 480 image. The camera circles 324 deg at 7-9 m, its elevation swinging 15 +- 20 deg,
+    looking within 0.5 m of the centre; it zooms fx 600 -> 900 px, fy = 1.01 fx, the principal point
+    wandering 3 px. About 230 landmarks per frame."""
+    from ici_msgs_shim import Observations
+
+    rng = np.random.default_rng(seed)
+    half = np.array([2.0, 2.0, 1.5])
+    faces = rng.integers(0, 5, n_points)  # +x, -x, +y, -y, top
+    points = rng.uniform(-1, 1, (n_points, 3)) * half
+    normals = np.zeros((n_points, 3))
+    for face, (axis, sign) in enumerate([(0, 1), (0, -1), (1, 1), (1, -1), (2, 1)]):
+        on = faces == face
+        points[on, axis] = sign * half[axis]
+        normals[on, axis] = sign
+    points += rng.normal(0, 0.1, points.shape)
+    ids = np.arange(n_points, dtype=np.uint32)
+    frames, intrinsics = [], []
+    for k, s in enumerate(np.linspace(0, 1, n_frames)):
+        azimuth, elevation = 2 * np.pi * 0.9 * s, np.radians(15 + 20 * np.sin(4 * np.pi * s))
+        distance = 8.0 + np.sin(6 * np.pi * s)
+        centre = distance * np.array([np.cos(azimuth) * np.cos(elevation), np.sin(azimuth) * np.cos(elevation), np.sin(elevation)])
+        target = np.array([0.5 * np.sin(10 * np.pi * s), 0.5 * np.cos(8 * np.pi * s), 0.3 * np.sin(6 * np.pi * s)])
+        R = look_at(centre, target)
+        fx = 600 * 1.5**s
+        K = np.array([[fx, 0, 319.5 + 3 * np.sin(7 * s)], [0, 1.01 * fx, 239.5 + 3 * np.cos(5 * s)], [0, 0, 1]])
+        pixels, depth = project(K, R, -R @ centre, points)
+        seen = (np.einsum('ij,ij->i', normals, centre - points) > 0) & (depth > 0) \
+            & (pixels[:, 0] >= 0) & (pixels[:, 0] < 640) & (pixels[:, 1] >= 0) & (pixels[:, 1] < 480)
+        frames.append(Observations(10**18 + k * 10**8, 'camera', ids[seen], pixels[seen] + rng.normal(0, sigma, (int(seen.sum()), 2))))
+        intrinsics.append(K)
+    return OrbitSequence(points, frames, intrinsics)
