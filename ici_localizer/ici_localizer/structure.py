@@ -53,6 +53,7 @@ from ici_localizer.motion import CameraState, GeneralMotion
 FIELD_OF_VIEW_GUESSES = (0.25, 0.6, 1.2)  # rad spanned by the RMS pixel spread: the starts of the alternation
 ALTERNATION_STEPS = 30
 MAX_ITERATIONS = 300  # the valleys of three-view problems are long: 100 was not always enough at n = 4-6
+DENSE_CAMERA_UNKNOWNS = 40  # camera unknowns up to which the normal equations' camera blocks are dense products
 MAX_CONDITION = 1e12  # of the scaled reduced normal matrix: beyond it the camera unknowns are not determined
 MIN_PARALLAX_DEG = 2.0  # a point whose rays meet at a smaller angle has no depth worth reporting
 MAX_REMOVALS = 10  # rounds of removing points that do not fit; after them, the last fit stands
@@ -566,6 +567,11 @@ def camera_blocks(residuals, j_c, j_x, obs: _Observations):
     collisions).
     """
     n, q = obs.n_points, j_c.shape[2]
+    if q <= DENSE_CAMERA_UNKNOWNS:  # a few views: the dense products cost less than a loop over them
+        flat = j_c.reshape(-1, q)
+        by_point = sparse.csr_matrix((np.ones(len(obs.point)), (obs.point, np.arange(len(obs.point)))), shape=(n, len(obs.point)))
+        coupling = by_point @ np.matmul(j_c.transpose(0, 2, 1), j_x).reshape(len(obs.point), 3 * q)
+        return flat.T @ flat, -flat.T @ residuals.reshape(-1), coupling.reshape(n, q, 3)
     U, g_c, W = np.zeros((q, q)), np.zeros(q), np.zeros((n, q, 3))  # noqa: N806
     order = np.argsort(obs.view, kind='stable')
     bounds = np.flatnonzero(np.diff(obs.view[order])) + 1

@@ -349,12 +349,14 @@ def test_the_response_to_held_parameters_matches_refitting() -> None:
         assert np.abs(response[~held, :, axis]).max() > 1e-3  # the held point does anchor the others
 
 
-def test_camera_blocks_equal_the_dense_products() -> None:
+def test_camera_blocks_equal_the_dense_products(monkeypatch) -> None:
     """The per-view sums of U, g_c and W against the dense J^T J they replace: a 6-view problem with two
     stations, shared intrinsics and a held coordinate (columns of several views overlap), and a point
     observed twice in one view. Equal to rounding: 1e-12 of the largest entry."""
+    from ici_localizer import structure
     from ici_localizer.structure import _Observations, camera_blocks
 
+    monkeypatch.setattr(structure, 'DENSE_CAMERA_UNKNOWNS', 0)  # the per-view sums even for this small problem
     rng = np.random.default_rng(0)
     views, n = 6, 9
     view = np.repeat(np.arange(views), n)
