@@ -8,13 +8,18 @@ No survey, no calibration: the bag's ``/landmarks`` tracks are all there is.
    frame's intrinsics and those landmarks, up to scale (or metric with ``--known-distance ID1 ID2
    METRES``), in the frame of the first camera (optical axes: x right, y down, z forward). A
    critical, ambiguous or undetermined start is refused, with the reason.
-2. Extension (Sec. 5, :mod:`ici_localizer.learning`): every frame is localized against the map so
-   far, as the node does, and the landmarks it learns join the map. With ``--constant-intrinsics`` (a
-   lens that holds still) the learning windows share one set of intrinsics, where their data allow it.
+2. Growth (:mod:`ici_localizer.incremental_map`): every later keyframe that sees enough of the
+   landmarks so far joins the same reconstruction, as COLMAP's incremental mapper grows one: registered
+   by Sec. 4.1 inside RANSAC (its pose and its own intrinsics), new landmarks triangulated once three
+   keyframes see them, and a joint adjustment of every keyframe and landmark (priors included) each time
+   the keyframes grew by a quarter. Tracks may come and go: a landmark needs only its own keyframes.
+   With ``--constant-intrinsics`` (a lens that holds still) the final adjustment gives every keyframe one
+   set of intrinsics unless a likelihood ratio refutes it.
+3. Every frame is then localized against the map, as the node would be.
 
-Without a known distance the unit is the bootstrap's (its second camera's largest centre coordinate
-held); the learner's distances are then set from the scene: keyframes every 1/14 and a largest
-landmark sigma of 1/70 of the median landmark depth (0.5 m and 0.1 m at 7 m, the node's defaults).
+The unit is the bootstrap's (the median landmark depth in the first camera) unless ``--known-distance``
+sets it; then the map is scaled to that distance exactly and its covariances carry the distance's
+uncertainty.
 
 Through a distorting lens, ``--calibration CAMERA.yaml`` (camera_info_manager's format, e.g. what
 ``ici_selfcalib`` writes) undistorts every track first: the tracks become those of an ideal pinhole
@@ -22,7 +27,7 @@ with the calibration's K, and the per-frame intrinsics stay unknown. That holds 
 the calibration's focal length (a zoom lens's distortion follows its focal length: map it with each
 segment's own calibration). Without one, tracks a lens bends are refused by the bootstrap's noise test.
 
-Writes the map YAML the node reads (``map_file``; learned landmarks with their covariances) and,
+Writes the map YAML the node reads (``map_file``; every landmark with its covariance) and,
 with ``--trajectory``, a CSV of the posed frames: stamp_ns, the camera centre x, y, z and its
 orientation qx, qy, qz, qw (camera to map), fx, fy, u0, v0. Progress goes to stderr.
 """
@@ -33,6 +38,7 @@ import argparse
 import sys
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +48,8 @@ from ici_geometry import Camera, quaternion_xyzw_from_rotation
 from ici_geometry.errors import Degenerate, IciError, InvalidInput
 from ici_localizer.adaptive import AdaptiveOptions, IntrinsicsTracker, localize_adaptive
 from ici_localizer.frames import FrameOutcome, LocalizerSettings
-from ici_localizer.learning import LandmarkLearner, LearningOptions, learn_from_frame
+from ici_localizer.learning import LandmarkLearner, learn_from_frame
+from ici_localizer.incremental_map import GrownReconstruction, grow_reconstruction
 from ici_localizer.intrinsics_priors import IntrinsicsPriors
 from ici_localizer.pose_and_structure import MAX_RELATIVE_SIGMA, Reconstruction, pose_and_structure
 from ici_msgs_shim import LandmarkMap, Observations, image_size_of_camera_info, observations_from_cloud, save_landmark_map
@@ -50,20 +57,19 @@ from ici_msgs_shim.bagio import BagError, bag_info, read_messages
 from ici_msgs_shim.camera_yaml import read_camera
 from ici_msgs_shim.topics import LANDMARKS
 
-DEPTH_PER_KEYFRAME = 14.0  # the node's 0.5 m keyframes at 7 m
-DEPTH_PER_SIGMA = 70.0  # the node's 0.1 m at 7 m
 
 
 @dataclass
 class MapFromTracks:
-    """What the tool builds: the map, every posed frame, and how the bootstrap went."""
+    """What the tool builds: the map, every posed frame, how the bootstrap went and what the growth left."""
 
     landmark_map: LandmarkMap
     trajectory: list[tuple[int, np.ndarray, np.ndarray, tuple[float, float, float, float]]]  # stamp, R, t, (fx, fy, u0, v0)
     bootstrap_frames: list[int]
     bootstrap: Reconstruction
     frames: int
-    learned: int
+    learned: int  # landmarks beyond the bootstrap's
+    grown: GrownReconstruction | None = None  # every keyframe's pose and intrinsics, as the joint adjustment left them
 
 
 def image_size_from_bag(bag: str | Path) -> tuple[int, int] | None:
@@ -171,7 +177,8 @@ def map_from_tracks(frames: list[Observations], *, views: int = 10, min_common: 
                     ransac_threshold_px: float = 3.0, max_relative_sigma: float = MAX_RELATIVE_SIGMA,
                     constant_intrinsics: bool = False, priors: IntrinsicsPriors | None = None,
                     progress=None) -> MapFromTracks:
-    """Bootstrap by Sec. 6.2, extend by learning; Degenerate if the bootstrap does not determine the scene.
+    """Bootstrap by Sec. 6.2, grow over every keyframe, pose every frame; Degenerate if the bootstrap does not
+    determine the scene, Refuted if the grown reconstruction does not fit the tracks.
 
     A reconstruction can fit the tracks to the pixel noise and still be far off when the motion is
     near-critical for unknown, varying intrinsics (a walk that only pans: measured on bags/walk, its
@@ -180,9 +187,9 @@ def map_from_tracks(frames: list[Observations], *, views: int = 10, min_common: 
     is refused rather than written as a map (by :func:`~ici_localizer.pose_and_structure.pose_and_structure`).
     ``priors``: soft priors on every bootstrap frame's intrinsics (aspect, principal point, focal range).
 
-    ``constant_intrinsics``: the lens holds still through the bag, so the learning windows give their
-    keyframes one set of intrinsics (:class:`~ici_localizer.learning.LandmarkLearner`; the windows still
-    test it and split where the data refute it); the bootstrap keeps one per view, as Sec. 6.2 has it.
+    ``constant_intrinsics``: the lens holds still through the bag, so the final adjustment gives every
+    keyframe one set of intrinsics where the data do not refute it; the bootstrap keeps one per view, as
+    Sec. 6.2 has it. ``progress(stage, frame, frames, keyframes or posed, landmarks)``.
     """
     chosen = bootstrap_frames(frames, views, min_common)
     common = _common(frames, chosen)
@@ -192,24 +199,22 @@ def map_from_tracks(frames: list[Observations], *, views: int = 10, min_common: 
                                             max_relative_sigma=max_relative_sigma, priors=priors)
     except Degenerate as exc:
         raise Degenerate(f'the bootstrap on frames {chosen[0]}-{chosen[-1]}: {exc}') from None
-    ids = np.array(sorted(reconstruction.landmarks), dtype=np.int64)
-    points = np.array([reconstruction.landmarks[i].position for i in ids])
-    covariances = np.array([reconstruction.landmarks[i].covariance for i in ids])
-    covariances = 0.5 * (covariances + covariances.transpose(0, 2, 1))
-    survey = LandmarkMap.create('map', ids, points, covariances)
-    depth = float(np.median(points[:, 2]))  # the first camera is the frame: z is depth
-    options = LearningOptions(pixel_noise_px=sigma_px) if known_distance is not None else LearningOptions(
-        pixel_noise_px=sigma_px, keyframe_distance_m=depth / DEPTH_PER_KEYFRAME, max_sigma_m=depth / DEPTH_PER_SIGMA)
-    learner = LandmarkLearner(options)
+    grown = grow_reconstruction(frames, reconstruction, chosen, priors=priors, sigma_px=sigma_px,
+                                ransac_threshold_px=ransac_threshold_px, shared_intrinsics=constant_intrinsics,
+                                known_distance=known_distance,
+                                progress=None if progress is None else partial(progress, 'growing'))
+    ids = np.array(sorted(grown.landmarks), dtype=np.int64)
+    survey = LandmarkMap.create('map', ids, np.array([grown.landmarks[i].position for i in ids]),
+                                np.array([grown.landmarks[i].covariance for i in ids]))
     settings = LocalizerSettings(ransac_threshold_px=ransac_threshold_px, pixel_noise_px=sigma_px)
     trajectory = []
-    segment = 0 if constant_intrinsics else None
-    for index, (frame, outcome) in enumerate(localize_and_learn(frames, survey, learner, settings, segment=segment)):
+    for index, (frame, outcome) in enumerate(localize_and_learn(frames, survey, None, settings)):
         if (estimate := outcome.estimate) is not None:
             trajectory.append((frame.stamp_ns, estimate.R, estimate.t, (estimate.fx, estimate.fy, estimate.u0, estimate.v0)))
         if progress is not None:
-            progress(index + 1, len(frames), len(trajectory), len(learner.learned))
-    return MapFromTracks(learner.landmark_map(survey), trajectory, chosen, reconstruction, len(frames), len(learner.learned))
+            progress('posing', index + 1, len(frames), len(trajectory), len(survey))
+    return MapFromTracks(survey, trajectory, chosen, reconstruction, len(frames), len(survey) - len(reconstruction.landmarks),
+                         grown)
 
 
 def write_trajectory(result: MapFromTracks, path: Path) -> None:
@@ -220,12 +225,15 @@ def write_trajectory(result: MapFromTracks, path: Path) -> None:
     path.write_text('\n'.join(lines) + '\n')
 
 
-def _progress(done: int, total: int, posed: int, learned: int) -> None:
+def _progress(stage: str, done: int, total: int, posed: int, landmarks: int) -> None:
+    """``stage`` 'growing' (posed: keyframes registered) or 'posing' (every frame against the map)."""
     if done == total or done % 10 == 0:
         width = 30
         bar = '#' * (width * done // total) + '-' * (width - width * done // total)
         end = '\n' if done == total else ''
-        print(f'\r[{bar}] {done}/{total} frames, {posed} posed, {learned} landmarks learned', end=end, file=sys.stderr, flush=True)
+        what = 'keyframes' if stage == 'growing' else 'posed'
+        print(f'\r{stage:8s} [{bar}] {done}/{total} frames, {posed} {what}, {landmarks} landmarks', end=end,
+              file=sys.stderr, flush=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -244,7 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--max-relative-sigma', type=float, default=MAX_RELATIVE_SIGMA,
                         help='refuse a bootstrap whose landmarks are more uncertain than this fraction of their depth')
     parser.add_argument('--constant-intrinsics', action='store_true',
-                        help='the lens holds still: learning windows share one set of intrinsics (tested per window)')
+                        help='the lens holds still: every keyframe shares one set of intrinsics (unless the data refute it)')
     parser.add_argument('--image-size', type=int, nargs=2, metavar=('WIDTH', 'HEIGHT'),
                         help='the images\' size, for the intrinsics priors (default: from the bag\'s CameraInfo)')
     parser.add_argument('--no-priors', action='store_true',
@@ -291,7 +299,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     scale = 'metric' if known is not None else 'up to scale'
     print(f'wrote {args.output}: {len(result.landmark_map)} landmarks ({len(result.landmark_map) - result.learned} from the '
-          f'bootstrap on frames {result.bootstrap_frames[0]}-{result.bootstrap_frames[-1]}, {result.learned} learned), '
+          f'bootstrap on frames {result.bootstrap_frames[0]}-{result.bootstrap_frames[-1]}, {result.learned} added as it '
+          f'grew over {len(result.grown.keyframes)} keyframes), '
           f'{scale}; {len(result.trajectory)} of {result.frames} frames posed'
           + (f'; trajectory in {args.trajectory}' if args.trajectory is not None else ''))
     return 0

@@ -397,7 +397,7 @@ def pose_and_structure(
             metric upgrades found puts the points in front of the cameras. Off by default: at
             N = 8 the zero-skew equations are as many as the upgrade's unknowns, each of their
             real roots is an exact fit, and a root the search did not find may be the true one
-            (measured, bench/structure.md: of 20 Sec. 7.8 scenes 6 exact, 13 refused, 1 wrong).
+            (measured, bench/structure.md: of 20 Sec. 7.8 scenes 8 exact, 12 refused, none wrong).
         priors: soft priors on every view's intrinsics (needs the image size), in the upgrade and the
             joint fit; their share of each intrinsic's information is reported. None: zero skew alone.
         max_relative_sigma: refuse a reconstruction whose landmarks (those every view sees) have a median
@@ -449,7 +449,7 @@ def pose_and_structure(
     order = [common.index(pid) for pid in ids]  # the candidates' points are in ``common`` order
     fits = []
     for Rs, ts, k, euclidean in candidates:  # noqa: N806
-        fit = _refine(Rs, ts, k, euclidean[order], obs, priors, sigma_px)
+        fit = refine_metric(Rs, ts, k, euclidean[order], obs, priors, sigma_px)
         if fit is not None:
             fits.append(fit)
     if not fits:
@@ -478,7 +478,7 @@ def pose_and_structure(
     if priors is not None and abs(prior_scale / sigma_px - 1) > PRIOR_REWEIGHTING:
         # the priors weigh against the pixels' noise: refit at the noise the fit found rather than the one assumed
         # (floored: on exact data a vanishing weight would leave a critical direction to rounding)
-        refit = _refine(*problem.poses(best.state), best.state.k, best.state.points, obs, priors, prior_scale)
+        refit = refine_metric(*problem.poses(best.state), best.state.k, best.state.points, obs, priors, prior_scale)
         if refit is not None:
             best, problem = refit
             sigma, dof = fit_noise(best, problem, sigma_px)
@@ -529,19 +529,21 @@ def pose_and_structure(
     return Reconstruction(list(zip(Rs, ts)), intrinsics, landmarks, rms, sigma, scale_known, len(candidates), share)
 
 
-def _refine(Rs, ts, k, points, obs, priors=None, sigma_px=1.0):  # noqa: N803
-    """The joint fit from one candidate: (fit, problem), or None if it leaves the valid region."""
+def refine_metric(Rs, ts, k, points, obs, priors=None, sigma_px=1.0, intrinsics_of_view=None):  # noqa: N803
+    """The joint fit of a metric reconstruction from its start: (fit, problem), or None if it leaves the valid region.
+
+    Its gauge: the first camera and the second camera's largest centre coordinate held (the scale).
+    ``intrinsics_of_view``: views that share their intrinsics (:class:`~ici_localizer.structure.StructureProblem`)."""
     stations = tuple(GeneralMotion().state_from_pose(R, t) for R, t in zip(Rs[1:], ts[1:]))
     centre = -Rs[1].T @ ts[1]
     axis = int(np.argmax(np.abs(centre)))
     if abs(centre[axis]) < 1e-12:
         return None
     problem = StructureProblem(list(Rs), list(ts), obs, estimate_k=True, station_views=tuple(range(1, len(Rs))),
-                               priors=priors, prior_scale_px=sigma_px)
-    # the second camera's largest centre coordinate holds the scale
+                               priors=priors, prior_scale_px=sigma_px, intrinsics_of_view=intrinsics_of_view)
     problem = replace(problem, held=(problem.station_columns(0).start + axis,))
     try:
-        fit = fit_structure(problem, StructureState(points, k, stations))
+        fit = fit_structure(problem, StructureState(points, problem.shared(k), stations))
     except NoSolution:
         return None
     return fit, problem

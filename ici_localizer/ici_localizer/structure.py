@@ -686,6 +686,14 @@ class _StructureLinearization:
         coupled = np.matmul(np.matmul(wv.transpose(0, 2, 1), s_inv), wv)
         return sigma**2 * (v_inv + coupled), sigma**2 * s_inv
 
+    def cross_covariances(self, sigma: float, j: int) -> NDArray[np.float64]:
+        """sigma^2 (J^T J)^-1's blocks Cov(X_i, X_j) of every point i with point ``j`` (n, 3, 3): for a
+        change of gauge that involves point j (e.g. a scale set by a known distance)."""
+        v_inv, wv, s_inv = self._inverses()
+        cross = np.zeros_like(v_inv) if not self.q else np.einsum('nqa,qr,rb->nab', wv, s_inv, wv[j])
+        cross[j] += v_inv[j]
+        return sigma**2 * cross
+
     def prior_share(self) -> NDArray[np.float64] | None:
         """Per free camera unknown, the priors' share of its information (0: the data alone), or None without priors."""
         if self.prior_information is None:
