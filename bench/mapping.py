@@ -41,7 +41,7 @@ from ici_geometry.errors import IciError  # noqa: E402
 from ici_geometry.least_squares import chi_square_quantile  # noqa: E402
 from ici_localizer.intrinsics_priors import IntrinsicsPriors  # noqa: E402
 from ici_localizer.map_from_bag import map_from_tracks  # noqa: E402
-from ici_localizer.pose_and_structure import _refine, pose_and_structure  # noqa: E402
+from ici_localizer.pose_and_structure import pose_and_structure, refine_metric  # noqa: E402
 from ici_localizer.structure import _flatten  # noqa: E402
 
 MOTIONS = {
@@ -82,7 +82,7 @@ def reference(scene, priors, sigma):
     ts = [t - R @ t0 for (_, t), R in zip(scene.poses, Rs)]
     points = np.array([R0 @ scene.points[i] + t0 for i in ids])
     k = np.array([[K.fx, K.fy, K.u0, K.v0, 0.0] for K in scene.intrinsics])
-    fitted = _refine(Rs, ts, k, points, obs, priors, max(sigma, 0.5))
+    fitted = refine_metric(Rs, ts, k, points, obs, priors, max(sigma, 0.5))
     if fitted is None:
         return None
     fit, _ = fitted
@@ -158,11 +158,14 @@ def object_scan(out: list[str]) -> dict:
     out.append('\n## A 300-frame object scan through map_from_tracks (ici-map-from-bag), with priors\n')
     out.append('tests/helpers/structure_scenes.py `orbit_sequence`: 600 landmarks on a 4 x 4 x 3 m box, each seen from the side it '
                'faces (about 230 per frame), 324 deg around it at 7-9 m, zooming 600 -> 900 px, 0.5 px. Errors after a '
-               'similarity alignment; d^2 with the map\'s own covariances (which carry the bootstrap\'s gauge).\n')
-    out.append('| frames posed | landmarks mapped | median error (m) | largest (m) | median largest sigma (m) | largest d^2 | '
-               '0.1 % family-wise limit | outside it | s |\n|---|---|---|---|---|---|---|---|---|')
-    out.append(f'| {len(result.trajectory)} of {result.frames} | {len(landmark_map)} of {len(sequence.points)} | {np.median(error):.3f} | '
-               f'{error.max():.3f} | {np.median(sigmas):.2f} | {d2.max():.2f} | {limit:.1f} | {int(np.sum(d2 > limit))} | {elapsed:.0f} |')
+               'similarity alignment; d^2 with the map\'s own covariances (which carry the bootstrap\'s gauge). The map grows '
+               'over the bag (ici_localizer.incremental_map: keyframes registered, landmarks triangulated, joint '
+               'adjustments); every frame is then localized against it.\n')
+    out.append('| frames posed | keyframes | landmarks mapped | median error (m) | largest (m) | median largest sigma (m) | '
+               'largest d^2 | 0.1 % family-wise limit | outside it | s |\n|---|---|---|---|---|---|---|---|---|---|')
+    out.append(f'| {len(result.trajectory)} of {result.frames} | {len(result.grown.keyframes)} | {len(landmark_map)} of '
+               f'{len(sequence.points)} | {np.median(error):.3f} | '
+               f'{error.max():.3f} | {np.median(sigmas):.3f} | {d2.max():.2f} | {limit:.1f} | {int(np.sum(d2 > limit))} | {elapsed:.0f} |')
     print(out[-1], flush=True)
     return dict(posed=len(result.trajectory), frames=result.frames, outside=int(np.sum(d2 > limit)), seconds=elapsed,
                 landmarks=len(landmark_map))

@@ -44,6 +44,7 @@ from ici_localizer.structure import (
     _per_point_rms,
     fit_noise,
     linear_triangulation,
+    observations_of,
     pixel_parallax_deg,
 )
 from ici_msgs_shim import LandmarkMap, Observations
@@ -157,16 +158,7 @@ def _register(frames, last: int, spacing: int, points, settings: LocalizerSettin
 
 
 def _problem(keyframes: list[_Keyframe], ids: list[int]) -> _Observations:
-    index = {pid: i for i, pid in enumerate(ids)}
-    view, point, pixel = [], [], []
-    for v, keyframe in enumerate(keyframes):
-        for pid, uv in keyframe.observations.items():
-            if pid in index:
-                view.append(v)
-                point.append(index[pid])
-                pixel.append(uv)
-    return _Observations(np.array(view, dtype=np.intp), np.array(point, dtype=np.intp),
-                         np.array(pixel, dtype=float).reshape(-1, 2), len(keyframes), len(ids))
+    return observations_of([keyframe.observations for keyframe in keyframes], ids)
 
 
 def _triangulate(keyframes: list[_Keyframe], points: dict[int, NDArray[np.float64]], threshold_px: float) -> int:

@@ -58,11 +58,11 @@ from ici_localizer.structure import (
     StructureState,
     _check_points,
     _kept,
-    _Observations,
     _per_point_rms,
     fit_noise,
     fit_structure,
     linear_triangulation,
+    observations_of,
     pixel_parallax_deg,
 )
 
@@ -210,16 +210,7 @@ class LandmarkLearner:
                 sightings.setdefault(pid, []).append(v)
         ids = [pid for pid, views in sightings.items()
                if pid in self._surveyed or pid in self.learned or len(views) >= self.options.min_views]
-        index = {pid: i for i, pid in enumerate(ids)}
-        view, point, pixel = [], [], []
-        for v, frame in enumerate(frames):
-            for pid, uv in frame.observations.items():
-                if pid in index:
-                    view.append(v)
-                    point.append(index[pid])
-                    pixel.append(uv)
-        obs = _Observations(np.array(view, dtype=np.intp), np.array(point, dtype=np.intp),
-                            np.array(pixel, dtype=float).reshape(-1, 2), len(frames), len(ids))
+        obs = observations_of([frame.observations for frame in frames], ids)
         # surveyed landmarks, and learned ones too few keyframes still see to refine, anchor the window as they are
         held = np.array([pid in self._surveyed or (pid in self.learned and len(sightings[pid]) < self.options.min_views)
                          for pid in ids], dtype=bool)

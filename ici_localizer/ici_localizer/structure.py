@@ -235,21 +235,30 @@ def _flatten(observations, needed_views: int, rejected: dict) -> tuple[list[Hash
     for pid, count in seen.items():
         if count < needed_views:
             rejected[pid] = f'seen in {count} view(s), {needed_views} needed'
-    index = {pid: i for i, pid in enumerate(ids)}
-    view_list, point_list, pixels = [], [], []
+    kept = set(ids)
     for v, view in enumerate(observations):
         for pid, uv in view.items():
-            if pid not in index:
+            if pid not in kept:
                 continue
             uv = np.asarray(uv, dtype=float)
             if uv.shape != (2,) or not np.all(np.isfinite(uv)):
                 raise InvalidInput(f'view {v}, landmark {pid!r}: a pixel must be two finite numbers')
-            view_list.append(v)
-            point_list.append(index[pid])
-            pixels.append(uv)
-    obs = _Observations(np.array(view_list, dtype=np.intp), np.array(point_list, dtype=np.intp),
-                        np.array(pixels, dtype=float).reshape(-1, 2), len(observations), len(ids))
-    return ids, obs
+    return ids, observations_of(observations, ids)
+
+
+def observations_of(views: Sequence[Mapping[Hashable, ArrayLike]], ids: Sequence[Hashable]) -> _Observations:
+    """The observations of ``ids`` (point i is ``ids[i]``) in ``views`` (one dict id -> (u, v) per view),
+    flattened; a view that lacks an id has no observation of it (tracks come and go)."""
+    index = {pid: i for i, pid in enumerate(ids)}
+    view_list, point_list, pixels = [], [], []
+    for v, view in enumerate(views):
+        for pid, uv in view.items():
+            if pid in index:
+                view_list.append(v)
+                point_list.append(index[pid])
+                pixels.append(uv)
+    return _Observations(np.array(view_list, dtype=np.intp), np.array(point_list, dtype=np.intp),
+                         np.array(pixels, dtype=float).reshape(-1, 2), len(views), len(ids))
 
 
 def _ray_parallax_deg(rays: NDArray[np.float64], owners: NDArray[np.intp], n_points: int) -> NDArray[np.float64]:
