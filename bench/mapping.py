@@ -21,6 +21,10 @@ over all points of all trials; recovered = within 5 % of the scene (beyond that 
 result counts as wrong when some point's error is outside its own covariance, d^2 above the
 chi^2(3) quantile of a 0.1 % family-wise false alarm; within it, the result said it was uncertain);
 with ``known_distance`` between two landmarks, the scale error. Seconds per call.
+
+A sweep of noise-free general motion over 10-30 views and 20-200 points (zero skew alone). Then an object scan (``orbit_sequence``: a box circled 324 deg, tracks turning over, a zoom) at 300
+and 1000 frames through ``map_from_tracks``, as ``ici-map-from-bag`` runs it: frames posed, landmarks
+mapped, their errors against their own covariances, and the time.
 """
 
 from __future__ import annotations
@@ -142,33 +146,72 @@ def run(trials: int, out: list[str]) -> dict:
     return results
 
 
-def object_scan(out: list[str]) -> dict:
-    """The 300-frame object scan (``orbit_sequence``) through ``map_from_tracks`` with the priors, as
-    ``ici-map-from-bag`` runs it: time, coverage, and every landmark against its own covariance."""
-    sequence = orbit_sequence()
-    start = time.perf_counter()
-    result = map_from_tracks(sequence.frames, sigma_px=0.5, priors=IntrinsicsPriors((640, 480)))
-    elapsed = time.perf_counter() - start
-    landmark_map = result.landmark_map
-    scale, rotation, errors = similarity_alignment(np.asarray(landmark_map.points), sequence.points[landmark_map.ids.astype(int)])
-    d2 = np.array([e @ np.linalg.solve(scale**2 * rotation @ c @ rotation.T, e) for e, c in zip(errors, landmark_map.covariances)])
-    limit = chi_square_quantile(1 - 1e-3 / len(d2), 3)
-    sigmas = np.sqrt(np.linalg.eigvalsh(np.asarray(landmark_map.covariances) * scale**2)[:, -1])
-    error = np.linalg.norm(errors, axis=1)
-    out.append('\n## A 300-frame object scan through map_from_tracks (ici-map-from-bag), with priors\n')
+SIZES = ((10, 20), (10, 200), (30, 20), (30, 200))  # (views, points) of the noise-free general-motion sweep
+
+
+def exact_sweep(trials: int, out: list[str]) -> dict:
+    """Noise-free general motion over the issue's range of views and points, zero skew alone: recovered to 1e-6."""
+    out.append('\n## Noise-free general motion, 10-30 views, 20-200 points, zero skew alone\n')
+    out.append('| views | points | recovered to 1e-6 of the scene | refused | largest error (% of scene) | s / call |\n|---|---|---|---|---|---|')
+    rows = {}
+    for views, points in SIZES:
+        recovered, refused, worst, times = 0, 0, 0.0, []
+        for trial in range(trials):
+            scene = orbit_scene(np.random.default_rng(9000 + trial), n_views=views, n_points=points, general=True)
+            start = time.perf_counter()
+            try:
+                result = pose_and_structure(scene.observations, rng=trial, sigma_px=0.5)
+            except IciError:
+                refused += 1
+                continue
+            finally:
+                times.append(time.perf_counter() - start)
+            ids = sorted(scene.points)
+            errors = aligned_errors(np.array([result.landmarks[i].position for i in ids]), np.array([scene.points[i] for i in ids]))
+            worst = max(worst, float(errors.max()))
+            recovered += int(errors.max() <= 1e-6)
+        rows[(views, points)] = dict(recovered=recovered, trials=trials)
+        out.append(f'| {views} | {points} | {recovered} of {trials} | {refused} | {100 * worst:.1g} | {np.median(times):.1f} |')
+        print(out[-1], flush=True)
+    return rows
+
+
+SCAN_FRAMES = (300, 1000)  # the same scan recorded at two frame rates
+
+
+def object_scan(out: list[str]) -> list[dict]:
+    """The object scan (``orbit_sequence``) through ``map_from_tracks`` with the priors, as ``ici-map-from-bag``
+    runs it, at SCAN_FRAMES frames: time, coverage, and every landmark against its own covariance."""
+    out.append('\n## An object scan through map_from_tracks (ici-map-from-bag), with priors\n')
     out.append('tests/helpers/structure_scenes.py `orbit_sequence`: 600 landmarks on a 4 x 4 x 3 m box, each seen from the side it '
-               'faces (about 230 per frame), 324 deg around it at 7-9 m, zooming 600 -> 900 px, 0.5 px. Errors after a '
+               'faces (about 230 per frame), 324 deg around it at 7-9 m, zooming 600 -> 900 px, 0.5 px; the same path at '
+               f'{" and ".join(str(n) for n in SCAN_FRAMES)} frames. Errors after a '
                'similarity alignment; d^2 with the map\'s own covariances (which carry the bootstrap\'s gauge). The map grows '
                'over the bag (ici_localizer.incremental_map: keyframes registered, landmarks triangulated, joint '
                'adjustments); every frame is then localized against it.\n')
     out.append('| frames posed | keyframes | landmarks mapped | median error (m) | largest (m) | median largest sigma (m) | '
                'largest d^2 | 0.1 % family-wise limit | outside it | s |\n|---|---|---|---|---|---|---|---|---|---|')
-    out.append(f'| {len(result.trajectory)} of {result.frames} | {len(result.grown.keyframes)} | {len(landmark_map)} of '
-               f'{len(sequence.points)} | {np.median(error):.3f} | '
-               f'{error.max():.3f} | {np.median(sigmas):.3f} | {d2.max():.2f} | {limit:.1f} | {int(np.sum(d2 > limit))} | {elapsed:.0f} |')
-    print(out[-1], flush=True)
-    return dict(posed=len(result.trajectory), frames=result.frames, outside=int(np.sum(d2 > limit)), seconds=elapsed,
-                landmarks=len(landmark_map))
+    rows = []
+    for n_frames in SCAN_FRAMES:
+        sequence = orbit_sequence(n_frames=n_frames)
+        start = time.perf_counter()
+        result = map_from_tracks(sequence.frames, sigma_px=0.5, priors=IntrinsicsPriors((640, 480)))
+        elapsed = time.perf_counter() - start
+        landmark_map = result.landmark_map
+        scale, rotation, errors = similarity_alignment(np.asarray(landmark_map.points),
+                                                       sequence.points[landmark_map.ids.astype(int)])
+        d2 = np.array([e @ np.linalg.solve(scale**2 * rotation @ c @ rotation.T, e)
+                       for e, c in zip(errors, landmark_map.covariances)])
+        limit = chi_square_quantile(1 - 1e-3 / len(d2), 3)
+        sigmas = np.sqrt(np.linalg.eigvalsh(np.asarray(landmark_map.covariances) * scale**2)[:, -1])
+        error = np.linalg.norm(errors, axis=1)
+        out.append(f'| {len(result.trajectory)} of {result.frames} | {len(result.grown.keyframes)} | {len(landmark_map)} of '
+                   f'{len(sequence.points)} | {np.median(error):.3f} | {error.max():.3f} | {np.median(sigmas):.3f} | '
+                   f'{d2.max():.2f} | {limit:.1f} | {int(np.sum(d2 > limit))} | {elapsed:.0f} |')
+        print(out[-1], flush=True)
+        rows.append(dict(posed=len(result.trajectory), frames=result.frames, outside=int(np.sum(d2 > limit)),
+                         seconds=elapsed, landmarks=len(landmark_map)))
+    return rows
 
 
 def main() -> int:
@@ -179,11 +222,14 @@ def main() -> int:
     start = time.time()
     body: list[str] = []
     results = run(args.trials, body)
+    sweep = exact_sweep(args.trials, body)
     scan = object_scan(body)
     summary = ['## Summary against the targets (issue 24)\n', '| target | measured |', '|---|---|']
     exact = results[('general', 0.0, 'zero skew alone')]
     summary.append(f"| noise-free general motion, zero skew alone: 100 % recovered | {exact['recovered']} of "
                    f"{exact['trials']}, median error {100 * exact['median']:.1g} % |")
+    summary.append('| noise-free general motion, 10-30 views, 20-200 points: 100 % recovered to 1e-6 | '
+                   + ', '.join(f"{v} views x {p} points {r['recovered']} of {r['trials']}" for (v, p), r in sweep.items()) + ' |')
     for sigma in (0.5, 1.0):
         rows = [results[(m, sigma, 'with priors')] for m in MOTIONS]
         recovered = sum(r['recovered'] for r in rows)
@@ -196,9 +242,10 @@ def main() -> int:
         summary.append(f'| {sigma} px, with priors: median error within 1.2x the reference adjustment | {ratios} '
                        f'({", ".join(MOTIONS)}) |')
         summary.append(f'| {sigma} px, with priors and a known distance: scale within 2 % | largest {scales} |')
-    summary.append(f"| a 300-frame bag, tracks coming and going: mapped in under 5 min, every landmark within its covariance "
-                   f"(0.1 % family-wise) | {scan['seconds']:.0f} s, {scan['outside']} of {scan['landmarks']} outside; "
-                   f"{scan['posed']} of {scan['frames']} frames posed |")
+    for row in scan:
+        summary.append(f"| a {row['frames']}-frame bag, tracks coming and going: mapped in under 5 min, every landmark "
+                       f"within its covariance (0.1 % family-wise) | {row['seconds']:.0f} s, {row['outside']} of "
+                       f"{row['landmarks']} outside; {row['posed']} of {row['frames']} frames posed |")
     header = [f'# Mapping benchmark (Sec. 6.2 on recorded motions)\n\nMade by `bench/mapping.py --trials {args.trials}`; '
               'see its docstring for the scenes and methods. Errors: the median over all points of all returned trials '
               'after a similarity alignment, relative to the scene. The reference is the same model started at the truth.\n']
