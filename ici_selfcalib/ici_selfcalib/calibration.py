@@ -147,7 +147,7 @@ def self_calibrate(
             # Cauchy scale from the robust spread of the pairs that constrain anything
             scale = CAUCHY_SCALE * max(robust_sigma(per_pair[defined.any(axis=1)], blocks.shape[1]), 1e-12)
             new_weights = 1.0 / (1.0 + (per_pair / scale) ** 2)
-        settled = np.allclose(new_weights, weights, atol=1e-3)
+        settled = bool(np.all(np.abs(new_weights - weights) <= 1e-3 + 1e-5 * np.abs(weights)))  # np.allclose, atol 1e-3
         weights = new_weights
         # the normalised frame has unit scale ~ the image size: 1e-5 of it is < 0.01 px
         if settled and (not weighted or iterations <= 1 or np.max(np.abs(params - previous)) < 1e-5):
@@ -221,27 +221,46 @@ def _best_start(pairs, starts, skew, weights, scales, max_iterations) -> NDArray
     return best
 
 
+class _KruppaResiduals:
+    """The weighted, scaled Kruppa residuals and their Jacobian in (alpha_u, alpha_v, u0, v0[, theta]), with
+    everything that does not depend on the parameters (the forms stacked, the weights over the scales)
+    prepared once per fit: the evaluation is most of a Kruppa fit's time."""
+
+    def __init__(self, pairs: RatioConstraints, weights, scales) -> None:
+        self.forms = np.concatenate([pairs.numerators, pairs.denominators], axis=1)  # (N, 6, 9)
+        self.differences = pairs.differences
+        used = np.isfinite(scales)  # undefined residuals (infinite scale) are held at zero
+        self.factor = np.where(used, np.sqrt(weights)[:, None] / np.where(used, scales, 1.0), 0.0)  # (N, R)
+        self.unused = None if used.all() else ~used
+
+    def __call__(self, params):
+        A = intrinsic_matrix(params)
+        X = intrinsic_matrix_jacobian(params).transpose(2, 0, 1) @ A.T  # dA A^T, one 3x3 per parameter
+        dK = (X + X.transpose(0, 2, 1)).reshape(len(params), 9)  # d(A A^T) = dA A^T + A dA^T
+        k = (A @ A.T).ravel()
+        values, slopes = self.forms @ k, self.forms @ dK.T  # (N, 6), (N, 6, p)
+        n, d = values[:, :3], values[:, 3:]
+        # a trial K can make a ratio 0 / 0 (a degenerate pair); non-finite results reject that step below
+        with np.errstate(divide='ignore', invalid='ignore'):
+            q = n / d
+            dq = (slopes[:, :3] - q[:, :, None] * slopes[:, 3:]) / d[:, :, None]  # d(n / d) = (dn - q dd) / d
+            residuals = (q @ self.differences.T) * self.factor  # (N, R)
+            jacobian = np.matmul(self.differences, dq) * self.factor[:, :, None]  # (N, R, p)
+        if self.unused is not None:
+            residuals[self.unused], jacobian[self.unused] = 0.0, 0.0
+        residuals, jacobian = residuals.ravel(), jacobian.reshape(len(residuals.ravel()), -1)
+        if not (np.isfinite(residuals).all() and np.isfinite(jacobian).all()):
+            return None
+        return residuals, jacobian
+
+
 def _evaluate(pairs: RatioConstraints, params, weights, scales):
-    A = intrinsic_matrix(params)
-    dA = intrinsic_matrix_jacobian(params)
-    K = A @ A.T
-    dA_p = np.moveaxis(dA, 2, 0)  # (p, 3, 3)
-    dK = dA_p @ A.T + A @ dA_p.transpose(0, 2, 1)  # dA A^T + A dA^T, one 3x3 per parameter
-    root_w = np.sqrt(weights)[:, None]
-    # a trial K can make a ratio 0 / 0 (a degenerate pair); non-finite results reject that step below
-    used = np.isfinite(scales)  # undefined residuals (infinite scale) are held at zero
-    with np.errstate(divide='ignore', invalid='ignore'):
-        residuals = np.where(used, root_w * pairs.residuals(K) / scales, 0.0).ravel()
-        jacobian = np.where(used[:, :, None], (root_w / scales)[:, :, None] * (pairs.jacobian(K) @ dK.reshape(len(params), 9).T),
-                            0.0).reshape(len(residuals), -1)
-    if not np.all(np.isfinite(residuals)) or not np.all(np.isfinite(jacobian)):
-        return None
-    return residuals, jacobian
+    return _KruppaResiduals(pairs, weights, scales)(params)
 
 
 def _levenberg_marquardt(pairs, params, weights, scales, max_iterations):
     fit = levenberg_marquardt(
-        lambda p: _evaluate(pairs, p, weights, scales), lambda p, step: p + step, np.asarray(params, float),
+        _KruppaResiduals(pairs, weights, scales), lambda p, step: p + step, np.asarray(params, float),
         max_iterations=max_iterations,
         relative_tolerance=1e-10,  # Kruppa residuals are not whitened: their cost is no chi^2 to size a tolerance by
         invalid_start='the Kruppa residuals are undefined at the start (degenerate fundamental matrices)',

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ici_geometry.errors import Degenerate, InvalidInput, NoSolution
-from ici_selfcalib.svd_derivatives import svd_jacobian
+from ici_selfcalib.svd_derivatives import svd_jacobians
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,8 @@ class ImageFrame:
         Fn = G / norm
         if covariance is None:
             return Fn, None
-        linear = np.kron(T_inv.T, T_inv.T)  # vec_r(T^-T F T^-1) = (T^-T kron T^-T) vec_r(F)
+        # vec_r(T^-T F T^-1) = (T^-T kron T^-T) vec_r(F), the Kronecker product written out (np.kron is slow)
+        linear = (T_inv.T[:, None, :, None] * T_inv.T[None, :, None, :]).reshape(9, 9)
         f = Fn.ravel()
         normalise = (np.eye(9) - np.outer(f, f)) / norm
         J = normalise @ linear
@@ -185,9 +186,8 @@ class SimplifiedKruppa(RatioConstraints):
         denominators = np.stack([bilinear_form(u2, u2), -bilinear_form(u2, u1), bilinear_form(u1, u1)], axis=1)
         if covariances is None:
             return cls(numerators, denominators, PI_DIFFERENCES, None, None, None)
-        jac = [svd_jacobian(Uk, np.array([rk, sk, 0.0]), Vk) for Uk, rk, sk, Vk in zip(U, r, s, V)]
-        dr, ds_ = np.array([j[0][0] for j in jac]), np.array([j[0][1] for j in jac])  # (N, 9)
-        dU, dV = np.array([j[1] for j in jac]), np.array([j[2] for j in jac])  # (N, 3, 3, 9)
+        dd, dU, dV = svd_jacobians(U, np.column_stack([r, s, np.zeros_like(r)]), V)  # (N, 3, 9), (N, 3, 3, 9)
+        dr, ds_ = dd[:, 0], dd[:, 1]  # (N, 9)
         du1, du2, dv1, dv2 = dU[:, :, 0], dU[:, :, 1], dV[:, :, 0], dV[:, :, 1]  # (N, 3, 9)
 
         def d_outer(a, da, b, db):  # d vec(a b^T) / dF, (N, 9 of F, 9 of K)
@@ -226,52 +226,66 @@ def closed_form_focals(pairs: SimplifiedKruppa, max_aspect: float = 2.0) -> tupl
     real positive intersections with a sane aspect ratio are candidates; the
     median over all pairs' candidates is returned as (alpha_u, alpha_v).
     """
-    candidates = []
     diagonal = [0, 4, 8]  # K11, K22, K33 in vec_r(K)
-    for numerators, denominators in zip(pairs.numerators, pairs.denominators):
-        rho, phi = numerators[:, diagonal], denominators[:, diagonal]  # coefficient 3-vectors in (k1, k2, 1)
-        conics = []
-        for i in (1, 2):
-            Q = np.outer(rho[0], phi[i]) - np.outer(phi[0], rho[i])
-            conics.append((Q + Q.T) / 2)
-        for k1, k2 in _conic_intersections(*conics):
-            if k1 > 0 and k2 > 0 and 1 / max_aspect**2 < k2 / k1 < max_aspect**2:
-                candidates.append((math.sqrt(k1), math.sqrt(k2)))
-    if not candidates:
+    rho, phi = pairs.numerators[:, :, diagonal], pairs.denominators[:, :, diagonal]  # (N, 3, 3): forms in (k1, k2, 1)
+    conics = []
+    for i in (1, 2):
+        Q = np.einsum('ni,nj->nij', rho[:, 0], phi[:, i]) - np.einsum('ni,nj->nij', phi[:, 0], rho[:, i])
+        conics.append((Q + Q.transpose(0, 2, 1)) / 2)
+    k1, k2 = conic_intersections(*conics)
+    sane = (k1 > 0) & (k2 > 0) & (k2 > k1 / max_aspect**2) & (k2 < k1 * max_aspect**2)
+    if not sane.any():
         raise NoSolution('the closed-form start found no positive-definite solution with a sane aspect ratio')
-    focal = np.median(np.array(candidates), axis=0)
+    focal = np.median(np.sqrt(np.column_stack([k1[sane], k2[sane]])), axis=0)
     return float(focal[0]), float(focal[1])
 
 
-def _conic_intersections(Q1: NDArray[np.float64], Q2: NDArray[np.float64]) -> list[tuple[float, float]]:  # noqa: N803
-    """Real (x, y) with [x, y, 1] Q [x, y, 1]^T = 0 for both conics, via the resultant in y."""
-    def as_quadratic_in_x(Q):
-        # a x^2 + (b y + d) x + (c y^2 + e y + f): coefficients in y, ascending powers
-        return np.array([Q[0, 0]]), np.array([2 * Q[0, 2], 2 * Q[0, 1]]), np.array([Q[2, 2], 2 * Q[1, 2], Q[1, 1]])
+def _polynomial_product(p: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Row by row, the product of polynomials with ascending coefficients: (N, a) x (N, b) -> (N, a + b - 1)."""
+    out = np.zeros((len(p), p.shape[1] + q.shape[1] - 1))
+    for i in range(p.shape[1]):
+        out[:, i:i + q.shape[1]] += p[:, i:i + 1] * q
+    return out
 
-    def minus(p, q):
-        out = np.zeros(max(len(p), len(q)))
-        out[:len(p)] += p
-        out[:len(q)] -= q
-        return out
 
-    A1, B1, C1 = as_quadratic_in_x(Q1)
-    A2, B2, C2 = as_quadratic_in_x(Q2)
-    m = minus(np.convolve(A1, C2), np.convolve(A2, C1))  # A1 C2 - A2 C1
-    n = minus(np.convolve(A1, B2), np.convolve(A2, B1))  # A1 B2 - A2 B1
-    o = minus(np.convolve(B1, C2), np.convolve(B2, C1))  # B1 C2 - B2 C1
-    resultant = minus(np.convolve(m, m), np.convolve(n, o))  # Sylvester resultant in y, degree 4
-    if np.max(np.abs(resultant)) < 1e-14:  # the conics share a component (unit-norm F: O(1) coefficients)
-        return []
-    nonzero = np.flatnonzero(np.abs(resultant) > 0)
-    solutions = []
-    for y in np.roots(resultant[: nonzero[-1] + 1][::-1]):
-        if abs(y.imag) > 1e-8 * max(1.0, abs(y)):
-            continue
-        y = float(y.real)
-        n_y = np.polyval(n[::-1], y)
-        if abs(n_y) < 1e-14:
-            continue
-        x = -np.polyval(m[::-1], y) / n_y  # the common root of the two quadratics in x
-        solutions.append((float(x), y))
-    return solutions
+def _ascending_values(coefficients: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Row by row, polynomials with ascending coefficients (N, a) at points y (N, r), by Horner."""
+    value = np.zeros_like(y) + coefficients[:, -1:]
+    for column in range(coefficients.shape[1] - 2, -1, -1):
+        value = value * y + coefficients[:, column:column + 1]
+    return value
+
+
+def conic_intersections(Q1: NDArray[np.float64], Q2: NDArray[np.float64]) -> tuple[NDArray, NDArray]:  # noqa: N803
+    """Real (x, y) with [x, y, 1] Q [x, y, 1]^T = 0 for both conics of each of N pairs (N, 3, 3), via the
+    resultant in y (a quartic, solved as its companion matrix's eigenvalues, all pairs at once): (x, y), flat."""
+    def as_quadratic_in_x(Q):  # a x^2 + (b y + d) x + (c y^2 + e y + f): coefficients in y, ascending powers
+        return Q[:, :1, 0], 2 * Q[:, 0, [2, 1]], np.column_stack([Q[:, 2, 2], 2 * Q[:, 1, 2], Q[:, 1, 1]])
+
+    (A1, B1, C1), (A2, B2, C2) = as_quadratic_in_x(Q1), as_quadratic_in_x(Q2)
+    m = A1 * C2 - A2 * C1  # A1 C2 - A2 C1, degree 2
+    n = A1 * B2 - A2 * B1  # degree 1
+    o = _polynomial_product(B1, C2) - _polynomial_product(B2, C1)  # degree 3
+    resultant = _polynomial_product(m, m) - _polynomial_product(n, o)  # Sylvester resultant in y, degree 4
+    size = np.abs(resultant).max(axis=1)
+    # the conics share a component when the resultant vanishes (unit-norm F: O(1) coefficients)
+    quartic = (size >= 1e-14) & (np.abs(resultant[:, 4]) > 1e-12 * size)
+    roots = np.full((len(resultant), 4), np.nan + 0j)
+    if quartic.any():
+        companion = np.zeros((int(quartic.sum()), 4, 4))
+        companion[:, 0, :] = -resultant[quartic, 3::-1] / resultant[quartic, 4:5]
+        companion[:, [1, 2, 3], [0, 1, 2]] = 1.0
+        roots[quartic] = np.linalg.eigvals(companion)
+    for row in np.flatnonzero(~quartic & (size >= 1e-14)):  # a lower degree: numpy's roots trims it
+        nonzero = np.flatnonzero(np.abs(resultant[row]) > 0)
+        found = np.roots(resultant[row, : nonzero[-1] + 1][::-1])
+        roots[row, :len(found)] = found
+    real = np.isfinite(roots) & (np.abs(roots.imag) <= 1e-8 * np.maximum(1.0, np.abs(roots)))
+    y = np.where(real, roots.real, 0.0)
+    n_y = _ascending_values(n, y)
+    real &= np.abs(n_y) >= 1e-14
+    with np.errstate(divide='ignore', invalid='ignore'):
+        x = -_ascending_values(m, y) / n_y  # the common root of the two quadratics in x
+    return x[real], y[real]
+
+
