@@ -14,6 +14,7 @@ see the same samples and, from one seed, return the same pose to rounding.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from functools import cache
 from typing import TYPE_CHECKING
@@ -118,18 +119,27 @@ def _estimate_ransac(kernels, world, image, options: RansacOptions, rng, prior, 
     return _estimate(R, t, covariance, values, 0, fitted, stats)
 
 
+_ESTIMATE_FIELDS = ('R', 't', 'fx', 'fy', 'u0', 'v0', 'covariance', 'inliers', 'rms_px', 'motion', 'unknown_intrinsics',
+                    'iterations', 'solutions', 'sigma_px', 'dof', 'ransac', 'converged', 'distortion', 'free_distortion')
+
+
 @cache
 def _pose_estimate_type():
     from ici_localizer.pose import PoseEstimate  # pose imports this module: resolved at first use
 
+    if {field.name for field in dataclasses.fields(PoseEstimate)} != set(_ESTIMATE_FIELDS):
+        raise AssertionError('PoseEstimate gained or lost a field: update compiled._ESTIMATE_FIELDS and _estimate')
     return PoseEstimate
 
 
 def _estimate(R, t, covariance, values, solutions, inliers, stats) -> PoseEstimate:  # noqa: N803
-    """The PoseEstimate of the kernels' output (their _summary: pose._result's numbers)."""
+    """The PoseEstimate of the kernels' output (their _summary: pose._result's numbers).
+
+    Built without the frozen dataclass's __init__, whose object.__setattr__ per field was 3 of the 4 us
+    this adapter added to a 16 us solve at n = 10; every field is set (_ESTIMATE_FIELDS, checked once)."""
     fx, fy, u0, v0, rms, sigma, dof, iterations, converged = values.tolist()
-    return _pose_estimate_type()(
-        R=R, t=t, fx=fx, fy=fy, u0=u0, v0=v0, covariance=covariance, inliers=inliers, rms_px=rms,
-        motion='general', unknown_intrinsics='fx fy u0 v0', iterations=int(iterations), solutions=int(solutions),
-        sigma_px=sigma, dof=int(dof), ransac=stats, converged=converged > 0.0,
-    )
+    estimate = object.__new__(_pose_estimate_type())
+    estimate.__dict__.update(zip(_ESTIMATE_FIELDS, (
+        R, t, fx, fy, u0, v0, covariance, inliers, rms, 'general', 'fx fy u0 v0', int(iterations), int(solutions),
+        sigma, int(dof), stats, converged > 0.0, None, ())))
+    return estimate
