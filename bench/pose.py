@@ -317,7 +317,7 @@ def speed(trials: int, out: list[str]) -> list[str]:
     out.append(f'\n## Speed (issue 10), {trials} scenes per row, methods alternating per scene\n\nMachine: {_machine()}.\n')
     out.append('| problem | ici compiled (us, median) | ici Python path (us) | OpenCV (us) | ratio compiled / OpenCV | '
                'ici rot med (deg) | ML rot med (deg) | ici / ML |\n|---|---|---|---|---|---|---|---|')
-    for n, limit in ((10, 1.5), (50, 2.0)):
+    for n, limit in ((10, 1.0), (50, 1.5)):  # issue 25's targets (issue 10's were 1.5x and 2.0x)
         rng = np.random.default_rng(77 + n)
         fast, slow, cv, ici_err, ml_err, agree = [], [], [], [], [], []
         problems = [random_problem(rng, n, sigma=1.0) for _ in range(trials)]
@@ -402,13 +402,19 @@ def _focal_ransac(trials: int, out: list[str]) -> list[str]:
     """'f' with the true principal point inside one RANSAC loop (ici_geometry.ransac), three minimal solvers.
 
     Same loop, same scoring and local optimisation, same generator seeds; only the
-    hypotheses differ: ici's P4Pf (Python), PoseLib's p4pf (C++, through its binding),
-    and the 5-point zero-skew solver that 'f' sampled before P4Pf existed.
+    hypotheses differ: ici's P4Pf compiled (what estimate_pose uses) and in Python (its
+    oracle), PoseLib's p4pf (C++, through its binding), and the 5-point zero-skew solver
+    that 'f' sampled before P4Pf existed. Per scene the solvers alternate.
     """
     from ici_geometry.ransac import RansacOptions, ransac
     from ici_localizer.minimal import CameraSolution, solve_p5_zero_skew
+    from ici_localizer.compiled import solve_p4pf_fast
     from ici_localizer.p4pf import solve_p4pf
     from ici_localizer.pose import PoseRansacEstimator
+
+    class CompiledFocal(PoseRansacEstimator):
+        def __init__(self, *args):
+            super().__init__(*args, compiled=True)
 
     class PoseLibFocal(PoseRansacEstimator):
         def _focal(self, world, pixels):
@@ -421,12 +427,13 @@ def _focal_ransac(trials: int, out: list[str]) -> list[str]:
             super().__init__(*args)
             self.sample_size, self._solver = 5, solve_p5_zero_skew
 
-    kinds = {'ici P4Pf (Python)': PoseRansacEstimator, 'PoseLib p4pf (C++)': PoseLibFocal, '5-point zero-skew': FivePoint}
+    kinds = {'ici P4Pf (compiled)': CompiledFocal, 'ici P4Pf (Python)': PoseRansacEstimator, 'PoseLib p4pf (C++)': PoseLibFocal,
+             '5-point zero-skew': FivePoint}
     times = {name: [] for name in kinds}
     errors = {name: [] for name in kinds}
     samples = {name: [] for name in kinds}
     failures = {name: 0 for name in kinds}
-    solver_times = {'ici P4Pf (Python)': [], 'PoseLib p4pf (C++)': [], '5-point zero-skew': []}
+    solver_times = {name: [] for name in kinds}
     rng = np.random.default_rng(8)
     options = RansacOptions(threshold=3.0)
     model = GeneralMotion()
@@ -451,9 +458,11 @@ def _focal_ransac(trials: int, out: list[str]) -> list[str]:
             samples[name].append(found.stats.iterations)
             errors[name].append(rotation_angle_deg(found.model.camera.R, p.R))
         sample = rng.choice(50, 5, replace=False)
+        _, t_compiled = _timed(solve_p4pf_fast, p.world[sample[:4]], p.pixels[sample[:4]], pp)
         _, t_ici = _timed(solve_p4pf, p.world[sample[:4]], p.pixels[sample[:4]], pp)
         _, t_poselib = _timed(poselib.p4pf, p.pixels[sample[:4]] - pp, p.world[sample[:4]], True)
         _, t_five = _timed(solve_p5_zero_skew, p.world[sample], p.pixels[sample])
+        solver_times['ici P4Pf (compiled)'].append(t_compiled)
         solver_times['ici P4Pf (Python)'].append(t_ici)
         solver_times['PoseLib p4pf (C++)'].append(t_poselib)
         solver_times['5-point zero-skew'].append(t_five)
@@ -468,12 +477,14 @@ def _focal_ransac(trials: int, out: list[str]) -> list[str]:
         out.append(f'| {name} | {size} | {np.median(solver_times[name]):.0f} | {1e6 * np.median(times[name]):.0f} | '
                    f'{np.median(samples[name]) if found_any else float("nan"):.0f} | '
                    f'{np.median(errors[name]) if found_any else float("nan"):.3f} | {failures[name]} of {len(times[name])} |')
-    ours, theirs = 1e6 * np.median(times['ici P4Pf (Python)']), 1e6 * np.median(times['PoseLib p4pf (C++)'])
-    return [f"| 'f', true pp: faster than p4pf in a RANSAC loop | not met: {ours:.0f} vs {theirs:.0f} us in the same loop "
-            f"({np.median(solver_times['ici P4Pf (Python)']):.0f} vs {np.median(solver_times['PoseLib p4pf (C++)']):.0f} us "
-            f"per minimal solve); the 5-point sampler 'f' used before found no consensus in {failures['5-point zero-skew']} of {len(times['5-point zero-skew'])} |"
-            if ours > theirs else
-            f"| 'f', true pp: faster than p4pf in a RANSAC loop | {ours:.0f} vs {theirs:.0f} us in the same loop |"]
+    ours, theirs = 1e6 * np.median(times['ici P4Pf (compiled)']), 1e6 * np.median(times['PoseLib p4pf (C++)'])
+    python = 1e6 * np.median(times['ici P4Pf (Python)'])
+    solves = (f"{np.median(solver_times['ici P4Pf (compiled)']):.0f} vs {np.median(solver_times['PoseLib p4pf (C++)']):.0f} us "
+              f"per minimal solve; the Python P4Pf {python:.0f} us in the loop, "
+              f"{np.median(solver_times['ici P4Pf (Python)']):.0f} us per solve")
+    verdict = 'met' if ours <= theirs else 'not met'
+    return [f"| 'f', true pp: at most 1x p4pf in the same RANSAC loop | {verdict}: {ours / theirs:.2f}x ({ours:.0f} vs "
+            f"{theirs:.0f} us; {solves}) |"]
 
 
 def main() -> int:

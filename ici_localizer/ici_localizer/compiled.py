@@ -3,7 +3,8 @@
 The kernels (:mod:`ici_localizer.kernels`, numba) are used when numba imports
 and the caller has not turned them off (``compiled=False``, or the
 environment variable ``ICI_COMPILED=0``). They cover general motion with
-unknown fx, fy, u0, v0, with or without RANSAC and a tracking prior; on
+unknown fx, fy, u0, v0, with or without RANSAC and a tracking prior, and
+P4Pf, the minimal solver of 'f' in RANSAC (:mod:`ici_localizer.p4pf_kernel`); on
 anything else, and whenever a kernel reports a case it does not decide, the
 Python path runs and its result (or its error) is the answer.
 
@@ -21,10 +22,43 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ici_geometry import Intrinsics
 from ici_geometry.ransac import RansacOptions, RansacStats, draw_uniforms
 
 if TYPE_CHECKING:
     from ici_localizer.pose import PoseEstimate
+
+
+@cache
+def _p4pf_kernel():
+    """The compiled P4Pf module, or None without numba."""
+    try:
+        from ici_localizer import p4pf_kernel
+    except ImportError:
+        return None
+    return p4pf_kernel
+
+
+def solve_p4pf_fast(world, pixels, principal_point):
+    """:func:`ici_localizer.p4pf.solve_p4pf` from its kernel; the Python solver where the kernel gives the sample back.
+
+    The same solutions in the same order to rounding (tests/localizer/test_compiled.py compares them
+    scene for scene); only the Python solver raises, so its errors and messages are the answer's.
+    """
+    from ici_localizer.minimal import CameraSolution
+    from ici_localizer.p4pf import MAX_SOLUTIONS, solve_p4pf
+
+    kernel = _p4pf_kernel()
+    world_array = np.ascontiguousarray(world, dtype=np.float64)
+    pixel_array = np.ascontiguousarray(pixels, dtype=np.float64)
+    if kernel is None or world_array.shape != (4, 3) or pixel_array.shape != (4, 2):
+        return solve_p4pf(world, pixels, principal_point)
+    u0, v0 = (float(c) for c in principal_point)
+    Rs, ts, focals = np.empty((MAX_SOLUTIONS, 3, 3)), np.empty((MAX_SOLUTIONS, 3)), np.empty(MAX_SOLUTIONS)
+    count = kernel.solve_p4pf_kernel(world_array, pixel_array, u0, v0, Rs, ts, focals)
+    if count < 0:
+        return solve_p4pf(world, pixels, principal_point)
+    return [CameraSolution(Rs[i], ts[i], Intrinsics(f, f, u0, v0)) for i, f in enumerate(focals[:count].tolist())]
 
 
 @cache
@@ -51,7 +85,9 @@ def compiled_path_enabled(requested: bool | None = None) -> bool:
 def warm_up() -> dict[str, float] | None:
     """Compile or load every kernel now (seconds per stage), so that the first frame is not late; None without numba."""
     kernels = _kernels()
-    return None if kernels is None else kernels.warm_up()
+    if kernels is None:
+        return None
+    return {**kernels.warm_up(), 'p4pf_s': _p4pf_kernel().warm_up()}
 
 
 def _as_arrays(world_points, pixels):

@@ -15,9 +15,10 @@ any other status sends the caller to the Python path, which then raises the
 error with its message or, for a numerical corner the kernels do not cover,
 solves it. So a kernel can make a solve faster but never change its outcome.
 
-All kernels live in this one module so that numba's on-disk cache
-(``cache=True``, under ``NUMBA_CACHE_DIR`` when set) is one set of files;
-:func:`warm_up` compiles or loads them before a node subscribes.
+The general solve's kernels live in this one module, P4Pf's in
+:mod:`ici_localizer.p4pf_kernel`; numba caches both on disk (``cache=True``,
+under ``NUMBA_CACHE_DIR`` when set), and :func:`ici_localizer.compiled.warm_up`
+compiles or loads them before a node subscribes.
 """
 
 from __future__ import annotations

@@ -121,6 +121,8 @@ def solve_p4pf(world: NDArray[np.float64], pixels: NDArray[np.float64],
     pixels = np.asarray(pixels, float)
     if world.shape != (4, 3) or pixels.shape != (4, 2):
         raise InvalidInput('the P4Pf solver takes exactly 4 landmarks')
+    if not (np.all(np.isfinite(world)) and np.all(np.isfinite(pixels)) and np.all(np.isfinite(principal_point))):
+        raise InvalidInput('the P4Pf solver takes finite landmarks, pixels and principal point')
     # normalise: world centred and scaled to unit RMS, image centred on the principal point, unit RMS radius
     centroid = world.mean(axis=0)
     world_scale = float(np.sqrt(np.mean(np.sum((world - centroid) ** 2, axis=1))))
@@ -142,7 +144,7 @@ def solve_p4pf(world: NDArray[np.float64], pixels: NDArray[np.float64],
     N1, N2 = null[:4], null[4:]  # noqa: N806
     # the tetrahedron's volume against its edges' (Hadamard's ratio): zero for coplanar landmarks
     edges = homogeneous[1:, :3] - homogeneous[0, :3]
-    if abs(np.linalg.det(edges)) < 1e-9 * np.prod(np.linalg.norm(edges, axis=1)):
+    if abs(np.linalg.det(edges)) <= 1e-9 * np.prod(np.linalg.norm(edges, axis=1)):  # <=: a repeated landmark gives 0 <= 0
         raise Degenerate('the 4 landmarks are (nearly) coplanar: use the homography solver')
     # depth-like p3.X_i = (x p1.X_i + y p2.X_i) / r_i^2 (exact when the radial constraint holds)
     N3 = np.linalg.solve(homogeneous,  # noqa: N806

@@ -22,7 +22,7 @@ from ici_geometry.errors import Degenerate, InvalidInput, NoSolution
 from ici_geometry.least_squares import Fit, levenberg_marquardt, parameter_covariance
 from ici_geometry.ransac import RansacOptions, RansacStats
 from ici_geometry.ransac import ransac as run_ransac
-from ici_localizer.compiled import compiled_path_enabled, estimate_pose_compiled
+from ici_localizer.compiled import compiled_path_enabled, estimate_pose_compiled, solve_p4pf_fast
 from ici_localizer.dlt import dlt_pose
 from ici_localizer.intrinsics import IntrinsicsModel, intrinsics_model
 from ici_localizer.invariants import InvariantSystem
@@ -308,9 +308,11 @@ class PoseRansacEstimator:
     closed forms need landmarks at special places).
     """
 
-    def __init__(self, model: MotionModel, intrinsics: IntrinsicsModel, world, pixels, planar: bool = False) -> None:
+    def __init__(self, model: MotionModel, intrinsics: IntrinsicsModel, world, pixels, planar: bool = False,
+                 compiled: bool = False) -> None:
         self.model, self.intrinsics, self.world, self.pixels = model, intrinsics, world, pixels
         self.data = len(world)
+        self._p4pf = solve_p4pf_fast if compiled else solve_p4pf  # the same solutions (compiled.solve_p4pf_fast)
         if intrinsics.name == 'none':
             self.sample_size, self._solver = 3, self._calibrated
         elif planar and intrinsics.name == 'f':
@@ -331,7 +333,7 @@ class PoseRansacEstimator:
 
     def _focal(self, world, pixels) -> list[CameraSolution]:
         try:
-            return solve_p4pf(world, pixels, principal_point=self.intrinsics.principal_point)
+            return self._p4pf(world, pixels, self.intrinsics.principal_point)
         except Degenerate:  # a nearly coplanar sample, or a landmark at the principal point
             return []
 
@@ -438,8 +440,9 @@ def estimate_pose(
         prior_sigma_px: pixel noise assumed for the covariance when there are too few
             redundant measurements to estimate it (fewer than 3).
         compiled: use the compiled kernels (:mod:`ici_localizer.kernels`) for general motion with
-            unknown fx, fy, u0, v0: True, False, or None for the default (on when numba imports,
-            unless the environment sets ICI_COMPILED=0). The result is the same to rounding.
+            unknown fx, fy, u0, v0, and the compiled P4Pf (:mod:`ici_localizer.p4pf_kernel`) in RANSAC
+            for 'f': True, False, or None for the default (on when numba imports, unless the
+            environment sets ICI_COMPILED=0). The result is the same to rounding.
         camera: what is known of the camera, as one value (:class:`~ici_geometry.camera.CameraKnowledge`:
             the intrinsics and the lens, and which of them to estimate); it replaces
             ``unknown_intrinsics``, ``principal_point`` and ``known_intrinsics``, which are its shortcuts
@@ -490,7 +493,7 @@ def estimate_pose(
         refined, solutions = _solve(model, intrinsics, world, image, planar)
         return _result(model, intrinsics, refined, world, image, np.ones(n, dtype=bool), solutions, prior_sigma_px)
 
-    estimator = PoseRansacEstimator(model, intrinsics, world, image, planar)
+    estimator = PoseRansacEstimator(model, intrinsics, world, image, planar, compiled=compiled_path_enabled(compiled))
     if n <= estimator.sample_size:
         raise InvalidInput(f'RANSAC needs more landmarks than the {estimator.sample_size} of a minimal sample, got {n}')
     tracked = _prior_hypothesis(estimator, prior, ransac) if prior is not None else None

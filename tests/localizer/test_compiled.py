@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ici_geometry.errors import Degenerate, InvalidInput
 from ici_geometry.ransac import RansacOptions
 from ici_localizer import compiled
 from ici_localizer.pose import PoseEstimate, estimate_pose
@@ -63,7 +64,7 @@ def both(*args, **kwargs):
 
 def test_the_kernels_are_used_and_report_their_warm_up_time() -> None:
     times = compiled.warm_up()
-    assert set(times) == {'solve_s', 'ransac_s'} and all(t >= 0 for t in times.values())
+    assert set(times) == {'solve_s', 'ransac_s', 'p4pf_s'} and all(t >= 0 for t in times.values())
     p = random_problem(np.random.default_rng(3), 12, sigma=0.5)
     assert compiled.estimate_pose_compiled(p.world, p.pixels, None, None, None, 1.0) is not None
 
@@ -183,3 +184,136 @@ def test_a_quartic_whose_two_leading_coefficients_vanish_gets_the_python_paths_a
     fast, slow = both(world, pixels)
     assert isinstance(slow, ValueError)  # the Python path: no physically valid solution
     assert type(fast) is type(slow) and str(fast) == str(slow)
+
+
+# P4Pf's kernel and the Python solver find the roots of one 8 x 8 shift matrix written in different
+# bases of the same null space (Gaussian elimination against pivoted QR): the roots agree to their
+# conditioning times eps, which over 1000 scenes of this distribution was at most 2e-9 (relative).
+P4PF_TOLERANCE = 1e-6
+
+
+def _p4pf_both(world, pixels, pp):
+    from ici_localizer.p4pf import solve_p4pf
+
+    results = []
+    for solve in (compiled.solve_p4pf_fast, solve_p4pf):
+        try:
+            results.append(solve(world, pixels, pp))
+        except ValueError as exc:
+            results.append(exc)
+    return results
+
+
+def test_p4pf_kernel_gives_the_python_solvers_solutions_in_its_order() -> None:
+    from ici_geometry import rotation_angle_deg
+
+    rng = np.random.default_rng(21)
+    solved = 0
+    for trial in range(300):
+        p = random_problem(rng, 4, sigma=(0.0, 1.0, 3.0)[trial % 3], square=True)
+        pp = (p.intrinsics.u0, p.intrinsics.v0)
+        fast, slow = _p4pf_both(p.world, p.pixels, pp)
+        assert type(fast) is type(slow)
+        if isinstance(slow, ValueError):
+            assert str(fast) == str(slow)
+            continue
+        assert len(fast) == len(slow)
+        for a, b in zip(fast, slow):
+            assert rotation_angle_deg(a.R, b.R) < P4PF_TOLERANCE
+            assert np.linalg.norm(a.t - b.t) <= P4PF_TOLERANCE * np.linalg.norm(b.t)
+            assert abs(a.intrinsics.fx / b.intrinsics.fx - 1) < P4PF_TOLERANCE
+            assert (a.intrinsics.fx, a.intrinsics.u0, a.intrinsics.v0) == (a.intrinsics.fy, *pp)
+        solved += bool(slow)
+    assert solved >= 250  # a 4-point sample at 3 px has no physically valid camera now and then
+
+
+def test_p4pf_kernel_hands_what_it_cannot_solve_to_the_python_solver() -> None:
+    """Coplanar landmarks, a landmark at the principal point, a repeated and a non-finite one: the Python
+    solver's error, with its message."""
+    p = random_problem(np.random.default_rng(4), 4, square=True)
+    pp = (p.intrinsics.u0, p.intrinsics.v0)
+    cases = []
+    flat = p.world.copy()
+    flat[:, 2] = 7.0
+    cases.append((flat, p.pixels))
+    at_centre = p.pixels.copy()
+    at_centre[2] = pp
+    cases.append((p.world, at_centre))
+    repeated = p.world.copy()
+    repeated[3] = repeated[0]
+    cases.append((repeated, p.pixels))
+    broken = p.pixels.copy()
+    broken[1, 0] = np.nan
+    cases.append((p.world, broken))
+    for world, pixels in cases:
+        fast, slow = _p4pf_both(world, pixels, pp)
+        assert isinstance(slow, (Degenerate, InvalidInput))  # each of these is refused, with the project's errors
+        assert type(fast) is type(slow) and str(fast) == str(slow)
+
+
+def test_focal_only_ransac_with_the_p4pf_kernel_equals_the_python_path() -> None:
+    """'f' in RANSAC: the same samples, hypotheses equal to rounding, so the same consensus and statistics."""
+    rng = np.random.default_rng(31)
+    for trial in range(10):
+        p = random_problem(rng, 50, sigma=1.0, square=True)
+        pixels = p.pixels.copy()
+        bad = rng.choice(50, 15, replace=False)
+        pixels[bad] = rng.uniform(0, 640, (15, 2))
+        fast, slow = both(p.world, pixels, unknown_intrinsics='f', principal_point=(p.intrinsics.u0, p.intrinsics.v0),
+                          ransac_threshold_px=3.0, rng=trial)
+        np.testing.assert_array_equal(fast.inliers, slow.inliers)
+        a, b = fast.ransac, slow.ransac
+        assert (a.iterations, a.inliers, a.refinements, a.degenerate_samples, a.hypotheses) == (
+            b.iterations, b.inliers, b.refinements, b.degenerate_samples, b.hypotheses)
+        np.testing.assert_allclose(fast.R, slow.R, rtol=0, atol=P4PF_TOLERANCE)
+        assert abs(fast.fx / slow.fx - 1) < P4PF_TOLERANCE
+
+
+def test_p4pf_kernels_real_eigenvalues_are_lapacks() -> None:
+    """Francis QR written out: LAPACK's real eigenvalues of random, symmetric and companion 8 x 8 matrices to
+    ~10 eps of the matrix's scale (backward stable: |error| <= c n eps |M| for well-separated eigenvalues; the
+    worst over these matrices was 2e-14). A double eigenvalue is found twice, and the eigenvector step (the null
+    vector of M - lambda I) refuses it, which sends the sample to the Python solver."""
+    from ici_localizer import p4pf_kernel
+
+    rng = np.random.default_rng(41)
+    matrices = []
+    for _ in range(200):
+        A = rng.normal(size=(8, 8)) * 10.0 ** rng.uniform(-3, 3)
+        companion = np.zeros((8, 8))
+        companion[0], companion[1:, :-1] = rng.normal(size=8), np.eye(7)
+        matrices += [A, A + A.T, companion]
+    decided = 0
+    for M in matrices:
+        values = np.empty(8)
+        count = p4pf_kernel._real_eigenvalues(M, values, p4pf_kernel.EIGENVALUE_SEPARATION)
+        reference = np.linalg.eigvals(M)
+        real = np.sort(reference[np.abs(reference.imag) <= 1e-8 * np.maximum(1.0, np.abs(reference))].real)
+        if count < 0:
+            continue
+        decided += 1
+        assert count == len(real)
+        np.testing.assert_allclose(np.sort(values[:count]), real, rtol=0, atol=1e-12 * np.abs(M).max())
+    assert decided >= 590
+    Q, _ = np.linalg.qr(rng.normal(size=(8, 8)))
+    repeated = Q @ np.diag([1.0, 2.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]) @ Q.T
+    values = np.empty(8)
+    assert p4pf_kernel._real_eigenvalues(repeated, values, p4pf_kernel.EIGENVALUE_SEPARATION) == 8
+    np.testing.assert_allclose(np.sort(values), [1, 2, 2, 3, 4, 5, 6, 7], atol=1e-12)
+    assert not p4pf_kernel._null_space(repeated - 2.0 * np.eye(8), 7, p4pf_kernel.FALLBACK_TOLERANCE)[0]
+
+
+def test_p4pf_kernels_null_space_is_orthonormal_and_annihilated() -> None:
+    """Gaussian elimination with complete pivoting, then Gram-Schmidt: A N = 0 to eps |A|, N^T N = I; a
+    matrix of lower rank than asked is refused."""
+    from ici_localizer import p4pf_kernel
+
+    rng = np.random.default_rng(42)
+    for m, n, rank in ((30, 35, 27), (4, 8, 4), (8, 8, 7)):
+        A = rng.normal(size=(m, rank)) @ rng.normal(size=(rank, n))
+        ok, N = p4pf_kernel._null_space(A, rank, p4pf_kernel.FALLBACK_TOLERANCE)
+        assert ok and N.shape == (n, n - rank)
+        np.testing.assert_allclose(N.T @ N, np.eye(n - rank), atol=1e-12)
+        assert np.abs(A @ N).max() < 1e-12 * np.abs(A).max() * n
+        deficient = rng.normal(size=(m, rank - 1)) @ rng.normal(size=(rank - 1, n))
+        assert not p4pf_kernel._null_space(deficient, rank, p4pf_kernel.FALLBACK_TOLERANCE)[0]
