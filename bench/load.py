@@ -338,10 +338,7 @@ def main() -> int:
         'newest frames and the node counts the others (`skipped_frames` in its diagnostics, the skipped column). '
         'Latencies include the DDS trip on this 2-core machine shared by the generator, the listener and the nodes; '
         'rare stalls of this VM (up to 200-300 ms in other runs) show in the round-trip max of single rows, not in the node\'s own p99. '
-        'The solver runs on the compiled path (numba kernels, bench/pose_speed.md): about 0.05 ms per frame without '
-        'RANSAC and 0.06 ms with it once tracking holds (1 ms when it samples, 50 landmarks), so the latency is '
-        'mostly the DDS trip and the rclpy callback on this shared 2-core machine. '
-        "The localizer's RSS is 227 MB, 123 MB more than before the compiled path: numba and its LLVM (llvmlite) are loaded with the cached kernels. Where memory matters more than speed, ICI_COMPILED=0 runs the Python path and numba is not imported.", '',
+        "Where the time goes (the frame callback profiled in-process on this run's machine, an AMD EPYC VM, 50 landmarks): 1.8 ms per frame without RANSAC or learning, of which the compiled pose solve is 0.05-0.07 ms; the rest is the Python around it: the lens test of `distortion` auto (a score test on every frame, ~18 %), the adaptive-intrinsics filter (~20 %), and building the outputs (pose, covariance, TF, CameraInfo, frustum marker: ~36 %, the marker alone 16 %), plus the rclpy executor outside the callback. The 2026-12-15 table (node p99 2.0 ms at 100 Hz) ran on another VM and before the lens test and the adaptive intrinsics were on the frame path. With learning, the learner's window adjustment runs inside the callback at every keyframe (one frame in six on this fast orbit): 46 ms each, 12 ms per frame on average, so the node cannot keep 100 Hz (the everything-on row); it belongs in a thread of its own. The localizer's RSS is ~243 MB: numba and its LLVM (llvmlite) are loaded with the cached kernels. Where memory matters more than speed, ICI_COMPILED=0 runs the Python path and numba is not imported.", '',
     ]
     if soak_rows:
         lines += ['## Soak: 100 Hz, 50 landmarks, RANSAC, self-calibration running', '',
