@@ -332,59 +332,99 @@ def _skew_quartic(P1, P2):
 
 
 @njit(cache=True)
-def _null_space_10x12(A):
-    """(status, P1, P2): a basis of the 2-D null space of the 10 x 12 DLT system of five points.
+def null_space(A, rank, tolerance):
+    """(ok, N): orthonormal columns spanning the null space of A (m x n, rank ``rank``).
 
-    Gaussian elimination with full pivoting (a twentieth of an SVD's time). Where its last pivot
-    is small enough for the rank to be in question, the SVD decides as minimal.solve_p5_zero_skew
-    does (rank below 10: status -1, a degenerate sample), with its basis.
+    Gaussian elimination with complete pivoting on the first ``rank`` pivots; not ok when
+    the last of them is below ``tolerance`` times the first (the rank is lower).
     """
-    M = A.copy()
-    rows, cols = 10, 12
-    order = np.arange(cols)
+    m, n = A.shape
+    U = A.copy()
+    order = np.arange(n)
+    # each row's largest entry among the columns not yet eliminated, kept up to date by the elimination
+    # itself, so the complete pivot is found among m candidates instead of m x n entries
+    row_best, row_column = np.zeros(m), np.zeros(m, dtype=np.int64)
+    for i in range(m):
+        for j in range(n):
+            if abs(U[i, j]) > row_best[i]:
+                row_best[i], row_column[i] = abs(U[i, j]), j
     first = 0.0
-    last = 0.0
-    for r in range(rows):
-        best, bi, bj = -1.0, r, r
-        for i in range(r, rows):
-            for j in range(r, cols):
-                if abs(M[i, j]) > best:
-                    best, bi, bj = abs(M[i, j]), i, j
-        if r == 0:
+    for k in range(rank):
+        best, pivot_row = -1.0, k
+        for i in range(k, m):
+            if row_best[i] > best:
+                best, pivot_row = row_best[i], i
+        pivot_column = row_column[pivot_row]
+        if k == 0:
             first = best
-        last = best
-        if best == 0.0:
-            break
-        if bi != r:
-            for j in range(cols):
-                M[r, j], M[bi, j] = M[bi, j], M[r, j]
-        if bj != r:
-            for i in range(rows):
-                M[i, r], M[i, bj] = M[i, bj], M[i, r]
-            order[r], order[bj] = order[bj], order[r]
-        for i in range(r + 1, rows):
-            factor = M[i, r] / M[r, r]
-            if factor != 0.0:
-                for j in range(r, cols):
-                    M[i, j] -= factor * M[r, j]
-    if not last > 1e-7 * first:  # the rank is in question: decide as the Python path does
+        if not best > tolerance * first or best == 0.0:
+            return False, np.zeros((n, n - rank))
+        if pivot_row != k:
+            for j in range(n):
+                U[k, j], U[pivot_row, j] = U[pivot_row, j], U[k, j]
+            row_best[k], row_best[pivot_row] = row_best[pivot_row], row_best[k]
+            row_column[k], row_column[pivot_row] = row_column[pivot_row], row_column[k]
+        if pivot_column != k:
+            for i in range(m):
+                U[i, k], U[i, pivot_column] = U[i, pivot_column], U[i, k]
+            order[k], order[pivot_column] = order[pivot_column], order[k]
+        for i in range(k + 1, m):
+            factor = U[i, k] / U[k, k]
+            largest, column = 0.0, k + 1
+            for j in range(k + 1, n):
+                value = U[i, j] - factor * U[k, j]
+                U[i, j] = value
+                if abs(value) > largest:
+                    largest, column = abs(value), j
+            row_best[i], row_column[i] = largest, column
+            U[i, k] = 0.0
+    free = n - rank
+    N = np.zeros((n, free))
+    x = np.empty(n)
+    for f in range(free):
+        for j in range(n):
+            x[j] = 0.0
+        x[rank + f] = 1.0
+        for i in range(rank - 1, -1, -1):  # back substitution on the eliminated rows
+            total = U[i, rank + f]
+            for j in range(i + 1, rank):
+                total += U[i, j] * x[j]
+            x[i] = -total / U[i, i]
+        for j in range(n):
+            N[order[j], f] = x[j]
+    # modified Gram-Schmidt, twice (the second pass restores orthogonality lost to cancellation)
+    for _ in range(2):
+        for f in range(free):
+            for g in range(f):
+                dot = 0.0
+                for j in range(n):
+                    dot += N[j, g] * N[j, f]
+                for j in range(n):
+                    N[j, f] -= dot * N[j, g]
+            norm = 0.0
+            for j in range(n):
+                norm += N[j, f] * N[j, f]
+            norm = math.sqrt(norm)
+            for j in range(n):
+                N[j, f] /= norm
+    return True, N
+
+
+@njit(cache=True)
+def _null_space_10x12(A):
+    """(status, P1, P2): an orthonormal basis of the 2-D null space of the 10 x 12 DLT system of five points.
+
+    :func:`null_space` (a twentieth of an SVD's time). Where a pivot is small enough for the rank to
+    be in question, the SVD decides as minimal.solve_p5_zero_skew does (rank below 10: status -1, a
+    degenerate sample), with its basis.
+    """
+    ok, basis = null_space(A, 10, 1e-7)
+    if not ok:  # the rank is in question: decide as the Python path does
         _, singular, vt = np.linalg.svd(A)
         if singular[-1] < 1e-9 * singular[0]:
             return -1, np.empty((3, 4)), np.empty((3, 4))
         return 0, vt[10].copy().reshape(3, 4), vt[11].copy().reshape(3, 4)
-    basis = np.zeros((2, cols))
-    for f in range(2):
-        x = np.zeros(cols)
-        x[rows + f] = 1.0
-        for r in range(rows - 1, -1, -1):
-            v = 0.0
-            for j in range(r + 1, cols):
-                v -= M[r, j] * x[j]
-            x[r] = v / M[r, r]
-        for j in range(cols):
-            basis[f, order[j]] = x[j]
-        basis[f] /= math.sqrt(np.dot(basis[f], basis[f]))
-    return 0, basis[0].copy().reshape(3, 4), basis[1].copy().reshape(3, 4)
+    return 0, basis[:, 0].copy().reshape(3, 4), basis[:, 1].copy().reshape(3, 4)
 
 
 @njit(cache=True)

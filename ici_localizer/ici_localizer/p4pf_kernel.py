@@ -5,7 +5,7 @@ order (normalisation, radial null space, third row, three quadrics, their
 degree-4 Macaulay null space, Stetter's shift, one camera per real root,
 ordered by the unused rotation constraint) with two substitutions numba needs:
 
-* null spaces by Gaussian elimination with complete pivoting, then
+* null spaces by Gaussian elimination with complete pivoting (:func:`ici_localizer.kernels.null_space`), then
   orthonormalised (LAPACK's pivoted QR, which the Python solver calls, is not
   reachable from cached numba code). Any basis of a null space gives the same
   roots: the shift's eigenvalues do not depend on it.
@@ -28,6 +28,7 @@ import numpy as np
 from numba import njit
 
 from ici_localizer import p4pf
+from ici_localizer.kernels import null_space
 
 MAX_SOLUTIONS = p4pf.MAX_SOLUTIONS
 # 1000x the Python solver's rank tolerance: a pivot this small sends the sample to the Python solver
@@ -42,85 +43,6 @@ _QUADRIC_I = np.ascontiguousarray(p4pf._QUADRIC_I, dtype=np.int64)
 _QUADRIC_J = np.ascontiguousarray(p4pf._QUADRIC_J, dtype=np.int64)
 _SHIFT_FORM = np.ascontiguousarray(p4pf._SHIFT_FORM)
 _DIVISOR_FORM = np.ascontiguousarray(p4pf._DIVISOR_FORM)
-
-
-@njit(cache=True)
-def _null_space(A, rank, tolerance):
-    """(ok, N): orthonormal columns spanning the null space of A (m x n, rank ``rank``).
-
-    Gaussian elimination with complete pivoting on the first ``rank`` pivots; not ok when
-    the last of them is below ``tolerance`` times the first (the rank is lower).
-    """
-    m, n = A.shape
-    U = A.copy()
-    order = np.arange(n)
-    # each row's largest entry among the columns not yet eliminated, kept up to date by the elimination
-    # itself, so the complete pivot is found among m candidates instead of m x n entries
-    row_best, row_column = np.zeros(m), np.zeros(m, dtype=np.int64)
-    for i in range(m):
-        for j in range(n):
-            if abs(U[i, j]) > row_best[i]:
-                row_best[i], row_column[i] = abs(U[i, j]), j
-    first = 0.0
-    for k in range(rank):
-        best, pivot_row = -1.0, k
-        for i in range(k, m):
-            if row_best[i] > best:
-                best, pivot_row = row_best[i], i
-        pivot_column = row_column[pivot_row]
-        if k == 0:
-            first = best
-        if not best > tolerance * first or best == 0.0:
-            return False, np.zeros((n, n - rank))
-        if pivot_row != k:
-            for j in range(n):
-                U[k, j], U[pivot_row, j] = U[pivot_row, j], U[k, j]
-            row_best[k], row_best[pivot_row] = row_best[pivot_row], row_best[k]
-            row_column[k], row_column[pivot_row] = row_column[pivot_row], row_column[k]
-        if pivot_column != k:
-            for i in range(m):
-                U[i, k], U[i, pivot_column] = U[i, pivot_column], U[i, k]
-            order[k], order[pivot_column] = order[pivot_column], order[k]
-        for i in range(k + 1, m):
-            factor = U[i, k] / U[k, k]
-            largest, column = 0.0, k + 1
-            for j in range(k + 1, n):
-                value = U[i, j] - factor * U[k, j]
-                U[i, j] = value
-                if abs(value) > largest:
-                    largest, column = abs(value), j
-            row_best[i], row_column[i] = largest, column
-            U[i, k] = 0.0
-    free = n - rank
-    N = np.zeros((n, free))
-    x = np.empty(n)
-    for f in range(free):
-        for j in range(n):
-            x[j] = 0.0
-        x[rank + f] = 1.0
-        for i in range(rank - 1, -1, -1):  # back substitution on the eliminated rows
-            total = U[i, rank + f]
-            for j in range(i + 1, rank):
-                total += U[i, j] * x[j]
-            x[i] = -total / U[i, i]
-        for j in range(n):
-            N[order[j], f] = x[j]
-    # modified Gram-Schmidt, twice (the second pass restores orthogonality lost to cancellation)
-    for _ in range(2):
-        for f in range(free):
-            for g in range(f):
-                dot = 0.0
-                for j in range(n):
-                    dot += N[j, g] * N[j, f]
-                for j in range(n):
-                    N[j, f] -= dot * N[j, g]
-            norm = 0.0
-            for j in range(n):
-                norm += N[j, f] * N[j, f]
-            norm = math.sqrt(norm)
-            for j in range(n):
-                N[j, f] /= norm
-    return True, N
 
 
 @njit(cache=True)
@@ -208,7 +130,9 @@ def _hessenberg(A):
 
 @njit(cache=True)
 def _reflect_rows(H, v, count, row, first, last):
-    """Rows row..row+count-1 of H, columns first..last, times the reflector I - 2 v v^T / v^T v."""
+    """Rows row..row+count-1 of H, columns first..last, times the reflector I - 2 v v^T / v^T v.
+
+    On H.T the same columns of H times the (symmetric) reflector from the right."""
     vv = 0.0
     for a in range(count):
         vv += v[a] * v[a]
@@ -221,23 +145,6 @@ def _reflect_rows(H, v, count, row, first, last):
         dot *= 2.0 / vv
         for a in range(count):
             H[row + a, j] -= dot * v[a]
-
-
-@njit(cache=True)
-def _reflect_columns(H, v, count, column, first, last):
-    """Columns column..column+count-1 of H, rows first..last, times the reflector (from the right)."""
-    vv = 0.0
-    for a in range(count):
-        vv += v[a] * v[a]
-    if vv == 0.0:
-        return
-    for i in range(first, last + 1):
-        dot = 0.0
-        for a in range(count):
-            dot += H[i, column + a] * v[a]
-        dot *= 2.0 / vv
-        for a in range(count):
-            H[i, column + a] -= dot * v[a]
 
 
 @njit(cache=True)
@@ -308,14 +215,14 @@ def _real_eigenvalues(M, values, separation):
         for k in range(low, high - 1):  # chase the bulge down the active block
             _householder_vector(x, y, z, v)
             _reflect_rows(H, v, 3, k, max(low, k - 1), high)
-            _reflect_columns(H, v, 3, k, low, min(k + 3, high))
+            _reflect_rows(H.T, v, 3, k, low, min(k + 3, high))
             x = H[k + 1, k]
             y = H[k + 2, k]
             if k < high - 2:
                 z = H[k + 3, k]
         _householder_vector(x, y, 0.0, v)
         _reflect_rows(H, v, 2, high - 1, high - 2, high)
-        _reflect_columns(H, v, 2, high - 1, low, high)
+        _reflect_rows(H.T, v, 2, high - 1, low, high)
     return count
 
 
@@ -330,7 +237,7 @@ def _quadric_roots(S1, S2, S3, roots):
             coefficient = 0.5 * (S[i, j] + S[j, i]) * (1.0 if i == j else 2.0)
             for multiplier in range(10):
                 macaulay[10 * k + multiplier, _MACAULAY_COLUMNS[multiplier, q]] = coefficient
-    ok, null = _null_space(macaulay, 27, FALLBACK_TOLERANCE)
+    ok, null = null_space(macaulay, 27, FALLBACK_TOLERANCE)
     if not ok:
         return -1
     shifted = np.empty((20, 4, MAX_SOLUTIONS))
@@ -361,7 +268,7 @@ def _quadric_roots(S1, S2, S3, roots):
     for index in range(real):
         for i in range(MAX_SOLUTIONS):
             shifted_matrix[i, i] = multiplier[i, i] - values[index]
-        ok, vector = _null_space(shifted_matrix, MAX_SOLUTIONS - 1, FALLBACK_TOLERANCE)  # the eigenvector
+        ok, vector = null_space(shifted_matrix, MAX_SOLUTIONS - 1, FALLBACK_TOLERANCE)  # the eigenvector
         if not ok:
             return -1  # a (nearly) double eigenvalue: the Python solver decides
         v = vector[:, 0].copy()
@@ -411,7 +318,7 @@ def solve_p4pf_kernel(world, pixels, u0, v0, Rs, ts, focals):
     for i in range(4):
         for a in range(4):
             radial[i, a], radial[i, 4 + a] = -y[i] * homogeneous[i, a], x[i] * homogeneous[i, a]
-    ok, null = _null_space(radial, 4, FALLBACK_TOLERANCE)
+    ok, null = null_space(radial, 4, FALLBACK_TOLERANCE)
     if not ok:
         return -1
     N1, N2 = null[:4].copy(), null[4:].copy()

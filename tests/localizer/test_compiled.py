@@ -274,7 +274,7 @@ def test_p4pf_kernels_real_eigenvalues_are_lapacks() -> None:
     ~10 eps of the matrix's scale (backward stable: |error| <= c n eps |M| for well-separated eigenvalues; the
     worst over these matrices was 2e-14). A double eigenvalue is found twice, and the eigenvector step (the null
     vector of M - lambda I) refuses it, which sends the sample to the Python solver."""
-    from ici_localizer import p4pf_kernel
+    from ici_localizer import kernels, p4pf_kernel
 
     rng = np.random.default_rng(41)
     matrices = []
@@ -300,20 +300,20 @@ def test_p4pf_kernels_real_eigenvalues_are_lapacks() -> None:
     values = np.empty(8)
     assert p4pf_kernel._real_eigenvalues(repeated, values, p4pf_kernel.EIGENVALUE_SEPARATION) == 8
     np.testing.assert_allclose(np.sort(values), [1, 2, 2, 3, 4, 5, 6, 7], atol=1e-12)
-    assert not p4pf_kernel._null_space(repeated - 2.0 * np.eye(8), 7, p4pf_kernel.FALLBACK_TOLERANCE)[0]
+    assert not kernels.null_space(repeated - 2.0 * np.eye(8), 7, p4pf_kernel.FALLBACK_TOLERANCE)[0]
 
 
-def test_p4pf_kernels_null_space_is_orthonormal_and_annihilated() -> None:
+def test_kernels_null_space_is_orthonormal_and_annihilated() -> None:
     """Gaussian elimination with complete pivoting, then Gram-Schmidt: A N = 0 to eps |A|, N^T N = I; a
     matrix of lower rank than asked is refused."""
-    from ici_localizer import p4pf_kernel
+    from ici_localizer import kernels, p4pf_kernel
 
     rng = np.random.default_rng(42)
     for m, n, rank in ((30, 35, 27), (4, 8, 4), (8, 8, 7)):
         A = rng.normal(size=(m, rank)) @ rng.normal(size=(rank, n))
-        ok, N = p4pf_kernel._null_space(A, rank, p4pf_kernel.FALLBACK_TOLERANCE)
+        ok, N = kernels.null_space(A, rank, p4pf_kernel.FALLBACK_TOLERANCE)
         assert ok and N.shape == (n, n - rank)
         np.testing.assert_allclose(N.T @ N, np.eye(n - rank), atol=1e-12)
         assert np.abs(A @ N).max() < 1e-12 * np.abs(A).max() * n
         deficient = rng.normal(size=(m, rank - 1)) @ rng.normal(size=(rank - 1, n))
-        assert not p4pf_kernel._null_space(deficient, rank, p4pf_kernel.FALLBACK_TOLERANCE)[0]
+        assert not kernels.null_space(deficient, rank, p4pf_kernel.FALLBACK_TOLERANCE)[0]
