@@ -143,11 +143,12 @@ class Graph:
 
 
 def start_nodes(map_file: Path, ransac: bool, selfcalib: bool, workdir: Path,
-                intrinsics_mode: str | None = None, learning: bool = False) -> list[subprocess.Popen]:
+                intrinsics_mode: str | None = None, learning: bool = False, background: bool = False) -> list[subprocess.Popen]:
     params = workdir / 'load.yaml'
     lines = ['ici_localizer:', '  ros__parameters:', f'    map_file: {map_file}', '    diagnostic_updater:', '      period: 0.5',
              f'    ransac_threshold_px: {3.0 if ransac else 0.0}', '    image_width: 640', '    image_height: 480',
-             f'    learn_landmarks: {"true" if learning else "false"}']  # tracking is on by default (with RANSAC)
+             f'    learn_landmarks: {"true" if learning else "false"}',  # tracking is on by default (with RANSAC)
+             f'    learn_in_background: {"true" if background else "false"}']
     if intrinsics_mode is not None:  # else the node's default
         lines.append(f'    intrinsics_mode: {intrinsics_mode}')
     if selfcalib:
@@ -176,7 +177,7 @@ def stop(nodes) -> None:
 
 
 def run_case(graph: Graph, workdir: Path, rate: int, size: int, ransac: bool, selfcalib: bool, seconds: float,
-             intrinsics_mode: str | None = None, learning: bool = False) -> dict:
+             intrinsics_mode: str | None = None, learning: bool = False, background: bool = False) -> dict:
     """One row. With ``learning`` the map holds two landmarks in three (the frames see the third ones too,
     which the localizer's learner triangulates and adopts) and the localizer learns."""
     from ici_msgs_shim import LandmarkMap, save_landmark_map
@@ -185,7 +186,7 @@ def run_case(graph: Graph, workdir: Path, rate: int, size: int, ransac: bool, se
     map_file = workdir / f'map_{size}.yaml'
     mapped = np.arange(len(sequence.landmark_ids)) % 3 != 2 if learning else np.ones(len(sequence.landmark_ids), bool)
     save_landmark_map(LandmarkMap.create('map', sequence.landmark_ids[mapped], sequence.landmarks[mapped]), map_file)
-    nodes = start_nodes(map_file, ransac, selfcalib, workdir, intrinsics_mode, learning)
+    nodes = start_nodes(map_file, ransac, selfcalib, workdir, intrinsics_mode, learning, background)
     try:
         graph.wait_for_localizer()
         graph.play(size, rate, 2.0, len(nodes))  # warm-up: imports, caches, a first calibration
@@ -309,16 +310,20 @@ def main() -> int:
                             targets.append(f'- self-calibration {"running" if selfcalib else "off"}, RANSAC '
                                            f'{"3 px" if ransac else "off"}: {100 * r["posed"]:.1f}% posed, p99 '
                                            f'{r["p99"]:.1f} ms (node {r["node_p99"]:.1f} ms): {"met" if met else "not met"}')
-        # issue 25's row: everything the node can run, at once, at 100 Hz with 50 landmarks
-        r = run_case(graph, Path(tmp), 100, 50, True, True, args.seconds, learning=True)
-        everything = (f'| running | 3 px | 100 Hz | 50 | {r["sent"]} | {100 * r["posed"]:.1f}% | {r["p50"]:.1f} ms '
-                      f'| {r["p99"]:.1f} ms | {r["max"]:.1f} ms | {r["node_p99"]:.1f} ms | {r["skipped"]} | {r["cpu"]:.0f}% '
-                      f'| {r["rss"]:.0f} MB | {r["learned"]} |')
-        print(everything, flush=True)
-        met = r['posed'] == 1.0 and r['p99'] < 8.0 and r['node_p99'] < 5.0 and r['skipped'] == 0
-        targets.append(f'- everything on (RANSAC, tracking, learning, self-calibration): {100 * r["posed"]:.1f}% posed, '
-                       f'{r["skipped"]} skipped, p99 {r["p99"]:.1f} ms round trip (target 8), node {r["node_p99"]:.1f} ms '
-                       f'(target 5): {"met" if met else "not met"}')
+        # issue 25's rows: everything the node can run, at once, at 100 Hz with 50 landmarks; learning inline
+        # (the default) and in a worker thread (learn_in_background)
+        everything = []
+        for background in (False, True):
+            r = run_case(graph, Path(tmp), 100, 50, True, True, args.seconds, learning=True, background=background)
+            where = 'a worker thread' if background else 'inline'
+            everything.append(f'| {where} | {r["sent"]} | {100 * r["posed"]:.1f}% | {r["p50"]:.1f} ms | {r["p99"]:.1f} ms '
+                              f'| {r["max"]:.1f} ms | {r["node_p99"]:.1f} ms | {r["skipped"]} | {r["cpu"]:.0f}% '
+                              f'| {r["rss"]:.0f} MB | {r["learned"]} |')
+            print(everything[-1], flush=True)
+            met = r['posed'] == 1.0 and r['p99'] < 8.0 and r['node_p99'] < 5.0 and r['skipped'] == 0
+            targets.append(f'- everything on (RANSAC, tracking, learning {where}, self-calibration): '
+                           f'{100 * r["posed"]:.1f}% posed, {r["skipped"]} skipped, p99 {r["p99"]:.1f} ms round trip '
+                           f'(target 8), node {r["node_p99"]:.1f} ms (target 5): {"met" if met else "not met"}')
         soak_rows = soak(graph, Path(tmp), args.soak_minutes) if args.soak_minutes > 0 else []
     graph.close()
     lines = [
@@ -331,7 +336,8 @@ def main() -> int:
         '## Everything on (issue 25): RANSAC, tracking, landmark learning and self-calibration, 100 Hz, 50 landmarks', '',
         'The map holds two landmarks in three; the frames see the third ones too, which the learner triangulates and the '
         'localizer then uses. Learned: the landmarks adopted by the end of the row.', '',
-        header[0] + ' learned |', header[1] + '---|', everything, '',
+        '| window adjustments | frames | posed | latency p50 | p99 | max | node p99 | skipped (queue) | localizer CPU '
+        '| RSS | learned |', '|---|---|---|---|---|---|---|---|---|---|---|', *everything, '',
         'Targets at 100 Hz with 50 landmarks (issue 10: every frame posed, publish-to-pose p99 < 5 ms; issue 25, everything '
         'on: p99 under 5 ms in the node and under 8 ms round trip, no frame lost):', '', *targets, '',
         'Under overload (300 Hz) the latency stays bounded (the 300 Hz rows): the 5-deep sensor-data queue keeps the '

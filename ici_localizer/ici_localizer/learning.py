@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 from collections import Counter, deque
 from collections.abc import Hashable
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -123,9 +124,17 @@ class LandmarkLearner:
     # per learned landmark, the uncertainty of the window's frame it was learned in (its held poses' centres):
     # an error all landmarks of a window share, so it does not average out over them
     _shared: dict[int, NDArray[np.float64]] = field(default_factory=dict)
+    # where window adjustments run: None inline (replays are reproducible), or an executor (a process pool:
+    # off the frame path, so a 46 ms adjustment does not hold up the frames behind it); see collect()
+    executor: Executor | None = field(default=None, repr=False, compare=False)
+    # the adjustment running there: (its future, the window's keyframes when it started, the counts then)
+    _pending: tuple[Future, list[_Keyframe], Counter[str]] | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.options.validate()
+
+    def __getstate__(self) -> dict:  # a copy sent to a worker leaves the executor and its future behind
+        return {**self.__dict__, 'executor': None, '_pending': None}
 
     @property
     def candidates(self) -> int:
@@ -142,9 +151,14 @@ class LandmarkLearner:
         setting the frame was taken with (the running estimate's :attr:`~ici_localizer.adaptive.
         IntrinsicsTracker.segment`): keyframes of one segment share their intrinsics in the window's
         adjustment (module docstring); None gives the frame its own.
+
+        With an ``executor`` the window's adjustment runs there and what it learned arrives with a later
+        frame (:meth:`collect`); a keyframe taken while one runs is adjusted with the next window
+        (counted: ``adjustments_deferred``).
         """
+        learned = self.collect()
         if not self._is_keyframe(estimate):
-            return []
+            return learned
         self.counts['keyframes'] += 1
         k = np.array([estimate.fx, estimate.fy, estimate.u0, estimate.v0, 0.0])
         self._window.append(_Keyframe(estimate.R, estimate.t, k, {int(p): uv for p, uv in zip(ids.tolist(), pixels)},
@@ -156,7 +170,43 @@ class LandmarkLearner:
             seen = {pid for frame in self._window for pid in frame.observations}
             self._surveyed = {pid: x for pid, x in self._surveyed.items() if pid in seen}
         if len(self._window) < max(self.options.min_views, self.options.held_keyframes + 1):
+            return learned
+        if self.executor is None:
+            return learned + self._adjust_counted()
+        if self._pending is not None:
+            self.counts['adjustments_deferred'] += 1
+            return learned
+        self._pending = (self.executor.submit(_adjusted_window, self._copy()), list(self._window), Counter(self.counts))
+        return learned + self.collect()  # an executor that has finished already (e.g. runs inline) is taken in now
+
+    def collect(self, wait: bool = False) -> list[int]:
+        """Take in the executor's window adjustment if it has finished (``wait``: once it has); the ids it learned.
+
+        The learned landmarks are the adjustment's (only an adjustment changes them, and one runs at a time);
+        its keyframes' refined poses and intrinsics go to those still in the window; its counts are added.
+        """
+        if self._pending is None or not (wait or self._pending[0].done()):
             return []
+        future, frames, counts_then = self._pending
+        self._pending = None
+        adjusted, learned = future.result()
+        self.learned, self._shared = adjusted.learned, adjusted._shared
+        for key, value in adjusted.counts.items():
+            self.counts[key] += value - counts_then[key]
+        current = {id(frame) for frame in self._window}
+        for frame, fitted in zip(frames, adjusted._window):
+            if id(frame) in current:
+                frame.R, frame.t, frame.k = fitted.R, fitted.t, fitted.k
+        self.changed = self.changed or adjusted.changed
+        return learned
+
+    def _copy(self) -> LandmarkLearner:
+        """What an adjustment reads and writes, copied (it reassigns keyframe fields and dict entries, never mutates
+        an array), so this learner goes on taking frames meanwhile."""
+        return LandmarkLearner(self.options, dict(self.learned), Counter(self.counts), False,
+                               deque(replace(frame) for frame in self._window), dict(self._surveyed), dict(self._shared))
+
+    def _adjust_counted(self) -> list[int]:
         try:
             return self._adjust()
         except IciError as exc:  # the window cannot be adjusted (e.g. no baseline yet): learn nothing from it
@@ -401,6 +451,11 @@ class LandmarkLearner:
         d^2 30 against the 0.1 % limit of 26 (tests/localizer/test_learning.py, per frame)."""
         ids, points, _ = self.positions()
         return combined_map(survey, ids, points, self.total_covariances(ids))
+
+
+def _adjusted_window(learner: LandmarkLearner) -> tuple[LandmarkLearner, list[int]]:
+    """A window adjustment in an executor: the learner copy after it, and the ids it learned."""
+    return learner, learner._adjust_counted()
 
 
 def learn_from_frame(learner: LandmarkLearner, estimate: PoseEstimate, ids: NDArray[np.uint32], pixels: NDArray[np.float64],

@@ -33,6 +33,7 @@ from __future__ import annotations
 import sys
 import time
 import traceback
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -207,9 +208,13 @@ class LocalizerNode(ConfiguredNode):
         self.add_parameter_callbacks(self._validate_parameters, self._apply_parameters)
 
     def _release(self) -> None:
-        """Save the learned map to map_save_path (at shutdown, and when a managed node is cleaned up)."""
+        """Save the learned map to map_save_path (at shutdown, and when a managed node is cleaned up); stop the
+        learning worker."""
         if self.get_parameter('learn_landmarks').value and self.get_parameter('map_save_path').value:
             self._save_map()
+        if getattr(self, '_learning_worker', None) is not None:
+            self._learning_worker.shutdown(wait=False, cancel_futures=True)
+            self._learning_worker = None
 
     def _forget(self) -> None:
         """The maps, the learner and the tracked pose (the next configure starts afresh)."""
@@ -234,6 +239,11 @@ class LocalizerNode(ConfiguredNode):
                                           P.PARAMETER_DOUBLE, (1e-6, 1e6)),
             'map_save_path': ('', 'where save_map and shutdown write the map (surveyed and learned); empty: not written',
                               P.PARAMETER_STRING, None),
+            'learn_in_background': (False, ('adjust the keyframe windows in a worker thread, off the frame path (a live '
+                                            'camera at a high rate: an adjustment takes tens of ms); false: inline, so a '
+                                            'replay learns the same every time. What a window learns then arrives a few '
+                                            'frames later, which a camera moving fast past the map may not survive'),
+                                    P.PARAMETER_BOOL, None),
         }
         for name, (default, text, kind, bounds) in learning.items():
             limits = ({'integer': bounds} if kind == P.PARAMETER_INTEGER else {'floating': bounds}) if bounds else {}
@@ -243,9 +253,14 @@ class LocalizerNode(ConfiguredNode):
         self.learner: LandmarkLearner | None = None
         self._learned_map: LandmarkMap | None = None  # the surveyed map with the learned landmarks, rebuilt on change
         self._learned_from: LandmarkMap | None = None  # the surveyed map the learner's landmarks belong to
+        self._learning_worker: ThreadPoolExecutor | None = None
         if not self.get_parameter('learn_landmarks').value:
             return
         value = self.get_parameter
+        if value('learn_in_background').value:
+            # a thread: a process would need the node's main module importable again (spawn; fork is unsafe
+            # beside the DDS threads). It shares the GIL, but the frames no longer wait for a whole adjustment.
+            self._learning_worker = ThreadPoolExecutor(1, thread_name_prefix='ici_learning')
         self._learning_options = LearningOptions(
             min_views=value('learn_min_views').value, min_parallax_deg=value('learn_min_parallax_deg').value,
             max_sigma_m=value('learn_max_sigma_m').value, window=value('learn_window').value,
@@ -260,13 +275,14 @@ class LocalizerNode(ConfiguredNode):
         """The map a frame is localized against: the surveyed one, with the learned landmarks if learning."""
         surveyed = self.landmark_map
         if self.learner is None and self.get_parameter('learn_landmarks').value and surveyed is not None:
-            self.learner = LandmarkLearner(self._learning_options)
+            self.learner = LandmarkLearner(self._learning_options, executor=self._learning_worker)
         if self.learner is None or surveyed is None:
             return surveyed
         if surveyed is not self._learned_from:  # a new survey: landmarks learned against another are meaningless
             if self._learned_from is not None:
                 self.get_logger().warning(f'the landmark map changed: forgetting {len(self.learner.learned)} learned landmarks')
-            self.learner, self._learned_from, self._learned_map = LandmarkLearner(self._learning_options), surveyed, surveyed
+            self.learner, self._learned_from, self._learned_map = (
+                LandmarkLearner(self._learning_options, executor=self._learning_worker), surveyed, surveyed)
         return self._learned_map
 
     def _learn_from(self, observations, estimate, landmark_map: LandmarkMap) -> Any:
@@ -290,6 +306,7 @@ class LocalizerNode(ConfiguredNode):
         if not path:
             return False, 'map_save_path is not set'
         if self._learned_from is not None and self.learner is not None:
+            self.learner.collect(wait=True)  # a window the worker is adjusting belongs in the saved map
             ids = self.learner.positions()[0]
             saved = self.learner.landmark_map(self._learned_from)
         elif self.landmark_map is not None:  # no frame yet: the survey as it is

@@ -35,7 +35,8 @@ LOCALIZER_DYNAMIC = {
 LOCALIZER_READ_ONLY = {
     'landmarks_reliable': True, 'landmarks_queue_depth': 50, 'learn_landmarks': True, 'learn_max_sigma_m': 0.2,
     'learn_min_views': 4, 'learn_min_parallax_deg': 3.0, 'learn_window': 8, 'learn_keyframe_distance_m': 1.0,
-    'map_save_path': '/tmp/map.yaml', 'publish_tf': False, 'camera_frame': 'camera', 'base_frame': 'base_link',
+    'map_save_path': '/tmp/map.yaml', 'learn_in_background': True, 'publish_tf': False, 'camera_frame': 'camera',
+    'base_frame': 'base_link',
     'odom_frame': 'odom', 'transform_tolerance_s': 0.5, 'camera_in_base': [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
 }
 SELFCALIB_DYNAMIC = {'max_relative_std', 'max_focal_variation', 'output_yaml', 'camera_name', 'diagnostic_updater.period',

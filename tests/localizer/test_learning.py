@@ -7,6 +7,8 @@ of 1e-10, which on exact data leaves errors of ~1e-8 m; we allow 1e-5 m on a 10 
 
 from __future__ import annotations
 
+import multiprocessing
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import replace
 
 import numpy as np
@@ -14,9 +16,9 @@ import pytest
 
 from ici_geometry.scene import walk_sequence
 from ici_geometry.least_squares import chi_square_quantile
-from ici_localizer.adaptive import LEARNED_CHANGE_RUN, AdaptiveOptions, IntrinsicsTracker
+from ici_localizer.adaptive import LEARNED_CHANGE_RUN, AdaptiveOptions, IntrinsicsTracker, localize_adaptive
 from ici_localizer.frames import LocalizerSettings
-from ici_localizer.learning import LandmarkLearner, LearningOptions
+from ici_localizer.learning import LandmarkLearner, LearningOptions, learn_from_frame
 from ici_localizer.map_from_bag import localize_and_learn
 from ici_localizer.structure import StructureProblem, StructureState, _Observations, fit_structure
 from ici_msgs_shim import LandmarkMap
@@ -173,3 +175,97 @@ def test_past_the_map_a_still_lens_keeps_its_prior_and_a_zoom_there_is_caught() 
     assert np.nanmax(adaptive[:, 2]) < limit and np.nanmax(per_frame[:, 2]) < limit
     changes = [stamp for stamp in tracker.change_stamps if stamp >= frames[zoom_from].stamp_ns]
     assert changes and changes[0] <= frames[zoom_from + LEARNED_CHANGE_RUN + 2].stamp_ns, tracker.change_stamps
+
+
+class _InlineExecutor(Executor):
+    """Runs each task at submit: the learner takes the result in before observe returns."""
+
+    def submit(self, fn, /, *args, **kwargs):
+        future = Future()
+        future.set_result(fn(*args, **kwargs))
+        return future
+
+
+def _walk_node_loop(learner: LandmarkLearner, seq, frames: int, drain: bool = True, at_frame=None):
+    """The node's loop; ``drain``: wait for each background adjustment before the next frame (then it is the
+    inline loop); ``at_frame(index)`` is called before each frame."""
+    survey = LandmarkMap.create('map', seq.landmark_ids[seq.mapped], seq.landmarks[seq.mapped])
+    settings, landmark_map, prior = LocalizerSettings(pixel_noise_px=0.3), survey, None
+    tracker, rng = IntrinsicsTracker(AdaptiveOptions(mode='per_frame')), np.random.default_rng(0)
+    for index, frame in enumerate(seq.frames[:frames]):
+        if at_frame is not None:
+            at_frame(index)
+        outcome = localize_adaptive(frame.ids, frame.pixels, landmark_map, settings, tracker, rng, prior, frame.stamp_ns)
+        prior = outcome.estimate
+        if prior is None:
+            learner.lost()
+            continue
+        prior = learn_from_frame(learner, prior, frame.ids, frame.pixels, landmark_map, survey)
+        if drain:
+            learner.collect(wait=True)
+        if learner.changed:
+            landmark_map, learner.changed = learner.landmark_map(survey), False
+
+
+@pytest.mark.parametrize('executor', ['inline', 'thread', 'process'])
+def test_window_adjustments_in_an_executor_learn_what_the_inline_ones_do(executor) -> None:
+    """The executor gets a copy of the window and the learner takes its result back (collect): with every
+    adjustment awaited, the learned landmarks, their covariances and the counts are the inline learner's,
+    exactly (the same arithmetic on the same numbers; a process pool pickles floats exactly)."""
+    seq = walk_sequence(seed=3, n_frames=160, length_m=16.0, noise_px=0.3, mapped_until_m=6.0)
+    inline = LandmarkLearner(LearningOptions(pixel_noise_px=0.3))
+    _walk_node_loop(inline, seq, 70)
+    pools = {'inline': _InlineExecutor, 'thread': lambda: ThreadPoolExecutor(1),
+             'process': lambda: ProcessPoolExecutor(1, mp_context=multiprocessing.get_context('spawn'))}
+    with pools[executor]() as pool:
+        background = LandmarkLearner(LearningOptions(pixel_noise_px=0.3), executor=pool)
+        _walk_node_loop(background, seq, 70)
+    ids, points, covariances = inline.positions()
+    assert len(ids) > 20 and inline.counts['adjustments'] > 5
+    got_ids, got_points, got_covariances = background.positions()
+    np.testing.assert_array_equal(got_ids, ids)
+    np.testing.assert_allclose(got_points, points, rtol=0, atol=0)
+    np.testing.assert_allclose(got_covariances, covariances, rtol=0, atol=0)
+    assert background.counts == inline.counts
+
+
+class _LaggingExecutor(Executor):
+    """Holds each task until ``finish()``: the node's worker, taking a few frames per adjustment, made repeatable."""
+
+    def __init__(self) -> None:
+        self.tasks = []
+
+    def submit(self, fn, /, *args, **kwargs):
+        future = Future()
+        self.tasks.append((future, fn, args))
+        return future
+
+    def finish(self) -> None:
+        for future, fn, args in self.tasks:
+            future.set_result(fn(*args))
+        self.tasks.clear()
+
+
+def test_a_busy_executor_defers_the_next_window_and_its_result_arrives_with_a_later_frame() -> None:
+    """Not awaited (the node's way), each adjustment finishing up to six frames after it started: keyframes
+    taken meanwhile are counted as deferred, what the adjustments learn arrives with later frames, the track
+    holds past the map, and the landmarks fit the truth as the inline learner's do (their largest error, the
+    walk's drift at 0.3 px, within 1.5x). Longer lags lose this fast walk (0.1 m a frame) past the map: at 5
+    and 8 frames the track was lost 2-3 times, which is why the node adjusts inline unless asked not to."""
+    seq = walk_sequence(seed=3, n_frames=160, length_m=16.0, noise_px=0.3, mapped_until_m=6.0)
+
+    def largest_error(learner):
+        ids, points, _ = learner.positions()
+        return len(ids), np.max(np.linalg.norm(points - seq.landmarks[np.searchsorted(seq.landmark_ids, ids)], axis=1))
+
+    inline = LandmarkLearner(LearningOptions(pixel_noise_px=0.3))
+    _walk_node_loop(inline, seq, 160)
+    pool = _LaggingExecutor()
+    learner = LandmarkLearner(LearningOptions(pixel_noise_px=0.3), executor=pool)
+    _walk_node_loop(learner, seq, 160, drain=False, at_frame=lambda index: index % 6 == 0 and pool.finish())
+    pool.finish()
+    learner.collect(wait=True)
+    assert learner.counts['adjustments_deferred'] >= 1 and learner.counts['adjustments'] >= 10
+    assert learner.counts['windows_restarted'] == 0 and learner._pending is None  # never lost
+    (count, error), (inline_count, inline_error) = largest_error(learner), largest_error(inline)
+    assert count >= 0.8 * inline_count and error <= 1.5 * inline_error
