@@ -274,6 +274,8 @@ def _quadric_roots(S1, S2, S3, roots):
         v = vector[:, 0].copy()
         image = base @ v
         energy = image @ image
+        if not energy > 0.0:  # (numba raises on a float division by zero; the Python solver's inf is dropped too)
+            continue
         for j in range(4):
             coordinates[j] = image @ (shifted[rows, j] @ v) / energy
         norm = math.sqrt(coordinates @ coordinates)
