@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ici_geometry.errors import Degenerate, InvalidInput
+from ici_geometry.errors import Degenerate, InvalidInput, NoSolution
 from ici_geometry.ransac import RansacOptions
 from ici_localizer import compiled
 from ici_localizer.pose import PoseEstimate, estimate_pose
@@ -317,3 +317,29 @@ def test_kernels_null_space_is_orthonormal_and_annihilated() -> None:
         assert np.abs(A @ N).max() < 1e-12 * np.abs(A).max() * n
         deficient = rng.normal(size=(m, rank - 1)) @ rng.normal(size=(rank - 1, n))
         assert not kernels.null_space(deficient, rank, p4pf_kernel.FALLBACK_TOLERANCE)[0]
+
+
+def test_p4pf_kernel_survives_extreme_input() -> None:
+    """Landmarks and pixels from 1e-150 to 1e150, repeated, collinear, at infinity or NaN: the kernel either
+    solves (its solutions with f > 0 and a rotation) or hands the sample over, whose error is the project's."""
+    rng = np.random.default_rng(51)
+    for trial in range(400):
+        world = rng.normal(size=(4, 3)) * 10.0 ** rng.uniform(-150, 150)
+        pixels = rng.normal(size=(4, 2)) * 10.0 ** rng.uniform(-150, 150)
+        kind = trial % 5
+        if kind == 1:
+            world[2] = world[0]
+        elif kind == 2:
+            pixels[:, 1] = 3.0 * pixels[:, 0]  # every image direction the same line through the principal point
+        elif kind == 3:
+            world[1, 0] = np.inf
+        elif kind == 4:
+            pixels[3, 1] = np.nan
+        try:
+            solutions = compiled.solve_p4pf_fast(world, pixels, (0.0, 0.0))
+        except ValueError as exc:
+            assert isinstance(exc, (Degenerate, InvalidInput, NoSolution)), repr(exc)
+            continue
+        for solution in solutions:
+            assert solution.intrinsics.fx > 0
+            np.testing.assert_allclose(solution.R @ solution.R.T, np.eye(3), atol=1e-9)
