@@ -139,3 +139,36 @@ def test_learning_node_refuses_garbage_and_a_save_without_a_path(rclpy_context, 
         assert not response.success and 'cannot write' in response.message
     finally:
         bad.destroy_node()  # the save at shutdown fails the same way: logged, not raised
+
+
+def test_learning_in_background_reaches_the_map_and_its_saved_file(rclpy_context, tmp_path: Path) -> None:
+    """learn_in_background: the window adjustments run on the node's worker thread and their landmarks reach
+    the map it localizes against and the saved file. The walk's frames go straight into the callback, each
+    after the worker has finished (the timing of a live camera would make the result vary: how late results
+    arrive is tested repeatably in tests/localizer/test_learning.py)."""
+    from rclpy.serialization import serialize_message
+
+    from ici_msgs_shim import RclpyBackend, observations_from_cloud, observations_to_cloud
+    from ici_msgs_shim.bagio import read_messages
+
+    saved = tmp_path / 'learned.yaml'
+    localizer = start_localizer(rclpy_context, map_file=str(BAG) + '_map.yaml', pixel_noise_px=0.5,
+                                ransac_threshold_px=3.0, learn_landmarks=True, learn_in_background=True,
+                                map_save_path=str(saved))
+    try:
+        assert localizer._learning_worker is not None
+        for _, _, message in read_messages(BAG, ['/landmarks']):
+            cloud = observations_to_cloud(RclpyBackend(), observations_from_cloud(message))
+            localizer._on_landmarks(serialize_message(cloud))
+            if localizer.learner is not None:
+                localizer.learner.collect(wait=True)  # taken in now; the map in use is rebuilt with the next frame
+        used = len(localizer._learned_map)
+        success, reason = localizer._save_map()  # takes in the adjustment still running, if one is
+        counts, learned = localizer.learner.counts, dict(localizer.learner.learned)
+    finally:
+        localizer.destroy_node()
+    assert success, reason
+    assert counts['adjustments'] >= 1 and learned and localizer.stats.learning_errors == 0
+    assert used > 251 + 0.5 * len(learned)  # the learned landmarks were localized against (up to the last window's)
+    reloaded = load_landmark_map(saved)
+    assert len(reloaded) == 251 + len(learned) and reloaded.lookup(np.array(sorted(learned), dtype=np.uint32))[0].all()
