@@ -24,6 +24,8 @@ import numpy as np
 
 from ici_geometry import Intrinsics
 from ici_geometry.ransac import RansacOptions, RansacStats, draw_uniforms
+from ici_localizer.minimal import CameraSolution
+from ici_localizer.p4pf import MAX_SOLUTIONS, solve_p4pf
 
 if TYPE_CHECKING:
     from ici_localizer.pose import PoseEstimate
@@ -45,9 +47,6 @@ def solve_p4pf_fast(world, pixels, principal_point):
     The same solutions in the same order to rounding (tests/localizer/test_compiled.py compares them
     scene for scene); only the Python solver raises, so its errors and messages are the answer's.
     """
-    from ici_localizer.minimal import CameraSolution
-    from ici_localizer.p4pf import MAX_SOLUTIONS, solve_p4pf
-
     kernel = _p4pf_kernel()
     world_array = np.ascontiguousarray(world, dtype=np.float64)
     pixel_array = np.ascontiguousarray(pixels, dtype=np.float64)

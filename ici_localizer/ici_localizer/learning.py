@@ -124,17 +124,14 @@ class LandmarkLearner:
     # per learned landmark, the uncertainty of the window's frame it was learned in (its held poses' centres):
     # an error all landmarks of a window share, so it does not average out over them
     _shared: dict[int, NDArray[np.float64]] = field(default_factory=dict)
-    # where window adjustments run: None inline (replays are reproducible), or an executor (a process pool:
-    # off the frame path, so a 46 ms adjustment does not hold up the frames behind it); see collect()
+    # where window adjustments run: None inline (replays are reproducible), or an executor (the node's worker
+    # thread: off the frame path, so a 46 ms adjustment does not hold up the frames behind it); see collect()
     executor: Executor | None = field(default=None, repr=False, compare=False)
     # the adjustment running there: (its future, the window's keyframes when it started, the counts then)
     _pending: tuple[Future, list[_Keyframe], Counter[str]] | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.options.validate()
-
-    def __getstate__(self) -> dict:  # a copy sent to a worker leaves the executor and its future behind
-        return {**self.__dict__, 'executor': None, '_pending': None}
 
     @property
     def candidates(self) -> int:
